@@ -1,0 +1,37 @@
+cmake_minimum_required(VERSION 3.25)
+project(driftlab VERSION 0.1.0 LANGUAGES CXX)
+
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+
+find_program(CCACHE_PROGRAM ccache)
+if(CCACHE_PROGRAM)
+  set(CMAKE_CXX_COMPILER_LAUNCHER "${CCACHE_PROGRAM}")
+endif()
+
+set(CMAKE_RUNTIME_OUTPUT_DIRECTORY "${CMAKE_BINARY_DIR}/bin")
+add_compile_options(-Wall -Wextra -Wno-unused-parameter)
+
+list(APPEND CMAKE_MODULE_PATH "${CMAKE_SOURCE_DIR}/cmake")
+include(DriftlabHelpers)
+
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(GTest REQUIRED)
+find_package(benchmark REQUIRED)
+find_package(Threads REQUIRED)
+
+enable_testing()
+
+add_subdirectory(sim)
+add_subdirectory(server)
+add_subdirectory(tests)
+
+# One benchmark binary for every component: build/bin/driftlab_bench.
+add_executable(driftlab_bench ${DRIFTLAB_BENCH_SOURCES})
+target_link_libraries(driftlab_bench PRIVATE ${DRIFTLAB_BENCH_LIBS} benchmark::benchmark_main)

@@ -1,0 +1,20 @@
+// One-shot subcommands of driftlabd. Each returns the process exit code: 0 success, 1 the
+// request failed (bad track, ...), 2 usage error. Output goes to the given streams.
+#ifndef DRIFTLAB_SERVER_COMMANDS_H_
+#define DRIFTLAB_SERVER_COMMANDS_H_
+
+#include <iosfwd>
+#include <string>
+#include <vector>
+
+namespace driftlab {
+
+// `driftlabd track info <file|name> [--json] [--step M]` and `driftlabd track list [--json]`.
+int RunTrackCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
+
+// Escapes `s` as a JSON string literal, quotes included.
+std::string JsonString(const std::string& s);
+
+}  // namespace driftlab
+
+#endif  // DRIFTLAB_SERVER_COMMANDS_H_

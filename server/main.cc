@@ -1,0 +1,35 @@
+// driftlabd: the driftlab server binary. One-shot subcommands make it usable from scripts and
+// batch schedulers; `serve` (the gRPC server) comes with the server issue.
+#include <iostream>
+#include <string>
+#include <vector>
+
+#include "server/commands.h"
+
+namespace {
+
+constexpr const char* kUsage =
+    "usage: driftlabd <command> [args]\n"
+    "commands:\n"
+    "  track info <file|name> [--json] [--step M]   length, closure, widths, curvature, smoothing\n"
+    "  track list [--json]                          built-in track names\n"
+    "  version                                      print the version\n";
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::vector<std::string> args(argv + 1, argv + argc);
+  if (args.empty() || args[0] == "help" || args[0] == "--help" || args[0] == "-h") {
+    (args.empty() ? std::cerr : std::cout) << kUsage;
+    return args.empty() ? 2 : 0;
+  }
+  const std::string cmd = args[0];
+  args.erase(args.begin());
+  if (cmd == "track") return driftlab::RunTrackCommand(args, std::cout, std::cerr);
+  if (cmd == "version") {
+    std::cout << "driftlabd " << DRIFTLAB_VERSION << "\n";
+    return 0;
+  }
+  std::cerr << "driftlabd: unknown command '" << cmd << "'\n" << kUsage;
+  return 2;
+}

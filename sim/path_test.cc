@@ -1,0 +1,86 @@
+#include "sim/path.h"
+
+#include <cmath>
+
+#include <gtest/gtest.h>
+
+#include "sim/angles.h"
+
+namespace driftlab {
+namespace {
+
+std::vector<Eigen::Vector2d> Circle(double radius, int n) {
+  std::vector<Eigen::Vector2d> pts;
+  for (int i = 0; i < n; ++i) {
+    const double a = 2 * kPi * i / n;
+    pts.push_back({radius * std::cos(a), radius * std::sin(a)});
+  }
+  return pts;
+}
+
+TEST(PathTest, CircleMatchesClosedForm) {
+  const double r = 50.0;
+  StatusOr<Path> path = Path::FromPoints(Circle(r, 400), true, 1.0);
+  ASSERT_TRUE(path.ok()) << path.status().ToString();
+  EXPECT_NEAR(path->length_m(), 2 * kPi * r, 1e-4);
+  EXPECT_LT(path->MaxArcLengthError(), 1e-6);
+  for (double s = 0; s < path->length_m(); s += 7.3) {
+    const PathPose pose = path->Evaluate(s);
+    EXPECT_NEAR(pose.position_m.norm(), r, 1e-5);
+    EXPECT_NEAR(pose.curvature_1pm, 1.0 / r, 1e-5);
+    // The tangent is perpendicular to the radius, turning left.
+    EXPECT_NEAR(WrapAngle(pose.heading_rad - std::atan2(pose.position_m.y(), pose.position_m.x())),
+                kPi / 2, 1e-5);
+  }
+}
+
+TEST(PathTest, ProjectionInvertsFromFrenetWithAndWithoutHint) {
+  StatusOr<Path> path = Path::FromPoints(Circle(30.0, 300), true, 0.5);
+  ASSERT_TRUE(path.ok());
+  double hint = 0.0;
+  for (double s = 0; s < path->length_m(); s += 0.37) {
+    for (double l : {-5.0, 0.0, 4.0}) {
+      const Eigen::Vector2d p = path->FromFrenet(s, l);
+      const FrenetPoint global = path->Project(p);
+      const FrenetPoint hinted = path->Project(p, hint);
+      for (const FrenetPoint& f : {global, hinted}) {
+        EXPECT_NEAR(path->DeltaS(s, f.s_m), 0.0, 1e-6) << "s=" << s << " l=" << l;
+        EXPECT_NEAR(f.l_m, l, 1e-6);
+      }
+    }
+    hint = s;
+  }
+}
+
+TEST(PathTest, ProjectionWrapsAcrossZeroOnClosedPaths) {
+  StatusOr<Path> path = Path::FromPoints(Circle(20.0, 200), true, 1.0);
+  ASSERT_TRUE(path.ok());
+  const double len = path->length_m();
+  // Hint just before the end, point just after the start: the walk crosses s = 0.
+  const Eigen::Vector2d p = path->FromFrenet(0.4, 1.0);
+  const FrenetPoint f = path->Project(p, len - 0.6);
+  EXPECT_NEAR(f.s_m, 0.4, 1e-6);
+  EXPECT_NEAR(f.l_m, 1.0, 1e-6);
+  EXPECT_NEAR(path->DeltaS(len - 0.6, 0.4), 1.0, 1e-9);
+}
+
+TEST(PathTest, OpenPathClampsAndHasNaturalEnds) {
+  std::vector<Eigen::Vector2d> line;
+  for (int i = 0; i <= 100; ++i) line.push_back({i * 1.0, 0.0});
+  StatusOr<Path> path = Path::FromPoints(line, false, 1.0);
+  ASSERT_TRUE(path.ok());
+  EXPECT_NEAR(path->length_m(), 100.0, 1e-9);
+  EXPECT_EQ(path->WrapS(-5.0), 0.0);
+  EXPECT_EQ(path->WrapS(150.0), 100.0);
+  const FrenetPoint f = path->Project({42.5, -3.0}, 40.0);
+  EXPECT_NEAR(f.s_m, 42.5, 1e-9);
+  EXPECT_NEAR(f.l_m, -3.0, 1e-9);
+}
+
+TEST(PathTest, RejectsTooFewOrCoincidentPoints) {
+  EXPECT_FALSE(Path::FromPoints({{0, 0}, {1, 0}, {2, 0}}, false, 1.0).ok());
+  EXPECT_FALSE(Path::FromPoints({{0, 0}, {1, 0}, {1, 0}, {2, 0}}, false, 1.0).ok());
+}
+
+}  // namespace
+}  // namespace driftlab

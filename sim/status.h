@@ -1,0 +1,101 @@
+// Status and StatusOr<T>: the value types every driftlab library returns for recoverable
+// failures (LevelDB style). No exception crosses a library boundary; a failed Status carries a
+// message a user can act on (file, line, field, value, allowed range).
+#ifndef DRIFTLAB_SIM_STATUS_H_
+#define DRIFTLAB_SIM_STATUS_H_
+
+#include <cstdlib>
+#include <iostream>
+#include <optional>
+#include <string>
+#include <utility>
+
+namespace driftlab {
+
+// Error categories; the gRPC layer maps each to the status code of the same name.
+enum class StatusCode {
+  kOk = 0,
+  kInvalidArgument,     // The caller's input is malformed or out of range.
+  kNotFound,            // A named thing (file, track, id) does not exist.
+  kFailedPrecondition,  // The call is valid but not in the current state.
+  kResourceExhausted,   // A quota or limit was hit.
+  kUnavailable,         // Temporarily refused (e.g. draining).
+  kInternal,            // A bug or an unexpected numerical failure.
+};
+
+// Returns the upper-snake-case name of `code` ("INVALID_ARGUMENT").
+const char* StatusCodeName(StatusCode code);
+
+class Status {
+ public:
+  // An OK status.
+  Status() = default;
+  Status(StatusCode code, std::string message) : code_(code), message_(std::move(message)) {}
+
+  static Status Ok() { return Status(); }
+  static Status InvalidArgument(std::string m) { return {StatusCode::kInvalidArgument, std::move(m)}; }
+  static Status NotFound(std::string m) { return {StatusCode::kNotFound, std::move(m)}; }
+  static Status FailedPrecondition(std::string m) {
+    return {StatusCode::kFailedPrecondition, std::move(m)};
+  }
+  static Status Internal(std::string m) { return {StatusCode::kInternal, std::move(m)}; }
+
+  bool ok() const { return code_ == StatusCode::kOk; }
+  StatusCode code() const { return code_; }
+  const std::string& message() const { return message_; }
+
+  // "OK" or "INVALID_ARGUMENT: <message>".
+  std::string ToString() const;
+
+ private:
+  StatusCode code_ = StatusCode::kOk;
+  std::string message_;
+};
+
+// Either a value or a failed Status. Accessing the value of a failed StatusOr is a programmer
+// error and aborts.
+template <typename T>
+class StatusOr {
+ public:
+  StatusOr(T value) : value_(std::move(value)) {}  // NOLINT: implicit by design.
+  StatusOr(Status status) : status_(std::move(status)) {  // NOLINT: implicit by design.
+    if (status_.ok()) {
+      std::cerr << "StatusOr constructed from an OK Status without a value\n";
+      std::abort();
+    }
+  }
+
+  bool ok() const { return status_.ok(); }
+  const Status& status() const { return status_; }
+
+  const T& value() const& { CheckOk(); return *value_; }
+  T& value() & { CheckOk(); return *value_; }
+  T&& value() && { CheckOk(); return std::move(*value_); }
+  const T& operator*() const& { return value(); }
+  T& operator*() & { return value(); }
+  const T* operator->() const { return &value(); }
+  T* operator->() { return &value(); }
+
+ private:
+  void CheckOk() const {
+    if (!status_.ok()) {
+      std::cerr << "StatusOr::value() on error: " << status_.ToString() << "\n";
+      std::abort();
+    }
+  }
+  Status status_;
+  std::optional<T> value_;
+};
+
+// Aborts with `message` when `condition` is false: for programmer errors only.
+#define DRIFTLAB_CHECK(condition)                                                   \
+  do {                                                                              \
+    if (!(condition)) {                                                             \
+      std::cerr << __FILE__ << ":" << __LINE__ << ": CHECK failed: " #condition "\n"; \
+      std::abort();                                                                 \
+    }                                                                               \
+  } while (0)
+
+}  // namespace driftlab
+
+#endif  // DRIFTLAB_SIM_STATUS_H_

@@ -1,0 +1,460 @@
+#include "sim/track.h"
+
+#include <algorithm>
+#include <cerrno>
+#include <cmath>
+#include <cstdlib>
+#include <fstream>
+#include <sstream>
+#include <unordered_map>
+
+#include <Eigen/Sparse>
+#include <Eigen/SparseCholesky>
+
+#include "sim/angles.h"
+#include "sim/geometry.h"
+
+namespace driftlab {
+namespace {
+
+constexpr const char* kColumnNames[4] = {"x_m", "y_m", "w_tr_right_m", "w_tr_left_m"};
+// Points closer than this are "repeated".
+constexpr double kRepeatDistanceM = 1e-3;
+constexpr int kMinPoints = 4;
+
+std::string Fmt(double v) {
+  std::ostringstream os;
+  os.precision(6);
+  os << v;
+  return os.str();
+}
+
+std::string Trim(const std::string& s) {
+  const auto b = s.find_first_not_of(" \t\r\n");
+  if (b == std::string::npos) return "";
+  const auto e = s.find_last_not_of(" \t\r\n");
+  return s.substr(b, e - b + 1);
+}
+
+// Parses a whole field as a double; false on trailing garbage or an empty field.
+bool ParseDouble(const std::string& field, double* out) {
+  if (field.empty()) return false;
+  errno = 0;
+  char* end = nullptr;
+  *out = std::strtod(field.c_str(), &end);
+  return end == field.c_str() + field.size();
+}
+
+std::vector<std::string> SplitFields(const std::string& line) {
+  std::vector<std::string> fields;
+  std::string cur;
+  std::istringstream is(line);
+  while (std::getline(is, cur, ',')) fields.push_back(Trim(cur));
+  if (!line.empty() && line.back() == ',') fields.push_back("");
+  return fields;
+}
+
+StatusOr<std::vector<TrackPoint>> ParseCsv(const std::string& text, const std::string& source) {
+  std::vector<TrackPoint> points;
+  std::istringstream in(text);
+  std::string raw;
+  int line_no = 0;
+  bool seen_data = false;
+  while (std::getline(in, raw)) {
+    ++line_no;
+    const std::string line = Trim(raw);
+    if (line.empty() || line[0] == '#') continue;
+    const std::vector<std::string> fields = SplitFields(line);
+    const std::string where = source + ":" + std::to_string(line_no) + ": ";
+    double v[4];
+    bool any_number = false;
+    for (size_t k = 0; k < fields.size() && k < 4; ++k) {
+      double d;
+      any_number |= ParseDouble(fields[k], &d);
+    }
+    // A first non-comment row with no number at all is a header row ("x_m,y_m,...").
+    if (!seen_data && !any_number) {
+      seen_data = true;
+      continue;
+    }
+    seen_data = true;
+    if (fields.size() < 4) {
+      return Status::InvalidArgument(
+          where + "expected 4 comma-separated fields (x_m,y_m,w_tr_right_m,w_tr_left_m), found " +
+          std::to_string(fields.size()));
+    }
+    for (int k = 0; k < 4; ++k) {
+      if (!ParseDouble(fields[k], &v[k])) {
+        return Status::InvalidArgument(where + "field " + std::to_string(k + 1) + " (" +
+                                       kColumnNames[k] + ") is not a number: '" + fields[k] + "'");
+      }
+      if (!std::isfinite(v[k])) {
+        return Status::InvalidArgument(where + "field " + std::to_string(k + 1) + " (" +
+                                       kColumnNames[k] + ") is not finite: '" + fields[k] + "'");
+      }
+    }
+    for (int k = 2; k < 4; ++k) {
+      if (!(v[k] > 0.0)) {
+        return Status::InvalidArgument(where + "field " + std::to_string(k + 1) + " (" +
+                                       kColumnNames[k] + ") must be > 0 m, got " + fields[k]);
+      }
+    }
+    points.push_back({v[0], v[1], v[2], v[3], line_no});
+  }
+  return points;
+}
+
+std::string LineRef(const TrackPoint& p) {
+  return p.line > 0 ? "line " + std::to_string(p.line) : "generated point";
+}
+
+// Whittaker smoother with a third-difference penalty: argmin |q - p|^2 + lambda |D3 q|^2, with
+// periodic differences on closed curves. Equivalent to a discrete quintic smoothing spline.
+class Smoother {
+ public:
+  Smoother(int n, bool closed) : n_(n), closed_(closed) {
+    const int rows = closed ? n : n - 3;
+    std::vector<Eigen::Triplet<double>> trip;
+    const double coef[4] = {-1.0, 3.0, -3.0, 1.0};
+    for (int r = 0; r < rows; ++r) {
+      for (int k = 0; k < 4; ++k) trip.emplace_back(r, (r + k) % n, coef[k]);
+    }
+    Eigen::SparseMatrix<double> d(rows, n);
+    d.setFromTriplets(trip.begin(), trip.end());
+    dtd_ = Eigen::SparseMatrix<double>(d.transpose() * d);
+  }
+
+  // Smooths x and y with weight lambda; false when the factorisation fails.
+  bool Smooth(double lambda, const Eigen::VectorXd& x, const Eigen::VectorXd& y,
+              Eigen::VectorXd* qx, Eigen::VectorXd* qy) {
+    Eigen::SparseMatrix<double> a = lambda * dtd_;
+    for (int i = 0; i < n_; ++i) a.coeffRef(i, i) += 1.0;
+    Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> ldlt(a);
+    if (ldlt.info() != Eigen::Success) return false;
+    *qx = ldlt.solve(x);
+    *qy = ldlt.solve(y);
+    return true;
+  }
+
+ private:
+  int n_;
+  bool closed_;
+  Eigen::SparseMatrix<double> dtd_;
+};
+
+}  // namespace
+
+Status TrackOptions::IsValid() const {
+  auto bad = [](const char* field, double v, const char* range) {
+    return Status::InvalidArgument(std::string("TrackOptions.") + field + " = " + Fmt(v) +
+                                   " is out of range " + range);
+  };
+  if (!(step_m >= 0.05 && step_m <= 50.0)) return bad("step_m", step_m, "[0.05, 50] m");
+  if (!(smoothing_length_m >= 0.0 && smoothing_length_m <= 1000.0)) {
+    return bad("smoothing_length_m", smoothing_length_m, "[0, 1000] m");
+  }
+  if (!(smoothing_spacing_factor >= 0.0 && smoothing_spacing_factor <= 20.0)) {
+    return bad("smoothing_spacing_factor", smoothing_spacing_factor, "[0, 20]");
+  }
+  if (!(max_smoothing_shift_m >= 0.0 && max_smoothing_shift_m <= 50.0)) {
+    return bad("max_smoothing_shift_m", max_smoothing_shift_m, "[0, 50] m");
+  }
+  return Status::Ok();
+}
+
+StatusOr<Track> Track::LoadCsvFile(const std::string& path, const TrackOptions& options) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return Status::NotFound(path + ": cannot open track file");
+  std::stringstream buf;
+  buf << in.rdbuf();
+  std::string name = path;
+  const auto slash = name.find_last_of('/');
+  if (slash != std::string::npos) name = name.substr(slash + 1);
+  const auto dot = name.find_last_of('.');
+  if (dot != std::string::npos && dot > 0) name = name.substr(0, dot);
+  return FromCsvText(buf.str(), path, name, options);
+}
+
+StatusOr<Track> Track::FromCsvText(const std::string& text, const std::string& source,
+                                   const std::string& name, const TrackOptions& options) {
+  StatusOr<std::vector<TrackPoint>> points = ParseCsv(text, source);
+  if (!points.ok()) return points.status();
+  std::vector<TrackPoint>& pts = *points;
+  if (static_cast<int>(pts.size()) < kMinPoints) {
+    return Status::InvalidArgument(source + ": " + std::to_string(pts.size()) +
+                                   " points; a track needs at least " +
+                                   std::to_string(kMinPoints));
+  }
+  // A last point that repeats the first marks a closed track explicitly.
+  bool explicit_close = false;
+  if (std::hypot(pts.back().x_m - pts.front().x_m, pts.back().y_m - pts.front().y_m) <
+      kRepeatDistanceM) {
+    explicit_close = true;
+    pts.pop_back();
+  }
+  double longest = 0.0;
+  for (size_t i = 1; i < pts.size(); ++i) {
+    longest = std::max(longest, std::hypot(pts[i].x_m - pts[i - 1].x_m, pts[i].y_m - pts[i - 1].y_m));
+  }
+  const double gap = std::hypot(pts.back().x_m - pts.front().x_m, pts.back().y_m - pts.front().y_m);
+  bool closed;
+  switch (options.closure) {
+    case TrackOptions::Closure::kClosed: closed = true; break;
+    case TrackOptions::Closure::kOpen: closed = false; break;
+    default: closed = explicit_close || gap <= 2.0 * longest;
+  }
+  return FromPoints(pts, closed, source, name, options);
+}
+
+StatusOr<Track> Track::FromPoints(const std::vector<TrackPoint>& pts, bool closed,
+                                  const std::string& source, const std::string& name,
+                                  const TrackOptions& options) {
+  if (Status s = options.IsValid(); !s.ok()) return s;
+  const int m = static_cast<int>(pts.size());
+  if (m < kMinPoints) {
+    return Status::InvalidArgument(source + ": " + std::to_string(m) +
+                                   " points; a track needs at least " + std::to_string(kMinPoints));
+  }
+  auto where = [&](const TrackPoint& p) {
+    return p.line > 0 ? source + ":" + std::to_string(p.line) + ": " : source + ": ";
+  };
+  std::vector<Eigen::Vector2d> xy(m);
+  for (int i = 0; i < m; ++i) {
+    const TrackPoint& p = pts[i];
+    if (!std::isfinite(p.x_m) || !std::isfinite(p.y_m) || !std::isfinite(p.width_left_m) ||
+        !std::isfinite(p.width_right_m)) {
+      return Status::InvalidArgument(where(p) + "non-finite coordinate or width");
+    }
+    if (!(p.width_left_m > 0) || !(p.width_right_m > 0)) {
+      return Status::InvalidArgument(where(p) + "widths must be > 0 m");
+    }
+    xy[i] = {p.x_m, p.y_m};
+  }
+  // Repeated consecutive points.
+  const int segs = closed ? m : m - 1;
+  std::vector<double> seg_len(segs);
+  for (int i = 0; i < segs; ++i) {
+    const int j = (i + 1) % m;
+    seg_len[i] = (xy[j] - xy[i]).norm();
+    if (seg_len[i] < kRepeatDistanceM) {
+      return Status::InvalidArgument(where(pts[j]) + "repeats the point of " + LineRef(pts[i]) +
+                                     " (x=" + Fmt(pts[i].x_m) + ", y=" + Fmt(pts[i].y_m) + ")");
+    }
+  }
+  // A self-crossing centreline.
+  if (auto cross = FindPolylineCrossing(xy, closed)) {
+    auto seg = [&](int i) {
+      const TrackPoint &a = pts[i], &b = pts[(i + 1) % m];
+      if (a.line > 0 && b.line > 0) {
+        return "between lines " + std::to_string(a.line) + " and " + std::to_string(b.line);
+      }
+      return "from point " + std::to_string(i) + " to " + std::to_string((i + 1) % m);
+    };
+    return Status::InvalidArgument(where(pts[cross->first]) + "the centreline segment " +
+                                   seg(cross->first) + " crosses the segment " +
+                                   seg(cross->second) + " (self-crossing centreline)");
+  }
+
+  // Linear resample at uniform arc length; widths and source lines carried along.
+  std::vector<double> cum(segs + 1, 0.0);
+  for (int i = 0; i < segs; ++i) cum[i + 1] = cum[i] + seg_len[i];
+  const double total = cum[segs];
+  const int n_int = std::max(8, static_cast<int>(std::lround(total / options.step_m)));
+  const int n = closed ? n_int : n_int + 1;
+  const double h = total / n_int;
+  Eigen::VectorXd rx(n), ry(n);
+  std::vector<double> wl(n), wr(n);
+  std::vector<int> src_point(n);
+  std::vector<Eigen::Vector2d> normal(n);
+  {
+    int seg = 0;
+    for (int k = 0; k < n; ++k) {
+      const double s = k * h;
+      while (seg < segs - 1 && cum[seg + 1] < s) ++seg;
+      const int j = (seg + 1) % m;
+      const double f = std::clamp((s - cum[seg]) / seg_len[seg], 0.0, 1.0);
+      const Eigen::Vector2d p = (1 - f) * xy[seg] + f * xy[j];
+      rx[k] = p.x();
+      ry[k] = p.y();
+      wl[k] = (1 - f) * pts[seg].width_left_m + f * pts[j].width_left_m;
+      wr[k] = (1 - f) * pts[seg].width_right_m + f * pts[j].width_right_m;
+      src_point[k] = f < 0.5 ? seg : j;
+    }
+    for (int k = 0; k < n; ++k) {
+      const int a = closed ? (k + n - 1) % n : std::max(k - 1, 0);
+      const int b = closed ? (k + 1) % n : std::min(k + 1, n - 1);
+      const Eigen::Vector2d t = Eigen::Vector2d(rx[b] - rx[a], ry[b] - ry[a]).normalized();
+      normal[k] = {-t.y(), t.x()};
+    }
+  }
+
+  // Bounded smoothing: the requested wavelength, weakened (bisection on log lambda) until the
+  // centreline moves at most max_smoothing_shift_m.
+  std::vector<double> sorted_len = seg_len;
+  std::nth_element(sorted_len.begin(), sorted_len.begin() + segs / 2, sorted_len.end());
+  const double median_spacing = sorted_len[segs / 2];
+  double wavelength =
+      std::max(options.smoothing_length_m, options.smoothing_spacing_factor * median_spacing);
+  auto lambda_of = [&](double wl_m) { return std::pow(wl_m / (2 * kPi * h), 6.0); };
+  Smoother smoother(n, closed);
+  Eigen::VectorXd qx = rx, qy = ry;
+  double shift = 0.0;
+  auto max_shift = [&](const Eigen::VectorXd& ax, const Eigen::VectorXd& ay) {
+    double worst = 0.0;
+    for (int k = 0; k < n; ++k) worst = std::max(worst, std::hypot(ax[k] - rx[k], ay[k] - ry[k]));
+    return worst;
+  };
+  if (wavelength > 0.0) {
+    Eigen::VectorXd tx, ty;
+    if (!smoother.Smooth(lambda_of(wavelength), rx, ry, &tx, &ty)) {
+      return Status::Internal(source + ": smoothing factorisation failed");
+    }
+    shift = max_shift(tx, ty);
+    if (shift <= options.max_smoothing_shift_m) {
+      qx = tx;
+      qy = ty;
+    } else {
+      double lo = 0.0, hi = wavelength;  // Wavelengths: lo satisfies the bound, hi does not.
+      for (int it = 0; it < 30 && hi - lo > 1e-3 * hi; ++it) {
+        const double mid = 0.5 * (lo + hi);
+        if (!smoother.Smooth(lambda_of(mid), rx, ry, &tx, &ty)) {
+          return Status::Internal(source + ": smoothing factorisation failed");
+        }
+        if (max_shift(tx, ty) <= options.max_smoothing_shift_m) {
+          lo = mid;
+          qx = tx;
+          qy = ty;
+        } else {
+          hi = mid;
+        }
+      }
+      wavelength = lo;
+      if (lo == 0.0) {
+        qx = rx;
+        qy = ry;
+      }
+      shift = max_shift(qx, qy);
+    }
+  } else {
+    wavelength = 0.0;
+  }
+  // Keep the boundaries where they were: the lateral shift moves width from one side to the other.
+  std::vector<Eigen::Vector2d> smoothed(n);
+  for (int k = 0; k < n; ++k) {
+    smoothed[k] = {qx[k], qy[k]};
+    const double lateral = (smoothed[k] - Eigen::Vector2d(rx[k], ry[k])).dot(normal[k]);
+    wl[k] -= lateral;
+    wr[k] += lateral;
+  }
+
+  std::vector<double> src;
+  StatusOr<Path> path = Path::FromPoints(smoothed, closed, options.step_m, &src);
+  if (!path.ok()) return Status::InvalidArgument(source + ": " + path.status().message());
+
+  Track track;
+  track.name_ = name;
+  track.source_ = source;
+  track.path_ = std::move(*path);
+  const int nn = track.path_.num_nodes();
+  track.width_left_.resize(nn);
+  track.width_right_.resize(nn);
+  std::vector<int> node_line(nn);
+  for (int i = 0; i < nn; ++i) {
+    const double u = src[i];
+    int a = static_cast<int>(std::floor(u));
+    const double f = u - a;
+    a = std::clamp(a, 0, n - 1);
+    const int b = closed ? (a + 1) % n : std::min(a + 1, n - 1);
+    track.width_left_[i] = (1 - f) * wl[a] + f * wl[b];
+    track.width_right_[i] = (1 - f) * wr[a] + f * wr[b];
+    node_line[i] = src_point[f < 0.5 ? a : b];
+  }
+  auto near = [&](int node) {
+    const TrackPoint& p = pts[node_line[node]];
+    std::string at = " (s = " + Fmt(track.path_.node_s(node)) + " m";
+    if (p.line > 0) at += ", near line " + std::to_string(p.line);
+    return at + ")";
+  };
+  // Widths after the shift correction, and boundaries folding over on the inside of corners.
+  for (int i = 0; i < nn; ++i) {
+    const double kappa = track.path_.Curvature(track.path_.node_s(i));
+    if (!(track.width_left_[i] > 0.0) || !(track.width_right_[i] > 0.0)) {
+      return Status::InvalidArgument(source + ": after smoothing the centreline leaves the track" +
+                                     near(i) + ": widths left " + Fmt(track.width_left_[i]) +
+                                     " m, right " + Fmt(track.width_right_[i]) + " m");
+    }
+    if (kappa * track.width_left_[i] >= 1.0 || -kappa * track.width_right_[i] >= 1.0) {
+      const bool left = kappa > 0;
+      return Status::InvalidArgument(
+          source + ": after smoothing the " + (left ? "left" : "right") +
+          " boundary folds over" + near(i) + ": corner radius " + Fmt(1.0 / std::abs(kappa)) +
+          " m is smaller than the " + (left ? "left" : "right") + " width " +
+          Fmt(left ? track.width_left_[i] : track.width_right_[i]) + " m");
+    }
+  }
+  // Boundaries crossing each other (or themselves) anywhere on the track.
+  std::vector<Eigen::Vector2d> left(nn), right(nn);
+  for (int i = 0; i < nn; ++i) {
+    left[i] = track.path_.FromFrenet(track.path_.node_s(i), track.width_left_[i]);
+    right[i] = track.path_.FromFrenet(track.path_.node_s(i), -track.width_right_[i]);
+  }
+  if (auto cross = FindBoundaryCrossing(left, right, closed)) {
+    return Status::InvalidArgument(source + ": after smoothing the track boundaries cross" +
+                                   near(cross->first) + " and" + near(cross->second));
+  }
+
+  track.diag_.input_points = m;
+  track.diag_.max_smoothing_shift_m = shift;
+  track.diag_.smoothing_length_m = wavelength;
+  track.diag_.max_arc_length_error = track.path_.MaxArcLengthError();
+  return track;
+}
+
+double Track::Interp(const std::vector<double>& v, double s) const {
+  s = path_.WrapS(s);
+  const double h = path_.node_spacing_m();
+  const int n = path_.num_nodes();
+  int i = std::clamp(static_cast<int>(s / h), 0, n - 1);
+  const double f = s / h - i;
+  const int j = closed() ? (i + 1) % n : std::min(i + 1, n - 1);
+  return (1 - f) * v[i] + f * v[j];
+}
+
+double Track::WidthLeft(double s) const { return Interp(width_left_, s); }
+double Track::WidthRight(double s) const { return Interp(width_right_, s); }
+
+double Track::MinTotalWidth() const {
+  double w = std::numeric_limits<double>::infinity();
+  for (size_t i = 0; i < width_left_.size(); ++i) w = std::min(w, width_left_[i] + width_right_[i]);
+  return w;
+}
+
+double Track::MaxTotalWidth() const {
+  double w = 0.0;
+  for (size_t i = 0; i < width_left_.size(); ++i) w = std::max(w, width_left_[i] + width_right_[i]);
+  return w;
+}
+
+double Track::MaxAbsCurvature() const {
+  double k = 0.0;
+  for (int i = 0; i < path_.num_nodes(); ++i) {
+    k = std::max(k, std::abs(path_.Curvature(path_.node_s(i))));
+  }
+  return k;
+}
+
+FrenetPose Track::ToFrenet(const Eigen::Vector2d& p, double heading, double hint_s) const {
+  const FrenetPoint f = path_.Project(p, hint_s);
+  return {f.s_m, f.l_m, WrapAngle(heading - path_.Heading(f.s_m))};
+}
+
+bool Track::Contains(const Eigen::Vector2d& p, double hint_s) const {
+  const FrenetPoint f = path_.Project(p, hint_s);
+  if (!closed() && (f.s_m <= 0.0 || f.s_m >= length_m())) {
+    // Beyond the ends of an open track the foot is clamped; inside only if it projects onto it.
+    if ((path_.FromFrenet(f.s_m, f.l_m) - p).norm() > 1e-6) return false;
+  }
+  return f.l_m <= WidthLeft(f.s_m) && -f.l_m <= WidthRight(f.s_m);
+}
+
+}  // namespace driftlab
