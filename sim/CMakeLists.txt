@@ -10,6 +10,7 @@ add_library(driftlab_sim STATIC
   track.cc
   builtin_tracks.cc
   vehicle.cc
+  plant.cc
   "${CMAKE_CURRENT_BINARY_DIR}/builtin_track_data.cc"
 )
 target_include_directories(driftlab_sim PUBLIC "${CMAKE_SOURCE_DIR}")
@@ -17,5 +18,6 @@ target_link_libraries(driftlab_sim PUBLIC Eigen3::Eigen)
 
 driftlab_add_test(NAME sim_track_test SOURCES track_test.cc path_test.cc LIBS driftlab_sim)
 driftlab_add_test(NAME sim_vehicle_test SOURCES vehicle_test.cc LIBS driftlab_sim)
+driftlab_add_test(NAME sim_plant_test SOURCES plant_test.cc LIBS driftlab_sim)
 
 driftlab_add_bench(SOURCES sim_bench.cc LIBS driftlab_sim)
