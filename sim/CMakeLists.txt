@@ -11,6 +11,9 @@ add_library(driftlab_sim STATIC
   builtin_tracks.cc
   vehicle.cc
   plant.cc
+  reference.cc
+  reward.cc
+  env.cc
   "${CMAKE_CURRENT_BINARY_DIR}/builtin_track_data.cc"
 )
 target_include_directories(driftlab_sim PUBLIC "${CMAKE_SOURCE_DIR}")
@@ -19,5 +22,6 @@ target_link_libraries(driftlab_sim PUBLIC Eigen3::Eigen)
 driftlab_add_test(NAME sim_track_test SOURCES track_test.cc path_test.cc LIBS driftlab_sim)
 driftlab_add_test(NAME sim_vehicle_test SOURCES vehicle_test.cc LIBS driftlab_sim)
 driftlab_add_test(NAME sim_plant_test SOURCES plant_test.cc LIBS driftlab_sim)
+driftlab_add_test(NAME sim_env_test SOURCES env_test.cc LIBS driftlab_sim)
 
 driftlab_add_bench(SOURCES sim_bench.cc LIBS driftlab_sim)

@@ -33,6 +33,8 @@ Status PlantParams::IsValid() const {
       {"wheel_inertia_kgm2", wheel_inertia_kgm2, 1e-3, 100.0, "[0.001, 100] kg m^2"},
       {"max_drive_torque_nm", max_drive_torque_nm, 0.0, 1e5, "[0, 1e5] N m"},
       {"max_power_w", max_power_w, 1.0, 1e7, "[1, 1e7] W"},
+      {"throttle_exponent", throttle_exponent, 0.2, 5.0, "[0.2, 5]"},
+      {"engine_brake_nmps", engine_brake_nmps, 0.0, 1e4, "[0, 1e4] N m s/rad"},
       {"max_wheel_speed_radps", max_wheel_speed_radps, 1.0, 1e4, "[1, 1e4] rad/s"},
       {"max_steer_rad", max_steer_rad, 0.01, 1.5, "[0.01, 1.5] rad"},
       {"steer_time_constant_s", steer_time_constant_s, 0.0, 2.0, "[0, 2] s"},
@@ -139,7 +141,8 @@ void Plant::Substep(const PlantCommand& cmd, double h) {
   const double omega = x.wheel_speed_radps;
   double torque = std::min(p.max_drive_torque_nm, p.max_power_w / std::max(omega, 1.0));
   torque *= std::clamp((p.max_wheel_speed_radps - omega) / (0.05 * p.max_wheel_speed_radps), 0.0, 1.0);
-  torque *= cmd.throttle;
+  torque *= std::pow(cmd.throttle, p.throttle_exponent);
+  torque -= (1.0 - cmd.throttle) * p.engine_brake_nmps * omega;
   const double d_omega = 1e-3;
   const double dfx_domega =
       (model::CombinedSlipForce(v.tyre, mu_, fz_rear, alpha_r, rear_slip(omega + d_omega))

@@ -20,7 +20,13 @@ struct PlantParams {
   double axle_track_m = 1.55;             // Left-right wheel distance, for the rollover proxy.
   double wheel_inertia_kgm2 = 1.2;        // Rear axle: both wheels plus driveline, reflected.
   double max_drive_torque_nm = 2400.0;    // At the rear axle, after gearing.
-  double max_power_w = 150e3;             // Engine power at full throttle.
+  double max_power_w = 100e3;             // Engine power at full throttle.
+  // Pedal map: the drive torque is throttle^exponent of what the engine can give (a progressive
+  // pedal), less engine braking (1 - throttle) * engine_brake_nmps * omega. Together they give
+  // the throttle a speed-setting character: steady speed on a straight ~17 m/s at throttle 0.6,
+  // ~30 m/s at 0.8 (docs/plant.md).
+  double throttle_exponent = 2.0;
+  double engine_brake_nmps = 20.0;        // N m per rad/s of rear wheel speed.
   double max_wheel_speed_radps = 125.0;   // Rev limiter (~40 m/s at r_e 0.32 m).
   double max_steer_rad = 0.5235987755982988;  // Full lock at the front wheels (30 deg).
   double steer_time_constant_s = 0.08;    // First-order steering actuator lag.

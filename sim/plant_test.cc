@@ -81,11 +81,12 @@ TEST(PlantTest, SubstepConvergesAtFirstOrder) {
 }
 
 TEST(PlantTest, CoastDownMatchesClosedForm) {
-  // Throttle 0, straight: v_dot = -(k v^2 + c) with k = rho CdA / (2 m), c = c_rr g (the rolling
+  // Throttle 0 and no engine braking, straight: v_dot = -(k v^2 + c) with k = rho CdA / (2 m), c = c_rr g (the rolling
   // resistance's tanh is 1 at these speeds), whose solution is
   // v(t) = sqrt(c/k) tan(atan(v0 sqrt(k/c)) - sqrt(k c) t).
   PlantParams p;
   p.substep_s = 0.0005;
+  p.engine_brake_nmps = 0.0;  // Declutched.
   Plant plant(p);
   plant.Reset(Rolling(30.0), 0);
   for (int k = 0; k < 40; ++k) plant.Step({0.0, 0.0}, 0.05);
@@ -159,6 +160,38 @@ TEST(PlantParamsTest, ValidityNamesTheField) {
   p = PlantParams();
   p.vehicle.mu = 0;
   EXPECT_NE(p.IsValid().message().find("mu"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace driftlab
+
+namespace driftlab {
+namespace {
+
+TEST(PlantTest, SteadySpeedAtConstantThrottleMatchesThePowertrainBalance) {
+  // On a straight at throttle 0.6 the car settles where the net wheel torque
+  // tau^2 P / omega - (1 - tau) c_eb omega equals r_e (drag + rolling resistance), with
+  // omega = v / r_e (1 + lambda) and lambda tiny. Solve that 1-D balance by bisection.
+  PlantParams p;
+  const double tau = 0.6, re = p.vehicle.wheel_radius_m;
+  auto net = [&](double v) {
+    const double omega = v / re;
+    const double drive = std::pow(tau, p.throttle_exponent) *
+                         std::min(p.max_drive_torque_nm, p.max_power_w / omega);
+    const double brake = (1 - tau) * p.engine_brake_nmps * omega;
+    const double resist = 0.5 * p.air_density_kgpm3 * p.drag_area_m2 * v * v +
+                          p.rolling_resistance * p.vehicle.mass_kg * p.vehicle.gravity_mps2;
+    return drive - brake - re * resist;
+  };
+  double lo = 5, hi = 39;
+  for (int i = 0; i < 100; ++i) (net(0.5 * (lo + hi)) > 0 ? lo : hi) = 0.5 * (lo + hi);
+  const double v_eq = 0.5 * (lo + hi);
+  Plant plant(p);
+  plant.Reset(Rolling(10.0), 0);
+  for (int k = 0; k < 1600; ++k) plant.Step({0.0, tau}, 0.05);
+  EXPECT_NEAR(plant.state().vx_mps, v_eq, 0.005 * v_eq);
+  EXPECT_GT(v_eq, 14.0);  // The documented ~17 m/s.
+  EXPECT_LT(v_eq, 20.0);
 }
 
 }  // namespace

@@ -1,0 +1,318 @@
+#include "sim/env.h"
+
+#include <algorithm>
+#include <cmath>
+#include <sstream>
+
+#include "sim/angles.h"
+#include "sim/random.h"
+
+namespace driftlab {
+namespace {
+
+std::string Num(double v) {
+  std::ostringstream os;
+  os << v;
+  return os.str();
+}
+
+constexpr double kRateBound = 100.0;
+
+}  // namespace
+
+Status EnvConfig::IsValid() const {
+  if (Status s = plant.IsValid(); !s.ok()) return s;
+  if (Status s = reward.IsValid(); !s.ok()) return s;
+  auto bad = [](const char* f, double v, const char* range) {
+    return Status::InvalidArgument(std::string("EnvConfig.") + f + " = " + Num(v) +
+                                   " is out of range " + range);
+  };
+  if (!(control_dt_s >= 0.001 && control_dt_s <= 1.0)) {
+    return bad("control_dt_s", control_dt_s, "[0.001, 1] s");
+  }
+  if (!(lookahead_points >= 1 && lookahead_points <= 100)) {
+    return bad("lookahead_points", lookahead_points, "[1, 100]");
+  }
+  if (!(lookahead_spacing_m > 0 && lookahead_spacing_m <= 100)) {
+    return bad("lookahead_spacing_m", lookahead_spacing_m, "(0, 100] m");
+  }
+  if (!(steer_action_limit > 0 && steer_action_limit <= 1)) {
+    return bad("steer_action_limit", steer_action_limit, "(0, 1]");
+  }
+  if (!(throttle_min >= 0 && throttle_min < throttle_max && throttle_max <= 1)) {
+    return bad("throttle_min", throttle_min, "[0, throttle_max) with throttle_max <= 1");
+  }
+  if (max_steps < 0) return bad("max_steps", max_steps, "[0, inf) (0 = automatic)");
+  if (!(u_turn_heading_error_rad > 0)) {
+    return bad("u_turn_heading_error_rad", u_turn_heading_error_rad, "(0, inf)");
+  }
+  if (goal_laps < 1) return bad("goal_laps", goal_laps, "[1, inf)");
+  if (!(max_start_speed_mps > 0)) return bad("max_start_speed_mps", max_start_speed_mps, "(0, inf)");
+  const ActionSmoothingConfig& a = smoothing;
+  for (double l : {a.steer_lambda_min, a.steer_lambda_max, a.throttle_lambda}) {
+    if (!(l >= 0 && l < 1)) return bad("smoothing lambda", l, "[0, 1)");
+  }
+  if (!(a.v_max_mps > a.v_min_mps)) {
+    return bad("smoothing.v_max_mps", a.v_max_mps, "(v_min_mps, inf)");
+  }
+  return Status::Ok();
+}
+
+DriftEnv::DriftEnv(std::shared_ptr<const Track> track, std::shared_ptr<const Reference> reference,
+                   const EnvConfig& config)
+    : track_(std::move(track)),
+      reference_(std::move(reference)),
+      config_(config),
+      plant_(config.plant) {}
+
+StatusOr<std::unique_ptr<DriftEnv>> DriftEnv::Create(std::shared_ptr<const Track> track,
+                                                     std::shared_ptr<const Reference> reference,
+                                                     const EnvConfig& config) {
+  if (!track || !reference) return Status::InvalidArgument("DriftEnv needs a track and a reference");
+  if (Status s = config.IsValid(); !s.ok()) return s;
+  // The reference must run on the track.
+  const Path& rp = reference->path();
+  double hint = std::numeric_limits<double>::quiet_NaN();
+  for (int i = 0; i < rp.num_nodes(); i += std::max(1, rp.num_nodes() / 200)) {
+    const FrenetPoint f = track->centreline().Project(rp.node_position(i), hint);
+    hint = f.s_m;
+    if (f.l_m > track->WidthLeft(f.s_m) + 0.5 || -f.l_m > track->WidthRight(f.s_m) + 0.5) {
+      return Status::InvalidArgument("reference '" + reference->name() + "' leaves track '" +
+                                     track->name() + "' at s = " + Num(f.s_m) + " m (offset " +
+                                     Num(f.l_m) + " m)");
+    }
+  }
+  std::unique_ptr<DriftEnv> env(new DriftEnv(std::move(track), std::move(reference), config));
+  const int n = config.lookahead_points;
+  BoxSpec& o = env->obs_spec_;
+  auto add = [&](const std::string& name, double lo, double hi) {
+    o.names.push_back(name);
+    o.low.push_back(lo);
+    o.high.push_back(hi);
+  };
+  add("e_y_m", -50, 50);
+  add("de_y_mps", -kRateBound, kRateBound);
+  add("e_psi_rad", -kPi, kPi);
+  add("de_psi_radps", -kRateBound, kRateBound);
+  add("e_beta_rad", -kPi, kPi);
+  add("de_beta_radps", -kRateBound, kRateBound);
+  add("e_v_mps", -100, 100);
+  add("de_v_mps2", -kRateBound, kRateBound);
+  for (int k = 1; k <= n; ++k) add("beta_ref_" + std::to_string(k) + "_rad", -kPi, kPi);
+  const double reach = n * config.lookahead_spacing_m + 60.0;
+  for (int k = 1; k <= n; ++k) {
+    add("x_ref_" + std::to_string(k) + "_m", -reach, reach);
+    add("y_ref_" + std::to_string(k) + "_m", -reach, reach);
+  }
+  BoxSpec& a = env->action_spec_;
+  a.names = {"steer", "throttle"};
+  a.low = {-config.steer_action_limit, config.throttle_min};
+  a.high = {config.steer_action_limit, config.throttle_max};
+  return env;
+}
+
+void DriftEnv::ComputeErrors(double* e_y, double* e_psi, double* e_beta, double* e_v) {
+  const PlantState& x = plant_.state();
+  const FrenetPoint f = reference_->path().Project({x.x_m, x.y_m}, ref_sigma_);
+  ref_sigma_ = f.s_m;
+  const ReferenceSample r = reference_->At(f.s_m);
+  *e_y = f.l_m;
+  *e_psi = WrapAngle(x.yaw_rad - r.yaw_rad);
+  *e_beta = WrapAngle(x.sideslip_rad() - r.sideslip_rad);
+  *e_v = x.speed_mps() - r.speed_mps;
+}
+
+void DriftEnv::WriteObservation(double e_y, double e_psi, double e_beta, double e_v,
+                                std::vector<double>* obs) const {
+  const int n = config_.lookahead_points;
+  obs->resize(8 + 3 * n);
+  double* o = obs->data();
+  o[0] = e_y;
+  o[1] = rate_e_[0];
+  o[2] = e_psi;
+  o[3] = rate_e_[1];
+  o[4] = e_beta;
+  o[5] = rate_e_[2];
+  o[6] = e_v;
+  o[7] = rate_e_[3];
+  const PlantState& x = plant_.state();
+  const double c = std::cos(x.yaw_rad), s = std::sin(x.yaw_rad);
+  for (int k = 0; k < n; ++k) {
+    const ReferenceSample r = reference_->At(ref_sigma_ + (k + 1) * config_.lookahead_spacing_m);
+    o[8 + k] = r.sideslip_rad;
+    const double dx = r.position_m.x() - x.x_m, dy = r.position_m.y() - x.y_m;
+    o[8 + n + 2 * k] = c * dx + s * dy;
+    o[8 + n + 2 * k + 1] = -s * dx + c * dy;
+  }
+  for (int i = 0; i < obs_spec_.size(); ++i) {
+    o[i] = std::clamp(o[i], obs_spec_.low[i], obs_spec_.high[i]);
+  }
+}
+
+bool DriftEnv::CornersInside(double cg_s) const {
+  const PlantState& x = plant_.state();
+  const VehicleParams& v = config_.plant.vehicle;
+  const double c = std::cos(x.yaw_rad), s = std::sin(x.yaw_rad);
+  const double half_w = 0.5 * v.width_m;
+  const double longi[2] = {v.cg_to_front_m, -v.cg_to_rear_m};
+  const Path& centre = track_->centreline();
+  for (double lx : longi) {
+    for (double ly : {half_w, -half_w}) {
+      const Eigen::Vector2d p(x.x_m + c * lx - s * ly, x.y_m + s * lx + c * ly);
+      // Beyond the ends of an open track the projection extends the end tangents: the run-off
+      // past the start and finish lines is not a wall.
+      const FrenetPoint f = centre.Project(p, cg_s);
+      if (f.l_m > track_->WidthLeft(f.s_m) || -f.l_m > track_->WidthRight(f.s_m)) return false;
+    }
+  }
+  return true;
+}
+
+void DriftEnv::FillInfo(StepInfo* info) const {
+  const PlantState& x = plant_.state();
+  info->time_s = x.time_s;
+  info->track_s_m = track_s_;
+  info->progress_m = progress_;
+  info->centreline_offset_m = track_->centreline().Project({x.x_m, x.y_m}, track_s_).l_m;
+  info->speed_mps = x.speed_mps();
+  info->sideslip_rad = x.sideslip_rad();
+  info->yaw_rate_radps = x.yaw_rate_radps;
+  info->lateral_error_m = prev_e_[0];
+  info->heading_error_rad = prev_e_[1];
+  info->sideslip_error_rad = prev_e_[2];
+  info->speed_error_mps = prev_e_[3];
+  info->steer_rad = x.steer_rad;
+  info->steer_action = action_[0];
+  info->throttle_action = action_[1];
+  info->x_m = x.x_m;
+  info->y_m = x.y_m;
+  info->yaw_rad = x.yaw_rad;
+  info->lap_time_s = lap_time_;
+}
+
+void DriftEnv::Reset(uint64_t seed, std::vector<double>* observation, StepInfo* info) {
+  const Reference& ref = *reference_;
+  start_sigma_ = 0.0;
+  if (config_.random_start && ref.closed()) {
+    Rng rng(seed ^ 0xA5A5A5A5DEADBEEFULL);
+    start_sigma_ = rng.Uniform(0.0, ref.path().length_m());
+  }
+  const ReferenceSample r = ref.At(start_sigma_);
+  const double speed = std::min(r.speed_mps, config_.max_start_speed_mps);
+  PlantState x;
+  x.x_m = r.position_m.x();
+  x.y_m = r.position_m.y();
+  x.yaw_rad = r.yaw_rad;
+  x.vx_mps = speed * std::cos(r.sideslip_rad);
+  x.vy_mps = speed * std::sin(r.sideslip_rad);
+  x.yaw_rate_radps = r.yaw_rate_radps * speed / r.speed_mps;
+  x.wheel_speed_radps = x.vx_mps / config_.plant.vehicle.wheel_radius_m;
+  plant_.Reset(x, seed);
+
+  ref_sigma_ = start_sigma_;
+  track_s_ = track_->centreline().Project(r.position_m).s_m;
+  progress_ = 0.0;
+  if (track_->closed()) {
+    goal_progress_ = config_.goal_laps * track_->length_m();
+    reference_time_ = config_.goal_laps * ref.total_time_s();
+  } else {
+    goal_progress_ = track_->length_m() - track_s_;
+    reference_time_ = ref.total_time_s() - r.time_s;
+  }
+  max_steps_ = config_.max_steps > 0
+                   ? config_.max_steps
+                   : static_cast<int>(std::ceil((3.0 * reference_time_ + 10.0) / config_.control_dt_s));
+  steps_ = 0;
+  started_ = true;
+  done_ = false;
+  lap_time_ = 0.0;
+  action_[0] = 0.0;
+  action_[1] = config_.throttle_min;
+  ComputeErrors(&prev_e_[0], &prev_e_[1], &prev_e_[2], &prev_e_[3]);
+  std::fill(rate_e_, rate_e_ + 4, 0.0);
+  heading_error_unwrapped_ = prev_e_[1];
+  WriteObservation(prev_e_[0], prev_e_[1], prev_e_[2], prev_e_[3], observation);
+  if (info) {
+    *info = StepInfo();
+    FillInfo(info);
+  }
+}
+
+Status DriftEnv::Step(const double* action, int size, StepResult* out) {
+  if (!started_) return Status::FailedPrecondition("step before reset: call Reset first");
+  if (done_) return Status::FailedPrecondition("the episode has ended: call Reset to start another");
+  if (size != action_spec_.size()) {
+    return Status::InvalidArgument("action has " + std::to_string(size) + " elements; expected " +
+                                   std::to_string(action_spec_.size()) + " (steer, throttle)");
+  }
+  for (int i = 0; i < size; ++i) {
+    const double lo = action_spec_.low[i], hi = action_spec_.high[i];
+    if (!std::isfinite(action[i]) || action[i] < lo - 1e-9 || action[i] > hi + 1e-9) {
+      return Status::InvalidArgument("action[" + std::to_string(i) + "] (" + action_spec_.names[i] +
+                                     ") = " + Num(action[i]) + " is outside [" + Num(lo) + ", " +
+                                     Num(hi) + "]");
+    }
+  }
+  const double dt = config_.control_dt_s;
+  const PlantState& x = plant_.state();
+
+  // Adaptive Action Smoothing.
+  const ActionSmoothingConfig& aas = config_.smoothing;
+  double steer = std::clamp(action[0], action_spec_.low[0], action_spec_.high[0]);
+  double throttle = std::clamp(action[1], action_spec_.low[1], action_spec_.high[1]);
+  if (aas.enabled) {
+    const double f = std::clamp((x.speed_mps() - aas.v_min_mps) / (aas.v_max_mps - aas.v_min_mps), 0.0, 1.0);
+    const double lambda_steer = aas.steer_lambda_min + (aas.steer_lambda_max - aas.steer_lambda_min) * f;
+    steer = lambda_steer * action_[0] + (1 - lambda_steer) * steer;
+    throttle = aas.throttle_lambda * action_[1] + (1 - aas.throttle_lambda) * throttle;
+  }
+  action_[0] = steer;
+  action_[1] = throttle;
+  const double t_prev = x.time_s, progress_prev = progress_;
+  plant_.Step({steer * config_.plant.max_steer_rad, throttle}, dt);
+  ++steps_;
+
+  // Where the car is now.
+  const FrenetPoint f = track_->centreline().Project({x.x_m, x.y_m}, track_s_);
+  progress_ += track_->centreline().DeltaS(track_s_, f.s_m);
+  track_s_ = f.s_m;
+  double e[4];
+  ComputeErrors(&e[0], &e[1], &e[2], &e[3]);
+  rate_e_[0] = (e[0] - prev_e_[0]) / dt;
+  rate_e_[1] = WrapAngle(e[1] - prev_e_[1]) / dt;
+  rate_e_[2] = WrapAngle(e[2] - prev_e_[2]) / dt;
+  rate_e_[3] = (e[3] - prev_e_[3]) / dt;
+  heading_error_unwrapped_ += WrapAngle(e[1] - prev_e_[1]);
+  std::copy(e, e + 4, prev_e_);
+
+  // Why the episode ends, if it does; the failures take precedence over the goal.
+  EndReason reason = EndReason::kNone;
+  if (!CornersInside(track_s_)) {
+    reason = EndReason::kCollision;
+  } else if (std::abs(plant_.load_transfer_ratio()) >= config_.plant.rollover_load_transfer) {
+    reason = EndReason::kRollover;
+  } else if (std::abs(heading_error_unwrapped_) >= config_.u_turn_heading_error_rad) {
+    reason = EndReason::kUTurn;
+  } else if (progress_ >= goal_progress_) {
+    reason = EndReason::kGoal;
+    const double frac = (goal_progress_ - progress_prev) / (progress_ - progress_prev);
+    lap_time_ = t_prev + std::clamp(frac, 0.0, 1.0) * dt;
+  }
+  out->terminated = reason != EndReason::kNone;
+  out->truncated = !out->terminated && steps_ >= max_steps_;
+  if (out->truncated) reason = EndReason::kMaxSteps;
+  out->end_reason = reason;
+  done_ = out->terminated || out->truncated;
+
+  RewardTerms terms = InstantReward(config_.reward, e[0], e[1], e[2], e[3], x.speed_mps());
+  terms.end = EndReward(config_.reward, reason, reason == EndReason::kGoal ? lap_time_ : x.time_s,
+                        reference_time_);
+  terms.total = terms.instant + terms.end;
+  out->reward = terms.total;
+  WriteObservation(e[0], e[1], e[2], e[3], &out->observation);
+  FillInfo(&out->info);
+  out->info.reward = terms;
+  return Status::Ok();
+}
+
+}  // namespace driftlab

@@ -1,0 +1,157 @@
+// DriftEnv: the RL environment of the paper's Sec. 4 on the plant (sim/plant.h).
+//
+// Observation (paper Eq. statespace), 8 + 3N values:
+//   [e_y, de_y, e_psi, de_psi, e_beta, de_beta, e_v, de_v,   errors to the reference and rates
+//    beta_ref_1 .. beta_ref_N,                              reference sideslip ahead
+//    x_1, y_1, .., x_N, y_N]                                reference points ahead, vehicle frame
+// Action (paper Eq. actionspace): [steer in [-0.8, 0.8], throttle in [0.6, 1]] (normalised;
+// steer 1 = full lock), smoothed by Adaptive Action Smoothing before it reaches the plant.
+// Reward: sim/reward.h. Termination: collision, rollover, U-turn, goal; truncation at max_steps
+// is reported apart. See docs/env.md.
+#ifndef DRIFTLAB_SIM_ENV_H_
+#define DRIFTLAB_SIM_ENV_H_
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "sim/plant.h"
+#include "sim/reference.h"
+#include "sim/reward.h"
+#include "sim/status.h"
+#include "sim/track.h"
+
+namespace driftlab {
+
+// Names, shape and bounds of a flat vector (EnvPool style).
+struct BoxSpec {
+  std::vector<std::string> names;
+  std::vector<double> low, high;
+  int size() const { return static_cast<int>(names.size()); }
+};
+
+// Adaptive Action Smoothing (paper Eq. action): a_t = L a_{t-1} + (I - L) a_net with
+// L = diag(lambda_steer(v), lambda_throttle), lambda_steer rising linearly from
+// steer_lambda_min at v_min_mps to steer_lambda_max at v_max_mps (clamped outside).
+struct ActionSmoothingConfig {
+  bool enabled = true;
+  double steer_lambda_min = 0.3;
+  double steer_lambda_max = 0.7;
+  double v_min_mps = 16.67;  // Paper Table 3 "[16.67, 20] km/h": read as m/s (60 and 72 km/h).
+  double v_max_mps = 20.0;
+  double throttle_lambda = 0.2;
+};
+
+struct EnvConfig {
+  PlantParams plant;
+  RewardConfig reward;
+  ActionSmoothingConfig smoothing;
+  double control_dt_s = 0.05;        // 20 Hz.
+  int lookahead_points = 10;         // N.
+  double lookahead_spacing_m = 3.0;  // Reference points every this many metres ahead.
+  // Action bounds (paper: steer [-0.8, 0.8] of full lock, throttle [0.6, 1]).
+  double steer_action_limit = 0.8;
+  double throttle_min = 0.6;
+  double throttle_max = 1.0;
+  // Steps before truncation; 0 = automatic: 3 x the reference time over the episode + 10 s.
+  int max_steps = 0;
+  double u_turn_heading_error_rad = 3.14159265358979323846;
+  // Start: at the reference's start (s = 0) or, when random_start on a closed reference, at a
+  // point drawn from the seed. The car starts with the reference's speed, sideslip and yaw rate,
+  // capped at max_start_speed_mps.
+  bool random_start = false;
+  double max_start_speed_mps = 1e9;
+  // Laps to the goal on a closed track.
+  int goal_laps = 1;
+
+  Status IsValid() const;
+};
+
+// What one step reports beside the observation.
+struct StepInfo {
+  double time_s = 0.0;               // Episode time.
+  double track_s_m = 0.0;            // Arc length of the CG on the track centreline.
+  double progress_m = 0.0;           // Distance along the track since the start.
+  double centreline_offset_m = 0.0;  // Lateral offset from the centreline, left positive.
+  double speed_mps = 0.0;
+  double sideslip_rad = 0.0;
+  double yaw_rate_radps = 0.0;
+  double lateral_error_m = 0.0;      // e_y to the reference path.
+  double heading_error_rad = 0.0;    // e_psi, wrapped.
+  double sideslip_error_rad = 0.0;   // e_beta.
+  double speed_error_mps = 0.0;      // e_v.
+  double steer_rad = 0.0;            // Front wheel angle applied (after the actuator).
+  double steer_action = 0.0;         // Smoothed normalised action sent to the plant.
+  double throttle_action = 0.0;
+  double x_m = 0.0, y_m = 0.0, yaw_rad = 0.0;
+  double lap_time_s = 0.0;           // Time at the goal line (interpolated), on kGoal.
+  RewardTerms reward;
+};
+
+struct StepResult {
+  std::vector<double> observation;
+  double reward = 0.0;
+  bool terminated = false;  // Collision, rollover, U-turn or goal.
+  bool truncated = false;   // max_steps reached without termination.
+  EndReason end_reason = EndReason::kNone;
+  StepInfo info;
+};
+
+class DriftEnv {
+ public:
+  // Validates the config and that the reference lies on the track.
+  static StatusOr<std::unique_ptr<DriftEnv>> Create(std::shared_ptr<const Track> track,
+                                                    std::shared_ptr<const Reference> reference,
+                                                    const EnvConfig& config);
+
+  const BoxSpec& observation_spec() const { return obs_spec_; }
+  const BoxSpec& action_spec() const { return action_spec_; }
+  const EnvConfig& config() const { return config_; }
+  const Track& track() const { return *track_; }
+  const Reference& reference() const { return *reference_; }
+  int max_steps() const { return max_steps_; }
+
+  // Starts an episode; `seed` draws the plant's friction and mass (and the start point when
+  // random_start). Writes the first observation.
+  void Reset(uint64_t seed, std::vector<double>* observation, StepInfo* info = nullptr);
+  // Advances one control step. Fails with INVALID_ARGUMENT (naming the element, its value and
+  // the allowed range) for a wrong size, NaN or out-of-range action, and FAILED_PRECONDITION
+  // before Reset or after the episode ended.
+  Status Step(const double* action, int size, StepResult* result);
+
+  bool episode_done() const { return done_; }
+  const Plant& plant() const { return plant_; }
+
+ private:
+  DriftEnv(std::shared_ptr<const Track> track, std::shared_ptr<const Reference> reference,
+           const EnvConfig& config);
+  // Tracking errors at the current plant state; updates the reference hint.
+  void ComputeErrors(double* e_y, double* e_psi, double* e_beta, double* e_v);
+  void WriteObservation(double e_y, double e_psi, double e_beta, double e_v,
+                        std::vector<double>* obs) const;
+  bool CornersInside(double cg_s) const;
+  void FillInfo(StepInfo* info) const;
+
+  std::shared_ptr<const Track> track_;
+  std::shared_ptr<const Reference> reference_;
+  EnvConfig config_;
+  BoxSpec obs_spec_, action_spec_;
+  Plant plant_;
+  int max_steps_ = 0;
+
+  // Episode state.
+  bool started_ = false, done_ = false;
+  int steps_ = 0;
+  double track_s_ = 0.0, progress_ = 0.0, goal_progress_ = 0.0, reference_time_ = 0.0;
+  double ref_sigma_ = 0.0, start_sigma_ = 0.0;
+  double prev_e_[4] = {0, 0, 0, 0};  // e_y, e_psi, e_beta, e_v of the last step.
+  double rate_e_[4] = {0, 0, 0, 0};
+  double heading_error_unwrapped_ = 0.0;
+  double action_[2] = {0.0, 0.6};    // Last smoothed action.
+  double lap_time_ = 0.0;
+};
+
+}  // namespace driftlab
+
+#endif  // DRIFTLAB_SIM_ENV_H_

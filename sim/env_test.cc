@@ -1,0 +1,351 @@
+#include "sim/env.h"
+
+#include <cmath>
+#include <memory>
+
+#include <gtest/gtest.h>
+
+#include "sim/angles.h"
+#include "sim/builtin_tracks.h"
+#include "sim/random.h"
+
+namespace driftlab {
+namespace {
+
+struct EnvFixture {
+  std::shared_ptr<const Track> track;
+  std::shared_ptr<const Reference> reference;
+  std::unique_ptr<DriftEnv> env;
+};
+
+EnvFixture Make(const std::string& track_name, EnvConfig config = {}) {
+  EnvFixture s;
+  s.track = std::make_shared<Track>(LoadBuiltinTrack(track_name).value());
+  s.reference = std::make_shared<Reference>(Reference::Centreline(*s.track, {}).value());
+  StatusOr<std::unique_ptr<DriftEnv>> env = DriftEnv::Create(s.track, s.reference, config);
+  EXPECT_TRUE(env.ok()) << env.status().ToString();
+  s.env = std::move(env).value();
+  return s;
+}
+
+// A simple tracking controller on the observation: steer to the third reference point ahead.
+void Controller(const std::vector<double>& obs, int n, double* action) {
+  const double x = obs[8 + n + 4], y = obs[8 + n + 5];
+  action[0] = std::clamp(1.5 * std::atan2(y, x), -0.8, 0.8);
+  action[1] = 0.6;
+}
+
+TEST(RewardTest, PaperInstantRewardMatchesHandComputedTerms) {
+  const RewardConfig c;
+  const RewardTerms t = InstantReward(c, 2.0, DegToRad(20), DegToRad(-10), 1.5, 10.0);
+  // exp(-4/8), 2 exp(-400/3200) - 1, 2 exp(-100/3200) - 1, exp(-2.25/5).
+  EXPECT_NEAR(t.lateral, 0.6065306597126334, 1e-12);
+  EXPECT_NEAR(t.heading, 0.7649938051691909, 1e-12);
+  EXPECT_NEAR(t.sideslip, 0.9384664689526883, 1e-12);
+  EXPECT_NEAR(t.speed, 0.6376281516217733, 1e-12);
+  EXPECT_NEAR(t.instant, 87.004820844945, 1e-9);
+  // Below the 5 m/s threshold the instant reward is discounted by K = 0.5.
+  EXPECT_NEAR(InstantReward(c, 2.0, DegToRad(20), DegToRad(-10), 1.5, 4.0).instant,
+              0.5 * 87.004820844945, 1e-9);
+  // Angles wrap: 350 deg of heading error is -10 deg.
+  EXPECT_NEAR(InstantReward(c, 0, DegToRad(350), 0, 0, 10).heading,
+              InstantReward(c, 0, DegToRad(-10), 0, 0, 10).heading, 1e-12);
+  // A U-turn's heading error of 180 deg gives the minimum, -1.
+  EXPECT_NEAR(InstantReward(c, 0, kPi, 0, 0, 10).heading, 2 * std::exp(-32400.0 / 3200) - 1, 1e-12);
+}
+
+TEST(RewardTest, Cai2020Preset) {
+  const RewardConfig c = RewardConfig::ForPreset(RewardConfig::Preset::kCai2020);
+  const RewardTerms t = InstantReward(c, -2.0, DegToRad(20), DegToRad(10), 3.0, 10.0);
+  // 10 (40 exp(-1) + 40 exp(-2) + 20 exp(-1)).
+  EXPECT_NEAR(t.instant, 274.86177799751044, 1e-9);
+  EXPECT_NEAR(InstantReward(c, -2.0, DegToRad(20), DegToRad(10), 3.0, 5.0).instant,
+              0.5 * 274.86177799751044 / 2, 1e-9);  // Speed 5 (half of 10) and halved below 6.
+  EXPECT_EQ(EndReward(c, EndReason::kCollision, 3.0, 30.0), 0.0);
+}
+
+TEST(RewardTest, EndRewardWorkedExampleAndPenalty) {
+  RewardConfig c;
+  c.k6 = 500000;  // The paper's worked example: T_total 46 s, lap 50 s.
+  EXPECT_NEAR(EndReward(c, EndReason::kGoal, 50.0, 46.0), 224664.48205861077, 1e-6);
+  EXPECT_EQ(std::lround(EndReward(c, EndReason::kGoal, 50.0, 46.0)), 224664);
+  // Table 3's k6 = 1e5 is the default.
+  EXPECT_NEAR(EndReward(RewardConfig(), EndReason::kGoal, 46.0, 46.0), 1e5, 1e-9);
+  // The collision penalty -k4 exp(k5 t), k5 = -0.05: shrinks the longer the car survived.
+  EXPECT_NEAR(EndReward(c, EndReason::kCollision, 0.0, 46.0), -1e5, 1e-9);
+  EXPECT_NEAR(EndReward(c, EndReason::kRollover, 20.0, 46.0), -36787.94411714423, 1e-6);
+  EXPECT_NEAR(EndReward(c, EndReason::kUTurn, 20.0, 46.0), -36787.94411714423, 1e-6);
+  EXPECT_EQ(EndReward(c, EndReason::kMaxSteps, 20.0, 46.0), 0.0);
+  c.end_reward = false;
+  EXPECT_EQ(EndReward(c, EndReason::kGoal, 50.0, 46.0), 0.0);
+}
+
+TEST(ReferenceTest, SpeedProfileOnACircleIsTheLateralLimit) {
+  const std::vector<double> kappa(300, 1.0 / 40);
+  SpeedProfileOptions o;
+  const std::vector<double> v = QuasiSteadySpeedProfile(kappa, 1.0, true, o);
+  for (double x : v) EXPECT_NEAR(x, std::sqrt(0.6 * 9.81 * 40), 1e-9);
+}
+
+TEST(ReferenceTest, SpeedProfileRespectsTheFrictionCircleBetweenNodes) {
+  StatusOr<Track> t = LoadBuiltinTrack("senato");
+  ASSERT_TRUE(t.ok());
+  StatusOr<Reference> r = Reference::Centreline(*t, {});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  const Path& c = t->centreline();
+  const SpeedProfileOptions o;
+  for (int i = 0; i < c.num_nodes(); ++i) {
+    const double k = c.Curvature(c.node_s(i));
+    const double v = r->At(r->path().Project(c.node_position(i)).s_m).speed_mps;
+    EXPECT_LE(v * v * std::abs(k), 0.6 * 9.81 * 1.01) << "node " << i;
+  }
+  // Lap time by the trapezoid rule is consistent with the profile's mean speed.
+  EXPECT_GT(r->total_time_s(), t->length_m() / o.max_speed_mps);
+  EXPECT_LT(r->total_time_s(), t->length_m() / o.min_speed_mps);
+}
+
+TEST(ReferenceTest, InterpolatesStatesAndWrapsTheLap) {
+  std::vector<ReferencePoint> pts;
+  const double radius = 30;
+  const int n = 200;
+  for (int i = 0; i < n; ++i) {
+    const double a = 2 * kPi * i / n;
+    pts.push_back({radius * std::cos(a), radius * std::sin(a), a + kPi / 2 - 0.2, 10.0, 0.2,
+                   10.0 / radius, i * 2 * kPi * radius / n / 10.0});
+  }
+  StatusOr<Reference> r = Reference::FromPoints(pts, true, 2 * kPi * radius / 10.0, "circle");
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_NEAR(r->total_time_s(), 2 * kPi * radius / 10, 1e-9);
+  for (double sigma = 0; sigma < r->path().length_m(); sigma += 3.3) {
+    const ReferenceSample s = r->At(sigma);
+    const double a = std::atan2(s.position_m.y(), s.position_m.x());
+    EXPECT_NEAR(WrapAngle(s.yaw_rad - (a + kPi / 2 - 0.2)), 0.0, 1e-3);
+    EXPECT_NEAR(s.sideslip_rad, 0.2, 1e-12);
+    EXPECT_NEAR(s.time_s, sigma / 10.0, 0.01);
+  }
+  // Bad input is named.
+  pts[5].speed_mps = -1;
+  StatusOr<Reference> bad = Reference::FromPoints(pts, true, 20, "circle");
+  ASSERT_FALSE(bad.ok());
+  EXPECT_NE(bad.status().message().find("point 5"), std::string::npos);
+}
+
+TEST(EnvTest, SpecsHaveThePaperShapeAndBounds) {
+  EnvFixture s = Make("senato");
+  const BoxSpec& o = s.env->observation_spec();
+  EXPECT_EQ(o.size(), 8 + 3 * 10);
+  EXPECT_EQ(o.names[0], "e_y_m");
+  EXPECT_EQ(o.names[8], "beta_ref_1_rad");
+  EXPECT_EQ(o.names[18], "x_ref_1_m");
+  const BoxSpec& a = s.env->action_spec();
+  ASSERT_EQ(a.size(), 2);
+  EXPECT_EQ(a.low[0], -0.8);
+  EXPECT_EQ(a.high[0], 0.8);
+  EXPECT_EQ(a.low[1], 0.6);
+  EXPECT_EQ(a.high[1], 1.0);
+}
+
+TEST(EnvTest, SameSeedSameTrajectory) {
+  EnvConfig config;
+  config.plant.friction_randomisation = 0.2;
+  config.plant.mass_randomisation = 0.1;
+  config.plant.action_latency_steps = 1;
+  auto rollout = [&](uint64_t seed) {
+    EnvFixture s = Make("senato", config);
+    std::vector<double> obs, trace;
+    s.env->Reset(seed, &obs);
+    StepResult r;
+    Rng rng(99);  // The same action noise for both runs.
+    for (int k = 0; k < 200 && !s.env->episode_done(); ++k) {
+      double a[2];
+      Controller(obs, 10, a);
+      a[0] = std::clamp(a[0] + rng.Uniform(-0.2, 0.2), -0.8, 0.8);
+      a[1] = rng.Uniform(0.6, 1.0);
+      EXPECT_TRUE(s.env->Step(a, 2, &r).ok());
+      obs = r.observation;
+      trace.insert(trace.end(), obs.begin(), obs.end());
+      trace.push_back(r.reward);
+    }
+    return trace;
+  };
+  const std::vector<double> a = rollout(7), b = rollout(7), c = rollout(8);
+  ASSERT_EQ(a.size(), b.size());
+  EXPECT_EQ(a, b);  // Bit for bit.
+  EXPECT_NE(a, c);
+}
+
+TEST(EnvTest, ObservationsStayInsideTheirSpec) {
+  EnvFixture s = Make("senato");
+  const BoxSpec& spec = s.env->observation_spec();
+  Rng rng(3);
+  StepResult r;
+  std::vector<double> obs;
+  int steps = 0;
+  for (int episode = 0; episode < 20; ++episode) {
+    s.env->Reset(episode, &obs);
+    while (!s.env->episode_done()) {
+      double a[2] = {rng.Uniform(-0.8, 0.8), rng.Uniform(0.6, 1.0)};
+      if (episode % 2 == 0) Controller(obs, 10, a);
+      ASSERT_TRUE(s.env->Step(a, 2, &r).ok());
+      obs = r.observation;
+      ++steps;
+      for (int i = 0; i < spec.size(); ++i) {
+        ASSERT_TRUE(std::isfinite(obs[i]));
+        // Inside the bounds, and not merely clipped to them: the bounds are generous.
+        ASSERT_GT(obs[i], spec.low[i]) << spec.names[i];
+        ASSERT_LT(obs[i], spec.high[i]) << spec.names[i];
+      }
+    }
+  }
+  EXPECT_GT(steps, 200);
+}
+
+TEST(EnvTest, StepRewardEqualsTheRewardOfItsErrors) {
+  EnvFixture s = Make("senato");
+  std::vector<double> obs;
+  s.env->Reset(1, &obs);
+  StepResult r;
+  for (int k = 0; k < 30 && !s.env->episode_done(); ++k) {
+    double a[2];
+    Controller(obs, 10, a);
+    ASSERT_TRUE(s.env->Step(a, 2, &r).ok());
+    obs = r.observation;
+    const StepInfo& i = r.info;
+    const RewardTerms t = InstantReward(RewardConfig(), i.lateral_error_m, i.heading_error_rad,
+                                        i.sideslip_error_rad, i.speed_error_mps, i.speed_mps);
+    EXPECT_DOUBLE_EQ(r.reward, t.instant + i.reward.end);
+    EXPECT_EQ(obs[0], i.lateral_error_m);
+    EXPECT_EQ(obs[2], i.heading_error_rad);
+  }
+}
+
+TEST(EnvTest, AdaptiveActionSmoothingBlendsWithThePreviousAction) {
+  EnvConfig slow;
+  slow.max_start_speed_mps = 3.0;
+  EnvFixture s = Make("straight", slow);
+  std::vector<double> obs;
+  s.env->Reset(0, &obs);
+  StepResult r;
+  const double a[2] = {0.8, 1.0};
+  ASSERT_TRUE(s.env->Step(a, 2, &r).ok());
+  // Below v_min the steer weight is steer_lambda_min = 0.3 on the previous action (0, 0.6).
+  EXPECT_NEAR(r.info.steer_action, 0.7 * 0.8, 1e-12);
+  EXPECT_NEAR(r.info.throttle_action, 0.2 * 0.6 + 0.8 * 1.0, 1e-12);
+  // Above v_max the weight is steer_lambda_max = 0.7.
+  EnvConfig fast;
+  fast.smoothing.v_min_mps = 1.0;
+  fast.smoothing.v_max_mps = 2.0;
+  EnvFixture f = Make("straight", fast);
+  f.env->Reset(0, &obs);
+  ASSERT_TRUE(f.env->Step(a, 2, &r).ok());
+  EXPECT_NEAR(r.info.steer_action, 0.3 * 0.8, 1e-12);
+}
+
+TEST(EnvTest, CollisionTerminatesWithThePenalty) {
+  EnvFixture s = Make("straight");
+  std::vector<double> obs;
+  s.env->Reset(0, &obs);
+  StepResult r;
+  const double a[2] = {0.8, 1.0};
+  int steps = 0;
+  while (!s.env->episode_done() && steps < 1000) {
+    ASSERT_TRUE(s.env->Step(a, 2, &r).ok());
+    ++steps;
+  }
+  ASSERT_TRUE(r.terminated);
+  EXPECT_FALSE(r.truncated);
+  EXPECT_EQ(r.end_reason, EndReason::kCollision);
+  EXPECT_NEAR(r.info.reward.end, -1e5 * std::exp(-0.05 * r.info.time_s), 1e-6);
+  // Stepping a finished episode is a precondition failure, not a crash.
+  EXPECT_EQ(s.env->Step(a, 2, &r).code(), StatusCode::kFailedPrecondition);
+}
+
+TEST(EnvTest, TruncationIsKeptApartFromTermination) {
+  EnvConfig config;
+  config.max_steps = 5;
+  EnvFixture s = Make("senato", config);
+  std::vector<double> obs;
+  s.env->Reset(0, &obs);
+  StepResult r;
+  for (int k = 0; k < 5; ++k) {
+    double a[2];
+    Controller(obs, 10, a);
+    ASSERT_TRUE(s.env->Step(a, 2, &r).ok());
+    obs = r.observation;
+    EXPECT_EQ(r.truncated, k == 4);
+  }
+  EXPECT_FALSE(r.terminated);
+  EXPECT_EQ(r.end_reason, EndReason::kMaxSteps);
+  EXPECT_EQ(r.info.reward.end, 0.0);
+}
+
+TEST(EnvTest, GoalOnAStraightWithInterpolatedLapTime) {
+  EnvFixture s = Make("straight:length=100");
+  std::vector<double> obs;
+  StepInfo start;
+  s.env->Reset(0, &obs, &start);
+  StepResult r;
+  double last_time = 0.0;
+  while (!s.env->episode_done()) {
+    double a[2];
+    Controller(obs, 10, a);
+    ASSERT_TRUE(s.env->Step(a, 2, &r).ok());
+    obs = r.observation;
+    if (!s.env->episode_done()) last_time = r.info.time_s;
+  }
+  ASSERT_EQ(r.end_reason, EndReason::kGoal) << EndReasonName(r.end_reason);
+  EXPECT_GT(r.info.lap_time_s, last_time);
+  EXPECT_LE(r.info.lap_time_s, r.info.time_s + 1e-9);
+  EXPECT_NEAR(r.info.progress_m, 100.0, 2.0);
+  const double ref_time = s.reference->total_time_s();
+  EXPECT_NEAR(r.info.reward.end, 1e5 * std::exp(-0.2 * (r.info.lap_time_s - ref_time)), 1e-6);
+}
+
+TEST(EnvTest, UTurnThresholdEndsTheEpisode) {
+  EnvConfig config;
+  config.u_turn_heading_error_rad = 0.2;  // A small threshold, to exercise the mechanism.
+  EnvFixture s = Make("straight:width=40", config);
+  std::vector<double> obs;
+  s.env->Reset(0, &obs);
+  StepResult r;
+  const double a[2] = {0.8, 0.6};
+  while (!s.env->episode_done()) ASSERT_TRUE(s.env->Step(a, 2, &r).ok());
+  EXPECT_EQ(r.end_reason, EndReason::kUTurn);
+  EXPECT_GE(std::abs(r.info.heading_error_rad), 0.2);
+}
+
+TEST(EnvTest, BadActionsAreRejectedWithTheirName) {
+  EnvFixture s = Make("senato");
+  StepResult r;
+  const double ok[2] = {0.0, 0.7};
+  EXPECT_EQ(s.env->Step(ok, 2, &r).code(), StatusCode::kFailedPrecondition);  // Before reset.
+  std::vector<double> obs;
+  s.env->Reset(0, &obs);
+  const double nan[2] = {std::nan(""), 0.7};
+  Status st = s.env->Step(nan, 2, &r);
+  EXPECT_EQ(st.code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(st.message().find("action[0] (steer)"), std::string::npos) << st.message();
+  const double low_throttle[2] = {0.0, 0.3};
+  st = s.env->Step(low_throttle, 2, &r);
+  EXPECT_NE(st.message().find("[0.6, 1]"), std::string::npos) << st.message();
+  EXPECT_EQ(s.env->Step(ok, 1, &r).code(), StatusCode::kInvalidArgument);
+  EXPECT_TRUE(s.env->Step(ok, 2, &r).ok());  // A rejected action does not advance or end.
+}
+
+TEST(EnvTest, ReferenceOffTheTrackIsRejected) {
+  auto track = std::make_shared<Track>(LoadBuiltinTrack("senato").value());
+  auto other = std::make_shared<Track>(LoadBuiltinTrack("vendrell").value());
+  auto ref = std::make_shared<Reference>(Reference::Centreline(*other, {}).value());
+  StatusOr<std::unique_ptr<DriftEnv>> env = DriftEnv::Create(track, ref, EnvConfig());
+  ASSERT_FALSE(env.ok());
+  EXPECT_NE(env.status().message().find("leaves track"), std::string::npos);
+  EnvConfig bad;
+  bad.control_dt_s = 0;
+  ref = std::make_shared<Reference>(Reference::Centreline(*track, {}).value());
+  env = DriftEnv::Create(track, ref, bad);
+  ASSERT_FALSE(env.ok());
+  EXPECT_NE(env.status().message().find("control_dt_s"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace driftlab

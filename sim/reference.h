@@ -1,0 +1,80 @@
+// Reference: the trajectory an RL agent tracks — any states along s. Either a plan's raceline
+// (per-node position, yaw, speed, sideslip, yaw rate, time) or a track centreline with a speed
+// profile, so one environment serves MLT-guided and centreline-guided training.
+#ifndef DRIFTLAB_SIM_REFERENCE_H_
+#define DRIFTLAB_SIM_REFERENCE_H_
+
+#include <string>
+#include <vector>
+
+#include "sim/path.h"
+#include "sim/status.h"
+#include "sim/track.h"
+
+namespace driftlab {
+
+// One node of a reference trajectory.
+struct ReferencePoint {
+  double x_m = 0.0;
+  double y_m = 0.0;
+  double yaw_rad = 0.0;          // Body heading psi (not the course angle psi + beta).
+  double speed_mps = 0.0;
+  double sideslip_rad = 0.0;     // beta.
+  double yaw_rate_radps = 0.0;
+  double time_s = 0.0;           // Time since the first node; increasing.
+};
+
+// The reference state at a point of the reference path.
+struct ReferenceSample {
+  Eigen::Vector2d position_m;
+  double yaw_rad, speed_mps, sideslip_rad, yaw_rate_radps, time_s;
+};
+
+// Options of the quasi-steady-state speed profile (friction circle, forward and backward passes).
+struct SpeedProfileOptions {
+  double mu = 0.6;                 // Friction coefficient.
+  double gravity_mps2 = 9.81;
+  double max_speed_mps = 30.0;     // Speed cap (the planner's bound).
+  double max_accel_mps2 = 2.9;     // Drive limit: rear-axle grip mu g a / (a + b).
+  double max_decel_mps2 = 2.9;     // Braking limit: the car brakes with its rear wheel only.
+  double min_speed_mps = 3.0;      // Floor, so that time stays finite.
+};
+
+// Quasi-steady-state speed profile along a path with curvature `curvature_1pm` at nodes spaced
+// `ds_m`: v <= sqrt(mu g / |kappa|), then forward (accelerating) and backward (braking) passes
+// inside the friction circle; periodic when `closed`.
+std::vector<double> QuasiSteadySpeedProfile(const std::vector<double>& curvature_1pm, double ds_m,
+                                            bool closed, const SpeedProfileOptions& options);
+
+class Reference {
+ public:
+  Reference() = default;
+
+  // Builds from nodes along the trajectory (at least 4). `closed`: the last node connects to the
+  // first, and `lap_time_s` is the time of the closing node (the lap time); for an open reference
+  // it may be left 0 and is then the last node's time.
+  static StatusOr<Reference> FromPoints(const std::vector<ReferencePoint>& points, bool closed,
+                                        double lap_time_s, const std::string& name);
+  // The track centreline with a quasi-steady speed profile, zero sideslip, yaw along the tangent.
+  static StatusOr<Reference> Centreline(const Track& track, const SpeedProfileOptions& options);
+
+  const std::string& name() const { return name_; }
+  const Path& path() const { return path_; }
+  bool closed() const { return path_.closed(); }
+  // Time of one full traversal: the lap time of a closed reference.
+  double total_time_s() const { return total_time_s_; }
+
+  // Reference state at arc length `sigma_m` of the reference path (linear between nodes).
+  ReferenceSample At(double sigma_m) const;
+
+ private:
+  std::string name_;
+  Path path_;
+  // Per path node.
+  std::vector<double> yaw_, speed_, sideslip_, yaw_rate_, time_;
+  double total_time_s_ = 0.0;
+};
+
+}  // namespace driftlab
+
+#endif  // DRIFTLAB_SIM_REFERENCE_H_
