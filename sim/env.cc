@@ -173,7 +173,7 @@ void DriftEnv::FillInfo(StepInfo* info) const {
   info->time_s = x.time_s;
   info->track_s_m = track_s_;
   info->progress_m = progress_;
-  info->centreline_offset_m = track_->centreline().Project({x.x_m, x.y_m}, track_s_).l_m;
+  info->centreline_offset_m = track_l_;
   info->speed_mps = x.speed_mps();
   info->sideslip_rad = x.sideslip_rad();
   info->yaw_rate_radps = x.yaw_rate_radps;
@@ -210,7 +210,9 @@ void DriftEnv::Reset(uint64_t seed, std::vector<double>* observation, StepInfo* 
   plant_.Reset(x, seed);
 
   ref_sigma_ = start_sigma_;
-  track_s_ = track_->centreline().Project(r.position_m).s_m;
+  const FrenetPoint on_track = track_->centreline().Project(r.position_m);
+  track_s_ = on_track.s_m;
+  track_l_ = on_track.l_m;
   progress_ = 0.0;
   if (track_->closed()) {
     goal_progress_ = config_.goal_laps * track_->length_m();
@@ -276,6 +278,7 @@ Status DriftEnv::Step(const double* action, int size, StepResult* out) {
   const FrenetPoint f = track_->centreline().Project({x.x_m, x.y_m}, track_s_);
   progress_ += track_->centreline().DeltaS(track_s_, f.s_m);
   track_s_ = f.s_m;
+  track_l_ = f.l_m;
   double e[4];
   ComputeErrors(&e[0], &e[1], &e[2], &e[3]);
   rate_e_[0] = (e[0] - prev_e_[0]) / dt;

@@ -262,7 +262,7 @@ int Path::NearestNode(const Eigen::Vector2d& p) const {
   return best;
 }
 
-FrenetPoint Path::ProjectFrom(const Eigen::Vector2d& p, int i) const {
+FrenetPoint Path::ProjectFrom(const Eigen::Vector2d& p, int i, bool* converged) const {
   const int n = num_nodes(), intervals = num_intervals();
   auto ahead_of_node = [&](int k) {  // (p - P_k) . T_k
     const double c = std::cos(node_heading_[k]), s = std::sin(node_heading_[k]);
@@ -303,6 +303,11 @@ FrenetPoint Path::ProjectFrom(const Eigen::Vector2d& p, int i) const {
   }
   EvalInterval(i, t, &c, &dc, &ddc);
   const Eigen::Vector2d r = p - c;
+  if (converged) {
+    // A true foot point: p - c(s) is normal to the tangent, or the foot is an open path's end.
+    const bool at_end = !closed_ && ((i == 0 && t == 0.0) || (i == intervals - 1 && t == h_));
+    *converged = at_end || std::abs(r.dot(dc)) <= 1e-9 * (1.0 + r.norm());
+  }
   FrenetPoint f;
   f.s_m = WrapS(i * h_ + t);
   const double cross = dc.x() * r.y() - dc.y() * r.x();
@@ -315,13 +320,12 @@ FrenetPoint Path::Project(const Eigen::Vector2d& p, double hint_s) const {
     int i;
     double t;
     Locate(hint_s, &i, &t);
-    const FrenetPoint f = ProjectFrom(p, i);
-    if ((FromFrenet(f.s_m, f.l_m) - p).norm() < 1e-6 && std::abs(f.l_m) < kHintFallbackDistanceM) {
-      return f;
-    }
+    bool converged = false;
+    const FrenetPoint f = ProjectFrom(p, i, &converged);
+    if (converged && std::abs(f.l_m) < kHintFallbackDistanceM) return f;
   }
   const int node = NearestNode(p);
-  return ProjectFrom(p, closed_ ? node : std::min(node, num_intervals() - 1));
+  return ProjectFrom(p, closed_ ? node : std::min(node, num_intervals() - 1), nullptr);
 }
 
 double Path::MaxArcLengthError() const {

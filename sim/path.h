@@ -81,7 +81,8 @@ class Path {
   // Position, first and second derivative w.r.t. s on `interval` at local parameter t.
   void EvalInterval(int interval, double t, Eigen::Vector2d* p, Eigen::Vector2d* dp,
                     Eigen::Vector2d* ddp) const;
-  FrenetPoint ProjectFrom(const Eigen::Vector2d& p, int interval) const;
+  // Walks from `interval` to the foot point; `converged` (optional) tells whether it is one.
+  FrenetPoint ProjectFrom(const Eigen::Vector2d& p, int interval, bool* converged) const;
   int NearestNode(const Eigen::Vector2d& p) const;
   void BuildSpline(const std::vector<double>& x, const std::vector<double>& y);
 

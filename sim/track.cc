@@ -389,7 +389,9 @@ StatusOr<Track> Track::FromPoints(const std::vector<TrackPoint>& pts, bool close
           source + ": after smoothing the " + (left ? "left" : "right") +
           " boundary folds over" + near(i) + ": corner radius " + Fmt(1.0 / std::abs(kappa)) +
           " m is smaller than the " + (left ? "left" : "right") + " width " +
-          Fmt(left ? track.width_left_[i] : track.width_right_[i]) + " m");
+          Fmt(left ? track.width_left_[i] : track.width_right_[i]) +
+          " m; round the corner in the file, or smooth more (TrackOptions.smoothing_length_m, "
+          "max_smoothing_shift_m)");
     }
   }
   // Boundaries crossing each other (or themselves) anywhere on the track.

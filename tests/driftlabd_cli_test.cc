@@ -1,0 +1,83 @@
+// End to end: the driftlabd binary's one-shot track commands, their output and exit codes.
+#include <array>
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <string>
+
+#include <gtest/gtest.h>
+
+namespace {
+
+struct CommandResult {
+  int exit_code;
+  std::string output;  // stdout and stderr together.
+};
+
+CommandResult Driftlabd(const std::string& args) {
+  const std::string cmd = std::string(DRIFTLAB_BIN_DIR) + "/driftlabd " + args + " 2>&1";
+  FILE* pipe = popen(cmd.c_str(), "r");
+  EXPECT_NE(pipe, nullptr);
+  std::string out;
+  std::array<char, 4096> buf;
+  while (size_t n = fread(buf.data(), 1, buf.size(), pipe)) out.append(buf.data(), n);
+  const int status = pclose(pipe);
+  return {WEXITSTATUS(status), out};
+}
+
+TEST(DriftlabdCliTest, TrackInfoJsonForABuiltinTrack) {
+  const CommandResult r = Driftlabd("track info senato --json");
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("\"name\":\"senato\""), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("\"closed\":true"), std::string::npos);
+  EXPECT_NE(r.output.find("\"max_smoothing_shift_m\":"), std::string::npos);
+  const size_t at = r.output.find("\"length_m\":");
+  ASSERT_NE(at, std::string::npos);
+  const double length = std::stod(r.output.substr(at + 11));
+  EXPECT_NEAR(length, 370.0, 2.0);  // SOURCES.md: senato is 370 m.
+}
+
+TEST(DriftlabdCliTest, TrackInfoTextForAFileAndAGeneratedTrack) {
+  const std::string path = ::testing::TempDir() + "/cli_circle.csv";
+  {
+    std::ofstream f(path);
+    f << "# a circle of radius 60 m\n";
+    for (int i = 0; i < 160; ++i) {
+      const double a = 2 * M_PI * i / 160;
+      f << 60 * std::cos(a) << "," << 60 * std::sin(a) << ",4,4\n";
+    }
+  }
+  CommandResult r = Driftlabd("track info " + path);
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("closed                yes"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("input points          160"), std::string::npos) << r.output;
+  r = Driftlabd("track info hairpin-chain:count=2 --json");
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("\"closed\":false"), std::string::npos) << r.output;
+}
+
+TEST(DriftlabdCliTest, BadInputGetsExitCodeOneAndALocatedMessage) {
+  const std::string path = ::testing::TempDir() + "/cli_bad.csv";
+  std::ofstream(path) << "0,0,5,5\n1,0,5,5\n2,zero,5,5\n3,0,5,5\n";
+  CommandResult r = Driftlabd("track info " + path);
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.output.find(path + ":3: field 2 (y_m) is not a number: 'zero'"), std::string::npos)
+      << r.output;
+  r = Driftlabd("track info no_such_track");
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.output.find("unknown track 'no_such_track'"), std::string::npos) << r.output;
+}
+
+TEST(DriftlabdCliTest, UsageErrorsGetExitCodeTwo) {
+  EXPECT_EQ(Driftlabd("").exit_code, 2);
+  EXPECT_EQ(Driftlabd("frobnicate").exit_code, 2);
+  EXPECT_EQ(Driftlabd("track info").exit_code, 2);
+  EXPECT_EQ(Driftlabd("track info senato --bogus").exit_code, 2);
+  EXPECT_EQ(Driftlabd("track info senato --step").exit_code, 2);
+  const CommandResult list = Driftlabd("track list");
+  EXPECT_EQ(list.exit_code, 0);
+  EXPECT_NE(list.output.find("hairpin-chain"), std::string::npos);
+  EXPECT_NE(list.output.find("willow_springs_big_willow"), std::string::npos);
+}
+
+}  // namespace
