@@ -241,6 +241,24 @@ TEST(EnvTest, AdaptiveActionSmoothingBlendsWithThePreviousAction) {
   EXPECT_NEAR(r.info.steer_action, 0.3 * 0.8, 1e-12);
 }
 
+TEST(EnvTest, AasSpeedRangeIsReadInMetresPerSecond) {
+  // docs/paper-notes.md: Table 3's "[16.67, 20] km/h" is read as v_min 16.67 m/s (60 km/h) and
+  // v_max 20 m/s; halfway between them the steer weight is halfway between 0.3 and 0.7.
+  const ActionSmoothingConfig defaults;
+  EXPECT_EQ(defaults.v_min_mps, 16.67);
+  EXPECT_EQ(defaults.v_max_mps, 20.0);
+  EXPECT_EQ(defaults.throttle_lambda, 0.2);
+  EnvConfig mid;
+  mid.max_start_speed_mps = 0.5 * (16.67 + 20.0);
+  EnvFixture s = Make("straight", mid);
+  std::vector<double> obs;
+  s.env->Reset(0, &obs);
+  StepResult r;
+  const double a[2] = {0.8, 1.0};
+  ASSERT_TRUE(s.env->Step(a, 2, &r).ok());
+  EXPECT_NEAR(r.info.steer_action, 0.5 * 0.8, 1e-9);
+}
+
 TEST(EnvTest, CollisionTerminatesWithThePenalty) {
   EnvFixture s = Make("straight");
   std::vector<double> obs;

@@ -78,6 +78,23 @@ TEST(TyreTest, CombinedForceNeverExceedsMuTimesLoad) {
   EXPECT_GT(worst, 0.999);  // The bound is reached, not just respected.
 }
 
+TEST(TyreTest, FrictionIsAFunctionOfTheCombinedSlip) {
+  // docs/paper-notes.md: mu(s) with s = sqrt(s_x^2 + s_y^2), not mu(s_x). Pure lateral slip
+  // follows the same curve as pure longitudinal slip, and a combined slip of the same magnitude
+  // gives a force of the same magnitude.
+  const double fz = 4000.0;
+  for (double alpha = 0.01; alpha < 1.2; alpha += 0.05) {
+    const auto lat = CombinedSlipForce(kParams.tyre, 0.6, fz, alpha, 0.0);
+    EXPECT_NEAR(lat.lateral_n, -MagicFormulaMu(kParams.tyre, 0.6, std::tan(alpha)) * fz, 1e-9);
+    EXPECT_NEAR(lat.longitudinal_n, 0.0, 1e-12);
+    // Combined: s_x = s_y = tan(alpha) / sqrt(2) has the same s.
+    const double sx = std::tan(alpha) / std::sqrt(2.0), lambda = sx / (1 - sx);
+    const double alpha_c = std::atan(sx * (1 + lambda));
+    const auto comb = CombinedSlipForce(kParams.tyre, 0.6, fz, alpha_c, lambda);
+    EXPECT_NEAR(std::hypot(comb.longitudinal_n, comb.lateral_n), -lat.lateral_n, 1e-6);
+  }
+}
+
 TEST(TyreTest, ZeroSlipGivesZeroForce) {
   const auto f = CombinedSlipForce(kParams.tyre, kParams.mu, 5000.0, 0.0, 0.0);
   EXPECT_EQ(f.longitudinal_n, 0.0);
