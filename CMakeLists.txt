@@ -25,10 +25,12 @@ find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(GTest REQUIRED)
 find_package(benchmark REQUIRED)
 find_package(Threads REQUIRED)
+find_package(Ceres 2.1 REQUIRED)
 
 enable_testing()
 
 add_subdirectory(sim)
+add_subdirectory(planner)
 add_subdirectory(server)
 add_subdirectory(tests)
 

@@ -2,8 +2,8 @@
 
 # driftlab_add_test(NAME <name> SOURCES <files...> LIBS <targets...>)
 # Builds one GoogleTest binary into build/tests/ and registers it as one ctest entry.
-# Tests find shipped data through DRIFTLAB_SOURCE_DIR (tests/support/test_data.h), never the
-# working directory.
+# Tests get DRIFTLAB_SOURCE_DIR and DRIFTLAB_BIN_DIR as compile definitions, so they find data and
+# binaries without depending on the working directory.
 function(driftlab_add_test)
   cmake_parse_arguments(T "" "NAME" "SOURCES;LIBS" ${ARGN})
   add_executable(${T_NAME} ${T_SOURCES})

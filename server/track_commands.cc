@@ -117,7 +117,10 @@ int RunTrackCommand(const std::vector<std::string>& args, std::ostream& out, std
         << t.centreline().node_spacing_m() << " m)\n"
         << "total width           " << t.MinTotalWidth() << " .. " << t.MaxTotalWidth() << " m\n"
         << "max |curvature|       " << std::setprecision(5) << t.MaxAbsCurvature() << " 1/m"
-        << std::setprecision(3) << " (radius " << 1.0 / t.MaxAbsCurvature() << " m)\n"
+        << std::setprecision(3)
+        << (t.MaxAbsCurvature() > 1e-9
+                ? " (radius " + std::to_string(1.0 / t.MaxAbsCurvature()) + " m)\n"
+                : std::string(" (straight)\n"))
         << "max smoothing shift   " << d.max_smoothing_shift_m << " m (smoothing wavelength "
         << d.smoothing_length_m << " m)\n";
   }

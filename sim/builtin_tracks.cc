@@ -135,7 +135,7 @@ StatusOr<Track> Generate(const std::string& base, const std::string& spec,
   }
   auto hairpin = [&](double def_radius, double def_angle) -> StatusOr<Track> {
     const double radius = p.Get("radius", def_radius, 3, 500);
-    const double angle = p.Get("angle", def_angle, 10, 270);
+    const double angle = p.Get("angle", def_angle, 10, 180);
     const double width = p.Get("width", 5, 1, 50);
     const double approach = p.Get("approach", 60, 5, 2000);
     const double exit = p.Get("exit", 60, 5, 2000);
@@ -153,7 +153,10 @@ StatusOr<Track> Generate(const std::string& base, const std::string& spec,
     return hairpin(h.radius_m, h.angle_deg);
   }
   if (base == "hairpin-chain") {
-    const int count = static_cast<int>(p.Get("count", 4, 1, 20));
+    const double count_value = p.Get("count", 4, 1, 20);
+    const int count = std::isfinite(count_value) && count_value >= 1 && count_value <= 20
+                          ? static_cast<int>(count_value)
+                          : 1;  // Finish() reports the bad value.
     const double radius = p.Get("radius", 16, 3, 500);
     const double angle = p.Get("angle", 180, 10, 180);
     const double width = p.Get("width", 5, 1, 50);

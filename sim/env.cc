@@ -214,6 +214,7 @@ void DriftEnv::Reset(uint64_t seed, std::vector<double>* observation, StepInfo* 
   track_s_ = on_track.s_m;
   track_l_ = on_track.l_m;
   progress_ = 0.0;
+  distance_prev_ = 0.0;
   if (track_->closed()) {
     goal_progress_ = config_.goal_laps * track_->length_m();
     reference_time_ = config_.goal_laps * ref.total_time_s();
@@ -270,15 +271,24 @@ Status DriftEnv::Step(const double* action, int size, StepResult* out) {
   }
   action_[0] = steer;
   action_[1] = throttle;
-  const double t_prev = x.time_s, progress_prev = progress_;
+  const double t_prev = x.time_s;
   plant_.Step({steer * config_.plant.max_steer_rad, throttle}, dt);
   ++steps_;
 
-  // Where the car is now.
-  const FrenetPoint f = track_->centreline().Project({x.x_m, x.y_m}, track_s_);
-  progress_ += track_->centreline().DeltaS(track_s_, f.s_m);
+  // Where the car is now. Past the ends of an open track the distance continues along the end
+  // tangents, so that the goal line is crossed between steps and the lap time interpolates.
+  const Path& centre = track_->centreline();
+  const FrenetPoint f = centre.Project({x.x_m, x.y_m}, track_s_);
+  progress_ += centre.DeltaS(track_s_, f.s_m);
   track_s_ = f.s_m;
   track_l_ = f.l_m;
+  double beyond = 0.0;
+  if (!track_->closed() && (f.s_m <= 0.0 || f.s_m >= track_->length_m())) {
+    const PathPose end = centre.Evaluate(f.s_m);
+    beyond = (Eigen::Vector2d(x.x_m, x.y_m) - end.position_m)
+                 .dot(Eigen::Vector2d(std::cos(end.heading_rad), std::sin(end.heading_rad)));
+  }
+  const double distance = progress_ + beyond;
   double e[4];
   ComputeErrors(&e[0], &e[1], &e[2], &e[3]);
   rate_e_[0] = (e[0] - prev_e_[0]) / dt;
@@ -296,11 +306,12 @@ Status DriftEnv::Step(const double* action, int size, StepResult* out) {
     reason = EndReason::kRollover;
   } else if (std::abs(heading_error_unwrapped_) >= config_.u_turn_heading_error_rad) {
     reason = EndReason::kUTurn;
-  } else if (progress_ >= goal_progress_) {
+  } else if (distance >= goal_progress_) {
     reason = EndReason::kGoal;
-    const double frac = (goal_progress_ - progress_prev) / (progress_ - progress_prev);
+    const double frac = (goal_progress_ - distance_prev_) / (distance - distance_prev_);
     lap_time_ = t_prev + std::clamp(frac, 0.0, 1.0) * dt;
   }
+  distance_prev_ = distance;
   out->terminated = reason != EndReason::kNone;
   out->truncated = !out->terminated && steps_ >= max_steps_;
   if (out->truncated) reason = EndReason::kMaxSteps;

@@ -143,7 +143,7 @@ class DriftEnv {
   // Episode state.
   bool started_ = false, done_ = false;
   int steps_ = 0;
-  double track_s_ = 0.0, track_l_ = 0.0, progress_ = 0.0, goal_progress_ = 0.0, reference_time_ = 0.0;
+  double track_s_ = 0.0, track_l_ = 0.0, progress_ = 0.0, distance_prev_ = 0.0, goal_progress_ = 0.0, reference_time_ = 0.0;
   double ref_sigma_ = 0.0, start_sigma_ = 0.0;
   double prev_e_[4] = {0, 0, 0, 0};  // e_y, e_psi, e_beta, e_v of the last step.
   double rate_e_[4] = {0, 0, 0, 0};

@@ -313,10 +313,94 @@ TEST(EnvTest, GoalOnAStraightWithInterpolatedLapTime) {
   }
   ASSERT_EQ(r.end_reason, EndReason::kGoal) << EndReasonName(r.end_reason);
   EXPECT_GT(r.info.lap_time_s, last_time);
-  EXPECT_LE(r.info.lap_time_s, r.info.time_s + 1e-9);
+  // Interpolated inside the last step, not rounded up to its end.
+  EXPECT_LT(r.info.lap_time_s, r.info.time_s - 1e-6);
   EXPECT_NEAR(r.info.progress_m, 100.0, 2.0);
   const double ref_time = s.reference->total_time_s();
   EXPECT_NEAR(r.info.reward.end, 1e5 * std::exp(-0.2 * (r.info.lap_time_s - ref_time)), 1e-6);
+}
+
+// A closed circle of radius 100 m, 6 m free width each side.
+std::shared_ptr<const Track> BigCircle() {
+  std::vector<TrackPoint> pts;
+  for (int i = 0; i < 400; ++i) {
+    const double a = 2 * kPi * i / 400;
+    pts.push_back({100 * std::cos(a), 100 * std::sin(a), 6, 6, 0});
+  }
+  return std::make_shared<Track>(Track::FromPoints(pts, true, "mem", "circle").value());
+}
+
+TEST(EnvTest, ClosedTrackLapCrossesTheStartLineAndInterpolates) {
+  EnvConfig config;
+  config.throttle_min = 0.0;  // A gentle controller at ~10 m/s.
+  config.max_start_speed_mps = 10.0;
+  config.max_steps = 4000;
+  EnvFixture s;
+  s.track = BigCircle();
+  s.reference = std::make_shared<Reference>(Reference::Centreline(*s.track, {}).value());
+  s.env = DriftEnv::Create(s.track, s.reference, config).value();
+  std::vector<double> obs;
+  s.env->Reset(0, &obs);
+  StepResult r;
+  double last_time = 0.0;
+  while (!s.env->episode_done()) {
+    double a[2];
+    Controller(obs, 10, a);
+    a[1] = 0.45;
+    ASSERT_TRUE(s.env->Step(a, 2, &r).ok());
+    obs = r.observation;
+    if (!s.env->episode_done()) last_time = r.info.time_s;
+  }
+  ASSERT_EQ(r.end_reason, EndReason::kGoal) << EndReasonName(r.end_reason);
+  EXPECT_GT(r.info.lap_time_s, last_time);
+  EXPECT_LE(r.info.lap_time_s, r.info.time_s + 1e-9);
+  EXPECT_NEAR(r.info.progress_m, s.track->length_m(), 1.0);  // One lap, across s = 0.
+  EXPECT_LT(r.info.track_s_m, 1.0);
+}
+
+TEST(EnvTest, OneCornerOutsideIsACollisionWhileTheCentreIsInside) {
+  // A reference 4.2 m left of the centreline of a straight with 5 m free width: the CG is
+  // inside, the left corners (0.9 m further out) are not.
+  auto track = std::make_shared<Track>(LoadBuiltinTrack("straight").value());
+  std::vector<ReferencePoint> pts;
+  for (int i = 0; i <= 100; ++i) pts.push_back({2.0 * i, 4.2, 0.0, 10.0, 0.0, 0.0, 0.2 * i});
+  auto ref = std::make_shared<Reference>(Reference::FromPoints(pts, false, 0, "edge").value());
+  auto env = DriftEnv::Create(track, ref, EnvConfig()).value();
+  std::vector<double> obs;
+  StepInfo start;
+  env->Reset(0, &obs, &start);
+  EXPECT_TRUE(track->Contains({start.x_m, start.y_m}));
+  StepResult r;
+  const double a[2] = {0.0, 0.6};
+  ASSERT_TRUE(env->Step(a, 2, &r).ok());
+  EXPECT_EQ(r.end_reason, EndReason::kCollision);
+  EXPECT_NEAR(r.info.centreline_offset_m, 4.2, 0.05);
+}
+
+TEST(EnvTest, RolloverProxyEndsTheEpisode) {
+  // At mu 0.6 the load-transfer ratio stays below 2 mu h / t = 0.43, far from real wheel lift
+  // (1.0, the default); a low threshold exercises the mechanism.
+  EnvConfig config;
+  config.plant.rollover_load_transfer = 0.2;
+  EnvFixture s = Make("straight:width=40", config);
+  std::vector<double> obs;
+  s.env->Reset(0, &obs);
+  StepResult r;
+  const double a[2] = {0.5, 0.6};
+  while (!s.env->episode_done()) ASSERT_TRUE(s.env->Step(a, 2, &r).ok());
+  EXPECT_EQ(r.end_reason, EndReason::kRollover);
+  EXPECT_GE(std::abs(s.env->plant().load_transfer_ratio()), 0.2);
+  EXPECT_NEAR(r.info.reward.end, -1e5 * std::exp(-0.05 * r.info.time_s), 1e-6);
+}
+
+TEST(EnvTest, SpinOutIsAUTurnAtTheDefaultThreshold) {
+  EnvFixture s = Make("straight:width=50,length=400");
+  std::vector<double> obs;
+  s.env->Reset(0, &obs);
+  StepResult r;
+  const double a[2] = {0.8, 1.0};  // Full lock and full throttle at speed: the car spins.
+  while (!s.env->episode_done()) ASSERT_TRUE(s.env->Step(a, 2, &r).ok());
+  EXPECT_EQ(r.end_reason, EndReason::kUTurn) << EndReasonName(r.end_reason);
 }
 
 TEST(EnvTest, UTurnThresholdEndsTheEpisode) {

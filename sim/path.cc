@@ -121,6 +121,10 @@ StatusOr<Path> Path::FromPoints(const std::vector<Eigen::Vector2d>& points, bool
     }
     chord += d;
   }
+  if (!std::isfinite(chord) || chord / step_m > 1e7) {
+    return Status::InvalidArgument("path is too long for its step: " + std::to_string(chord) +
+                                   " m at " + std::to_string(step_m) + " m (at most 1e7 nodes)");
+  }
 
   // Pass 0: spline with a uniform parameter over the input points (spacing = mean chord).
   Path path;

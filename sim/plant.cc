@@ -125,11 +125,15 @@ void Plant::Substep(const PlantCommand& cmd, double h) {
   const double fz_front = std::max(0.0, mass_kg_ * g * b / wheelbase - transfer);
   const double fz_rear = std::max(0.0, mass_kg_ * g * a / wheelbase + transfer);
 
-  // Slips, with the speed in the denominators kept above min_slip_speed_mps.
-  const double vx_den = std::max(x.vx_mps, p.min_slip_speed_mps);
-  const double alpha_f = std::atan((x.vy_mps + a * x.yaw_rate_radps) / vx_den) - delta;
-  const double alpha_r = std::atan((x.vy_mps - b * x.yaw_rate_radps) / vx_den);
+  // Slip angles in each wheel's frame, with the rolling speed in the denominators kept above
+  // min_slip_speed_mps; |v_x| so that the lateral force opposes the lateral sliding also when the
+  // car slides backwards. Forwards, alpha_f = atan((v_y + a r) / v_x) - delta as in the paper.
+  const double front_lat = x.vy_mps + a * x.yaw_rate_radps;
+  const double wheel_long = x.vx_mps * std::cos(delta) + front_lat * std::sin(delta);
+  const double wheel_lat = -x.vx_mps * std::sin(delta) + front_lat * std::cos(delta);
+  const double alpha_f = std::atan(wheel_lat / std::max(std::abs(wheel_long), p.min_slip_speed_mps));
   const double slip_den = std::max(std::abs(x.vx_mps), p.min_slip_speed_mps);
+  const double alpha_r = std::atan((x.vy_mps - b * x.yaw_rate_radps) / slip_den);
   auto rear_slip = [&](double omega) {
     return std::max((omega * v.wheel_radius_m - x.vx_mps) / slip_den, -0.999);
   };

@@ -20,6 +20,7 @@ enum class StatusCode {
   kFailedPrecondition,  // The call is valid but not in the current state.
   kResourceExhausted,   // A quota or limit was hit.
   kUnavailable,         // Temporarily refused (e.g. draining).
+  kCancelled,           // The caller cancelled the operation.
   kInternal,            // A bug or an unexpected numerical failure.
 };
 
@@ -39,6 +40,7 @@ class Status {
     return {StatusCode::kFailedPrecondition, std::move(m)};
   }
   static Status Internal(std::string m) { return {StatusCode::kInternal, std::move(m)}; }
+  static Status Cancelled(std::string m) { return {StatusCode::kCancelled, std::move(m)}; }
 
   bool ok() const { return code_ == StatusCode::kOk; }
   StatusCode code() const { return code_; }

@@ -21,6 +21,11 @@ constexpr const char* kColumnNames[4] = {"x_m", "y_m", "w_tr_right_m", "w_tr_lef
 // Points closer than this are "repeated".
 constexpr double kRepeatDistanceM = 1e-3;
 constexpr int kMinPoints = 4;
+// Coordinates and widths beyond these are refused (they would overflow the node count or the
+// arithmetic long before they describe a race track).
+constexpr double kMaxCoordinateM = 1e6;
+constexpr double kMaxWidthM = 1000.0;
+constexpr double kMaxLengthM = 200e3;
 
 std::string Fmt(double v) {
   std::ostringstream os;
@@ -38,7 +43,7 @@ std::string Trim(const std::string& s) {
 
 // Parses a whole field as a double; false on trailing garbage or an empty field.
 bool ParseDouble(const std::string& field, double* out) {
-  if (field.empty()) return false;
+  if (field.empty() || field.find_first_of("xX") != std::string::npos) return false;  // No hex.
   errno = 0;
   char* end = nullptr;
   *out = std::strtod(field.c_str(), &end);
@@ -93,10 +98,22 @@ StatusOr<std::vector<TrackPoint>> ParseCsv(const std::string& text, const std::s
                                        kColumnNames[k] + ") is not finite: '" + fields[k] + "'");
       }
     }
+    for (int k = 0; k < 2; ++k) {
+      if (std::abs(v[k]) > kMaxCoordinateM) {
+        return Status::InvalidArgument(where + "field " + std::to_string(k + 1) + " (" +
+                                       kColumnNames[k] + ") = " + fields[k] +
+                                       " is beyond +-1e6 m");
+      }
+    }
     for (int k = 2; k < 4; ++k) {
       if (!(v[k] > 0.0)) {
         return Status::InvalidArgument(where + "field " + std::to_string(k + 1) + " (" +
                                        kColumnNames[k] + ") must be > 0 m, got " + fields[k]);
+      }
+      if (v[k] > kMaxWidthM) {
+        return Status::InvalidArgument(where + "field " + std::to_string(k + 1) + " (" +
+                                       kColumnNames[k] + ") = " + fields[k] +
+                                       " m is wider than 1000 m");
       }
     }
     points.push_back({v[0], v[1], v[2], v[3], line_no});
@@ -228,6 +245,10 @@ StatusOr<Track> Track::FromPoints(const std::vector<TrackPoint>& pts, bool close
     if (!(p.width_left_m > 0) || !(p.width_right_m > 0)) {
       return Status::InvalidArgument(where(p) + "widths must be > 0 m");
     }
+    if (std::abs(p.x_m) > kMaxCoordinateM || std::abs(p.y_m) > kMaxCoordinateM ||
+        p.width_left_m > kMaxWidthM || p.width_right_m > kMaxWidthM) {
+      return Status::InvalidArgument(where(p) + "coordinates beyond +-1e6 m or widths over 1000 m");
+    }
     xy[i] = {p.x_m, p.y_m};
   }
   // Repeated consecutive points.
@@ -259,6 +280,15 @@ StatusOr<Track> Track::FromPoints(const std::vector<TrackPoint>& pts, bool close
   std::vector<double> cum(segs + 1, 0.0);
   for (int i = 0; i < segs; ++i) cum[i + 1] = cum[i] + seg_len[i];
   const double total = cum[segs];
+  if (total > kMaxLengthM) {
+    return Status::InvalidArgument(source + ": the track is " + Fmt(total) +
+                                   " m long; at most 200 km is supported");
+  }
+  if (total < 10.0 * options.step_m) {
+    return Status::InvalidArgument(source + ": the track is " + Fmt(total) +
+                                   " m long; it needs at least 10 x step_m = " +
+                                   Fmt(10.0 * options.step_m) + " m");
+  }
   const int n_int = std::max(8, static_cast<int>(std::lround(total / options.step_m)));
   const int n = closed ? n_int : n_int + 1;
   const double h = total / n_int;

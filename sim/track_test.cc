@@ -102,6 +102,16 @@ TEST(TrackLoaderTest, BoundariesCrossAfterSmoothing) {
   ExpectLoadError("overlap.csv", os.str(), {"boundaries cross"});
 }
 
+TEST(TrackLoaderTest, HugeOrTinyTracksAreRefusedNotHung) {
+  ExpectLoadError("huge.csv", "0,0,5,5\n1e9,0,5,5\n1e9,1e9,5,5\n0,1e9,5,5\n",
+                  {":2:", "beyond +-1e6 m"});
+  ExpectLoadError("wide.csv", "0,0,5,5\n100,0,5000,5\n100,100,5,5\n0,100,5,5\n",
+                  {":2:", "wider than 1000 m"});
+  ExpectLoadError("tiny.csv", "0,0,5,5\n0.002,0,5,5\n0.002,0.002,5,5\n0,0.002,5,5\n",
+                  {"long; it needs at least"});
+  ExpectLoadError("hex.csv", "0x10,0,5,5\n", {":1:", "not a number"});
+}
+
 TEST(TrackLoaderTest, MissingFileIsNotFound) {
   StatusOr<Track> t = Track::LoadCsvFile("/nonexistent/track.csv");
   ASSERT_FALSE(t.ok());
@@ -162,9 +172,11 @@ TEST(TrackTest, WidthsAreCorrectedForTheSmoothingShift) {
   const double s_corner = t->centreline().Project({100, 0}).s_m;
   EXPECT_LT(t->WidthLeft(s_corner), 6.0 - 0.3);
   EXPECT_NEAR(t->WidthLeft(s_corner) + t->WidthRight(s_corner), 12.0, 0.05);
-  // The outer boundary point is where it was: the corner of the 6 m offset square.
+  // The outer boundary point is where the file put it: the raw corner plus 6 m along the
+  // outward bisector (the raw polyline's normal at the corner).
   const Eigen::Vector2d outer = t->centreline().FromFrenet(s_corner, -t->WidthRight(s_corner));
-  EXPECT_LT((outer - Eigen::Vector2d(100 + 6, -6)).norm(), 6 * std::sqrt(2.0));
+  const Eigen::Vector2d expected = Eigen::Vector2d(100, 0) + 6 * Eigen::Vector2d(1, -1).normalized();
+  EXPECT_LT((outer - expected).norm(), 0.2) << outer.transpose();
 }
 
 TEST(TrackTest, ShippedTracksLoadWithBoundedSmoothing) {

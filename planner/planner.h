@@ -1,0 +1,131 @@
+// Minimum-lap-time drift planner (MLTDP, paper Sec. 3) on Ceres.
+//
+// The optimal control problem in the spatial domain: states [v, beta, r, l, dpsi] and controls
+// [delta_f, lambda_r] at nodes along the track's arc length; objective the lap time
+// integral (1 - l kappa) / (v cos(dpsi + beta)) ds; dynamics as trapezoidal collocation defects of
+// the sim's planning model (sim/vehicle.h, instantiated with ceres::Jet); the paper's state and
+// control bounds as Ceres parameter bounds; road-boundary constraints on the four body corners.
+// Equality and inequality constraints are handled by an augmented-Lagrangian outer loop around
+// Ceres (multipliers, a penalty schedule, slack variables bounded by Ceres). See docs/planner.md.
+#ifndef DRIFTLAB_PLANNER_PLANNER_H_
+#define DRIFTLAB_PLANNER_PLANNER_H_
+
+#include <atomic>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "sim/status.h"
+#include "sim/track.h"
+#include "sim/vehicle.h"
+
+namespace driftlab {
+
+struct PlannerOptions {
+  VehicleParams vehicle;              // Paper Table 1 (plus width).
+  double ds_m = 1.0;                  // Grid spacing along the track.
+  // Mesh continuation: solve first on grids this many times coarser (each level halves the
+  // spacing down to ds_m). 0 = solve on the final grid only.
+  int coarse_levels = 2;
+
+  // Bounds (paper Sec. 3.3).
+  double min_speed_mps = 1.0;         // The paper's 0, raised so that dt/ds stays finite.
+  double max_speed_mps = 30.0;
+  double max_sideslip_rad = 0.5235987755982988;     // pi/6.
+  double max_yaw_rate_radps = 1.5707963267948966;   // pi/2.
+  double max_heading_error_rad = 1.5707963267948966;
+  double max_steer_rad = 0.5235987755982988;        // pi/6.
+  double min_slip_ratio = -0.9;       // The paper's -1 is a locked wheel (s_x infinite).
+  double max_slip_ratio = 1.0;        // The paper gives none.
+  double boundary_margin_m = 0.05;    // Body corners stay this far inside the boundaries.
+  // Weight of the control-rate regularisation, relative to the (normalised) lap time:
+  // w * sum(((d delta/ds)^2 + (d lambda/ds)^2) / 0.1^2 * ds). Conditions the solve.
+  double control_rate_weight = 1e-4;
+
+  // Convergence (all three must hold).
+  double defect_tolerance = 1e-6;            // Max |defect| / state scale.
+  double boundary_tolerance_m = 1e-3;        // Max corner violation.
+  double lap_time_tolerance = 1e-6;          // Relative change of lap time between outer iterations.
+  int max_outer_iterations = 30;
+  int max_inner_iterations = 200;            // Ceres iterations per outer iteration.
+  double initial_penalty = 10.0;
+  double max_penalty = 1e10;
+  int num_threads = 1;                       // Ceres residual evaluation threads.
+
+  Status IsValid() const;
+};
+
+// One node of a plan.
+struct PlanNode {
+  double s_m = 0.0;                // Track arc length.
+  double x_m = 0.0, y_m = 0.0;     // CG position.
+  double yaw_rad = 0.0;            // Body heading psi = track heading + dpsi.
+  double speed_mps = 0.0;          // v.
+  double sideslip_rad = 0.0;       // beta.
+  double yaw_rate_radps = 0.0;     // r.
+  double lateral_m = 0.0;          // l, left positive.
+  double heading_error_rad = 0.0;  // dpsi.
+  double steer_rad = 0.0;          // delta_f.
+  double slip_ratio = 0.0;         // lambda_r.
+  double time_s = 0.0;             // Time at this node from the start.
+};
+
+struct PlannerSummary {
+  bool converged = false;
+  std::string termination;          // Why the solve stopped, in words.
+  int outer_iterations = 0;
+  int inner_iterations = 0;         // Ceres iterations, all levels together.
+  double solve_time_s = 0.0;
+  double max_scaled_defect = 0.0;
+  double max_boundary_violation_m = 0.0;
+  double lap_time_change = 0.0;     // Relative, last outer iteration.
+  double final_penalty = 0.0;
+  int nodes = 0;
+};
+
+struct Plan {
+  std::string track_name;
+  bool closed = true;
+  double lap_time_s = 0.0;          // Closed: one lap; open: start to end.
+  std::vector<PlanNode> nodes;
+  PlannerSummary summary;
+  PlannerOptions options;           // Model and solver parameters used.
+};
+
+// Progress of a solve: level (0 = coarsest), outer iteration, current lap time and violation.
+struct PlannerProgress {
+  int level = 0, levels = 1;
+  int outer_iteration = 0;
+  double lap_time_s = 0.0;
+  double max_scaled_defect = 0.0;
+};
+
+// Cooperative cancellation and progress for long solves; both optional.
+struct PlannerControl {
+  const std::atomic<bool>* cancel = nullptr;
+  std::function<void(const PlannerProgress&)> on_progress;
+};
+
+// Solves the minimum-lap-time problem on `track`. Fails with INVALID_ARGUMENT for invalid options
+// or a track narrower than the car (naming where). A solve that does not converge still returns
+// its best iterate, with summary.converged = false and the residuals in the summary. A cancelled
+// solve fails with CANCELLED.
+StatusOr<Plan> PlanMinimumLapTime(const Track& track, const PlannerOptions& options,
+                                  const PlannerControl& control = {});
+
+// Time of a point mass with the friction limit mu g and the speed cap on the track's centreline,
+// by the same quasi-steady speed profile the planner starts from, but with the full friction
+// circle for braking and driving. A lower bound of the plan's lap time (up to path shortening by
+// the track width, which the caller accounts for).
+double PointMassLapTime(const Track& track, double mu, double gravity_mps2, double max_speed_mps);
+
+// Writes the plan as CSV: a '#' header with the summary and parameters, then one row per node
+// (s_m,x_m,y_m,yaw_rad,speed_mps,sideslip_rad,yaw_rate_radps,lateral_m,heading_error_rad,
+// steer_rad,slip_ratio,time_s).
+std::string PlanToCsv(const Plan& plan);
+// The summary and the parameters as one JSON object.
+std::string PlanSummaryJson(const Plan& plan);
+
+}  // namespace driftlab
+
+#endif  // DRIFTLAB_PLANNER_PLANNER_H_
