@@ -2,8 +2,6 @@
 
 #include <algorithm>
 #include <chrono>
-#include <cstdio>
-#include <cstdlib>
 #include <cmath>
 #include <iomanip>
 #include <memory>
@@ -12,15 +10,20 @@
 #include <ceres/ceres.h>
 
 #include "sim/angles.h"
+#include "sim/json.h"
 #include "sim/reference.h"
 
 namespace driftlab {
 namespace {
 
-// Node variables z = [v, beta, r, l, dpsi, delta, lambda]; four slacks per node for the corner
-// inequalities.
+// Node variables z = [v, beta, r, l, dpsi, delta, lambda] and, per node, 11 inequalities g <= 0:
+// the four body corners, then the bounds v <= v_max, +-beta, +-delta, lambda_min <= lambda <=
+// lambda_max. The bounds that optimal laps hit are AL inequalities rather than Ceres bounds,
+// whose projected steps stall when a variable sits on its bound (docs/planner.md); Ceres keeps a
+// slightly wider box as a hard safety limit.
 constexpr int kNz = 7;
-constexpr int kNs = 4;
+constexpr int kNs = 11;
+constexpr int kNumCorners = 4;
 enum { kV = 0, kBeta, kR, kL, kDpsi, kDelta, kLambda };
 // Defect scales: a defect of one scale unit is "large". Scaled defects are dimensionless.
 constexpr double kDefectScale[5] = {10.0, 0.5, 1.0, 1.0, 0.5};
@@ -62,68 +65,149 @@ Grid MakeGrid(const Track& track, double ds_target) {
 struct Multipliers {
   double rho = 10.0;
   std::vector<double> defect;  // 5 per interval.
-  std::vector<double> corner;  // 4 per node.
+  std::vector<double> corner;  // kNs per node: corners and bounds.
+};
+
+// The planning model at every node, evaluated once per Ceres evaluation (with 7-dimensional
+// Jets for the Jacobians) and shared by the interval costs: each node's dynamics would otherwise
+// be differentiated three times, with 14-dimensional Jets.
+struct NodeRates {
+  double f[5];       // d/ds of [v, beta, r, l, dpsi].
+  double df[5][kNz]; // Their derivatives w.r.t. the node's variables.
+  double dtds;       // dt/ds, the objective's integrand.
+  double ddtds[kNz];
+  bool valid;        // s_dot large enough.
+};
+
+template <typename T>
+bool EvalNode(const VehicleParams& p, const T* z, double kappa, T f[5], T* dtds) {
+  using std::cos;
+  const T s_dot_num = z[kV] * cos(z[kDpsi] + z[kBeta]);
+  const T num = T(1.0) - z[kL] * kappa;
+  if (Value(s_dot_num) / Value(num) < kMinSDot) return false;
+  const model::SpatialRates<T> r = model::SpatialDynamics<T>(
+      p, z[kV], z[kBeta], z[kR], z[kL], z[kDpsi], T(kappa), z[kDelta], z[kLambda]);
+  f[0] = r.dv;
+  f[1] = r.dbeta;
+  f[2] = r.dr;
+  f[3] = r.dl;
+  f[4] = r.ddpsi;
+  *dtds = r.dt;
+  return true;
+}
+
+class NodeCache : public ceres::EvaluationCallback {
+ public:
+  NodeCache(const VehicleParams* p, const std::vector<double>* kappa, std::vector<double>* z)
+      : p_(p), kappa_(kappa), z_(z), nodes_(kappa->size()) {}
+
+  void PrepareForEvaluation(bool evaluate_jacobians, bool new_evaluation_point) override {
+    if (!new_evaluation_point && (!evaluate_jacobians || have_jacobians_)) return;
+    Refresh(evaluate_jacobians);
+  }
+
+  // Recomputes every node at the current variables.
+  void Refresh(bool jacobians) {
+    using Jet = ceres::Jet<double, kNz>;
+    for (size_t k = 0; k < nodes_.size(); ++k) {
+      const double* z = &(*z_)[k * kNz];
+      NodeRates& n = nodes_[k];
+      if (jacobians) {
+        Jet zj[kNz], f[5], t;
+        for (int i = 0; i < kNz; ++i) zj[i] = Jet(z[i], i);
+        n.valid = EvalNode(*p_, zj, (*kappa_)[k], f, &t);
+        if (!n.valid) continue;
+        for (int i = 0; i < 5; ++i) {
+          n.f[i] = f[i].a;
+          for (int c = 0; c < kNz; ++c) n.df[i][c] = f[i].v[c];
+        }
+        n.dtds = t.a;
+        for (int c = 0; c < kNz; ++c) n.ddtds[c] = t.v[c];
+      } else {
+        n.valid = EvalNode(*p_, z, (*kappa_)[k], n.f, &n.dtds);
+      }
+    }
+    have_jacobians_ = jacobians;
+  }
+
+  const NodeRates& node(int k) const { return nodes_[k]; }
+
+ private:
+  const VehicleParams* p_;
+  const std::vector<double>* kappa_;
+  std::vector<double>* z_;
+  std::vector<NodeRates> nodes_;
+  bool have_jacobians_ = false;
 };
 
 // Trapezoidal collocation defect of interval k (paper Eq. state_equ, in the spatial form):
 // x_{k+1} - x_k - ds/2 (f(z_k) + f(z_{k+1})), scaled, as AL residuals sqrt(rho) (c + mu / rho).
-struct DefectCost {
-  const VehicleParams* p;
-  double kappa0, kappa1, ds;
-  const Multipliers* m;
-  int index;  // First multiplier.
+class DefectCost : public ceres::SizedCostFunction<5, kNz, kNz> {
+ public:
+  DefectCost(const NodeCache* cache, int k, int j, double ds, const Multipliers* m)
+      : cache_(cache), k_(k), j_(j), ds_(ds), m_(m) {}
 
-  template <typename T>
-  bool Rates(const T* z, double kappa, model::SpatialRates<T>* out) const {
-    using std::cos;
-    const T s_dot_num = z[kV] * cos(z[kDpsi] + z[kBeta]);
-    if (Value(s_dot_num) / (1.0 - Value(z[kL]) * kappa) < kMinSDot) return false;
-    *out = model::SpatialDynamics<T>(*p, z[kV], z[kBeta], z[kR], z[kL], z[kDpsi], T(kappa),
-                                     z[kDelta], z[kLambda]);
-    return true;
-  }
-
-  template <typename T>
-  bool operator()(const T* z0, const T* z1, T* res) const {
-    model::SpatialRates<T> f0, f1;
-    if (!Rates(z0, kappa0, &f0) || !Rates(z1, kappa1, &f1)) return false;
-    const T h(0.5 * ds);
-    const T d[5] = {z1[kV] - z0[kV] - h * (f0.dv + f1.dv),
-                    z1[kBeta] - z0[kBeta] - h * (f0.dbeta + f1.dbeta),
-                    z1[kR] - z0[kR] - h * (f0.dr + f1.dr),
-                    z1[kL] - z0[kL] - h * (f0.dl + f1.dl),
-                    z1[kDpsi] - z0[kDpsi] - h * (f0.ddpsi + f1.ddpsi)};
-    const double sr = std::sqrt(m->rho);
+  bool Evaluate(const double* const* x, double* res, double** jac) const override {
+    const NodeRates& a = cache_->node(k_);
+    const NodeRates& b = cache_->node(j_);
+    if (!a.valid || !b.valid) return false;
+    const double h = 0.5 * ds_, sr = std::sqrt(m_->rho);
     for (int i = 0; i < 5; ++i) {
-      res[i] = sr * (d[i] / kDefectScale[i]) + T(m->defect[index + i] / sr);
+      const double d = x[1][i] - x[0][i] - h * (a.f[i] + b.f[i]);
+      res[i] = sr * d / kDefectScale[i] + m_->defect[5 * k_ + i] / sr;
+    }
+    for (int side = 0; side < 2; ++side) {
+      if (!jac || !jac[side]) continue;
+      const NodeRates& n = side == 0 ? a : b;
+      const double sign = side == 0 ? -1.0 : 1.0;
+      for (int i = 0; i < 5; ++i) {
+        const double w = sr / kDefectScale[i];
+        for (int c = 0; c < kNz; ++c) {
+          jac[side][i * kNz + c] = w * ((c == i ? sign : 0.0) - h * n.df[i][c]);
+        }
+      }
     }
     return true;
   }
+
+ private:
+  const NodeCache* cache_;
+  int k_, j_;
+  double ds_;
+  const Multipliers* m_;
 };
 
-// Objective of interval k as a least-squares term: sqrt(2 w ds (T_k + T_{k+1}) / 2) squared
-// over 2 is w times the trapezoidal lap-time integral; w normalises the lap time to ~1.
-struct TimeCost {
-  double kappa0, kappa1, ds, weight;
+// Objective of interval k as a least-squares term: sqrt(w ds (T_k + T_{k+1})) squared over 2 is
+// w times the trapezoidal lap-time integral; w normalises the lap time to ~1.
+class TimeCost : public ceres::SizedCostFunction<1, kNz, kNz> {
+ public:
+  TimeCost(const NodeCache* cache, int k, int j, double ds, double weight)
+      : cache_(cache), k_(k), j_(j), ds_(ds), weight_(weight) {}
 
-  template <typename T>
-  static bool DtDs(const T* z, double kappa, T* out) {
-    using std::cos;
-    const T s_dot_num = z[kV] * cos(z[kDpsi] + z[kBeta]);
-    const T num = T(1.0) - z[kL] * kappa;
-    if (Value(s_dot_num) / Value(num) < kMinSDot) return false;
-    *out = num / s_dot_num;
+  bool Evaluate(const double* const*, double* res, double** jac) const override {
+    const NodeRates& a = cache_->node(k_);
+    const NodeRates& b = cache_->node(j_);
+    if (!a.valid || !b.valid) return false;
+    const double wd = weight_ * ds_;
+    res[0] = std::sqrt(wd * (a.dtds + b.dtds));
+    for (int side = 0; side < 2; ++side) {
+      if (!jac || !jac[side]) continue;
+      const NodeRates& n = side == 0 ? a : b;
+      for (int c = 0; c < kNz; ++c) jac[side][c] = wd * n.ddtds[c] / (2.0 * res[0]);
+    }
     return true;
   }
 
-  template <typename T>
-  bool operator()(const T* z0, const T* z1, T* res) const {
-    using std::sqrt;
-    T t0, t1;
-    if (!DtDs(z0, kappa0, &t0) || !DtDs(z1, kappa1, &t1)) return false;
-    res[0] = sqrt(T(weight * ds) * (t0 + t1));
-    return true;
+  // dt/ds at a node, in double (for evaluations outside Ceres).
+  static bool DtDs(const VehicleParams& p, const double* z, double kappa, double* out) {
+    double f[5];
+    return EvalNode(p, z, kappa, f, out);
   }
+
+ private:
+  const NodeCache* cache_;
+  int k_, j_;
+  double ds_, weight_;
 };
 
 // Control-rate regularisation of interval k: sqrt(w ds) (u_{k+1} - u_k) / (ds u_scale). Gives the
@@ -154,26 +238,45 @@ void CornerLaterals(const VehicleParams& p, const T& l, const T& dpsi, T out[4])
   out[3] = l - p.cg_to_rear_m * sn - half_w * cs;   // Rear right.
 }
 
-// Corner inequalities g <= 0. With a slack, g + slack = 0, slack >= 0, the AL term
+// The inequalities of one node, g <= 0, each divided by its scale.
+template <typename T>
+void NodeInequalities(const VehicleParams& p, const PlannerOptions& o, double width_left,
+                      double width_right, const T* z, T g[kNs]) {
+  T lat[4];
+  CornerLaterals(p, z[kL], z[kDpsi], lat);
+  const double wl = width_left - o.boundary_margin_m, wr = width_right - o.boundary_margin_m;
+  g[0] = (lat[0] - wl) / kCornerScale;
+  g[1] = (lat[1] - wl) / kCornerScale;
+  g[2] = (-wr - lat[2]) / kCornerScale;
+  g[3] = (-wr - lat[3]) / kCornerScale;
+  g[4] = (z[kV] - o.max_speed_mps) / kDefectScale[kV];
+  g[5] = (z[kBeta] - o.max_sideslip_rad) / kDefectScale[kBeta];
+  g[6] = (-z[kBeta] - o.max_sideslip_rad) / kDefectScale[kBeta];
+  g[7] = (z[kDelta] - o.max_steer_rad) / 0.5;
+  g[8] = (-z[kDelta] - o.max_steer_rad) / 0.5;
+  g[9] = (z[kLambda] - o.max_slip_ratio) / 0.1;
+  g[10] = (o.min_slip_ratio - z[kLambda]) / 0.1;
+}
+
+// Inequalities g <= 0. With a slack, g + slack = 0, slack >= 0, the AL term
 // (rho/2) (g + slack + mu/rho)^2 is minimised over the slack in closed form by
 // slack = max(0, -g - mu/rho), leaving the residual sqrt(rho) max(0, g + mu/rho) (the PHR form).
 // Eliminating the slack this way, rather than as a Ceres-bounded variable, keeps projected
-// Levenberg-Marquardt steps from stalling on active corners (docs/planner.md).
-struct CornerCost {
+// trust-region steps from stalling on active constraints (docs/planner.md).
+struct InequalityCost {
   const VehicleParams* p;
-  double width_left, width_right, margin;
+  const PlannerOptions* o;
+  double width_left, width_right;
   const Multipliers* m;
   int index;
 
   template <typename T>
   bool operator()(const T* z, T* res) const {
-    T lat[4];
-    CornerLaterals(*p, z[kL], z[kDpsi], lat);
-    const T g[4] = {lat[0] - (width_left - margin), lat[1] - (width_left - margin),
-                    -(width_right - margin) - lat[2], -(width_right - margin) - lat[3]};
+    T g[kNs];
+    NodeInequalities(*p, *o, width_left, width_right, z, g);
     const double sr = std::sqrt(m->rho);
-    for (int j = 0; j < 4; ++j) {
-      const T shifted = g[j] / kCornerScale + T(m->corner[index + j] / m->rho);
+    for (int j = 0; j < kNs; ++j) {
+      const T shifted = g[j] + T(m->corner[index + j] / m->rho);
       res[j] = Value(shifted) > 0.0 ? sr * shifted : T(0.0);
     }
     return true;
@@ -196,6 +299,7 @@ class CancelCallback : public ceres::IterationCallback {
 struct Evaluation {
   double max_scaled_defect = 0.0;
   double max_boundary_violation_m = 0.0;
+  double max_bound_violation = 0.0;  // Scaled, of the AL-handled variable bounds.
   double lap_time_s = 0.0;
   bool valid = true;
 };
@@ -214,30 +318,19 @@ class Ocp {
   const Grid& grid() const { return g_; }
   Multipliers& multipliers() { return m_; }
 
-  void CornerResiduals(int k, double g[4]) const {
-    double lat[4];
-    CornerLaterals(o_.vehicle, z(k)[kL], z(k)[kDpsi], lat);
-    const double wl = g_.width_left[k] - o_.boundary_margin_m;
-    const double wr = g_.width_right[k] - o_.boundary_margin_m;
-    g[0] = lat[0] - wl;
-    g[1] = lat[1] - wl;
-    g[2] = -wr - lat[2];
-    g[3] = -wr - lat[3];
-  }
-
   // Builds the Ceres problem once; costs read the multipliers and penalty through m_.
   void Build(double time_weight) {
+    cache_ = std::make_unique<NodeCache>(&o_.vehicle, &g_.kappa, &z_);
     ceres::Problem::Options po;
     po.cost_function_ownership = ceres::TAKE_OWNERSHIP;
+    po.evaluation_callback = cache_.get();
     problem_ = std::make_unique<ceres::Problem>(po);
     for (int k = 0; k < g_.intervals(); ++k) {
       const int j = (k + 1) % g_.n;
-      auto* defect = new ceres::AutoDiffCostFunction<DefectCost, 5, kNz, kNz>(
-          new DefectCost{&o_.vehicle, g_.kappa[k], g_.kappa[j], g_.ds, &m_, 5 * k});
-      problem_->AddResidualBlock(defect, nullptr, z(k), z(j));
-      auto* time = new ceres::AutoDiffCostFunction<TimeCost, 1, kNz, kNz>(
-          new TimeCost{g_.kappa[k], g_.kappa[j], g_.ds, time_weight});
-      problem_->AddResidualBlock(time, nullptr, z(k), z(j));
+      problem_->AddResidualBlock(new DefectCost(cache_.get(), k, j, g_.ds, &m_), nullptr, z(k),
+                                 z(j));
+      problem_->AddResidualBlock(new TimeCost(cache_.get(), k, j, g_.ds, time_weight), nullptr,
+                                 z(k), z(j));
       if (o_.control_rate_weight > 0) {
         auto* rate = new ceres::AutoDiffCostFunction<ControlRateCost, 2, kNz, kNz>(
             new ControlRateCost{g_.ds, std::sqrt(2.0 * o_.control_rate_weight)});
@@ -245,16 +338,22 @@ class Ocp {
       }
     }
     for (int k = 0; k < g_.n; ++k) {
-      auto* corner = new ceres::AutoDiffCostFunction<CornerCost, 4, kNz>(
-          new CornerCost{&o_.vehicle, g_.width_left[k], g_.width_right[k], o_.boundary_margin_m,
-                         &m_, kNs * k});
-      problem_->AddResidualBlock(corner, nullptr, z(k));
-      const double lo[kNz] = {o_.min_speed_mps, -o_.max_sideslip_rad, -o_.max_yaw_rate_radps,
-                              -g_.width_right[k], -o_.max_heading_error_rad, -o_.max_steer_rad,
-                              o_.min_slip_ratio};
-      const double hi[kNz] = {o_.max_speed_mps, o_.max_sideslip_rad, o_.max_yaw_rate_radps,
-                              g_.width_left[k], o_.max_heading_error_rad, o_.max_steer_rad,
-                              o_.max_slip_ratio};
+      auto* ineq = new ceres::AutoDiffCostFunction<InequalityCost, kNs, kNz>(
+          new InequalityCost{&o_.vehicle, &o_, g_.width_left[k], g_.width_right[k], &m_,
+                             kNs * k});
+      problem_->AddResidualBlock(ineq, nullptr, z(k));
+      // The hard box: the AL-handled bounds widened, so that they never bind at a solution.
+      const double lo[kNz] = {o_.min_speed_mps,
+                              -o_.max_sideslip_rad - 0.1,
+                              -o_.max_yaw_rate_radps,
+                              -g_.width_right[k],
+                              -o_.max_heading_error_rad,
+                              -o_.max_steer_rad - 0.1,
+                              std::max(-0.95, o_.min_slip_ratio - 0.2)};
+      const double hi[kNz] = {o_.max_speed_mps + 2.0, o_.max_sideslip_rad + 0.1,
+                              o_.max_yaw_rate_radps, g_.width_left[k],
+                              o_.max_heading_error_rad, o_.max_steer_rad + 0.1,
+                              o_.max_slip_ratio + 0.2};
       for (int i = 0; i < kNz; ++i) {
         problem_->SetParameterLowerBound(z(k), i, lo[i]);
         problem_->SetParameterUpperBound(z(k), i, hi[i]);
@@ -274,7 +373,18 @@ class Ocp {
                                const std::atomic<bool>* cancel) {
     ceres::Solver::Options so;
     so.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
-    so.sparse_linear_algebra_library_type = ceres::SUITE_SPARSE;
+    switch (o_.sparse_backend) {
+      case PlannerOptions::SparseBackend::kSuiteSparse:
+        so.sparse_linear_algebra_library_type = ceres::SUITE_SPARSE;
+        break;
+      case PlannerOptions::SparseBackend::kEigen:
+        so.sparse_linear_algebra_library_type = ceres::EIGEN_SPARSE;
+        break;
+      case PlannerOptions::SparseBackend::kCxSparse:
+        so.sparse_linear_algebra_library_type = ceres::CX_SPARSE;
+        break;
+    }
+    if (o_.use_dogleg) so.trust_region_strategy_type = ceres::DOGLEG;
     so.max_num_iterations = max_iterations;
     so.function_tolerance = tolerance;
     so.gradient_tolerance = 1e-14;
@@ -294,34 +404,38 @@ class Ocp {
   void Constraints(std::vector<double>* defect, std::vector<double>* corner, Evaluation* e) const {
     defect->assign(static_cast<size_t>(g_.intervals()) * 5, 0.0);
     corner->assign(static_cast<size_t>(g_.n) * kNs, 0.0);
-    Multipliers zero;
-    zero.rho = 1.0;
-    zero.defect.assign(defect->size(), 0.0);
-    zero.corner.assign(corner->size(), 0.0);
     e->max_scaled_defect = 0.0;
     e->max_boundary_violation_m = 0.0;
     e->lap_time_s = 0.0;
     e->valid = true;
+    std::vector<NodeRates> nodes(g_.n);
+    for (int k = 0; k < g_.n; ++k) {
+      nodes[k].valid = EvalNode(o_.vehicle, z(k), g_.kappa[k], nodes[k].f, &nodes[k].dtds);
+      if (!nodes[k].valid) e->valid = false;
+    }
     for (int k = 0; k < g_.intervals(); ++k) {
       const int j = (k + 1) % g_.n;
-      DefectCost dc{&o_.vehicle, g_.kappa[k], g_.kappa[j], g_.ds, &zero, 5 * k};
-      if (!dc(z(k), z(j), &(*defect)[5 * k])) e->valid = false;
+      if (!nodes[k].valid || !nodes[j].valid) continue;
       for (int i = 0; i < 5; ++i) {
-        e->max_scaled_defect = std::max(e->max_scaled_defect, std::abs((*defect)[5 * k + i]));
+        const double d =
+            (z(j)[i] - z(k)[i] - 0.5 * g_.ds * (nodes[k].f[i] + nodes[j].f[i])) / kDefectScale[i];
+        (*defect)[5 * k + i] = d;
+        e->max_scaled_defect = std::max(e->max_scaled_defect, std::abs(d));
       }
-      double t0 = 0, t1 = 0;
-      if (!TimeCost::DtDs(z(k), g_.kappa[k], &t0) || !TimeCost::DtDs(z(j), g_.kappa[j], &t1)) {
-        e->valid = false;
-      }
-      e->lap_time_s += 0.5 * g_.ds * (t0 + t1);
+      e->lap_time_s += 0.5 * g_.ds * (nodes[k].dtds + nodes[j].dtds);
     }
+    e->max_bound_violation = 0.0;
     for (int k = 0; k < g_.n; ++k) {
-      double g[4];
-      CornerResiduals(k, g);
-      for (int jj = 0; jj < 4; ++jj) {
-        (*corner)[kNs * k + jj] =
-            std::max(g[jj] / kCornerScale, -m_.corner[kNs * k + jj] / m_.rho);
-        e->max_boundary_violation_m = std::max(e->max_boundary_violation_m, g[jj]);
+      double g[kNs];
+      NodeInequalities(o_.vehicle, o_, g_.width_left[k], g_.width_right[k], z(k), g);
+      for (int jj = 0; jj < kNs; ++jj) {
+        (*corner)[kNs * k + jj] = std::max(g[jj], -m_.corner[kNs * k + jj] / m_.rho);
+        if (jj < kNumCorners) {
+          e->max_boundary_violation_m =
+              std::max(e->max_boundary_violation_m, g[jj] * kCornerScale);
+        } else {
+          e->max_bound_violation = std::max(e->max_bound_violation, g[jj]);
+        }
       }
     }
   }
@@ -333,6 +447,7 @@ class Ocp {
   const PlannerOptions& o_;
   std::vector<double> z_;
   Multipliers m_;
+  std::unique_ptr<NodeCache> cache_;
   std::unique_ptr<ceres::Problem> problem_;
 };
 
@@ -482,7 +597,6 @@ StatusOr<Plan> PlanMinimumLapTime(const Track& track, const PlannerOptions& o,
     for (int outer = 0; outer < o.max_outer_iterations; ++outer) {
       const ceres::Solver::Summary inner =
           ocp->Solve(o.max_inner_iterations, final_level ? 1e-12 : 1e-9, control.cancel);
-      if (std::getenv("DRIFTLAB_PLANNER_DEBUG_FULL")) fprintf(stderr, "%s\n", inner.FullReport().c_str());
       sum.inner_iterations += static_cast<int>(inner.iterations.size());
       ++sum.outer_iterations;
       if (control.cancel && control.cancel->load()) {
@@ -495,26 +609,11 @@ StatusOr<Plan> PlanMinimumLapTime(const Track& track, const PlannerOptions& o,
       double viol = 0.0;
       for (double d : defect) viol = std::max(viol, std::abs(d));
       for (double c : corner) viol = std::max(viol, std::abs(c));
-      if (std::getenv("DRIFTLAB_PLANNER_DEBUG")) {
-        int worst = 0;
-        for (size_t i = 0; i < defect.size(); ++i) if (std::abs(defect[i]) > std::abs(defect[worst])) worst = i;
-        const double* zz = ocp->z(worst / 5);
-        fprintf(stderr, "  worst defect comp %d at node %d: %.3g  z=[%.3f %.3f %.3f %.3f %.3f %.3f %.3f] kappa=%.4f\n", worst % 5, worst / 5, defect[worst],
-          zz[0], zz[1], zz[2], zz[3], zz[4], zz[5], zz[6], ocp->grid().kappa[worst / 5]);
-        int wc = 0;
-        for (size_t i = 0; i < corner.size(); ++i) if (std::abs(corner[i]) > std::abs(corner[wc])) wc = i;
-        const double* zc = ocp->z(wc / 4);
-        fprintf(stderr, "  worst corner %d at node %d: %.3g z=[%.3f %.3f %.3f %.3f %.3f %.3f %.3f] wl=%.3f wr=%.3f\n", wc % 4, wc / 4, corner[wc],
-          zc[0], zc[1], zc[2], zc[3], zc[4], zc[5], zc[6], ocp->grid().width_left[wc/4], ocp->grid().width_right[wc/4]);
-        fprintf(stderr, "L%d it%d rho=%.3g eta=%.3g viol=%.3g defect=%.3g bnd=%.3g lap=%.6f inner=%d %s cost=%.6g\n",
-                level, outer, m.rho, eta, viol, eval.max_scaled_defect, eval.max_boundary_violation_m,
-                eval.lap_time_s, (int)inner.iterations.size(),
-                ceres::TerminationTypeToString(inner.termination_type), inner.final_cost);
-      }
       if (control.on_progress) {
         control.on_progress({level, levels, outer, eval.lap_time_s, eval.max_scaled_defect});
       }
       if (eval.valid && eval.max_scaled_defect <= defect_tol &&
+          eval.max_bound_violation <= defect_tol &&
           eval.max_boundary_violation_m <= boundary_tol && change <= time_tol && outer > 0) {
         converged = true;
         break;
@@ -539,13 +638,15 @@ StatusOr<Plan> PlanMinimumLapTime(const Track& track, const PlannerOptions& o,
   const Grid& g = ocp->grid();
   sum.max_scaled_defect = eval.max_scaled_defect;
   sum.max_boundary_violation_m = std::max(0.0, eval.max_boundary_violation_m);
+  sum.max_bound_violation = std::max(0.0, eval.max_bound_violation);
   sum.nodes = g.n;
   sum.termination = sum.converged
                         ? "converged: scaled defect, boundary violation and lap-time change within tolerance"
                         : "not converged after " + std::to_string(o.max_outer_iterations) +
                               " outer iterations: max scaled defect " + Fmt(sum.max_scaled_defect) +
                               ", boundary violation " + Fmt(sum.max_boundary_violation_m) +
-                              " m, lap-time change " + Fmt(sum.lap_time_change);
+                              " m, bound violation " + Fmt(sum.max_bound_violation) +
+                              ", lap-time change " + Fmt(sum.lap_time_change);
 
   // The plan: states with positions and times.
   double t = 0.0;
@@ -553,8 +654,8 @@ StatusOr<Plan> PlanMinimumLapTime(const Track& track, const PlannerOptions& o,
     const double* z = ocp->z(k);
     if (k > 0) {
       double a = 0, b = 0;
-      TimeCost::DtDs(ocp->z(k - 1), g.kappa[k - 1], &a);
-      TimeCost::DtDs(z, g.kappa[k], &b);
+      TimeCost::DtDs(o.vehicle, ocp->z(k - 1), g.kappa[k - 1], &a);
+      TimeCost::DtDs(o.vehicle, z, g.kappa[k], &b);
       t += 0.5 * g.ds * (a + b);
     }
     PlanNode node;
@@ -579,18 +680,34 @@ StatusOr<Plan> PlanMinimumLapTime(const Track& track, const PlannerOptions& o,
   return plan;
 }
 
-double PointMassLapTime(const Track& track, double mu, double gravity, double max_speed) {
-  const Grid g = MakeGrid(track, 0.5);
+double PointMassLapTime(const std::vector<Eigen::Vector2d>& points, bool closed, double ds_m,
+                        double mu, double gravity, double max_speed) {
+  StatusOr<Path> path = Path::FromPoints(points, closed, ds_m);
+  if (!path.ok()) return 0.0;
+  const int n = path->num_nodes();
+  std::vector<double> kappa(n);
+  for (int i = 0; i < n; ++i) kappa[i] = path->Curvature(path->node_s(i));
   SpeedProfileOptions sp;
   sp.mu = mu;
   sp.gravity_mps2 = gravity;
   sp.max_speed_mps = max_speed;
   sp.max_accel_mps2 = sp.max_decel_mps2 = mu * gravity;
   sp.min_speed_mps = 0.1;
-  const std::vector<double> v = QuasiSteadySpeedProfile(g.kappa, g.ds, g.closed, sp);
+  const std::vector<double> v = QuasiSteadySpeedProfile(kappa, path->node_spacing_m(), closed, sp);
   double t = 0.0;
-  for (int k = 0; k < g.intervals(); ++k) t += 2 * g.ds / (v[k] + v[(k + 1) % g.n]);
+  const int intervals = closed ? n : n - 1;
+  for (int k = 0; k < intervals; ++k) {
+    t += 2 * path->node_spacing_m() / (v[k] + v[(k + 1) % n]);
+  }
   return t;
+}
+
+double PointMassLapTime(const Plan& plan) {
+  std::vector<Eigen::Vector2d> pts;
+  for (const PlanNode& n : plan.nodes) pts.push_back({n.x_m, n.y_m});
+  const double ds = plan.options.ds_m;
+  return PointMassLapTime(pts, plan.closed, std::min(ds, 1.0), plan.options.vehicle.mu,
+                          plan.options.vehicle.gravity_mps2, plan.options.max_speed_mps);
 }
 
 std::string PlanToCsv(const Plan& plan) {
@@ -623,20 +740,24 @@ std::string PlanSummaryJson(const Plan& plan) {
   const double mean_beta = plan.nodes.empty() ? 0.0 : sum_abs_beta / plan.nodes.size();
   std::ostringstream os;
   os << std::setprecision(10);
-  os << "{\"track\":\"" << plan.track_name << "\",\"closed\":" << (plan.closed ? "true" : "false")
+  os << "{\"track\":" << JsonString(plan.track_name) << ",\"closed\":" << (plan.closed ? "true" : "false")
      << ",\"lap_time_s\":" << plan.lap_time_s << ",\"converged\":" << (s.converged ? "true" : "false")
-     << ",\"termination\":\"" << s.termination << "\",\"outer_iterations\":" << s.outer_iterations
+     << ",\"termination\":" << JsonString(s.termination) << ",\"outer_iterations\":" << s.outer_iterations
      << ",\"inner_iterations\":" << s.inner_iterations << ",\"solve_time_s\":" << s.solve_time_s
+     << ",\"final_penalty\":" << s.final_penalty
      << ",\"max_scaled_defect\":" << s.max_scaled_defect
      << ",\"max_boundary_violation_m\":" << s.max_boundary_violation_m
+     << ",\"max_bound_violation\":" << s.max_bound_violation
      << ",\"lap_time_change\":" << s.lap_time_change << ",\"nodes\":" << s.nodes
      << ",\"max_sideslip_deg\":" << RadToDeg(max_beta) << ",\"mean_abs_sideslip_deg\":"
      << RadToDeg(mean_beta) << ",\"max_speed_mps\":" << max_v
+     << ",\"point_mass_lap_time_s\":" << PointMassLapTime(plan)
      << ",\"options\":{\"ds_m\":" << o.ds_m << ",\"coarse_levels\":" << o.coarse_levels
      << ",\"min_speed_mps\":" << o.min_speed_mps << ",\"max_speed_mps\":" << o.max_speed_mps
      << ",\"max_sideslip_rad\":" << o.max_sideslip_rad << ",\"max_yaw_rate_radps\":"
      << o.max_yaw_rate_radps << ",\"max_heading_error_rad\":" << o.max_heading_error_rad
      << ",\"max_steer_rad\":" << o.max_steer_rad << ",\"min_slip_ratio\":" << o.min_slip_ratio
+     << ",\"control_rate_weight\":" << o.control_rate_weight
      << ",\"max_slip_ratio\":" << o.max_slip_ratio << ",\"boundary_margin_m\":"
      << o.boundary_margin_m << ",\"defect_tolerance\":" << o.defect_tolerance
      << ",\"boundary_tolerance_m\":" << o.boundary_tolerance_m << ",\"lap_time_tolerance\":"

@@ -35,22 +35,31 @@ struct PlannerOptions {
   double max_yaw_rate_radps = 1.5707963267948966;   // pi/2.
   double max_heading_error_rad = 1.5707963267948966;
   double max_steer_rad = 0.5235987755982988;        // pi/6.
-  double min_slip_ratio = -0.9;       // The paper's -1 is a locked wheel (s_x infinite).
-  double max_slip_ratio = 1.0;        // The paper gives none.
+  // The paper bounds lambda_r >= -1 (a locked wheel, where s_x is infinite) and gives no upper
+  // bound. The tyre force peaks at a combined slip of 0.18 (lambda -0.153 braking, 0.22 driving);
+  // at these bounds it is 98.8 % of the peak. Beyond, the force only falls, and the Magic
+  // Formula's top is so flat that the gradient vanishes and Gauss-Newton stalls there (seen on
+  // norisring and nelson_ledges with [-0.9, 1]).
+  double min_slip_ratio = -0.13;
+  double max_slip_ratio = 0.15;
   double boundary_margin_m = 0.05;    // Body corners stay this far inside the boundaries.
   // Weight of the control-rate regularisation, relative to the (normalised) lap time:
   // w * sum(((d delta/ds)^2 + (d lambda/ds)^2) / 0.1^2 * ds). Conditions the solve.
-  double control_rate_weight = 1e-4;
+  double control_rate_weight = 1e-3;
 
   // Convergence (all three must hold).
   double defect_tolerance = 1e-6;            // Max |defect| / state scale.
   double boundary_tolerance_m = 1e-3;        // Max corner violation.
   double lap_time_tolerance = 1e-6;          // Relative change of lap time between outer iterations.
   int max_outer_iterations = 30;
-  int max_inner_iterations = 200;            // Ceres iterations per outer iteration.
+  int max_inner_iterations = 60;             // Ceres iterations per outer iteration.
   double initial_penalty = 10.0;
   double max_penalty = 1e10;
   int num_threads = 1;                       // Ceres residual evaluation threads.
+  // Sparse Cholesky library for Ceres' SPARSE_NORMAL_CHOLESKY (docs/benchmarks.md compares them).
+  enum class SparseBackend { kSuiteSparse, kEigen, kCxSparse };
+  SparseBackend sparse_backend = SparseBackend::kSuiteSparse;
+  bool use_dogleg = true;                    // Trust region: dogleg (measured faster) or LM.
 
   Status IsValid() const;
 };
@@ -78,6 +87,7 @@ struct PlannerSummary {
   double solve_time_s = 0.0;
   double max_scaled_defect = 0.0;
   double max_boundary_violation_m = 0.0;
+  double max_bound_violation = 0.0; // Scaled excess over the speed, sideslip, steer, slip bounds.
   double lap_time_change = 0.0;     // Relative, last outer iteration.
   double final_penalty = 0.0;
   int nodes = 0;
@@ -113,11 +123,14 @@ struct PlannerControl {
 StatusOr<Plan> PlanMinimumLapTime(const Track& track, const PlannerOptions& options,
                                   const PlannerControl& control = {});
 
-// Time of a point mass with the friction limit mu g and the speed cap on the track's centreline,
-// by the same quasi-steady speed profile the planner starts from, but with the full friction
-// circle for braking and driving. A lower bound of the plan's lap time (up to path shortening by
-// the track width, which the caller accounts for).
-double PointMassLapTime(const Track& track, double mu, double gravity_mps2, double max_speed_mps);
+// Lap time of a point mass on the path through `points` whose total acceleration is at most
+// mu g and whose speed is capped: its time-optimal speed profile on that path (quasi-steady,
+// forward and backward passes in the friction circle). On a plan's own path it is a lower bound
+// of the plan's lap time, since the single-track model's tyre forces sum to at most mu m g.
+double PointMassLapTime(const std::vector<Eigen::Vector2d>& points, bool closed, double ds_m,
+                        double mu, double gravity_mps2, double max_speed_mps);
+// The same on the plan's own path, with the plan's friction, gravity and speed cap.
+double PointMassLapTime(const Plan& plan);
 
 // Writes the plan as CSV: a '#' header with the summary and parameters, then one row per node
 // (s_m,x_m,y_m,yaw_rad,speed_mps,sideslip_rad,yaw_rate_radps,lateral_m,heading_error_rad,

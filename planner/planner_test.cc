@@ -1,22 +1,310 @@
 #include "planner/planner.h"
 
+#include <atomic>
+#include <cmath>
+#include <functional>
+#include <map>
+#include <sstream>
+
 #include <gtest/gtest.h>
 
+#include "sim/angles.h"
 #include "sim/builtin_tracks.h"
 
 namespace driftlab {
 namespace {
 
-TEST(PlannerTest, Smoke) {
-  const Track track = LoadBuiltinTrack("senato").value();
+// Plans are shared between tests: solving is the expensive part.
+const Plan& CachedPlan(const std::string& track, double ds) {
+  static auto* cache = new std::map<std::pair<std::string, double>, Plan>();
+  auto key = std::make_pair(track, ds);
+  auto it = cache->find(key);
+  if (it == cache->end()) {
+    PlannerOptions o;
+    o.ds_m = ds;
+    StatusOr<Plan> plan = PlanMinimumLapTime(LoadBuiltinTrack(track).value(), o);
+    EXPECT_TRUE(plan.ok()) << plan.status().ToString();
+    it = cache->emplace(key, std::move(plan).value()).first;
+  }
+  return it->second;
+}
+
+TEST(PlannerTest, InvalidOptionsAndNarrowTracksAreRefused) {
+  const Track senato = LoadBuiltinTrack("senato").value();
+  PlannerOptions o;
+  o.ds_m = 0;
+  StatusOr<Plan> p = PlanMinimumLapTime(senato, o);
+  ASSERT_FALSE(p.ok());
+  EXPECT_EQ(p.status().code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(p.status().message().find("ds_m"), std::string::npos) << p.status().message();
+  o = PlannerOptions();
+  o.min_slip_ratio = -1.0;  // A locked wheel: s_x is infinite.
+  EXPECT_NE(PlanMinimumLapTime(senato, o).status().message().find("min_slip_ratio"),
+            std::string::npos);
+  // 1.6 m of total width for a 1.8 m car.
+  std::vector<TrackPoint> pts;
+  for (int i = 0; i <= 100; ++i) pts.push_back({1.0 * i, 0.0, 0.8, 0.8, 0});
+  const Track narrow = Track::FromPoints(pts, false, "mem", "narrow").value();
+  p = PlanMinimumLapTime(narrow, PlannerOptions());
+  ASSERT_FALSE(p.ok());
+  EXPECT_NE(p.status().message().find("narrower than the car"), std::string::npos)
+      << p.status().message();
+}
+
+TEST(PlannerTest, SenatoConvergesWithinTheStatedTolerances) {
+  const Plan& plan = CachedPlan("senato", 2.0);
+  const PlannerSummary& s = plan.summary;
+  EXPECT_TRUE(s.converged) << s.termination;
+  EXPECT_LE(s.max_scaled_defect, 1e-6);
+  EXPECT_LE(s.max_boundary_violation_m, 1e-3);
+  EXPECT_LE(s.max_bound_violation, 1e-6);
+  EXPECT_LE(s.lap_time_change, 1e-6);
+  // The plan's bounds hold at every node.
+  for (const PlanNode& n : plan.nodes) {
+    EXPECT_LE(n.speed_mps, 30.0 + 1e-5);
+    EXPECT_LE(std::abs(n.sideslip_rad), kPi / 6 + 1e-6);
+    EXPECT_LE(std::abs(n.steer_rad), kPi / 6 + 1e-6);
+  }
+  // Times are consistent with the lap time.
+  EXPECT_GT(plan.nodes.back().time_s, 0.98 * plan.lap_time_s);
+  EXPECT_LT(plan.nodes.back().time_s, plan.lap_time_s);
+}
+
+TEST(PlannerTest, ReSimulationFollowsThePlan) {
+  // Integrate the planned controls with the planning model in the time domain (RK4, 5 ms,
+  // controls linear in time between nodes), restarting from the plan's state every 1 s of plan
+  // time so that the open-loop instability of a car at the limit does not hide the comparison.
+  const Plan& plan = CachedPlan("senato", 2.0);
+  const VehicleParams p = plan.options.vehicle;
+  const std::vector<PlanNode>& nodes = plan.nodes;
+  double worst_pos = 0, worst_v = 0, worst_beta = 0, worst_r = 0;
+  size_t start = 0;
+  while (start + 1 < nodes.size()) {
+    const PlanNode& s0 = nodes[start];
+    PlanningState x{s0.x_m, s0.y_m, s0.yaw_rad, s0.speed_mps, s0.sideslip_rad, s0.yaw_rate_radps};
+    double t = s0.time_s;
+    size_t k = start;
+    while (k + 1 < nodes.size() && nodes[k + 1].time_s <= s0.time_s + 1.0) {
+      const PlanNode &a = nodes[k], &b = nodes[k + 1];
+      auto u = [&](double tt) {
+        const double f = (tt - a.time_s) / (b.time_s - a.time_s);
+        return PlanningControls{(1 - f) * a.steer_rad + f * b.steer_rad,
+                                (1 - f) * a.slip_ratio + f * b.slip_ratio};
+      };
+      const int steps = std::max(1, static_cast<int>(std::ceil((b.time_s - t) / 0.005)));
+      const double dt = (b.time_s - t) / steps;
+      for (int i = 0; i < steps; ++i, t += dt) x = StepPlanningModel(p, x, u(t), u(t + dt), dt);
+      ++k;
+      worst_pos = std::max(worst_pos, std::hypot(x.x_m - b.x_m, x.y_m - b.y_m));
+      worst_v = std::max(worst_v, std::abs(x.speed_mps - b.speed_mps));
+      worst_beta = std::max(worst_beta, std::abs(x.sideslip_rad - b.sideslip_rad));
+      worst_r = std::max(worst_r, std::abs(x.yaw_rate_radps - b.yaw_rate_radps));
+    }
+    start = std::max(k, start + 1);
+  }
+  RecordProperty("worst_position_m", std::to_string(worst_pos));
+  RecordProperty("worst_speed_mps", std::to_string(worst_v));
+  RecordProperty("worst_sideslip_rad", std::to_string(worst_beta));
+  RecordProperty("worst_yaw_rate_radps", std::to_string(worst_r));
+  EXPECT_LT(worst_pos, 0.1);
+  EXPECT_LT(worst_v, 0.1);
+  EXPECT_LT(worst_beta, DegToRad(1.0));
+  EXPECT_LT(worst_r, 0.05);
+}
+
+TEST(PlannerTest, MeshRefinementChangesTheLapTimeByLessThanHalfAPercent) {
+  const double coarse = CachedPlan("senato", 2.0).lap_time_s;
+  const double fine = CachedPlan("senato", 1.0).lap_time_s;
+  EXPECT_TRUE(CachedPlan("senato", 1.0).summary.converged);
+  EXPECT_LT(std::abs(fine - coarse) / fine, 0.005) << coarse << " vs " << fine;
+}
+
+TEST(PlannerTest, NeverFasterThanAPointMassOnTheSamePath) {
+  const Plan& plan = CachedPlan("senato", 2.0);
+  const double point_mass = PointMassLapTime(plan);
+  RecordProperty("plan_over_point_mass", std::to_string(plan.lap_time_s / point_mass));
+  EXPECT_GE(plan.lap_time_s, point_mass);
+  EXPECT_LT(plan.lap_time_s, 1.3 * point_mass);  // And not absurdly slower.
+}
+
+// Bisection for f(x) = 0 on [lo, hi]; false when there is no sign change.
+bool Bisect(const std::function<double(double)>& f, double lo, double hi, double* root) {
+  double flo = f(lo);
+  if (flo * f(hi) > 0) return false;
+  for (int i = 0; i < 100; ++i) {
+    const double mid = 0.5 * (lo + hi), fm = f(mid);
+    if ((fm < 0) == (flo < 0)) {
+      lo = mid;
+      flo = fm;
+    } else {
+      hi = mid;
+    }
+  }
+  *root = 0.5 * (lo + hi);
+  return true;
+}
+
+// Whether steady-state cornering at speed v on radius rho exists within the planner's bounds,
+// from the body-frame force and moment balances alone (nested 1-D solves, no OCP, no Eq. 1).
+bool SteadyStateExists(const VehicleParams& p, const PlannerOptions& o, double v, double rho) {
+  using model::CombinedSlipForce;
+  const double r = v / rho, a = p.cg_to_front_m, b = p.cg_to_rear_m, m = p.mass_kg;
+  auto longitudinal_residual = [&](double lambda, bool* ok) {
+    // Rear lateral balance F_Yr = a/(a+b) m r v_x by beta, over the tyre's rising branch.
+    double alpha_peak = 0.0, best = 0.0;
+    for (double al = 0.0; al < 1.2; al += 1e-3) {
+      const double fy = CombinedSlipForce(p.tyre, p.mu, p.rear_load_n(), -al, lambda).lateral_n;
+      if (fy < best) break;
+      best = fy;
+      alpha_peak = al;
+    }
+    double beta = 0.0;
+    auto rear = [&](double bt) {
+      const double vx = v * std::cos(bt), vy = v * std::sin(bt);
+      const double alpha = std::atan((vy - b * r) / vx);
+      return CombinedSlipForce(p.tyre, p.mu, p.rear_load_n(), alpha, lambda).lateral_n -
+             a / (a + b) * m * r * vx;
+    };
+    const double beta_zero = std::asin(std::min(1.0, b * r / v));  // alpha_r = 0.
+    const double beta_peak = beta_zero - alpha_peak - 0.05;
+    *ok = Bisect(rear, std::max(beta_peak, -o.max_sideslip_rad), beta_zero, &beta);
+    if (!*ok) return 0.0;
+    const double vx = v * std::cos(beta), vy = v * std::sin(beta);
+    const double alpha_geom = std::atan((vy + a * r) / vx);
+    double delta = 0.0;
+    auto front = [&](double d) {
+      return CombinedSlipForce(p.tyre, p.mu, p.front_load_n(), alpha_geom - d, 0.0).lateral_n *
+                 std::cos(d) - b / (a + b) * m * r * vx;
+    };
+    *ok = Bisect(front, alpha_geom, std::min(alpha_geom + 0.1784, o.max_steer_rad), &delta);
+    if (!*ok) return 0.0;
+    const double fyf =
+        CombinedSlipForce(p.tyre, p.mu, p.front_load_n(), alpha_geom - delta, 0.0).lateral_n;
+    const double alpha_r = std::atan((vy - b * r) / vx);
+    const double fxr =
+        CombinedSlipForce(p.tyre, p.mu, p.rear_load_n(), alpha_r, lambda).longitudinal_n;
+    return fxr - fyf * std::sin(delta) + m * r * vy;
+  };
+  // Some slip ratio in the bounds closes the longitudinal balance.
+  double prev = 0.0;
+  bool have_prev = false;
+  for (double lambda = o.min_slip_ratio; lambda <= o.max_slip_ratio + 1e-12; lambda += 0.005) {
+    bool ok = false;
+    const double res = longitudinal_residual(lambda, &ok);
+    if (!ok) {
+      have_prev = false;
+      continue;
+    }
+    if (have_prev && (res > 0) != (prev > 0)) return true;
+    prev = res;
+    have_prev = true;
+  }
+  return false;
+}
+
+TEST(PlannerTest, CircleLapMatchesTheSteadyStateEquilibrium) {
+  // A 40 m circle just wide enough for the car: the optimal lap is steady-state cornering at the
+  // largest speed the model can hold on the CG's radius.
+  std::vector<TrackPoint> pts;
+  for (int i = 0; i < 500; ++i) {
+    const double a = 2 * kPi * i / 500;
+    pts.push_back({40 * std::cos(a), 40 * std::sin(a), 1.2, 1.2, 0});
+  }
+  const Track circle = Track::FromPoints(pts, true, "mem", "circle").value();
   PlannerOptions o;
   o.ds_m = 2.0;
-  o.coarse_levels = 1;
-  StatusOr<Plan> plan = PlanMinimumLapTime(track, o, {nullptr, [](const PlannerProgress& p) {
-    printf("level %d/%d outer %d lap %.4f defect %.3g\n", p.level, p.levels, p.outer_iteration, p.lap_time_s, p.max_scaled_defect);
-  }});
+  StatusOr<Plan> plan = PlanMinimumLapTime(circle, o);
   ASSERT_TRUE(plan.ok()) << plan.status().ToString();
-  printf("%s\n", PlanSummaryJson(*plan).c_str());
+  EXPECT_TRUE(plan->summary.converged) << plan->summary.termination;
+  double mean_l = 0.0;
+  for (const PlanNode& n : plan->nodes) mean_l += n.lateral_m / plan->nodes.size();
+  const double rho = circle.length_m() / (2 * kPi) - mean_l;  // The CG's path radius.
+  double lo = 5.0, hi = 30.0;
+  ASSERT_TRUE(SteadyStateExists(o.vehicle, o, lo, rho));
+  ASSERT_FALSE(SteadyStateExists(o.vehicle, o, hi, rho));
+  for (int i = 0; i < 40; ++i) {
+    const double mid = 0.5 * (lo + hi);
+    (SteadyStateExists(o.vehicle, o, mid, rho) ? lo : hi) = mid;
+  }
+  const double equilibrium_lap = 2 * kPi * rho / lo;
+  RecordProperty("equilibrium_lap_s", std::to_string(equilibrium_lap));
+  EXPECT_NEAR(plan->lap_time_s, equilibrium_lap, 0.005 * equilibrium_lap)
+      << "v_max " << lo << " m/s on radius " << rho << " m";
+}
+
+TEST(PlannerTest, OpenSegmentsMeetTheEndpointConditions) {
+  PlannerOptions o;
+  o.ds_m = 2.0;
+  StatusOr<Plan> plan = PlanMinimumLapTime(LoadBuiltinTrack("hairpin-3").value(), o);
+  ASSERT_TRUE(plan.ok()) << plan.status().ToString();
+  EXPECT_TRUE(plan->summary.converged) << plan->summary.termination;
+  EXPECT_FALSE(plan->closed);
+  for (const PlanNode* n : {&plan->nodes.front(), &plan->nodes.back()}) {
+    EXPECT_EQ(n->sideslip_rad, 0.0);
+    EXPECT_EQ(n->yaw_rate_radps, 0.0);
+    EXPECT_EQ(n->heading_error_rad, 0.0);
+  }
+  EXPECT_NEAR(plan->nodes.back().s_m, LoadBuiltinTrack("hairpin-3")->length_m(), 1e-6);
+}
+
+TEST(PlannerTest, ANonConvergedSolveSaysSoAndReturnsItsBestIterate) {
+  PlannerOptions o;
+  o.ds_m = 4.0;
+  o.coarse_levels = 0;
+  o.max_outer_iterations = 1;
+  StatusOr<Plan> plan = PlanMinimumLapTime(LoadBuiltinTrack("senato").value(), o);
+  ASSERT_TRUE(plan.ok()) << plan.status().ToString();
+  EXPECT_FALSE(plan->summary.converged);
+  EXPECT_NE(plan->summary.termination.find("not converged"), std::string::npos);
+  EXPECT_GT(plan->summary.max_scaled_defect, 0.0);
+  EXPECT_FALSE(plan->nodes.empty());
+  EXPECT_NE(PlanSummaryJson(*plan).find("\"converged\":false"), std::string::npos);
+}
+
+TEST(PlannerTest, CancellationStopsTheSolve) {
+  std::atomic<bool> cancel{false};
+  PlannerControl control;
+  control.cancel = &cancel;
+  int calls = 0;
+  control.on_progress = [&](const PlannerProgress&) {
+    if (++calls == 2) cancel.store(true);
+  };
+  StatusOr<Plan> plan =
+      PlanMinimumLapTime(LoadBuiltinTrack("senato").value(), PlannerOptions(), control);
+  ASSERT_FALSE(plan.ok());
+  EXPECT_EQ(plan.status().code(), StatusCode::kCancelled);
+  EXPECT_LE(calls, 3);
+}
+
+TEST(PlannerTest, CsvExportHasEveryNodeAndTheParameters) {
+  const Plan& plan = CachedPlan("senato", 2.0);
+  const std::string csv = PlanToCsv(plan);
+  std::istringstream in(csv);
+  std::string line;
+  int rows = 0, comments = 0;
+  double last_s = -1;
+  while (std::getline(in, line)) {
+    if (line[0] == '#') {
+      ++comments;
+      continue;
+    }
+    ++rows;
+    std::istringstream f(line);
+    std::string field;
+    int cols = 0;
+    double s = 0;
+    while (std::getline(f, field, ',')) {
+      if (cols == 0) s = std::stod(field);
+      ++cols;
+    }
+    EXPECT_EQ(cols, 12);
+    EXPECT_GT(s, last_s);
+    last_s = s;
+  }
+  EXPECT_EQ(rows, static_cast<int>(plan.nodes.size()));
+  EXPECT_EQ(comments, 3);
+  EXPECT_NE(csv.find("\"mass_kg\":1300"), std::string::npos);  // The model travels with it.
+  EXPECT_NE(csv.find("\"ds_m\":2"), std::string::npos);
 }
 
 }  // namespace

@@ -12,8 +12,9 @@ namespace driftlab {
 // `driftlabd track info <file|name> [--json] [--step M]` and `driftlabd track list [--json]`.
 int RunTrackCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
 
-// Escapes `s` as a JSON string literal, quotes included.
-std::string JsonString(const std::string& s);
+// `driftlabd plan --track <file|name> [--ds M] [--out plan.csv] [--json]`. Exit code 0 when the
+// solve converged, 3 when it did not (the best iterate is still written), 1 on bad input.
+int RunPlanCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
 
 }  // namespace driftlab
 

@@ -13,6 +13,8 @@ constexpr const char* kUsage =
     "commands:\n"
     "  track info <file|name> [--json] [--step M]   length, closure, widths, curvature, smoothing\n"
     "  track list [--json]                          built-in track names\n"
+    "  plan --track <file|name> [--ds M] [--out plan.csv] [--json]\n"
+    "                                               minimum-lap-time plan (see plan --help)\n"
     "  version                                      print the version\n";
 
 }  // namespace
@@ -26,6 +28,7 @@ int main(int argc, char** argv) {
   const std::string cmd = args[0];
   args.erase(args.begin());
   if (cmd == "track") return driftlab::RunTrackCommand(args, std::cout, std::cerr);
+  if (cmd == "plan") return driftlab::RunPlanCommand(args, std::cout, std::cerr);
   if (cmd == "version") {
     std::cout << "driftlabd " << DRIFTLAB_VERSION << "\n";
     return 0;

@@ -1,10 +1,10 @@
-#include <cstdio>
 #include <iomanip>
 #include <ostream>
 #include <sstream>
 
 #include "server/commands.h"
 #include "sim/builtin_tracks.h"
+#include "sim/json.h"
 
 namespace driftlab {
 namespace {
@@ -19,28 +19,6 @@ int Usage(std::ostream& err, const std::string& problem) {
 }
 
 }  // namespace
-
-std::string JsonString(const std::string& s) {
-  std::string out = "\"";
-  for (const char c : s) {
-    switch (c) {
-      case '"': out += "\\\""; break;
-      case '\\': out += "\\\\"; break;
-      case '\n': out += "\\n"; break;
-      case '\t': out += "\\t"; break;
-      case '\r': out += "\\r"; break;
-      default:
-        if (static_cast<unsigned char>(c) < 0x20) {
-          char buf[8];
-          std::snprintf(buf, sizeof buf, "\\u%04x", c);
-          out += buf;
-        } else {
-          out += c;
-        }
-    }
-  }
-  return out + "\"";
-}
 
 int RunTrackCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err) {
   if (args.empty()) return Usage(err, "missing subcommand");

@@ -2,3 +2,6 @@
 driftlab_add_test(NAME frenet_kinematics_test SOURCES frenet_kinematics_test.cc LIBS driftlab_sim)
 driftlab_add_test(NAME driftlabd_cli_test SOURCES driftlabd_cli_test.cc LIBS)
 add_dependencies(driftlabd_cli_test driftlabd)
+driftlab_add_test(NAME planner_all_tracks_test SOURCES planner_all_tracks_test.cc
+                  LIBS driftlab_planner Threads::Threads)
+set_tests_properties(planner_all_tracks_test PROPERTIES TIMEOUT 900 LABELS slow)

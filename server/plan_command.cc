@@ -1,0 +1,136 @@
+#include <atomic>
+#include <csignal>
+#include <cstdlib>
+#include <fstream>
+#include <iomanip>
+#include <ostream>
+
+#include "planner/planner.h"
+#include "server/commands.h"
+#include "sim/angles.h"
+#include "sim/builtin_tracks.h"
+
+namespace driftlab {
+namespace {
+
+constexpr const char* kPlanUsage =
+    "usage: driftlabd plan --track <file|name> [--ds M] [--out plan.csv] [--json]\n"
+    "       [--mu MU] [--max-speed MPS] [--threads N] [--quiet]\n"
+    "exit codes: 0 converged, 3 not converged (best iterate written), 1 bad input, 2 usage\n";
+
+std::atomic<bool> g_cancel{false};
+void OnSignal(int) { g_cancel.store(true); }
+
+int Usage(std::ostream& err, const std::string& problem) {
+  err << "driftlabd plan: " << problem << "\n" << kPlanUsage;
+  return 2;
+}
+
+bool ParseNumber(const std::string& s, double* v) {
+  char* end = nullptr;
+  *v = std::strtod(s.c_str(), &end);
+  return !s.empty() && end == s.c_str() + s.size();
+}
+
+}  // namespace
+
+int RunPlanCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err) {
+  std::string track_name, out_path;
+  bool json = false, quiet = false;
+  PlannerOptions options;
+  for (size_t i = 0; i < args.size(); ++i) {
+    const std::string& a = args[i];
+    auto value = [&](double* v) {
+      if (i + 1 >= args.size() || !ParseNumber(args[i + 1], v)) return false;
+      ++i;
+      return true;
+    };
+    double v = 0.0;
+    if (a == "--track" && i + 1 < args.size()) {
+      track_name = args[++i];
+    } else if (a == "--out" && i + 1 < args.size()) {
+      out_path = args[++i];
+    } else if (a == "--json") {
+      json = true;
+    } else if (a == "--quiet") {
+      quiet = true;
+    } else if (a == "--ds") {
+      if (!value(&v)) return Usage(err, "--ds needs a number of metres");
+      options.ds_m = v;
+    } else if (a == "--mu") {
+      if (!value(&v)) return Usage(err, "--mu needs a number");
+      options.vehicle.mu = v;
+    } else if (a == "--max-speed") {
+      if (!value(&v)) return Usage(err, "--max-speed needs a number of m/s");
+      options.max_speed_mps = v;
+    } else if (a == "--threads") {
+      if (!value(&v)) return Usage(err, "--threads needs a number");
+      options.num_threads = static_cast<int>(v);
+    } else {
+      return Usage(err, "unknown or incomplete argument '" + a + "'");
+    }
+  }
+  if (track_name.empty()) return Usage(err, "--track is required");
+  if (Status s = options.IsValid(); !s.ok()) {
+    err << "driftlabd plan: " << s.message() << "\n";
+    return 1;
+  }
+  StatusOr<Track> track = LoadTrack(track_name);
+  if (!track.ok()) {
+    err << "driftlabd: " << track.status().message() << "\n";
+    return 1;
+  }
+  std::signal(SIGINT, OnSignal);
+  std::signal(SIGTERM, OnSignal);
+  PlannerControl control;
+  control.cancel = &g_cancel;
+  if (!quiet && !json) {
+    control.on_progress = [&err](const PlannerProgress& p) {
+      err << "\rlevel " << p.level + 1 << "/" << p.levels << "  iteration " << std::setw(3)
+          << p.outer_iteration + 1 << "  lap " << std::fixed << std::setprecision(3)
+          << p.lap_time_s << " s  defect " << std::scientific << std::setprecision(1)
+          << p.max_scaled_defect << std::defaultfloat << "   " << std::flush;
+    };
+  }
+  StatusOr<Plan> plan = PlanMinimumLapTime(*track, options, control);
+  if (!quiet && !json) err << "\n";
+  if (!plan.ok()) {
+    err << "driftlabd plan: " << plan.status().message() << "\n";
+    return 1;
+  }
+  if (!out_path.empty()) {
+    std::ofstream f(out_path);
+    f << PlanToCsv(*plan);
+    if (!f) {
+      err << "driftlabd plan: cannot write " << out_path << "\n";
+      return 1;
+    }
+  }
+  const PlannerSummary& s = plan->summary;
+  if (json) {
+    out << PlanSummaryJson(*plan) << "\n";
+  } else {
+    double max_beta = 0.0;
+    for (const PlanNode& n : plan->nodes) max_beta = std::max(max_beta, std::abs(n.sideslip_rad));
+    const double point_mass = PointMassLapTime(*plan);
+    out << std::fixed << std::setprecision(3);
+    out << "track                 " << plan->track_name << " (" << s.nodes << " nodes, ds "
+        << options.ds_m << " m)\n"
+        << "lap time              " << plan->lap_time_s << " s\n"
+        << "point mass, same path " << point_mass << " s (plan / point mass "
+        << plan->lap_time_s / point_mass << ")\n"
+        << "max sideslip          " << RadToDeg(max_beta) << " deg\n"
+        << "converged             " << (s.converged ? "yes" : "NO") << ": " << s.termination
+        << "\n"
+        << "iterations            " << s.outer_iterations << " outer, " << s.inner_iterations
+        << " inner\n"
+        << "solve time            " << s.solve_time_s << " s\n"
+        << std::scientific << std::setprecision(2) << "max scaled defect     "
+        << s.max_scaled_defect << "\n"
+        << "max boundary viol.    " << s.max_boundary_violation_m << " m\n";
+    if (!out_path.empty()) out << "plan written to       " << out_path << "\n";
+  }
+  return s.converged ? 0 : 3;
+}
+
+}  // namespace driftlab
