@@ -140,90 +140,6 @@ class NodeCache : public ceres::EvaluationCallback {
   bool have_jacobians_ = false;
 };
 
-// Trapezoidal collocation defect of interval k (paper Eq. state_equ, in the spatial form):
-// x_{k+1} - x_k - ds/2 (f(z_k) + f(z_{k+1})), scaled, as AL residuals sqrt(rho) (c + mu / rho).
-class DefectCost : public ceres::SizedCostFunction<5, kNz, kNz> {
- public:
-  DefectCost(const NodeCache* cache, int k, int j, double ds, const Multipliers* m)
-      : cache_(cache), k_(k), j_(j), ds_(ds), m_(m) {}
-
-  bool Evaluate(const double* const* x, double* res, double** jac) const override {
-    const NodeRates& a = cache_->node(k_);
-    const NodeRates& b = cache_->node(j_);
-    if (!a.valid || !b.valid) return false;
-    const double h = 0.5 * ds_, sr = std::sqrt(m_->rho);
-    for (int i = 0; i < 5; ++i) {
-      const double d = x[1][i] - x[0][i] - h * (a.f[i] + b.f[i]);
-      res[i] = sr * d / kDefectScale[i] + m_->defect[5 * k_ + i] / sr;
-    }
-    for (int side = 0; side < 2; ++side) {
-      if (!jac || !jac[side]) continue;
-      const NodeRates& n = side == 0 ? a : b;
-      const double sign = side == 0 ? -1.0 : 1.0;
-      for (int i = 0; i < 5; ++i) {
-        const double w = sr / kDefectScale[i];
-        for (int c = 0; c < kNz; ++c) {
-          jac[side][i * kNz + c] = w * ((c == i ? sign : 0.0) - h * n.df[i][c]);
-        }
-      }
-    }
-    return true;
-  }
-
- private:
-  const NodeCache* cache_;
-  int k_, j_;
-  double ds_;
-  const Multipliers* m_;
-};
-
-// Objective of interval k as a least-squares term: sqrt(w ds (T_k + T_{k+1})) squared over 2 is
-// w times the trapezoidal lap-time integral; w normalises the lap time to ~1.
-class TimeCost : public ceres::SizedCostFunction<1, kNz, kNz> {
- public:
-  TimeCost(const NodeCache* cache, int k, int j, double ds, double weight)
-      : cache_(cache), k_(k), j_(j), ds_(ds), weight_(weight) {}
-
-  bool Evaluate(const double* const*, double* res, double** jac) const override {
-    const NodeRates& a = cache_->node(k_);
-    const NodeRates& b = cache_->node(j_);
-    if (!a.valid || !b.valid) return false;
-    const double wd = weight_ * ds_;
-    res[0] = std::sqrt(wd * (a.dtds + b.dtds));
-    for (int side = 0; side < 2; ++side) {
-      if (!jac || !jac[side]) continue;
-      const NodeRates& n = side == 0 ? a : b;
-      for (int c = 0; c < kNz; ++c) jac[side][c] = wd * n.ddtds[c] / (2.0 * res[0]);
-    }
-    return true;
-  }
-
-  // dt/ds at a node, in double (for evaluations outside Ceres).
-  static bool DtDs(const VehicleParams& p, const double* z, double kappa, double* out) {
-    double f[5];
-    return EvalNode(p, z, kappa, f, out);
-  }
-
- private:
-  const NodeCache* cache_;
-  int k_, j_;
-  double ds_, weight_;
-};
-
-// Control-rate regularisation of interval k: sqrt(w ds) (u_{k+1} - u_k) / (ds u_scale). Gives the
-// Gauss-Newton model curvature in the directions the lap time alone leaves flat (chattering
-// controls); its weight is small against the lap time.
-struct ControlRateCost {
-  double ds, sqrt_weight;
-  template <typename T>
-  bool operator()(const T* z0, const T* z1, T* res) const {
-    const double k = sqrt_weight / std::sqrt(ds);
-    res[0] = T(k / 0.1) * (z1[kDelta] - z0[kDelta]);
-    res[1] = T(k / 0.1) * (z1[kLambda] - z0[kLambda]);
-    return true;
-  }
-};
-
 // Lateral positions of the four body corners (paper Eq. drivable roads, generalised from the
 // front-left and rear-right corners to all four): l + x_c sin(dpsi) + y_c cos(dpsi).
 template <typename T>
@@ -257,6 +173,65 @@ void NodeInequalities(const VehicleParams& p, const PlannerOptions& o, double wi
   g[9] = (z[kLambda] - o.max_slip_ratio) / 0.1;
   g[10] = (o.min_slip_ratio - z[kLambda]) / 0.1;
 }
+
+// dt/ds at a node, in double (for evaluations outside Ceres).
+bool NodeDtDs(const VehicleParams& p, const double* z, double kappa, double* out) {
+  double f[5];
+  return EvalNode(p, z, kappa, f, out);
+}
+
+// Everything of interval k in one residual block (fewer blocks: Ceres' per-block overhead was a
+// third of the evaluation time):
+// - residuals 0..4, the trapezoidal collocation defect (paper Eq. state_equ in the spatial
+//   form) x_{k+1} - x_k - ds/2 (f(z_k) + f(z_{k+1})), scaled, as AL terms sqrt(rho) (c + mu/rho);
+// - residual 5, the objective: sqrt(w ds (T_k + T_{k+1})) squared over 2 is w times the
+//   trapezoidal lap-time integral (w normalises the lap time to ~1);
+// - residuals 6, 7, the control-rate regularisation sqrt(2 w_u / ds) (u_{k+1} - u_k) / 0.1, which
+//   gives the Gauss-Newton model curvature where the lap time alone leaves it flat (chattering
+//   controls).
+class IntervalCost : public ceres::SizedCostFunction<8, kNz, kNz> {
+ public:
+  IntervalCost(const NodeCache* cache, int k, int j, double ds, double time_weight,
+               double rate_weight, const Multipliers* m)
+      : cache_(cache), k_(k), j_(j), ds_(ds), time_weight_(time_weight),
+        rate_scale_(std::sqrt(2.0 * rate_weight / ds) / 0.1), m_(m) {}
+
+  bool Evaluate(const double* const* x, double* res, double** jac) const override {
+    const NodeRates& a = cache_->node(k_);
+    const NodeRates& b = cache_->node(j_);
+    if (!a.valid || !b.valid) return false;
+    const double h = 0.5 * ds_, sr = std::sqrt(m_->rho), wd = time_weight_ * ds_;
+    for (int i = 0; i < 5; ++i) {
+      const double d = x[1][i] - x[0][i] - h * (a.f[i] + b.f[i]);
+      res[i] = sr * d / kDefectScale[i] + m_->defect[5 * k_ + i] / sr;
+    }
+    res[5] = std::sqrt(wd * (a.dtds + b.dtds));
+    res[6] = rate_scale_ * (x[1][kDelta] - x[0][kDelta]);
+    res[7] = rate_scale_ * (x[1][kLambda] - x[0][kLambda]);
+    for (int side = 0; side < 2; ++side) {
+      if (!jac || !jac[side]) continue;
+      double* J = jac[side];
+      const NodeRates& n = side == 0 ? a : b;
+      const double sign = side == 0 ? -1.0 : 1.0;
+      for (int i = 0; i < 5; ++i) {
+        const double w = sr / kDefectScale[i];
+        for (int c = 0; c < kNz; ++c) J[i * kNz + c] = w * ((c == i ? sign : 0.0) - h * n.df[i][c]);
+      }
+      for (int c = 0; c < kNz; ++c) J[5 * kNz + c] = wd * n.ddtds[c] / (2.0 * res[5]);
+      for (int c = 0; c < kNz; ++c) {
+        J[6 * kNz + c] = c == kDelta ? sign * rate_scale_ : 0.0;
+        J[7 * kNz + c] = c == kLambda ? sign * rate_scale_ : 0.0;
+      }
+    }
+    return true;
+  }
+
+ private:
+  const NodeCache* cache_;
+  int k_, j_;
+  double ds_, time_weight_, rate_scale_;
+  const Multipliers* m_;
+};
 
 // Inequalities g <= 0. With a slack, g + slack = 0, slack >= 0, the AL term
 // (rho/2) (g + slack + mu/rho)^2 is minimised over the slack in closed form by
@@ -327,15 +302,9 @@ class Ocp {
     problem_ = std::make_unique<ceres::Problem>(po);
     for (int k = 0; k < g_.intervals(); ++k) {
       const int j = (k + 1) % g_.n;
-      problem_->AddResidualBlock(new DefectCost(cache_.get(), k, j, g_.ds, &m_), nullptr, z(k),
-                                 z(j));
-      problem_->AddResidualBlock(new TimeCost(cache_.get(), k, j, g_.ds, time_weight), nullptr,
-                                 z(k), z(j));
-      if (o_.control_rate_weight > 0) {
-        auto* rate = new ceres::AutoDiffCostFunction<ControlRateCost, 2, kNz, kNz>(
-            new ControlRateCost{g_.ds, std::sqrt(2.0 * o_.control_rate_weight)});
-        problem_->AddResidualBlock(rate, nullptr, z(k), z(j));
-      }
+      problem_->AddResidualBlock(new IntervalCost(cache_.get(), k, j, g_.ds, time_weight,
+                                                  o_.control_rate_weight, &m_),
+                                 nullptr, z(k), z(j));
     }
     for (int k = 0; k < g_.n; ++k) {
       auto* ineq = new ceres::AutoDiffCostFunction<InequalityCost, kNs, kNz>(
@@ -654,8 +623,8 @@ StatusOr<Plan> PlanMinimumLapTime(const Track& track, const PlannerOptions& o,
     const double* z = ocp->z(k);
     if (k > 0) {
       double a = 0, b = 0;
-      TimeCost::DtDs(o.vehicle, ocp->z(k - 1), g.kappa[k - 1], &a);
-      TimeCost::DtDs(o.vehicle, z, g.kappa[k], &b);
+      NodeDtDs(o.vehicle, ocp->z(k - 1), g.kappa[k - 1], &a);
+      NodeDtDs(o.vehicle, z, g.kappa[k], &b);
       t += 0.5 * g.ds * (a + b);
     }
     PlanNode node;

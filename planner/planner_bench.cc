@@ -1,4 +1,5 @@
 // Planner benchmarks: build/bin/driftlab_bench --benchmark_filter=BM_PlannerSolve
+// Full solves, mesh continuation included; one iteration each (a solve takes seconds).
 #include <benchmark/benchmark.h>
 
 #include "planner/planner.h"
@@ -7,20 +8,38 @@
 namespace driftlab {
 namespace {
 
-// A full solve (mesh continuation included) of senato at 1 m spacing, on one thread.
-void BM_PlannerSolve(benchmark::State& state) {
-  const Track track = LoadBuiltinTrack("senato").value();
+void Solve(benchmark::State& state, const char* track_name, double ds, int threads) {
+  const Track track = LoadBuiltinTrack(track_name).value();
   PlannerOptions o;
-  o.ds_m = 1.0;
-  double lap = 0.0;
+  o.ds_m = ds;
+  o.num_threads = threads;
+  Plan plan;
   for (auto _ : state) {
-    StatusOr<Plan> plan = PlanMinimumLapTime(track, o);
-    if (!plan.ok()) state.SkipWithError(plan.status().ToString().c_str());
-    lap = plan->lap_time_s;
+    StatusOr<Plan> p = PlanMinimumLapTime(track, o);
+    if (!p.ok()) {
+      state.SkipWithError(p.status().ToString().c_str());
+      return;
+    }
+    plan = std::move(p).value();
   }
-  state.counters["lap_time_s"] = lap;
+  state.counters["lap_time_s"] = plan.lap_time_s;
+  state.counters["nodes"] = plan.summary.nodes;
+  state.counters["inner_iterations"] = plan.summary.inner_iterations;
+  state.counters["converged"] = plan.summary.converged ? 1 : 0;
 }
-BENCHMARK(BM_PlannerSolve)->Unit(benchmark::kMillisecond)->Iterations(1);
+
+// Senato (370 m) at 1 m spacing, on 1 and 2 Ceres threads. Aim: under 2 s on one core.
+void BM_PlannerSolve(benchmark::State& state) {
+  Solve(state, "senato", 1.0, static_cast<int>(state.range(0)));
+}
+BENCHMARK(BM_PlannerSolve)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->Iterations(1)
+    ->UseRealTime();
+
+// Willow Springs Big Willow (3.9 km) at 2 m. Aim: under 30 s.
+void BM_PlannerSolveWillowSprings(benchmark::State& state) {
+  Solve(state, "willow_springs_big_willow", 2.0, 1);
+}
+BENCHMARK(BM_PlannerSolveWillowSprings)->Unit(benchmark::kMillisecond)->Iterations(1);
 
 }  // namespace
 }  // namespace driftlab
