@@ -26,14 +26,17 @@ find_package(GTest REQUIRED)
 find_package(benchmark REQUIRED)
 find_package(Threads REQUIRED)
 find_package(Ceres 2.1 REQUIRED)
+find_package(Torch REQUIRED)
 
 enable_testing()
 
 add_subdirectory(sim)
 add_subdirectory(planner)
+add_subdirectory(trainer)
 add_subdirectory(server)
 add_subdirectory(tests)
 
 # One benchmark binary for every component: build/bin/driftlab_bench.
 add_executable(driftlab_bench ${DRIFTLAB_BENCH_SOURCES})
 target_link_libraries(driftlab_bench PRIVATE ${DRIFTLAB_BENCH_LIBS} benchmark::benchmark_main)
+driftlab_prefer_system_blas(driftlab_bench)

@@ -15,6 +15,19 @@ function(driftlab_add_test)
   add_test(NAME ${T_NAME} COMMAND ${T_NAME})
 endfunction()
 
+# driftlab_prefer_system_blas(<target>)
+# Debian's Ceres needs ATLAS's libf77blas directly. In a binary that links Ceres and LibTorch,
+# ATLAS then resolves Torch's sgemm_ first and a SAC update runs 4x slower (85 against 353 per
+# second, docs/benchmarks.md). Loading the system libblas.so.3 (the OpenBLAS alternative of
+# deploy/debian-packages.txt) first makes its BLAS win for every library in the process.
+find_library(DRIFTLAB_SYSTEM_BLAS NAMES blas PATHS /usr/lib/x86_64-linux-gnu /usr/lib)
+function(driftlab_prefer_system_blas target)
+  if(DRIFTLAB_SYSTEM_BLAS)
+    target_link_options(${target} BEFORE PRIVATE "LINKER:--no-as-needed"
+                        "${DRIFTLAB_SYSTEM_BLAS}" "LINKER:--as-needed")
+  endif()
+endfunction()
+
 # driftlab_add_bench(SOURCES <files...> LIBS <targets...>)
 # Adds Google Benchmark sources to the single build/bin/driftlab_bench binary.
 macro(driftlab_add_bench)

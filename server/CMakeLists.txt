@@ -2,3 +2,4 @@
 add_executable(driftlabd main.cc track_commands.cc plan_command.cc)
 target_compile_definitions(driftlabd PRIVATE DRIFTLAB_VERSION="${PROJECT_VERSION}")
 target_link_libraries(driftlabd PRIVATE driftlab_sim driftlab_planner)
+driftlab_prefer_system_blas(driftlabd)

@@ -1,0 +1,88 @@
+// Soft Actor-Critic (paper Sec. 4.5; Haarnoja et al. 2018) in LibTorch, behind a Torch-free
+// header: tanh-squashed Gaussian actor, twin critics with Polyak-averaged targets, automatic
+// entropy tuning, an actor update every `actor_update_interval` critic updates (the paper's 1:5).
+// The update reads top to bottom in sac.cc (CleanRL's sac_continuous_action.py).
+#ifndef DRIFTLAB_TRAINER_SAC_H_
+#define DRIFTLAB_TRAINER_SAC_H_
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "sim/status.h"
+#include "trainer/replay_buffer.h"
+
+namespace driftlab {
+
+// Every SAC hyperparameter. Defaults from the paper's Table 3 where it gives one.
+struct SacConfig {
+  int hidden_units = 256;          // Width of each hidden layer (actor and critics). Not in the paper.
+  int hidden_layers = 2;           // Not in the paper; CleanRL's 256-256.
+  int batch_size = 128;            // Table 3.
+  int buffer_capacity = 300000;    // Table 3.
+  double gamma = 0.995;            // Table 3 discount factor.
+  int actor_update_interval = 5;   // Table 3: actor : critic = 1 : 5.
+  double tau = 0.005;              // Table 3 target network update parameter.
+  double actor_lr = 1e-4;          // Table 3.
+  double critic_lr = 1e-3;         // Table 3.
+  double alpha_lr = 1e-4;          // Entropy temperature learning rate (not in the paper).
+  double initial_alpha = 0.2;      // Starting temperature (not in the paper).
+  bool auto_entropy = true;        // Tune alpha towards target_entropy.
+  double target_entropy = 0.0;     // 0 = automatic: -|A| (the action dimension).
+  double log_std_min = -5.0;       // Actor log-std range (tanh-rescaled).
+  double log_std_max = 2.0;
+  uint64_t seed = 1;               // Network initialisation and action sampling.
+  int torch_threads = 1;           // Intra-op threads (docs/benchmarks.md).
+
+  Status IsValid() const;
+};
+
+// What one update did.
+struct SacUpdateInfo {
+  double critic_loss = 0.0;   // Sum of both critics' MSE.
+  double q_mean = 0.0;        // Mean Q1 on the batch.
+  bool actor_updated = false;
+  double actor_loss = 0.0;    // Last actor update's loss.
+  double alpha = 0.0;
+  double alpha_loss = 0.0;
+  double entropy = 0.0;       // -mean log pi of the batch's sampled actions (last actor update).
+};
+
+class SacAgent {
+ public:
+  // Networks for `obs_dim` inputs and actions bounded by [action_low, action_high] per element.
+  static StatusOr<std::unique_ptr<SacAgent>> Create(int obs_dim,
+                                                    const std::vector<double>& action_low,
+                                                    const std::vector<double>& action_high,
+                                                    const SacConfig& config);
+  ~SacAgent();
+
+  // An action for `obs` within the bounds: sampled from the policy, or its mean when
+  // `deterministic`.
+  void Act(const std::vector<double>& obs, bool deterministic, double* action);
+  // One critic update (and the actor, alpha every actor_update_interval-th call).
+  SacUpdateInfo Update(const TransitionBatch& batch);
+
+  int64_t critic_updates() const;
+  double alpha() const;
+  const SacConfig& config() const;
+
+ private:
+  struct Impl;
+  explicit SacAgent(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+// Log-density of a = low + (tanh(u) + 1) / 2 (high - low) for u ~ N(mean, exp(log_std)^2),
+// per sample, summed over the action dimensions, with the numerically stable form
+// log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)). `u` holds the pre-squash samples; all
+// three are row-major [n, dim]. The same function the actor uses (exposed for tests).
+std::vector<double> SquashedGaussianLogProb(const std::vector<double>& mean,
+                                            const std::vector<double>& log_std,
+                                            const std::vector<double>& u, int dim,
+                                            const std::vector<double>& action_scale);
+
+}  // namespace driftlab
+
+#endif  // DRIFTLAB_TRAINER_SAC_H_

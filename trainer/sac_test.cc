@@ -1,0 +1,130 @@
+#include "trainer/sac.h"
+
+#include <cmath>
+
+#include <gtest/gtest.h>
+
+#include "sim/random.h"
+
+namespace driftlab {
+namespace {
+
+// Lower-tail probability P(A <= a) of a = scale * tanh(u), u ~ N(mean, std^2), or the upper-tail
+// P(A > a) when `upper`: whichever is small stays accurate far in the tails.
+double SquashedTail(double a, double mean, double sd, double scale, bool upper) {
+  const double z = (std::atanh(a / scale) - mean) / (sd * std::sqrt(2.0));
+  return 0.5 * std::erfc(upper ? z : -z);
+}
+
+TEST(SquashedGaussianTest, LogProbMatchesTheNumericalDensity) {
+  // Reference: log of the central finite difference of the squashed variable's CDF (erfc),
+  // independent of the change-of-variables formula the actor uses.
+  const double scale = 0.8;
+  for (double mean : {-1.0, 0.0, 0.7}) {
+    for (double log_std : {-1.5, -0.3, 0.5}) {
+      for (double u : {-3.5, -1.0, 0.0, 0.4, 2.5}) {
+        const double a = scale * std::tanh(u);
+        const double h = 1e-6 * (scale - std::abs(a));
+        const double sd = std::exp(log_std);
+        const bool upper = u > mean;
+        const double sign = upper ? -1.0 : 1.0;
+        const double density = sign *
+                               (SquashedTail(a + h, mean, sd, scale, upper) -
+                                SquashedTail(a - h, mean, sd, scale, upper)) / (2 * h);
+        const double lp = SquashedGaussianLogProb({mean}, {log_std}, {u}, 1, {scale})[0];
+        EXPECT_NEAR(lp, std::log(density), 1e-5 * std::max(1.0, std::abs(lp)))
+            << "mean " << mean << " log_std " << log_std << " u " << u;
+      }
+    }
+  }
+}
+
+TEST(SquashedGaussianTest, StableFarInTheTails) {
+  // Naively log(1 - tanh(u)^2) is log(0) = -inf for |u| > ~19 in double; the stable form is not.
+  const std::vector<double> lp = SquashedGaussianLogProb({0, 0}, {0, 0}, {30, -40}, 1, {1.0});
+  for (double v : lp) EXPECT_TRUE(std::isfinite(v));
+  // Two dimensions sum their logs.
+  const double one = SquashedGaussianLogProb({0.1}, {-0.2}, {0.3}, 1, {1.0})[0];
+  const double two = SquashedGaussianLogProb({0.1, 0.1}, {-0.2, -0.2}, {0.3, 0.3}, 2, {1.0, 1.0})[0];
+  EXPECT_NEAR(two, 2 * one, 1e-12);
+}
+
+TEST(SacConfigTest, ValidityNamesTheField) {
+  EXPECT_TRUE(SacConfig().IsValid().ok());
+  SacConfig c;
+  c.gamma = 1.0;
+  EXPECT_NE(c.IsValid().message().find("gamma"), std::string::npos);
+  EXPECT_FALSE(SacAgent::Create(3, {1.0}, {0.0}, SacConfig()).ok());  // low >= high.
+}
+
+TEST(SacAgentTest, ActionsStayInBoundsAndAreReproducibleForASeed) {
+  SacConfig c;
+  c.hidden_units = 32;
+  auto a = SacAgent::Create(4, {-0.8, 0.6}, {0.8, 1.0}, c).value();
+  auto b = SacAgent::Create(4, {-0.8, 0.6}, {0.8, 1.0}, c).value();
+  for (int i = 0; i < 50; ++i) {
+    const std::vector<double> obs = {0.1 * i, -0.2, 3.0, -1.0 * i};
+    double x[2], y[2];
+    a->Act(obs, false, x);
+    b->Act(obs, false, y);
+    EXPECT_EQ(x[0], y[0]);
+    EXPECT_EQ(x[1], y[1]);
+    EXPECT_GE(x[0], -0.8);
+    EXPECT_LE(x[0], 0.8);
+    EXPECT_GE(x[1], 0.6);
+    EXPECT_LE(x[1], 1.0);
+  }
+}
+
+// A small continuous-control task: drive x to 0. x' = clip(x + 0.25 a, -2, 2), reward -x^2,
+// 20 steps from x ~ U[-1.5, 1.5]. The optimal return from |x0| ~ 0.75 is about -1; a random
+// policy scores about -15.
+double Rollout(SacAgent* agent, Rng* rng, bool deterministic, ReplayBuffer* buffer) {
+  double x = rng->Uniform(-1.5, 1.5), ret = 0.0;
+  for (int t = 0; t < 20; ++t) {
+    double a;
+    if (buffer && buffer->size() < 500) {
+      a = rng->Uniform(-1.0, 1.0);  // Warm-up with random actions.
+    } else {
+      agent->Act({x}, deterministic, &a);
+    }
+    const double nx = std::clamp(x + 0.25 * a, -2.0, 2.0);
+    const double r = -nx * nx;
+    if (buffer) EXPECT_TRUE(buffer->Add({x}, &a, r, {nx}, false).ok());
+    ret += r;
+    x = nx;
+  }
+  return ret;
+}
+
+TEST(SacAgentTest, LearnsASmallControlTask) {
+  SacConfig c;
+  c.hidden_units = 64;
+  c.batch_size = 64;
+  c.gamma = 0.9;
+  c.actor_update_interval = 1;
+  c.actor_lr = 1e-3;
+  c.alpha_lr = 1e-3;
+  auto agent = SacAgent::Create(1, {-1.0}, {1.0}, c).value();
+  ReplayBuffer buffer(20000, 1, 1);
+  Rng rng(3);
+  TransitionBatch batch;
+  for (int episode = 0; episode < 150; ++episode) {
+    Rollout(agent.get(), &rng, false, &buffer);
+    if (buffer.size() >= 500) {
+      for (int k = 0; k < 20; ++k) {
+        buffer.Sample(c.batch_size, &rng, &batch);
+        agent->Update(batch);
+      }
+    }
+  }
+  double eval = 0.0;
+  Rng eval_rng(99);
+  for (int i = 0; i < 20; ++i) eval += Rollout(agent.get(), &eval_rng, true, nullptr) / 20;
+  RecordProperty("eval_return", std::to_string(eval));
+  EXPECT_GT(eval, -3.0) << "mean evaluation return";
+  EXPECT_GT(agent->critic_updates(), 2000);
+}
+
+}  // namespace
+}  // namespace driftlab
