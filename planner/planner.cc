@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cmath>
 #include <iomanip>
+#include <limits>
 #include <memory>
 #include <sstream>
 
@@ -84,7 +85,10 @@ bool EvalNode(const VehicleParams& p, const T* z, double kappa, T f[5], T* dtds)
   using std::cos;
   const T s_dot_num = z[kV] * cos(z[kDpsi] + z[kBeta]);
   const T num = T(1.0) - z[kL] * kappa;
-  if (Value(s_dot_num) / Value(num) < kMinSDot) return false;
+  if (!(Value(num) > 0.0) || !(Value(s_dot_num) > 0.0) ||
+      Value(s_dot_num) / Value(num) < kMinSDot) {
+    return false;
+  }
   const model::SpatialRates<T> r = model::SpatialDynamics<T>(
       p, z[kV], z[kBeta], z[kR], z[kL], z[kDpsi], T(kappa), z[kDelta], z[kLambda]);
   f[0] = r.dv;
@@ -513,6 +517,12 @@ Status PlannerOptions::IsValid() const {
     return bad("initial_penalty", initial_penalty, "(0, max_penalty]");
   }
   if (num_threads < 1 || num_threads > 64) return bad("num_threads", num_threads, "[1, 64]");
+  if (!(std::isfinite(max_penalty) && max_penalty <= 1e15)) {
+    return bad("max_penalty", max_penalty, "[initial_penalty, 1e15]");
+  }
+  if (!(control_rate_weight >= 0 && control_rate_weight <= 1)) {
+    return bad("control_rate_weight", control_rate_weight, "[0, 1]");
+  }
   return Status::Ok();
 }
 
@@ -563,13 +573,25 @@ StatusOr<Plan> PlanMinimumLapTime(const Track& track, const PlannerOptions& o,
     double eta = 1.0 / std::pow(m.rho, 0.1);  // Violation target for a multiplier update.
     double last_time = eval.lap_time_s;
     bool converged = false;
+    // The best iterate so far (smallest constraint violation), returned if the solve does not
+    // converge.
+    std::vector<double> best_z = ocp->raw_z();
+    double best_violation = std::numeric_limits<double>::infinity();
+    Evaluation best_eval = eval;
+    std::string failure;
     for (int outer = 0; outer < o.max_outer_iterations; ++outer) {
       const ceres::Solver::Summary inner =
           ocp->Solve(o.max_inner_iterations, final_level ? 1e-12 : 1e-9, control.cancel);
-      sum.inner_iterations += static_cast<int>(inner.iterations.size());
+      // Ceres counts the starting point as iteration 0.
+      sum.inner_iterations += std::max(0, static_cast<int>(inner.iterations.size()) - 1);
       ++sum.outer_iterations;
       if (control.cancel && control.cancel->load()) {
         return Status::Cancelled("planning on '" + track.name() + "' was cancelled");
+      }
+      if (!inner.IsSolutionUsable()) {
+        failure = "Ceres failed at level " + std::to_string(level + 1) + ", outer iteration " +
+                  std::to_string(outer + 1) + ": " + inner.message;
+        break;
       }
       ocp->Constraints(&defect, &corner, &eval);
       const double change = std::abs(eval.lap_time_s - last_time) / std::max(eval.lap_time_s, 1e-9);
@@ -578,6 +600,13 @@ StatusOr<Plan> PlanMinimumLapTime(const Track& track, const PlannerOptions& o,
       double viol = 0.0;
       for (double d : defect) viol = std::max(viol, std::abs(d));
       for (double c : corner) viol = std::max(viol, std::abs(c));
+      const double merit = std::max({eval.max_scaled_defect, eval.max_bound_violation,
+                                     std::max(0.0, eval.max_boundary_violation_m)});
+      if (eval.valid && merit < best_violation) {
+        best_violation = merit;
+        best_z = ocp->raw_z();
+        best_eval = eval;
+      }
       if (control.on_progress) {
         control.on_progress({level, levels, outer, eval.lap_time_s, eval.max_scaled_defect});
       }
@@ -599,9 +628,16 @@ StatusOr<Plan> PlanMinimumLapTime(const Track& track, const PlannerOptions& o,
         eta = std::max(1.0 / std::pow(m.rho, 0.1), 0.1 * defect_tol);
       }
     }
-    sum.converged = converged;
+    if (!converged) {
+      ocp->raw_z() = best_z;  // Continue (or return) from the best iterate, not the last.
+      eval = best_eval;
+    }
+    sum.converged = converged && failure.empty();
     sum.final_penalty = m.rho;
+    sum.grid_spacing_m = grid.ds;
+    if (!failure.empty()) sum.termination = failure;
     prev = std::move(ocp);
+    if (!failure.empty()) break;
   }
   ocp = std::move(prev);
   const Grid& g = ocp->grid();
@@ -609,13 +645,16 @@ StatusOr<Plan> PlanMinimumLapTime(const Track& track, const PlannerOptions& o,
   sum.max_boundary_violation_m = std::max(0.0, eval.max_boundary_violation_m);
   sum.max_bound_violation = std::max(0.0, eval.max_bound_violation);
   sum.nodes = g.n;
-  sum.termination = sum.converged
+  if (sum.termination.empty()) {
+    sum.termination = sum.converged
                         ? "converged: scaled defect, boundary violation and lap-time change within tolerance"
                         : "not converged after " + std::to_string(o.max_outer_iterations) +
                               " outer iterations: max scaled defect " + Fmt(sum.max_scaled_defect) +
                               ", boundary violation " + Fmt(sum.max_boundary_violation_m) +
                               " m, bound violation " + Fmt(sum.max_bound_violation) +
-                              ", lap-time change " + Fmt(sum.lap_time_change);
+                              ", lap-time change " + Fmt(sum.lap_time_change) +
+                              "; returning the best iterate";
+  }
 
   // The plan: states with positions and times.
   double t = 0.0;
@@ -623,8 +662,12 @@ StatusOr<Plan> PlanMinimumLapTime(const Track& track, const PlannerOptions& o,
     const double* z = ocp->z(k);
     if (k > 0) {
       double a = 0, b = 0;
-      NodeDtDs(o.vehicle, ocp->z(k - 1), g.kappa[k - 1], &a);
-      NodeDtDs(o.vehicle, z, g.kappa[k], &b);
+      if (!NodeDtDs(o.vehicle, ocp->z(k - 1), g.kappa[k - 1], &a) ||
+          !NodeDtDs(o.vehicle, z, g.kappa[k], &b)) {
+        return Status::Internal("planning on '" + track.name() + "' ended at a state that " +
+                                "does not move along the track (s = " + Fmt(g.s[k]) + " m): " +
+                                sum.termination);
+      }
       t += 0.5 * g.ds * (a + b);
     }
     PlanNode node;
@@ -674,7 +717,7 @@ double PointMassLapTime(const std::vector<Eigen::Vector2d>& points, bool closed,
 double PointMassLapTime(const Plan& plan) {
   std::vector<Eigen::Vector2d> pts;
   for (const PlanNode& n : plan.nodes) pts.push_back({n.x_m, n.y_m});
-  const double ds = plan.options.ds_m;
+  const double ds = plan.summary.grid_spacing_m > 0 ? plan.summary.grid_spacing_m : plan.options.ds_m;
   return PointMassLapTime(pts, plan.closed, std::min(ds, 1.0), plan.options.vehicle.mu,
                           plan.options.vehicle.gravity_mps2, plan.options.max_speed_mps);
 }
@@ -727,6 +770,12 @@ std::string PlanSummaryJson(const Plan& plan) {
      << o.max_yaw_rate_radps << ",\"max_heading_error_rad\":" << o.max_heading_error_rad
      << ",\"max_steer_rad\":" << o.max_steer_rad << ",\"min_slip_ratio\":" << o.min_slip_ratio
      << ",\"control_rate_weight\":" << o.control_rate_weight
+     << ",\"grid_spacing_m\":" << s.grid_spacing_m << ",\"max_outer_iterations\":"
+     << o.max_outer_iterations << ",\"max_inner_iterations\":" << o.max_inner_iterations
+     << ",\"initial_penalty\":" << o.initial_penalty << ",\"max_penalty\":" << o.max_penalty
+     << ",\"num_threads\":" << o.num_threads << ",\"sparse_backend\":"
+     << static_cast<int>(o.sparse_backend) << ",\"use_dogleg\":"
+     << (o.use_dogleg ? "true" : "false")
      << ",\"max_slip_ratio\":" << o.max_slip_ratio << ",\"boundary_margin_m\":"
      << o.boundary_margin_m << ",\"defect_tolerance\":" << o.defect_tolerance
      << ",\"boundary_tolerance_m\":" << o.boundary_tolerance_m << ",\"lap_time_tolerance\":"

@@ -91,6 +91,7 @@ struct PlannerSummary {
   double lap_time_change = 0.0;     // Relative, last outer iteration.
   double final_penalty = 0.0;
   int nodes = 0;
+  double grid_spacing_m = 0.0;      // The spacing actually used (the track length / intervals).
 };
 
 struct Plan {

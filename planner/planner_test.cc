@@ -1,5 +1,6 @@
 #include "planner/planner.h"
 
+#include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <functional>
@@ -37,6 +38,10 @@ TEST(PlannerTest, InvalidOptionsAndNarrowTracksAreRefused) {
   ASSERT_FALSE(p.ok());
   EXPECT_EQ(p.status().code(), StatusCode::kInvalidArgument);
   EXPECT_NE(p.status().message().find("ds_m"), std::string::npos) << p.status().message();
+  o = PlannerOptions();
+  o.control_rate_weight = std::nan("");
+  EXPECT_NE(PlanMinimumLapTime(senato, o).status().message().find("control_rate_weight"),
+            std::string::npos);
   o = PlannerOptions();
   o.min_slip_ratio = -1.0;  // A locked wheel: s_x is infinite.
   EXPECT_NE(PlanMinimumLapTime(senato, o).status().message().find("min_slip_ratio"),
@@ -251,12 +256,18 @@ TEST(PlannerTest, ANonConvergedSolveSaysSoAndReturnsItsBestIterate) {
   PlannerOptions o;
   o.ds_m = 4.0;
   o.coarse_levels = 0;
-  o.max_outer_iterations = 1;
-  StatusOr<Plan> plan = PlanMinimumLapTime(LoadBuiltinTrack("senato").value(), o);
+  o.max_outer_iterations = 4;  // Too few to converge (senato at 4 m needs ~9).
+  std::vector<double> defects;
+  PlannerControl control;
+  control.on_progress = [&](const PlannerProgress& p) { defects.push_back(p.max_scaled_defect); };
+  StatusOr<Plan> plan = PlanMinimumLapTime(LoadBuiltinTrack("senato").value(), o, control);
   ASSERT_TRUE(plan.ok()) << plan.status().ToString();
   EXPECT_FALSE(plan->summary.converged);
   EXPECT_NE(plan->summary.termination.find("not converged"), std::string::npos);
   EXPECT_GT(plan->summary.max_scaled_defect, 0.0);
+  ASSERT_EQ(defects.size(), 4u);
+  // The best of the iterates comes back, with its own residuals.
+  EXPECT_LE(plan->summary.max_scaled_defect, *std::min_element(defects.begin(), defects.end()));
   EXPECT_FALSE(plan->nodes.empty());
   EXPECT_NE(PlanSummaryJson(*plan).find("\"converged\":false"), std::string::npos);
 }

@@ -1,9 +1,13 @@
+#include <unistd.h>
+
 #include <atomic>
+#include <cmath>
 #include <csignal>
 #include <cstdlib>
 #include <fstream>
 #include <iomanip>
 #include <ostream>
+#include <thread>
 
 #include "planner/planner.h"
 #include "server/commands.h"
@@ -15,11 +19,22 @@ namespace {
 
 constexpr const char* kPlanUsage =
     "usage: driftlabd plan --track <file|name> [--ds M] [--out plan.csv] [--json]\n"
-    "       [--mu MU] [--max-speed MPS] [--threads N] [--quiet]\n"
-    "exit codes: 0 converged, 3 not converged (best iterate written), 1 bad input, 2 usage\n";
+    "       [--mu MU] [--max-speed MPS] [--threads N] [--max-outer N] [--quiet]\n"
+    "exit codes: 0 converged, 3 not converged (best iterate written), 1 bad input or failure,\n"
+    "            2 usage, 130 cancelled (SIGINT/SIGTERM; a second signal kills)\n";
 
 std::atomic<bool> g_cancel{false};
 void OnSignal(int) { g_cancel.store(true); }
+
+// Cancels on the first SIGINT/SIGTERM; the default action (kill) on the second.
+void InstallCancelHandler() {
+  struct sigaction sa = {};
+  sa.sa_handler = OnSignal;
+  sa.sa_flags = SA_RESETHAND;
+  sigemptyset(&sa.sa_mask);
+  sigaction(SIGINT, &sa, nullptr);
+  sigaction(SIGTERM, &sa, nullptr);
+}
 
 int Usage(std::ostream& err, const std::string& problem) {
   err << "driftlabd plan: " << problem << "\n" << kPlanUsage;
@@ -64,8 +79,19 @@ int RunPlanCommand(const std::vector<std::string>& args, std::ostream& out, std:
       if (!value(&v)) return Usage(err, "--max-speed needs a number of m/s");
       options.max_speed_mps = v;
     } else if (a == "--threads") {
-      if (!value(&v)) return Usage(err, "--threads needs a number");
-      options.num_threads = static_cast<int>(v);
+      if (!value(&v) || !(v >= 1 && v <= 64) || v != std::floor(v)) {
+        return Usage(err, "--threads needs a whole number in [1, 64]");
+      }
+      const int cores = std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
+      options.num_threads = std::min(static_cast<int>(v), cores);
+    } else if (a == "--max-outer") {
+      if (!value(&v) || !(v >= 1 && v <= 1000) || v != std::floor(v)) {
+        return Usage(err, "--max-outer needs a whole number in [1, 1000]");
+      }
+      options.max_outer_iterations = static_cast<int>(v);
+    } else if (a == "--help" || a == "-h") {
+      out << kPlanUsage;
+      return 0;
     } else {
       return Usage(err, "unknown or incomplete argument '" + a + "'");
     }
@@ -80,11 +106,19 @@ int RunPlanCommand(const std::vector<std::string>& args, std::ostream& out, std:
     err << "driftlabd: " << track.status().message() << "\n";
     return 1;
   }
-  std::signal(SIGINT, OnSignal);
-  std::signal(SIGTERM, OnSignal);
+  // Open the output first: a bad path fails now, not after the solve.
+  std::ofstream out_file;
+  if (!out_path.empty()) {
+    out_file.open(out_path);
+    if (!out_file) {
+      err << "driftlabd plan: cannot write " << out_path << "\n";
+      return 1;
+    }
+  }
+  InstallCancelHandler();
   PlannerControl control;
   control.cancel = &g_cancel;
-  if (!quiet && !json) {
+  if (!quiet && !json && isatty(STDERR_FILENO)) {
     control.on_progress = [&err](const PlannerProgress& p) {
       err << "\rlevel " << p.level + 1 << "/" << p.levels << "  iteration " << std::setw(3)
           << p.outer_iteration + 1 << "  lap " << std::fixed << std::setprecision(3)
@@ -93,16 +127,16 @@ int RunPlanCommand(const std::vector<std::string>& args, std::ostream& out, std:
     };
   }
   StatusOr<Plan> plan = PlanMinimumLapTime(*track, options, control);
-  if (!quiet && !json) err << "\n";
+  if (control.on_progress) err << "\n";
   if (!plan.ok()) {
     err << "driftlabd plan: " << plan.status().message() << "\n";
-    return 1;
+    return plan.status().code() == StatusCode::kCancelled ? 130 : 1;
   }
   if (!out_path.empty()) {
-    std::ofstream f(out_path);
-    f << PlanToCsv(*plan);
-    if (!f) {
-      err << "driftlabd plan: cannot write " << out_path << "\n";
+    out_file << PlanToCsv(*plan);
+    out_file.close();
+    if (!out_file) {
+      err << "driftlabd plan: writing " << out_path << " failed\n";
       return 1;
     }
   }

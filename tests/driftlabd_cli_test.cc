@@ -80,4 +80,36 @@ TEST(DriftlabdCliTest, UsageErrorsGetExitCodeTwo) {
   EXPECT_NE(list.output.find("willow_springs_big_willow"), std::string::npos);
 }
 
+TEST(DriftlabdCliTest, PlanWritesACsvAndReportsConvergenceInItsExitCode) {
+  const std::string csv = ::testing::TempDir() + "/cli_plan.csv";
+  CommandResult r = Driftlabd("plan --track rounded_rectangle --ds 4 --json --out " + csv);
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("\"converged\":true"), std::string::npos) << r.output;
+  std::ifstream f(csv);
+  std::string line;
+  int rows = 0;
+  while (std::getline(f, line)) rows += !line.empty() && line[0] != '#';
+  EXPECT_GT(rows, 70);  // 315 m at ~4 m.
+  // Too few outer iterations to converge: exit code 3, and the summary says so.
+  r = Driftlabd("plan --track rounded_rectangle --ds 4 --max-outer 2 --json");
+  EXPECT_EQ(r.exit_code, 3) << r.output;
+  EXPECT_NE(r.output.find("\"converged\":false"), std::string::npos);
+}
+
+TEST(DriftlabdCliTest, PlanBadInputAndUsage) {
+  EXPECT_EQ(Driftlabd("plan").exit_code, 2);
+  EXPECT_EQ(Driftlabd("plan --help").exit_code, 0);
+  EXPECT_EQ(Driftlabd("plan --track senato --threads 2.5").exit_code, 2);
+  EXPECT_EQ(Driftlabd("plan --track senato --ds abc").exit_code, 2);
+  CommandResult r = Driftlabd("plan --track no_such_track");
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.output.find("unknown track"), std::string::npos);
+  r = Driftlabd("plan --track senato --ds 0.01");
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.output.find("ds_m"), std::string::npos) << r.output;
+  r = Driftlabd("plan --track senato --out /nonexistent/dir/plan.csv");
+  EXPECT_EQ(r.exit_code, 1);  // Refused before solving.
+  EXPECT_NE(r.output.find("cannot write"), std::string::npos);
+}
+
 }  // namespace
