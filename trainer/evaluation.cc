@@ -1,0 +1,59 @@
+#include "trainer/evaluation.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "sim/angles.h"
+
+namespace driftlab {
+
+EvaluationSummary SummariseLaps(const std::vector<LapTrace>& laps) {
+  EvaluationSummary s;
+  s.laps = static_cast<int>(laps.size());
+  double lap_sum = 0.0, lap_max_sum = 0.0, total_time = 0.0;
+  double speed_int = 0.0, yaw_int = 0.0, offset_int = 0.0, max_abs_offset = -1.0;
+  s.lap_time_min_s = 0.0;
+  for (const LapTrace& lap : laps) {
+    ++s.end_reasons[EndReasonName(lap.end_reason)];
+    if (lap.end_reason == EndReason::kGoal) {
+      s.lap_time_min_s = s.completed == 0 ? lap.lap_time_s : std::min(s.lap_time_min_s, lap.lap_time_s);
+      lap_sum += lap.lap_time_s;
+      ++s.completed;
+    }
+    double lap_max_beta = 0.0, prev_t = lap.steps.empty() ? 0.0 : lap.steps.front().time_s;
+    for (size_t i = 0; i < lap.steps.size(); ++i) {
+      const StepInfo& st = lap.steps[i];
+      const double beta = std::abs(RadToDeg(st.sideslip_rad));
+      const double yaw = std::abs(RadToDeg(st.heading_error_rad));
+      lap_max_beta = std::max(lap_max_beta, beta);
+      s.speed_max_mps = std::max(s.speed_max_mps, st.speed_mps);
+      s.yaw_error_max_deg = std::max(s.yaw_error_max_deg, yaw);
+      if (std::abs(st.centreline_offset_m) > max_abs_offset) {
+        max_abs_offset = std::abs(st.centreline_offset_m);
+        s.offset_max_m = st.centreline_offset_m;
+      }
+      // The first step of a trace is the reset state: it carries no duration.
+      const double dt = i == 0 ? 0.0 : st.time_s - prev_t;
+      prev_t = st.time_s;
+      total_time += dt;
+      speed_int += dt * st.speed_mps;
+      yaw_int += dt * yaw;
+      offset_int += dt * st.centreline_offset_m;
+    }
+    s.sideslip_max_deg = std::max(s.sideslip_max_deg, lap_max_beta);
+    lap_max_sum += lap_max_beta;
+  }
+  if (s.laps > 0) {
+    s.completion_rate = static_cast<double>(s.completed) / s.laps;
+    s.sideslip_avg_of_lap_max_deg = lap_max_sum / s.laps;
+  }
+  if (s.completed > 0) s.lap_time_avg_s = lap_sum / s.completed;
+  if (total_time > 0) {
+    s.speed_avg_mps = speed_int / total_time;
+    s.yaw_error_avg_deg = yaw_int / total_time;
+    s.offset_avg_m = offset_int / total_time;
+  }
+  return s;
+}
+
+}  // namespace driftlab

@@ -1,0 +1,44 @@
+// Evaluation metrics: the paper's results columns (Table resultsTable) computed from per-step
+// traces of K laps. Torch-free; the trainer and the server fill the traces.
+#ifndef DRIFTLAB_TRAINER_EVALUATION_H_
+#define DRIFTLAB_TRAINER_EVALUATION_H_
+
+#include <map>
+#include <string>
+#include <vector>
+
+#include "sim/env.h"
+#include "sim/reward.h"
+
+namespace driftlab {
+
+// One evaluation episode: every step's info, and how it ended.
+struct LapTrace {
+  std::vector<StepInfo> steps;
+  EndReason end_reason = EndReason::kNone;
+  double lap_time_s = 0.0;  // Valid when end_reason is kGoal.
+};
+
+// The paper's columns. Angles in degrees, as in the paper's table.
+struct EvaluationSummary {
+  int laps = 0;
+  int completed = 0;                     // Laps that reached the goal.
+  double completion_rate = 0.0;
+  std::map<std::string, int> end_reasons;  // "goal", "collision", ...
+  double lap_time_min_s = 0.0, lap_time_avg_s = 0.0;  // Over completed laps; 0 when none.
+  double sideslip_max_deg = 0.0;         // Largest |beta| over every step of every lap.
+  double sideslip_avg_of_lap_max_deg = 0.0;  // Mean over laps of each lap's max |beta|.
+  double speed_max_mps = 0.0, speed_avg_mps = 0.0;   // Avg: time-weighted over all steps.
+  double yaw_error_max_deg = 0.0, yaw_error_avg_deg = 0.0;  // |e_psi| to the reference.
+  // Lateral offset to the track centreline: the signed value where |offset| is largest, and the
+  // signed time-weighted mean (the paper prints signs: "+0.1", "-0.2").
+  double offset_max_m = 0.0, offset_avg_m = 0.0;
+};
+
+// Summarises `laps`. Steps are weighted by their duration (the time between consecutive steps),
+// so averages are time averages whatever the control rate.
+EvaluationSummary SummariseLaps(const std::vector<LapTrace>& laps);
+
+}  // namespace driftlab
+
+#endif  // DRIFTLAB_TRAINER_EVALUATION_H_
