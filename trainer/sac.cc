@@ -259,6 +259,88 @@ SacUpdateInfo SacAgent::Update(const TransitionBatch& b) {
   return info;
 }
 
+Status SacAgent::Save(const std::string& path) const {
+  const Impl& m = *impl_;
+  try {
+    torch::serialize::OutputArchive ar;
+    auto module = [&ar](const char* key, const torch::nn::Module& mod) {
+      torch::serialize::OutputArchive sub;
+      mod.save(sub);
+      ar.write(key, sub);
+    };
+    module("actor", *m.actor);
+    module("q1", *m.q1);
+    module("q2", *m.q2);
+    module("q1_target", *m.q1_target);
+    module("q2_target", *m.q2_target);
+    auto optimiser = [&ar](const char* key, const torch::optim::Optimizer& opt) {
+      torch::serialize::OutputArchive sub;
+      opt.save(sub);
+      ar.write(key, sub);
+    };
+    optimiser("actor_opt", *m.actor_opt);
+    optimiser("critic_opt", *m.critic_opt);
+    optimiser("alpha_opt", *m.alpha_opt);
+    ar.write("log_alpha", m.log_alpha.detach().clone());
+    ar.write("dims", torch::tensor({static_cast<int64_t>(m.obs_dim), static_cast<int64_t>(m.act_dim)}));
+    ar.write("critic_updates", torch::tensor({m.critic_updates}));
+    ar.write("generator", m.gen.get_state());
+    ar.save_to(path);
+  } catch (const c10::Error& e) {
+    return Status::Internal(path + ": cannot write checkpoint: " + e.what_without_backtrace());
+  }
+  return Status::Ok();
+}
+
+Status SacAgent::Load(const std::string& path) {
+  Impl& m = *impl_;
+  try {
+    torch::serialize::InputArchive ar;
+    ar.load_from(path);
+    torch::Tensor dims;
+    ar.read("dims", dims);
+    if (dims.numel() != 2 || dims[0].item<int64_t>() != m.obs_dim ||
+        dims[1].item<int64_t>() != m.act_dim) {
+      return Status::InvalidArgument(
+          path + ": checkpoint is for " + std::to_string(dims[0].item<int64_t>()) +
+          " observations and " + std::to_string(dims[1].item<int64_t>()) + " actions; this agent has " +
+          std::to_string(m.obs_dim) + " and " + std::to_string(m.act_dim));
+    }
+    auto module = [&ar](const char* key, torch::nn::Module& mod) {
+      torch::serialize::InputArchive sub;
+      ar.read(key, sub);
+      mod.load(sub);
+    };
+    module("actor", *m.actor);
+    module("q1", *m.q1);
+    module("q2", *m.q2);
+    module("q1_target", *m.q1_target);
+    module("q2_target", *m.q2_target);
+    auto optimiser = [&ar](const char* key, torch::optim::Optimizer& opt) {
+      torch::serialize::InputArchive sub;
+      ar.read(key, sub);
+      opt.load(sub);
+    };
+    optimiser("actor_opt", *m.actor_opt);
+    optimiser("critic_opt", *m.critic_opt);
+    optimiser("alpha_opt", *m.alpha_opt);
+    torch::Tensor log_alpha, updates, gen_state;
+    ar.read("log_alpha", log_alpha);
+    {
+      torch::NoGradGuard no_grad;
+      m.log_alpha.copy_(log_alpha);
+    }
+    ar.read("critic_updates", updates);
+    m.critic_updates = updates[0].item<int64_t>();
+    ar.read("generator", gen_state);
+    m.gen.set_state(gen_state);
+  } catch (const c10::Error& e) {
+    return Status::InvalidArgument(path + ": not a readable SAC checkpoint: " +
+                                   e.what_without_backtrace());
+  }
+  return Status::Ok();
+}
+
 int64_t SacAgent::critic_updates() const { return impl_->critic_updates; }
 double SacAgent::alpha() const { return impl_->log_alpha.exp().item<double>(); }
 const SacConfig& SacAgent::config() const { return impl_->c; }

@@ -68,6 +68,13 @@ class SacAgent {
   double alpha() const;
   const SacConfig& config() const;
 
+  // Writes a checkpoint: actor, critics, targets, optimisers, alpha, the update counter and the
+  // sampling generator's state, so that Load then continues the run exactly.
+  Status Save(const std::string& path) const;
+  // Restores a checkpoint written by Save for the same observation and action sizes; names the
+  // file and the mismatch otherwise.
+  Status Load(const std::string& path);
+
  private:
   struct Impl;
   explicit SacAgent(std::unique_ptr<Impl> impl);

@@ -97,6 +97,65 @@ double Rollout(SacAgent* agent, Rng* rng, bool deterministic, ReplayBuffer* buff
   return ret;
 }
 
+TEST(SacAgentTest, CheckpointRoundTripResumesTheSameRun) {
+  SacConfig c;
+  c.hidden_units = 32;
+  c.batch_size = 16;
+  c.actor_update_interval = 2;
+  auto a = SacAgent::Create(3, {-1.0, 0.0}, {1.0, 2.0}, c).value();
+  ReplayBuffer buffer(1000, 3, 2);
+  Rng fill(5);
+  for (int i = 0; i < 200; ++i) {
+    const double act[2] = {fill.Uniform(-1, 1), fill.Uniform(0, 2)};
+    ASSERT_TRUE(buffer.Add({fill.Uniform(-1, 1), fill.Uniform(-1, 1), 0.5}, act, fill.Uniform(),
+                           {fill.Uniform(-1, 1), 0.0, 0.5}, i % 17 == 0).ok());
+  }
+  Rng rng(7);
+  TransitionBatch batch;
+  for (int k = 0; k < 25; ++k) {
+    buffer.Sample(c.batch_size, &rng, &batch);
+    a->Update(batch);
+  }
+  const std::string path = ::testing::TempDir() + "/sac.ckpt";
+  ASSERT_TRUE(a->Save(path).ok());
+  // A fresh agent (another seed, so different weights) loads it and acts identically.
+  SacConfig other = c;
+  other.seed = 999;
+  auto b = SacAgent::Create(3, {-1.0, 0.0}, {1.0, 2.0}, other).value();
+  ASSERT_TRUE(b->Load(path).ok());
+  EXPECT_EQ(b->critic_updates(), 25);
+  EXPECT_EQ(b->alpha(), a->alpha());
+  // Resumed training is identical to uninterrupted training: same batches, same updates.
+  Rng rng_b = rng;
+  for (int k = 0; k < 10; ++k) {
+    TransitionBatch ba, bb;
+    buffer.Sample(c.batch_size, &rng, &ba);
+    buffer.Sample(c.batch_size, &rng_b, &bb);
+    const SacUpdateInfo ia = a->Update(ba), ib = b->Update(bb);
+    EXPECT_EQ(ia.critic_loss, ib.critic_loss) << "update " << k;
+    EXPECT_EQ(ia.actor_loss, ib.actor_loss);
+  }
+  for (int i = 0; i < 10; ++i) {
+    const std::vector<double> obs = {0.1 * i, -0.3, 0.5};
+    double x[2], y[2];
+    a->Act(obs, true, x);
+    b->Act(obs, true, y);
+    EXPECT_EQ(x[0], y[0]);
+    EXPECT_EQ(x[1], y[1]);
+    a->Act(obs, false, x);  // Stochastic too: the generator state travelled.
+    b->Act(obs, false, y);
+    EXPECT_EQ(x[0], y[0]);
+  }
+  // Mismatched sizes and unreadable files are named.
+  auto wrong = SacAgent::Create(4, {-1.0, 0.0}, {1.0, 2.0}, c).value();
+  Status st = wrong->Load(path);
+  EXPECT_FALSE(st.ok());
+  EXPECT_NE(st.message().find("3 observations"), std::string::npos) << st.message();
+  st = b->Load(::testing::TempDir() + "/no_such.ckpt");
+  EXPECT_FALSE(st.ok());
+  EXPECT_NE(st.message().find("no_such.ckpt"), std::string::npos);
+}
+
 TEST(SacAgentTest, LearnsASmallControlTask) {
   SacConfig c;
   c.hidden_units = 64;
