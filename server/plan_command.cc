@@ -19,7 +19,7 @@ namespace {
 
 constexpr const char* kPlanUsage =
     "usage: driftlabd plan --track <file|name> [--ds M] [--out plan.csv] [--json]\n"
-    "       [--mu MU] [--max-speed MPS] [--threads N] [--max-outer N] [--quiet]\n"
+    "       [--mu MU] [--max-speed MPS] [--margin M] [--threads N] [--max-outer N] [--quiet]\n"
     "exit codes: 0 converged, 3 not converged (best iterate written), 1 bad input or failure,\n"
     "            2 usage, 130 cancelled (SIGINT/SIGTERM; a second signal kills)\n";
 
@@ -75,6 +75,9 @@ int RunPlanCommand(const std::vector<std::string>& args, std::ostream& out, std:
     } else if (a == "--mu") {
       if (!value(&v)) return Usage(err, "--mu needs a number");
       options.vehicle.mu = v;
+    } else if (a == "--margin") {
+      if (!value(&v)) return Usage(err, "--margin needs a number of metres");
+      options.boundary_margin_m = v;
     } else if (a == "--max-speed") {
       if (!value(&v)) return Usage(err, "--max-speed needs a number of m/s");
       options.max_speed_mps = v;

@@ -1,0 +1,72 @@
+#include "trainer/classical_controller.h"
+
+#include <algorithm>
+#include <cmath>
+#include <sstream>
+
+namespace driftlab {
+
+Status ClassicalControllerConfig::IsValid() const {
+  auto bad = [](const char* f, double v) {
+    std::ostringstream os;
+    os << "ClassicalControllerConfig." << f << " = " << v << " must be positive and finite";
+    return Status::InvalidArgument(os.str());
+  };
+  for (auto [name, v] : {std::pair{"lookahead_min_m", lookahead_min_m},
+                         {"lookahead_time_s", lookahead_time_s},
+                         {"speed_scale", speed_scale},
+                         {"speed_preview_s", speed_preview_s},
+                         {"speed_gain", speed_gain},
+                         {"slip_limit_rad", slip_limit_rad}}) {
+    if (!(v > 0 && std::isfinite(v))) return bad(name, v);
+  }
+  if (!(yaw_rate_damping_s >= 0)) return bad("yaw_rate_damping_s", yaw_rate_damping_s);
+  return Status::Ok();
+}
+
+ClassicalController::ClassicalController(const ClassicalControllerConfig& config) : c_(config) {
+  DRIFTLAB_CHECK(c_.IsValid().ok());
+}
+
+void ClassicalController::Reset() { sigma_hint_ = std::numeric_limits<double>::quiet_NaN(); }
+
+void ClassicalController::Act(const DriftEnv& env, double* action) {
+  const PlantState& x = env.plant().state();
+  const Reference& ref = env.reference();
+  const PlantParams& p = env.config().plant;
+  const double v = std::max(x.speed_mps(), 0.5);
+  const FrenetPoint f = ref.path().Project({x.x_m, x.y_m}, sigma_hint_);
+  sigma_hint_ = f.s_m;
+
+  // Pure pursuit to the reference point one look-ahead ahead, in the vehicle frame.
+  const double lookahead = std::max(c_.lookahead_min_m, c_.lookahead_time_s * v);
+  const Eigen::Vector2d target = ref.path().Position(f.s_m + lookahead);
+  const double dx = target.x() - x.x_m, dy = target.y() - x.y_m;
+  const double c = std::cos(x.yaw_rad), s = std::sin(x.yaw_rad);
+  const double ahead = c * dx + s * dy, left = -s * dx + c * dy;
+  const double alpha = std::atan2(left, ahead);
+  const double dist = std::max(std::hypot(dx, dy), 1.0);
+  const double wheelbase = p.vehicle.wheelbase_m();
+  double steer = std::atan2(2.0 * wheelbase * std::sin(alpha), dist);
+  // Yaw-rate damping towards the path's yaw rate v * kappa.
+  const double r_ref = v * ref.path().Curvature(f.s_m);
+  steer -= c_.yaw_rate_damping_s * (x.yaw_rate_radps - r_ref);
+
+  // Speed: the slowest reference speed within the preview distance, scaled.
+  double v_target = std::numeric_limits<double>::infinity();
+  const double preview = c_.speed_preview_s * v + 2.0;
+  for (double d = 0.0; d <= preview; d += 1.0) {
+    v_target = std::min(v_target, ref.At(f.s_m + d).speed_mps);
+  }
+  v_target *= c_.speed_scale;
+  // Feed-forward from the powertrain's steady speeds (~17 m/s at 0.6, ~30 m/s at 0.8), then P.
+  double throttle = 0.35 + 0.015 * v_target + c_.speed_gain * (v_target - v);
+  // Traction control: fade the throttle out as the car slides.
+  throttle *= std::clamp(1.0 - std::abs(x.sideslip_rad()) / c_.slip_limit_rad, 0.0, 1.0);
+
+  const BoxSpec& spec = env.action_spec();
+  action[0] = std::clamp(steer / p.max_steer_rad, spec.low[0], spec.high[0]);
+  action[1] = std::clamp(throttle, spec.low[1], spec.high[1]);
+}
+
+}  // namespace driftlab
