@@ -1,0 +1,210 @@
+#include "trainer/trainer.h"
+
+#include <chrono>
+#include <cmath>
+
+namespace driftlab {
+
+StatusOr<TrainingPreset> ParseTrainingPreset(const std::string& name) {
+  for (TrainingPreset p : {TrainingPreset::kMltTgrl, TrainingPreset::kMltRl,
+                           TrainingPreset::kClTgrl, TrainingPreset::kClRl,
+                           TrainingPreset::kCai2020}) {
+    if (name == TrainingPresetName(p)) return p;
+  }
+  return Status::InvalidArgument("unknown training preset '" + name +
+                                 "' (known: mlt-tgrl, mlt-rl, cl-tgrl, cl-rl, cai2020)");
+}
+
+const char* TrainingPresetName(TrainingPreset preset) {
+  switch (preset) {
+    case TrainingPreset::kMltTgrl: return "mlt-tgrl";
+    case TrainingPreset::kMltRl: return "mlt-rl";
+    case TrainingPreset::kClTgrl: return "cl-tgrl";
+    case TrainingPreset::kClRl: return "cl-rl";
+    case TrainingPreset::kCai2020: return "cai2020";
+  }
+  return "unknown";
+}
+
+bool PresetUsesPlans(TrainingPreset p) {
+  return p == TrainingPreset::kMltTgrl || p == TrainingPreset::kMltRl;
+}
+
+bool PresetUsesCurriculum(TrainingPreset p) {
+  return p == TrainingPreset::kMltTgrl || p == TrainingPreset::kClTgrl;
+}
+
+TrainerConfig TrainerConfig::ForPreset(TrainingPreset preset, const TrainerConfig& base) {
+  TrainerConfig c = base;
+  c.preset = preset;
+  if (preset == TrainingPreset::kCai2020) {
+    c.env.reward = RewardConfig::ForPreset(RewardConfig::Preset::kCai2020);
+    // Cai et al. filter the actions with a fixed first-order filter; ours: AAS with equal weights
+    // at every speed (0.5 on the previous steer, 0.2 on the previous throttle).
+    c.env.smoothing.steer_lambda_min = 0.5;
+    c.env.smoothing.steer_lambda_max = 0.5;
+  } else {
+    c.env.reward = RewardConfig::ForPreset(RewardConfig::Preset::kPaper);
+  }
+  return c;
+}
+
+Status TrainerConfig::IsValid() const {
+  if (Status s = sac.IsValid(); !s.ok()) return s;
+  if (Status s = env.IsValid(); !s.ok()) return s;
+  if (episodes < 1) return Status::InvalidArgument("TrainerConfig.episodes must be >= 1");
+  if (stage2_episode < 0 || stage3_episode < stage2_episode) {
+    return Status::InvalidArgument(
+        "TrainerConfig: need 0 <= stage2_episode (M) <= stage3_episode (P), got " +
+        std::to_string(stage2_episode) + " and " + std::to_string(stage3_episode));
+  }
+  if (warmup_steps < 0) return Status::InvalidArgument("TrainerConfig.warmup_steps must be >= 0");
+  if (updates_per_step < 0 || updates_per_step > 100) {
+    return Status::InvalidArgument("TrainerConfig.updates_per_step must be in [0, 100]");
+  }
+  return Status::Ok();
+}
+
+Trainer::~Trainer() = default;
+
+StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const Curriculum& cur,
+                                                   const TrainerConfig& config,
+                                                   MetricsSink* sink) {
+  if (Status s = config.IsValid(); !s.ok()) return s;
+  std::unique_ptr<Trainer> t(new Trainer());
+  t->config_ = config;
+  t->sink_ = sink;
+  t->rng_ = Rng(config.seed);
+  auto make = [&](const TrainingTask& task, std::string* name) -> StatusOr<std::unique_ptr<DriftEnv>> {
+    if (!task.track || !task.reference) {
+      return Status::InvalidArgument("a training task needs a track and a reference");
+    }
+    *name = task.track->name();
+    return DriftEnv::Create(task.track, task.reference, config.env);
+  };
+  StatusOr<std::unique_ptr<DriftEnv>> circuit = make(cur.circuit, &t->circuit_name_);
+  if (!circuit.ok()) return Status(circuit.status().code(), "circuit: " + circuit.status().message());
+  t->circuit_ = std::move(circuit).value();
+  if (PresetUsesCurriculum(config.preset)) {
+    if (config.stage2_episode > 0 && cur.straight.empty()) {
+      return Status::InvalidArgument("the curriculum's stage 1 needs a straight track");
+    }
+    if (config.stage3_episode > config.stage2_episode && cur.hairpins.empty()) {
+      return Status::InvalidArgument("the curriculum's stage 2 needs at least one hairpin");
+    }
+    for (const TrainingTask& task : cur.straight) {
+      std::string name;
+      StatusOr<std::unique_ptr<DriftEnv>> env = make(task, &name);
+      if (!env.ok()) return Status(env.status().code(), "straight: " + env.status().message());
+      t->straight_.push_back(std::move(env).value());
+      t->straight_names_.push_back(name);
+    }
+    for (const TrainingTask& task : cur.hairpins) {
+      std::string name;
+      StatusOr<std::unique_ptr<DriftEnv>> env = make(task, &name);
+      if (!env.ok()) return Status(env.status().code(), "hairpin: " + env.status().message());
+      t->hairpins_.push_back(std::move(env).value());
+      t->hairpin_names_.push_back(name);
+    }
+  }
+  // Every env shares the observation layout (same config): one agent and one buffer for all.
+  const BoxSpec& obs = t->circuit_->observation_spec();
+  const BoxSpec& act = t->circuit_->action_spec();
+  StatusOr<std::unique_ptr<SacAgent>> agent =
+      SacAgent::Create(obs.size(), act.low, act.high, config.sac);
+  if (!agent.ok()) return agent.status();
+  t->agent_ = std::move(agent).value();
+  t->buffer_ = std::make_unique<ReplayBuffer>(config.sac.buffer_capacity, obs.size(), act.size());
+  return t;
+}
+
+int Trainer::StageOf(int episode) const {
+  if (!PresetUsesCurriculum(config_.preset)) return 3;
+  if (episode < config_.stage2_episode) return 1;
+  if (episode < config_.stage3_episode) return 2;
+  return 3;
+}
+
+DriftEnv& Trainer::EnvFor(int episode, std::string* name) {
+  switch (StageOf(episode)) {
+    case 1: {
+      const size_t i = static_cast<size_t>(episode) % straight_.size();
+      *name = straight_names_[i];
+      return *straight_[i];
+    }
+    case 2: {
+      // Graded hairpins in order, each for an equal share of the stage, then cycled.
+      const int into = episode - config_.stage2_episode;
+      const int span = std::max(1, config_.stage3_episode - config_.stage2_episode);
+      const size_t i = std::min(hairpins_.size() - 1,
+                                static_cast<size_t>(into) * hairpins_.size() / span);
+      *name = hairpin_names_[i];
+      return *hairpins_[i];
+    }
+    default:
+      *name = circuit_name_;
+      return *circuit_;
+  }
+}
+
+Status Trainer::Run(const std::atomic<bool>* cancel) {
+  const auto start = std::chrono::steady_clock::now();
+  std::vector<double> obs;
+  StepResult r;
+  TransitionBatch batch;
+  int last_stage = episodes_done_ > 0 ? StageOf(episodes_done_ - 1) : 0;
+  for (int episode = episodes_done_; episode < config_.episodes; ++episode) {
+    const int stage = StageOf(episode);
+    if (stage != last_stage) {
+      if (sink_) sink_->OnStageChange(episode, stage);
+      last_stage = stage;
+    }
+    std::string track_name;
+    DriftEnv& env = EnvFor(episode, &track_name);
+    env.Reset(config_.seed * 1000003ULL + static_cast<uint64_t>(episode), &obs);
+    EpisodeMetrics em;
+    em.episode = episode;
+    em.stage = stage;
+    em.track = track_name;
+    while (!env.episode_done()) {
+      if (cancel && cancel->load()) return Status::Cancelled("training was cancelled");
+      double action[2];
+      const BoxSpec& spec = env.action_spec();
+      if (env_steps_ < config_.warmup_steps) {
+        for (int i = 0; i < 2; ++i) action[i] = rng_.Uniform(spec.low[i], spec.high[i]);
+      } else {
+        agent_->Act(obs, /*deterministic=*/false, action);
+      }
+      if (Status s = env.Step(action, 2, &r); !s.ok()) return s;
+      // Terminated stops bootstrapping; truncated (max steps) does not.
+      if (Status s = buffer_->Add(obs, action, r.reward, r.observation, r.terminated); !s.ok()) {
+        return s;
+      }
+      obs = r.observation;
+      em.episode_return += r.reward;
+      ++em.length;
+      ++env_steps_;
+      if (env_steps_ >= config_.warmup_steps && buffer_->size() >= config_.sac.batch_size) {
+        for (int u = 0; u < config_.updates_per_step; ++u) {
+          buffer_->Sample(config_.sac.batch_size, &rng_, &batch);
+          const SacUpdateInfo info = agent_->Update(batch);
+          if (sink_ && agent_->critic_updates() % update_metrics_every == 0) {
+            sink_->OnUpdate({agent_->critic_updates(), info});
+          }
+        }
+      }
+    }
+    em.end_reason = EndReasonName(r.end_reason);
+    em.lap_time_s = r.end_reason == EndReason::kGoal ? r.info.lap_time_s : 0.0;
+    em.progress_m = r.info.progress_m;
+    em.env_steps = env_steps_;
+    em.updates = agent_->critic_updates();
+    em.wall_time_s =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    episodes_done_ = episode + 1;
+    if (sink_) sink_->OnEpisode(em);
+  }
+  return Status::Ok();
+}
+
+}  // namespace driftlab

@@ -1,0 +1,131 @@
+// Trainer: SAC on the drift environment with the paper's track-guided curriculum (Sec. 4.6):
+// stage 1 the straight (episodes [0, M)), stage 2 hairpins of graded difficulty ([M, P)), stage 3
+// the race circuit (from P). Weights and the replay buffer carry across stages. The references
+// (plans or centrelines) come in as data: the trainer never links the planner.
+#ifndef DRIFTLAB_TRAINER_TRAINER_H_
+#define DRIFTLAB_TRAINER_TRAINER_H_
+
+#include <atomic>
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "sim/env.h"
+#include "sim/status.h"
+#include "trainer/sac.h"
+
+namespace driftlab {
+
+// The paper's ablation configurations.
+enum class TrainingPreset {
+  kMltTgrl,  // MLT plan references, curriculum (the paper's method).
+  kMltRl,    // MLT plan references, circuit only.
+  kClTgrl,   // Centreline references with a speed profile, curriculum.
+  kClRl,     // Centreline references, circuit only.
+  kCai2020,  // Centreline, Cai et al.'s reward and a fixed action filter, circuit only.
+};
+StatusOr<TrainingPreset> ParseTrainingPreset(const std::string& name);
+const char* TrainingPresetName(TrainingPreset preset);
+bool PresetUsesPlans(TrainingPreset preset);
+bool PresetUsesCurriculum(TrainingPreset preset);
+
+// One track with its reference.
+struct TrainingTask {
+  std::shared_ptr<const Track> track;
+  std::shared_ptr<const Reference> reference;
+};
+
+// The tracks of each stage; without the curriculum only `circuit` is used.
+struct Curriculum {
+  std::vector<TrainingTask> straight;
+  std::vector<TrainingTask> hairpins;  // Cycled in order, easy to hard.
+  TrainingTask circuit;
+};
+
+struct TrainerConfig {
+  TrainingPreset preset = TrainingPreset::kMltTgrl;
+  SacConfig sac;
+  EnvConfig env;                  // The preset adjusts reward and smoothing (ForPreset).
+  int episodes = 300;             // Total episodes.
+  int stage2_episode = 100;       // M: first episode of the hairpin stage (paper: 100).
+  int stage3_episode = 200;       // P: first episode of the circuit stage (paper: 200).
+  int warmup_steps = 2000;        // Uniform random actions before the policy acts.
+  int updates_per_step = 1;       // Critic updates per env step once warm.
+  uint64_t seed = 1;              // Env seeds and batch sampling; sac.seed for the networks.
+
+  // The config a preset implies on top of `base` (reward preset, action filter).
+  static TrainerConfig ForPreset(TrainingPreset preset, const TrainerConfig& base);
+  static TrainerConfig ForPreset(TrainingPreset preset) { return ForPreset(preset, TrainerConfig()); }
+  Status IsValid() const;
+};
+
+struct EpisodeMetrics {
+  int episode = 0;
+  int stage = 1;                  // 1 straight, 2 hairpins, 3 circuit.
+  std::string track;
+  double episode_return = 0.0;
+  int length = 0;                 // Steps.
+  std::string end_reason;
+  double lap_time_s = 0.0;        // When end_reason is "goal"; else 0.
+  double progress_m = 0.0;
+  int64_t env_steps = 0;          // Total so far.
+  int64_t updates = 0;            // Critic updates so far.
+  double wall_time_s = 0.0;       // Since Run started.
+};
+
+struct UpdateMetrics {
+  int64_t update = 0;
+  SacUpdateInfo info;
+};
+
+// Where metrics go (the server streams and stores them; the CLI writes JSON lines). The trainer
+// itself prints nothing.
+class MetricsSink {
+ public:
+  virtual ~MetricsSink() = default;
+  virtual void OnEpisode(const EpisodeMetrics& m) = 0;
+  // Called every `update_metrics_every` critic updates.
+  virtual void OnUpdate(const UpdateMetrics& m) = 0;
+  virtual void OnStageChange(int episode, int stage) = 0;
+};
+
+class Trainer {
+ public:
+  // Fails when a stage the preset needs has no task, or an env cannot be built on a task.
+  static StatusOr<std::unique_ptr<Trainer>> Create(const Curriculum& curriculum,
+                                                   const TrainerConfig& config, MetricsSink* sink);
+  ~Trainer();
+
+  // Trains until `config.episodes` episodes are done or `cancel` is set (then returns
+  // CANCELLED). Resumable: episodes already done (from a checkpoint) are not repeated.
+  Status Run(const std::atomic<bool>* cancel = nullptr);
+
+  // The stage of an episode index under this config.
+  int StageOf(int episode) const;
+  SacAgent& agent() { return *agent_; }
+  int episodes_done() const { return episodes_done_; }
+  int64_t env_steps() const { return env_steps_; }
+
+  int update_metrics_every = 100;
+
+ private:
+  Trainer() = default;
+  DriftEnv& EnvFor(int episode, std::string* track_name);
+
+  TrainerConfig config_;
+  MetricsSink* sink_ = nullptr;
+  std::vector<std::unique_ptr<DriftEnv>> straight_, hairpins_;
+  std::unique_ptr<DriftEnv> circuit_;
+  std::vector<std::string> straight_names_, hairpin_names_;
+  std::string circuit_name_;
+  std::unique_ptr<SacAgent> agent_;
+  std::unique_ptr<ReplayBuffer> buffer_;
+  Rng rng_{1};
+  int episodes_done_ = 0;
+  int64_t env_steps_ = 0;
+};
+
+}  // namespace driftlab
+
+#endif  // DRIFTLAB_TRAINER_TRAINER_H_

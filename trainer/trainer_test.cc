@@ -1,0 +1,103 @@
+#include "trainer/trainer.h"
+
+#include <atomic>
+#include <memory>
+
+#include <gtest/gtest.h>
+
+#include "sim/builtin_tracks.h"
+
+namespace driftlab {
+namespace {
+
+TrainingTask Task(const std::string& name) {
+  auto track = std::make_shared<Track>(LoadBuiltinTrack(name).value());
+  auto ref = std::make_shared<Reference>(Reference::Centreline(*track, {}).value());
+  return {track, ref};
+}
+
+Curriculum SmallCurriculum() {
+  Curriculum c;
+  c.straight = {Task("straight")};
+  c.hairpins = {Task("hairpin-1"), Task("hairpin-3")};
+  c.circuit = Task("senato");
+  return c;
+}
+
+struct RecordingSink : MetricsSink {
+  std::vector<EpisodeMetrics> episodes;
+  std::vector<UpdateMetrics> updates;
+  std::vector<std::pair<int, int>> stages;
+  void OnEpisode(const EpisodeMetrics& m) override { episodes.push_back(m); }
+  void OnUpdate(const UpdateMetrics& m) override { updates.push_back(m); }
+  void OnStageChange(int episode, int stage) override { stages.push_back({episode, stage}); }
+};
+
+TrainerConfig Tiny(TrainingPreset preset) {
+  TrainerConfig c;
+  c.sac.hidden_units = 16;
+  c.sac.batch_size = 16;
+  c.sac.buffer_capacity = 5000;
+  c.env.max_steps = 40;
+  c.episodes = 6;
+  c.stage2_episode = 2;
+  c.stage3_episode = 4;
+  c.warmup_steps = 30;
+  return TrainerConfig::ForPreset(preset, c);
+}
+
+TEST(TrainerTest, CurriculumStagesTracksAndMetrics) {
+  RecordingSink sink;
+  auto trainer = Trainer::Create(SmallCurriculum(), Tiny(TrainingPreset::kMltTgrl), &sink).value();
+  trainer->update_metrics_every = 10;
+  ASSERT_TRUE(trainer->Run().ok());
+  ASSERT_EQ(sink.episodes.size(), 6u);
+  const int expected_stage[6] = {1, 1, 2, 2, 3, 3};
+  const char* expected_track[6] = {"straight", "straight", "hairpin-1", "hairpin-3", "senato",
+                                   "senato"};
+  int64_t last_steps = 0;
+  for (int i = 0; i < 6; ++i) {
+    EXPECT_EQ(sink.episodes[i].stage, expected_stage[i]) << i;
+    EXPECT_EQ(sink.episodes[i].track, expected_track[i]) << i;
+    EXPECT_GT(sink.episodes[i].env_steps, last_steps);
+    last_steps = sink.episodes[i].env_steps;
+    EXPECT_LE(sink.episodes[i].length, 40);
+  }
+  // Stage changes are recorded where they happen.
+  ASSERT_EQ(sink.stages.size(), 3u);
+  EXPECT_EQ(sink.stages[0], std::make_pair(0, 1));
+  EXPECT_EQ(sink.stages[1], std::make_pair(2, 2));
+  EXPECT_EQ(sink.stages[2], std::make_pair(4, 3));
+  // Updates start after the warm-up, one per env step.
+  EXPECT_EQ(trainer->agent().critic_updates(), trainer->env_steps() - 30 + 1);
+  EXPECT_FALSE(sink.updates.empty());
+  EXPECT_EQ(sink.updates.front().update % 10, 0);
+}
+
+TEST(TrainerTest, PresetsWithoutCurriculumTrainOnTheCircuitOnly) {
+  RecordingSink sink;
+  Curriculum only_circuit;
+  only_circuit.circuit = Task("senato");
+  auto trainer = Trainer::Create(only_circuit, Tiny(TrainingPreset::kClRl), &sink).value();
+  ASSERT_TRUE(trainer->Run().ok());
+  for (const EpisodeMetrics& m : sink.episodes) {
+    EXPECT_EQ(m.stage, 3);
+    EXPECT_EQ(m.track, "senato");
+  }
+  // The curriculum presets refuse a curriculum without its stages.
+  EXPECT_FALSE(Trainer::Create(only_circuit, Tiny(TrainingPreset::kMltTgrl), &sink).ok());
+  // cai2020 switches the reward preset.
+  EXPECT_EQ(Tiny(TrainingPreset::kCai2020).env.reward.preset, RewardConfig::Preset::kCai2020);
+  EXPECT_EQ(ParseTrainingPreset("cl-tgrl").value(), TrainingPreset::kClTgrl);
+  EXPECT_FALSE(ParseTrainingPreset("ppo").ok());
+}
+
+TEST(TrainerTest, CancellationStopsARun) {
+  std::atomic<bool> cancel{true};
+  auto trainer = Trainer::Create(SmallCurriculum(), Tiny(TrainingPreset::kMltTgrl), nullptr).value();
+  const Status s = trainer->Run(&cancel);
+  EXPECT_EQ(s.code(), StatusCode::kCancelled);
+}
+
+}  // namespace
+}  // namespace driftlab
