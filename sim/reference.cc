@@ -2,6 +2,9 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
+#include <fstream>
+#include <sstream>
 
 #include "sim/angles.h"
 
@@ -123,6 +126,58 @@ StatusOr<Reference> Reference::Centreline(const Track& track, const SpeedProfile
   }
   const double lap = c.closed() ? t + 2 * c.node_spacing_m() / (v[n - 1] + v[0]) : t;
   return FromPoints(pts, c.closed(), lap, track.name() + ":centreline");
+}
+
+StatusOr<Reference> Reference::LoadPlanCsv(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) return Status::NotFound(path + ": cannot open plan file");
+  std::string line;
+  int line_no = 0;
+  bool closed = true, have_header = false;
+  double lap_time = 0.0;
+  std::string name = path;
+  std::vector<ReferencePoint> pts;
+  while (std::getline(in, line)) {
+    ++line_no;
+    if (line.empty()) continue;
+    if (line[0] == '#') {
+      const std::string tag = "# driftlab plan: track ";
+      if (line.rfind(tag, 0) == 0) {
+        have_header = true;
+        const std::string rest = line.substr(tag.size());
+        const auto comma = rest.find(',');
+        name = rest.substr(0, comma);
+        closed = rest.find(", closed,") != std::string::npos;
+        const auto lt = rest.find("lap time ");
+        if (lt != std::string::npos) lap_time = std::strtod(rest.c_str() + lt + 9, nullptr);
+      }
+      continue;
+    }
+    std::vector<double> v;
+    std::istringstream fields(line);
+    std::string f;
+    while (std::getline(fields, f, ',')) {
+      char* end = nullptr;
+      const double d = std::strtod(f.c_str(), &end);
+      if (f.empty() || *end != '\0' || !std::isfinite(d)) {
+        return Status::InvalidArgument(path + ":" + std::to_string(line_no) + ": field " +
+                                       std::to_string(v.size() + 1) + " is not a number: '" + f +
+                                       "'");
+      }
+      v.push_back(d);
+    }
+    if (v.size() != 12) {
+      return Status::InvalidArgument(path + ":" + std::to_string(line_no) + ": expected 12 fields " +
+                                     "(a driftlab plan CSV), found " + std::to_string(v.size()));
+    }
+    pts.push_back({v[1], v[2], v[3], v[4], v[5], v[6], v[11]});
+  }
+  if (!have_header) {
+    return Status::InvalidArgument(path + ": no '# driftlab plan:' header; not a plan CSV");
+  }
+  StatusOr<Reference> ref = FromPoints(pts, closed, lap_time, name + ":plan");
+  if (!ref.ok()) return Status::InvalidArgument(path + ": " + ref.status().message());
+  return ref;
 }
 
 ReferenceSample Reference::At(double sigma) const {

@@ -57,6 +57,11 @@ class Reference {
                                         double lap_time_s, const std::string& name);
   // The track centreline with a quasi-steady speed profile, zero sideslip, yaw along the tangent.
   static StatusOr<Reference> Centreline(const Track& track, const SpeedProfileOptions& options);
+  // Reads a plan CSV as written by `driftlabd plan --out` (columns s_m, x_m, y_m, yaw_rad,
+  // speed_mps, sideslip_rad, yaw_rate_radps, lateral_m, heading_error_rad, steer_rad,
+  // slip_ratio, time_s; a '# driftlab plan: track T, closed|open, lap time X s' header).
+  // Errors name the file and line.
+  static StatusOr<Reference> LoadPlanCsv(const std::string& path);
 
   const std::string& name() const { return name_; }
   const Path& path() const { return path_; }

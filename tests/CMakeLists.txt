@@ -5,3 +5,4 @@ add_dependencies(driftlabd_cli_test driftlabd)
 driftlab_add_test(NAME planner_all_tracks_test SOURCES planner_all_tracks_test.cc
                   LIBS driftlab_planner Threads::Threads)
 set_tests_properties(planner_all_tracks_test PROPERTIES TIMEOUT 900 LABELS slow)
+driftlab_add_test(NAME plan_reference_test SOURCES plan_reference_test.cc LIBS driftlab_planner)

@@ -283,6 +283,8 @@ Status SacAgent::Save(const std::string& path) const {
     optimiser("alpha_opt", *m.alpha_opt);
     ar.write("log_alpha", m.log_alpha.detach().clone());
     ar.write("dims", torch::tensor({static_cast<int64_t>(m.obs_dim), static_cast<int64_t>(m.act_dim)}));
+    ar.write("arch", torch::tensor({static_cast<int64_t>(m.c.hidden_units),
+                                    static_cast<int64_t>(m.c.hidden_layers)}));
     ar.write("critic_updates", torch::tensor({m.critic_updates}));
     ar.write("generator", m.gen.get_state());
     ar.save_to(path);
@@ -339,6 +341,30 @@ Status SacAgent::Load(const std::string& path) {
                                    e.what_without_backtrace());
   }
   return Status::Ok();
+}
+
+StatusOr<std::unique_ptr<SacAgent>> SacAgent::FromCheckpoint(const std::string& path,
+                                                             const std::vector<double>& low,
+                                                             const std::vector<double>& high) {
+  SacConfig c;
+  int obs_dim = 0;
+  try {
+    torch::serialize::InputArchive ar;
+    ar.load_from(path);
+    torch::Tensor dims, arch;
+    ar.read("dims", dims);
+    ar.read("arch", arch);
+    obs_dim = static_cast<int>(dims[0].item<int64_t>());
+    c.hidden_units = static_cast<int>(arch[0].item<int64_t>());
+    c.hidden_layers = static_cast<int>(arch[1].item<int64_t>());
+  } catch (const c10::Error& e) {
+    return Status::InvalidArgument(path + ": not a readable SAC checkpoint: " +
+                                   e.what_without_backtrace());
+  }
+  StatusOr<std::unique_ptr<SacAgent>> agent = Create(obs_dim, low, high, c);
+  if (!agent.ok()) return agent.status();
+  if (Status s = (*agent)->Load(path); !s.ok()) return s;
+  return agent;
 }
 
 int64_t SacAgent::critic_updates() const { return impl_->critic_updates; }

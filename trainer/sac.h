@@ -74,6 +74,10 @@ class SacAgent {
   // Restores a checkpoint written by Save for the same observation and action sizes; names the
   // file and the mismatch otherwise.
   Status Load(const std::string& path);
+  // Creates an agent with the architecture stored in a checkpoint and loads it (for evaluation).
+  static StatusOr<std::unique_ptr<SacAgent>> FromCheckpoint(const std::string& path,
+                                                            const std::vector<double>& action_low,
+                                                            const std::vector<double>& action_high);
 
  private:
   struct Impl;
