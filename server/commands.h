@@ -16,6 +16,13 @@ int RunTrackCommand(const std::vector<std::string>& args, std::ostream& out, std
 // solve converged, 3 when it did not (the best iterate is still written), 1 on bad input.
 int RunPlanCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
 
+// `driftlabd train --preset P --track T [--plan F] [--episodes N] [--stages M,P] [--out DIR]`.
+int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
+
+// `driftlabd evaluate (--policy CKPT | --classical) --track T [--laps K] [--json]`.
+int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out,
+                       std::ostream& err);
+
 }  // namespace driftlab
 
 #endif  // DRIFTLAB_SERVER_COMMANDS_H_

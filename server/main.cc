@@ -15,6 +15,9 @@ constexpr const char* kUsage =
     "  track list [--json]                          built-in track names\n"
     "  plan --track <file|name> [--ds M] [--out plan.csv] [--json]\n"
     "                                               minimum-lap-time plan (see plan --help)\n"
+    "  train --preset P --track T [--episodes N] [--out DIR]   SAC training (see train --help)\n"
+    "  evaluate (--policy CKPT | --classical) --track T [--laps K] [--json]\n"
+    "                                               the paper's results columns\n"
     "  version                                      print the version\n";
 
 }  // namespace
@@ -29,6 +32,8 @@ int main(int argc, char** argv) {
   args.erase(args.begin());
   if (cmd == "track") return driftlab::RunTrackCommand(args, std::cout, std::cerr);
   if (cmd == "plan") return driftlab::RunPlanCommand(args, std::cout, std::cerr);
+  if (cmd == "train") return driftlab::RunTrainCommand(args, std::cout, std::cerr);
+  if (cmd == "evaluate") return driftlab::RunEvaluateCommand(args, std::cout, std::cerr);
   if (cmd == "version") {
     std::cout << "driftlabd " << DRIFTLAB_VERSION << "\n";
     return 0;

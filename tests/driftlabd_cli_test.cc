@@ -112,4 +112,36 @@ TEST(DriftlabdCliTest, PlanBadInputAndUsage) {
   EXPECT_NE(r.output.find("cannot write"), std::string::npos);
 }
 
+TEST(DriftlabdCliTest, TrainWritesMetricsAndACheckpointThatEvaluateReads) {
+  const std::string dir = ::testing::TempDir() + "/cli_train";
+  CommandResult r = Driftlabd("train --preset cl-rl --track senato --episodes 3 --quiet --out " + dir);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::ifstream metrics(dir + "/metrics.jsonl");
+  std::string line;
+  int episodes = 0;
+  while (std::getline(metrics, line)) episodes += line.find("\"type\":\"episode\"") != std::string::npos;
+  EXPECT_EQ(episodes, 3);
+  r = Driftlabd("evaluate --policy " + dir + "/checkpoint.pt --track senato --centreline --laps 2 --json");
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("\"laps\":2"), std::string::npos) << r.output;
+  // The classical baseline laps hairpin-5.
+  r = Driftlabd("evaluate --classical --track hairpin-5 --laps 1 --json");
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("\"completed\":1"), std::string::npos) << r.output;
+}
+
+TEST(DriftlabdCliTest, TrainAndEvaluateBadInput) {
+  EXPECT_EQ(Driftlabd("train").exit_code, 2);
+  EXPECT_EQ(Driftlabd("train --help").exit_code, 0);
+  EXPECT_EQ(Driftlabd("train --preset cl-rl --track senato --episodes 0").exit_code, 2);
+  CommandResult r = Driftlabd("train --preset ppo --track senato");
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.output.find("unknown training preset 'ppo'"), std::string::npos) << r.output;
+  EXPECT_EQ(Driftlabd("train --preset cl-rl --track senato --plan x.csv").exit_code, 1);
+  EXPECT_EQ(Driftlabd("evaluate --track senato").exit_code, 2);  // Neither policy nor classical.
+  r = Driftlabd("evaluate --policy /nonexistent.pt --track senato --centreline");
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.output.find("/nonexistent.pt"), std::string::npos) << r.output;
+}
+
 }  // namespace

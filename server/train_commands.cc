@@ -1,0 +1,425 @@
+// `driftlabd train` and `driftlabd evaluate`. The server binary is where the planner and the
+// trainer meet: plans are computed (or read) here and handed to the trainer as references.
+#include <unistd.h>
+
+#include <atomic>
+#include <cmath>
+#include <csignal>
+#include <cstdlib>
+#include <fstream>
+#include <iomanip>
+#include <memory>
+#include <ostream>
+#include <sys/stat.h>
+
+#include "planner/planner.h"
+#include "server/commands.h"
+#include "sim/angles.h"
+#include "sim/builtin_tracks.h"
+#include "sim/json.h"
+#include "trainer/classical_controller.h"
+#include "trainer/evaluation.h"
+#include "trainer/trainer.h"
+
+namespace driftlab {
+namespace {
+
+constexpr const char* kTrainUsage =
+    "usage: driftlabd train --preset mlt-tgrl|mlt-rl|cl-tgrl|cl-rl|cai2020 --track <file|name>\n"
+    "       [--plan plan.csv] [--episodes N] [--stages M,P] [--seed S] [--out DIR] [--quiet]\n"
+    "writes DIR/metrics.jsonl (one JSON object per episode), DIR/checkpoint.pt, DIR/summary.json\n"
+    "exit codes: 0 done, 1 bad input or failure, 2 usage, 130 cancelled (checkpoint written)\n";
+constexpr const char* kEvaluateUsage =
+    "usage: driftlabd evaluate (--policy CKPT | --classical) --track <file|name>\n"
+    "       [--plan plan.csv | --centreline] [--laps K] [--seed S] [--json]\n"
+    "exit codes: 0 done, 1 bad input, 2 usage\n";
+
+std::atomic<bool> g_stop{false};
+void OnStop(int) { g_stop.store(true); }
+
+void InstallStopHandler() {
+  struct sigaction sa = {};
+  sa.sa_handler = OnStop;
+  sa.sa_flags = SA_RESETHAND;
+  sigemptyset(&sa.sa_mask);
+  sigaction(SIGINT, &sa, nullptr);
+  sigaction(SIGTERM, &sa, nullptr);
+}
+
+bool ParseInt(const std::string& s, long long lo, long long hi, long long* v) {
+  char* end = nullptr;
+  *v = std::strtoll(s.c_str(), &end, 10);
+  return !s.empty() && *end == '\0' && *v >= lo && *v <= hi;
+}
+
+// A plan of `track` as a reference, planned with a clearance that leaves a tracking controller
+// room (the planner's default 5 cm margin is for the lap-time bound, docs/trainer.md).
+StatusOr<std::shared_ptr<const Reference>> PlanReference(const Track& track, std::ostream& err,
+                                                         bool quiet) {
+  PlannerOptions o;
+  o.ds_m = 2.0;
+  o.boundary_margin_m = 0.5;
+  if (!quiet) err << "planning " << track.name() << " ...\n";
+  StatusOr<Plan> plan = PlanMinimumLapTime(track, o);
+  if (!plan.ok()) return plan.status();
+  // A reference needs a good plan, not the planner's 1e-6 defect tolerance.
+  if (!plan->summary.converged) {
+    if (plan->summary.max_scaled_defect > 1e-3 || plan->summary.max_boundary_violation_m > 0.05) {
+      return Status::FailedPrecondition("the plan of '" + track.name() +
+                                        "' did not converge: " + plan->summary.termination);
+    }
+    if (!quiet) {
+      err << "note: the plan of " << track.name() << " stopped short of the tolerances (max "
+          << "scaled defect " << plan->summary.max_scaled_defect << "); used as a reference\n";
+    }
+  }
+  std::vector<ReferencePoint> pts;
+  for (const PlanNode& n : plan->nodes) {
+    pts.push_back({n.x_m, n.y_m, n.yaw_rad, n.speed_mps, n.sideslip_rad, n.yaw_rate_radps,
+                   n.time_s});
+  }
+  StatusOr<Reference> ref =
+      Reference::FromPoints(pts, plan->closed, plan->lap_time_s, track.name() + ":plan");
+  if (!ref.ok()) return ref.status();
+  return std::shared_ptr<const Reference>(std::make_shared<Reference>(std::move(ref).value()));
+}
+
+StatusOr<TrainingTask> MakeTask(const std::string& name, bool use_plan, std::ostream& err,
+                                bool quiet) {
+  StatusOr<Track> track = LoadTrack(name);
+  if (!track.ok()) return track.status();
+  TrainingTask task;
+  task.track = std::make_shared<Track>(std::move(track).value());
+  if (use_plan) {
+    StatusOr<std::shared_ptr<const Reference>> ref = PlanReference(*task.track, err, quiet);
+    if (!ref.ok()) return ref.status();
+    task.reference = *ref;
+  } else {
+    StatusOr<Reference> ref = Reference::Centreline(*task.track, SpeedProfileOptions());
+    if (!ref.ok()) return ref.status();
+    task.reference = std::make_shared<Reference>(std::move(ref).value());
+  }
+  return task;
+}
+
+// Metrics as JSON lines, plus a one-line progress display on a terminal.
+class JsonLinesSink : public MetricsSink {
+ public:
+  JsonLinesSink(std::ostream* file, std::ostream& err, bool progress)
+      : file_(file), err_(err), progress_(progress) {}
+  void OnEpisode(const EpisodeMetrics& m) override {
+    if (file_) {
+      *file_ << std::setprecision(8) << "{\"type\":\"episode\",\"episode\":" << m.episode
+             << ",\"stage\":" << m.stage << ",\"track\":" << JsonString(m.track)
+             << ",\"return\":" << m.episode_return << ",\"length\":" << m.length
+             << ",\"end_reason\":\"" << m.end_reason << "\",\"lap_time_s\":" << m.lap_time_s
+             << ",\"progress_m\":" << m.progress_m << ",\"env_steps\":" << m.env_steps
+             << ",\"updates\":" << m.updates << ",\"wall_time_s\":" << m.wall_time_s << "}\n";
+      file_->flush();
+    }
+    if (progress_) {
+      err_ << "\repisode " << m.episode + 1 << "  stage " << m.stage << " (" << m.track
+           << ")  return " << std::fixed << std::setprecision(0) << m.episode_return << "  "
+           << m.end_reason << "  steps " << m.env_steps << "  " << std::setprecision(1)
+           << m.wall_time_s << " s      " << std::defaultfloat << std::flush;
+    }
+  }
+  void OnUpdate(const UpdateMetrics& u) override {
+    if (!file_) return;
+    const SacUpdateInfo& i = u.info;
+    *file_ << std::setprecision(8) << "{\"type\":\"update\",\"update\":" << u.update
+           << ",\"critic_loss\":" << i.critic_loss << ",\"actor_loss\":" << i.actor_loss
+           << ",\"alpha\":" << i.alpha << ",\"entropy\":" << i.entropy
+           << ",\"q_mean\":" << i.q_mean << "}\n";
+  }
+  void OnStageChange(int episode, int stage) override {
+    if (file_) *file_ << "{\"type\":\"stage\",\"episode\":" << episode << ",\"stage\":" << stage << "}\n";
+  }
+
+ private:
+  std::ostream* file_;
+  std::ostream& err_;
+  bool progress_;
+};
+
+}  // namespace
+
+int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err) {
+  std::string preset_name, track_name, plan_path, out_dir;
+  bool quiet = false;
+  TrainerConfig base;
+  long long v = 0;
+  for (size_t i = 0; i < args.size(); ++i) {
+    const std::string& a = args[i];
+    const bool has = i + 1 < args.size();
+    if (a == "--preset" && has) {
+      preset_name = args[++i];
+    } else if (a == "--track" && has) {
+      track_name = args[++i];
+    } else if (a == "--plan" && has) {
+      plan_path = args[++i];
+    } else if (a == "--out" && has) {
+      out_dir = args[++i];
+    } else if (a == "--episodes" && has) {
+      if (!ParseInt(args[++i], 1, 100000000, &v)) {
+        err << "driftlabd train: --episodes needs a whole number >= 1\n" << kTrainUsage;
+        return 2;
+      }
+      base.episodes = static_cast<int>(v);
+    } else if (a == "--seed" && has) {
+      if (!ParseInt(args[++i], 0, (1LL << 62), &v)) {
+        err << "driftlabd train: --seed needs a whole number >= 0\n" << kTrainUsage;
+        return 2;
+      }
+      base.seed = static_cast<uint64_t>(v);
+      base.sac.seed = static_cast<uint64_t>(v) + 1;
+    } else if (a == "--stages" && has) {
+      const std::string s = args[++i];
+      const auto comma = s.find(',');
+      long long m = 0, p = 0;
+      if (comma == std::string::npos || !ParseInt(s.substr(0, comma), 0, 100000000, &m) ||
+          !ParseInt(s.substr(comma + 1), m, 100000000, &p)) {
+        err << "driftlabd train: --stages needs M,P with 0 <= M <= P\n" << kTrainUsage;
+        return 2;
+      }
+      base.stage2_episode = static_cast<int>(m);
+      base.stage3_episode = static_cast<int>(p);
+    } else if (a == "--quiet") {
+      quiet = true;
+    } else if (a == "--help" || a == "-h") {
+      out << kTrainUsage;
+      return 0;
+    } else {
+      err << "driftlabd train: unknown or incomplete argument '" << a << "'\n" << kTrainUsage;
+      return 2;
+    }
+  }
+  if (preset_name.empty() || track_name.empty()) {
+    err << "driftlabd train: --preset and --track are required\n" << kTrainUsage;
+    return 2;
+  }
+  StatusOr<TrainingPreset> preset = ParseTrainingPreset(preset_name);
+  if (!preset.ok()) {
+    err << "driftlabd train: " << preset.status().message() << "\n";
+    return 1;
+  }
+  const TrainerConfig config = TrainerConfig::ForPreset(*preset, base);
+  if (Status s = config.IsValid(); !s.ok()) {
+    err << "driftlabd train: " << s.message() << "\n";
+    return 1;
+  }
+  std::ofstream metrics;
+  if (!out_dir.empty()) {
+    mkdir(out_dir.c_str(), 0755);
+    metrics.open(out_dir + "/metrics.jsonl");
+    if (!metrics) {
+      err << "driftlabd train: cannot write " << out_dir << "/metrics.jsonl\n";
+      return 1;
+    }
+  }
+  // The tracks and their references.
+  const bool plans = PresetUsesPlans(*preset);
+  Curriculum curriculum;
+  auto fail = [&err](const Status& s) {
+    err << "driftlabd train: " << s.message() << "\n";
+    return 1;
+  };
+  if (!plan_path.empty()) {
+    if (!plans) return fail(Status::InvalidArgument("--plan is for the mlt-* presets"));
+    StatusOr<Track> track = LoadTrack(track_name);
+    if (!track.ok()) return fail(track.status());
+    StatusOr<Reference> ref = Reference::LoadPlanCsv(plan_path);
+    if (!ref.ok()) return fail(ref.status());
+    curriculum.circuit.track = std::make_shared<Track>(std::move(track).value());
+    curriculum.circuit.reference = std::make_shared<Reference>(std::move(ref).value());
+  } else {
+    StatusOr<TrainingTask> circuit = MakeTask(track_name, plans, err, quiet);
+    if (!circuit.ok()) return fail(circuit.status());
+    curriculum.circuit = *circuit;
+  }
+  if (PresetUsesCurriculum(*preset)) {
+    StatusOr<TrainingTask> straight = MakeTask("straight", plans, err, quiet);
+    if (!straight.ok()) return fail(straight.status());
+    curriculum.straight.push_back(*straight);
+    for (int level = 1; level <= 5; ++level) {
+      StatusOr<TrainingTask> h = MakeTask("hairpin-" + std::to_string(level), plans, err, quiet);
+      if (!h.ok()) return fail(h.status());
+      curriculum.hairpins.push_back(*h);
+    }
+  }
+  const bool progress = !quiet && isatty(STDERR_FILENO);
+  JsonLinesSink sink(metrics.is_open() ? &metrics : nullptr, err, progress);
+  StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(curriculum, config, &sink);
+  if (!trainer.ok()) return fail(trainer.status());
+  InstallStopHandler();
+  const Status run = (*trainer)->Run(&g_stop);
+  if (progress) err << "\n";
+  if (!out_dir.empty()) {
+    if (Status s = (*trainer)->agent().Save(out_dir + "/checkpoint.pt"); !s.ok()) return fail(s);
+    std::ofstream summary(out_dir + "/summary.json");
+    summary << "{\"preset\":\"" << TrainingPresetName(*preset) << "\",\"track\":"
+            << JsonString(track_name) << ",\"episodes_done\":" << (*trainer)->episodes_done()
+            << ",\"env_steps\":" << (*trainer)->env_steps()
+            << ",\"critic_updates\":" << (*trainer)->agent().critic_updates()
+            << ",\"seed\":" << config.seed << ",\"cancelled\":"
+            << (run.code() == StatusCode::kCancelled ? "true" : "false") << "}\n";
+  }
+  if (run.code() == StatusCode::kCancelled) {
+    err << "driftlabd train: cancelled after " << (*trainer)->episodes_done() << " episodes\n";
+    return 130;
+  }
+  if (!run.ok()) return fail(run);
+  out << "trained " << (*trainer)->episodes_done() << " episodes, " << (*trainer)->env_steps()
+      << " env steps, " << (*trainer)->agent().critic_updates() << " critic updates\n";
+  return 0;
+}
+
+int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out,
+                       std::ostream& err) {
+  std::string policy, track_name, plan_path;
+  bool classical = false, centreline = false, json = false;
+  int laps = 10;
+  uint64_t seed = 1;
+  long long v = 0;
+  for (size_t i = 0; i < args.size(); ++i) {
+    const std::string& a = args[i];
+    const bool has = i + 1 < args.size();
+    if (a == "--policy" && has) {
+      policy = args[++i];
+    } else if (a == "--track" && has) {
+      track_name = args[++i];
+    } else if (a == "--plan" && has) {
+      plan_path = args[++i];
+    } else if (a == "--classical") {
+      classical = true;
+    } else if (a == "--centreline") {
+      centreline = true;
+    } else if (a == "--json") {
+      json = true;
+    } else if (a == "--laps" && has) {
+      if (!ParseInt(args[++i], 1, 100000, &v)) {
+        err << "driftlabd evaluate: --laps needs a whole number >= 1\n" << kEvaluateUsage;
+        return 2;
+      }
+      laps = static_cast<int>(v);
+    } else if (a == "--seed" && has) {
+      if (!ParseInt(args[++i], 0, (1LL << 62), &v)) {
+        err << "driftlabd evaluate: --seed needs a whole number >= 0\n" << kEvaluateUsage;
+        return 2;
+      }
+      seed = static_cast<uint64_t>(v);
+    } else if (a == "--help" || a == "-h") {
+      out << kEvaluateUsage;
+      return 0;
+    } else {
+      err << "driftlabd evaluate: unknown or incomplete argument '" << a << "'\n"
+          << kEvaluateUsage;
+      return 2;
+    }
+  }
+  if (track_name.empty() || (policy.empty() == !classical)) {
+    err << "driftlabd evaluate: --track and exactly one of --policy or --classical are required\n"
+        << kEvaluateUsage;
+    return 2;
+  }
+  auto fail = [&err](const Status& s) {
+    err << "driftlabd evaluate: " << s.message() << "\n";
+    return 1;
+  };
+  StatusOr<Track> loaded = LoadTrack(track_name);
+  if (!loaded.ok()) return fail(loaded.status());
+  auto track = std::make_shared<Track>(std::move(loaded).value());
+  std::shared_ptr<const Reference> ref;
+  if (!plan_path.empty()) {
+    StatusOr<Reference> r = Reference::LoadPlanCsv(plan_path);
+    if (!r.ok()) return fail(r.status());
+    ref = std::make_shared<Reference>(std::move(r).value());
+  } else if (centreline || classical) {
+    SpeedProfileOptions conservative;  // The classical baseline's profile (docs/trainer.md).
+    if (classical) {
+      conservative.mu = 0.4;
+      conservative.max_decel_mps2 = 1.0;
+    }
+    StatusOr<Reference> r = Reference::Centreline(*track, conservative);
+    if (!r.ok()) return fail(r.status());
+    ref = std::make_shared<Reference>(std::move(r).value());
+  } else {
+    StatusOr<std::shared_ptr<const Reference>> r = PlanReference(*track, err, json);
+    if (!r.ok()) return fail(r.status());
+    ref = *r;
+  }
+  EnvConfig env_config;
+  if (classical) {
+    env_config.throttle_min = 0.0;
+    env_config.smoothing.enabled = false;
+  }
+  StatusOr<std::unique_ptr<DriftEnv>> env = DriftEnv::Create(track, ref, env_config);
+  if (!env.ok()) return fail(env.status());
+  std::unique_ptr<SacAgent> agent;
+  if (!classical) {
+    const BoxSpec& spec = (*env)->action_spec();
+    StatusOr<std::unique_ptr<SacAgent>> a = SacAgent::FromCheckpoint(policy, spec.low, spec.high);
+    if (!a.ok()) return fail(a.status());
+    agent = std::move(a).value();
+  }
+  ClassicalController controller;
+  std::vector<LapTrace> traces;
+  for (int lap = 0; lap < laps; ++lap) {
+    LapTrace trace;
+    std::vector<double> obs;
+    StepInfo first;
+    (*env)->Reset(seed + lap, &obs, &first);
+    controller.Reset();
+    trace.steps.push_back(first);
+    StepResult r;
+    while (!(*env)->episode_done()) {
+      double action[2];
+      if (classical) {
+        controller.Act(**env, action);
+      } else {
+        agent->Act(obs, /*deterministic=*/true, action);
+      }
+      if (Status s = (*env)->Step(action, 2, &r); !s.ok()) return fail(s);
+      obs = r.observation;
+      trace.steps.push_back(r.info);
+    }
+    trace.end_reason = r.end_reason;
+    trace.lap_time_s = r.info.lap_time_s;
+    traces.push_back(std::move(trace));
+  }
+  const EvaluationSummary s = SummariseLaps(traces);
+  if (json) {
+    out << std::setprecision(8) << "{\"track\":" << JsonString(track->name())
+        << ",\"controller\":" << JsonString(classical ? "classical" : policy)
+        << ",\"laps\":" << s.laps << ",\"completed\":" << s.completed
+        << ",\"completion_rate\":" << s.completion_rate << ",\"lap_time_min_s\":" << s.lap_time_min_s
+        << ",\"lap_time_avg_s\":" << s.lap_time_avg_s << ",\"sideslip_max_deg\":" << s.sideslip_max_deg
+        << ",\"sideslip_avg_of_lap_max_deg\":" << s.sideslip_avg_of_lap_max_deg
+        << ",\"speed_max_mps\":" << s.speed_max_mps << ",\"speed_avg_mps\":" << s.speed_avg_mps
+        << ",\"yaw_error_max_deg\":" << s.yaw_error_max_deg
+        << ",\"yaw_error_avg_deg\":" << s.yaw_error_avg_deg << ",\"offset_max_m\":" << s.offset_max_m
+        << ",\"offset_avg_m\":" << s.offset_avg_m << ",\"end_reasons\":{";
+    bool first = true;
+    for (const auto& [reason, count] : s.end_reasons) {
+      out << (first ? "" : ",") << JsonString(reason) << ":" << count;
+      first = false;
+    }
+    out << "}}\n";
+  } else {
+    out << std::fixed << std::setprecision(2);
+    out << "track " << track->name() << ", " << s.laps << " laps, " << s.completed
+        << " completed\n"
+        << "lap time (s)          min " << s.lap_time_min_s << "  avg " << s.lap_time_avg_s << "\n"
+        << "sideslip (deg)        max " << s.sideslip_max_deg << "  avg of lap max "
+        << s.sideslip_avg_of_lap_max_deg << "\n"
+        << "speed (m/s)           max " << s.speed_max_mps << "  avg " << s.speed_avg_mps << "\n"
+        << "yaw angle error (deg) max " << s.yaw_error_max_deg << "  avg " << s.yaw_error_avg_deg
+        << "\n"
+        << "L.O. to CL (m)        max " << std::showpos << s.offset_max_m << "  avg "
+        << s.offset_avg_m << std::noshowpos << "\n";
+    for (const auto& [reason, count] : s.end_reasons) out << "end: " << reason << " " << count << "\n";
+  }
+  return 0;
+}
+
+}  // namespace driftlab
