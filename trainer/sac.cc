@@ -1,5 +1,6 @@
 #include "trainer/sac.h"
 
+#include <algorithm>
 #include <cmath>
 #include <sstream>
 
@@ -102,6 +103,7 @@ struct SacAgent::Impl {
   SacConfig c;
   int obs_dim, act_dim;
   torch::Tensor scale, offset, log_scale;  // a = offset + scale * tanh(u).
+  std::vector<double> low, high;             // The action bounds, exactly.
   Actor actor{nullptr};
   Critic q1{nullptr}, q2{nullptr}, q1_target{nullptr}, q2_target{nullptr};
   torch::Tensor log_alpha;
@@ -151,6 +153,8 @@ StatusOr<std::unique_ptr<SacAgent>> SacAgent::Create(int obs_dim,
     sc.push_back(static_cast<float>(0.5 * (high[i] - low[i])));
     off.push_back(static_cast<float>(0.5 * (high[i] + low[i])));
   }
+  m.low = low;
+  m.high = high;
   m.scale = torch::tensor(sc);
   m.offset = torch::tensor(off);
   m.log_scale = torch::log(m.scale);
@@ -186,8 +190,10 @@ void SacAgent::Act(const std::vector<double>& obs, bool deterministic, double* a
   } else {
     a = m.Sample(t).first;
   }
+  // Clamp in double: a saturated tanh in float32 lands a rounding error outside the bounds
+  // (0.8f > 0.8), which the env rightly rejects.
   const float* p = a.data_ptr<float>();
-  for (int i = 0; i < m.act_dim; ++i) action[i] = p[i];
+  for (int i = 0; i < m.act_dim; ++i) action[i] = std::clamp<double>(p[i], m.low[i], m.high[i]);
 }
 
 SacUpdateInfo SacAgent::Update(const TransitionBatch& b) {

@@ -97,6 +97,24 @@ double Rollout(SacAgent* agent, Rng* rng, bool deterministic, ReplayBuffer* buff
   return ret;
 }
 
+TEST(SacAgentTest, SaturatedActionsStayExactlyInsideTheBounds) {
+  // Regression: a saturated tanh in float32 gave 0.8f = 0.800000012 > 0.8, which the env
+  // rejected mid-training. Huge observations saturate the untrained actor.
+  SacConfig c;
+  c.hidden_units = 16;
+  auto agent = SacAgent::Create(2, {-0.8, 0.6}, {0.8, 1.0}, c).value();
+  for (double scale : {1e3, -1e3, 1e5, -1e5}) {
+    for (bool det : {true, false}) {
+      double a[2];
+      agent->Act({scale, -scale}, det, a);
+      EXPECT_GE(a[0], -0.8);
+      EXPECT_LE(a[0], 0.8);
+      EXPECT_GE(a[1], 0.6);
+      EXPECT_LE(a[1], 1.0);
+    }
+  }
+}
+
 TEST(SacAgentTest, CheckpointRoundTripResumesTheSameRun) {
   SacConfig c;
   c.hidden_units = 32;
