@@ -26,8 +26,11 @@ namespace {
 
 constexpr const char* kTrainUsage =
     "usage: driftlabd train --preset mlt-tgrl|mlt-rl|cl-tgrl|cl-rl|cai2020 --track <file|name>\n"
-    "       [--plan plan.csv] [--episodes N] [--stages M,P] [--seed S] [--out DIR] [--quiet]\n"
-    "writes DIR/metrics.jsonl (one JSON object per episode), DIR/checkpoint.pt, DIR/summary.json\n"
+    "       [--plan plan.csv] [--episodes N] [--stages M,P] [--seed S] [--out DIR] [--resume]\n"
+    "       [--quiet]\n"
+    "writes DIR/metrics.jsonl (episode, update and stage records), DIR/checkpoint.pt (the agent),\n"
+    "DIR/replay.bin and DIR/trainer.txt (with the agent: everything --resume needs to continue\n"
+    "the same run), DIR/summary.json\n"
     "exit codes: 0 done, 1 bad input or failure, 2 usage, 130 cancelled (checkpoint written)\n";
 constexpr const char* kEvaluateUsage =
     "usage: driftlabd evaluate (--policy CKPT | --classical) --track <file|name>\n"
@@ -146,7 +149,7 @@ class JsonLinesSink : public MetricsSink {
 
 int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err) {
   std::string preset_name, track_name, plan_path, out_dir;
-  bool quiet = false;
+  bool quiet = false, resume = false;
   TrainerConfig base;
   long long v = 0;
   for (size_t i = 0; i < args.size(); ++i) {
@@ -186,6 +189,8 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
       base.stage3_episode = static_cast<int>(p);
     } else if (a == "--quiet") {
       quiet = true;
+    } else if (a == "--resume") {
+      resume = true;
     } else if (a == "--help" || a == "-h") {
       out << kTrainUsage;
       return 0;
@@ -208,10 +213,14 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
     err << "driftlabd train: " << s.message() << "\n";
     return 1;
   }
+  if (resume && out_dir.empty()) {
+    err << "driftlabd train: --resume continues the run in --out DIR\n" << kTrainUsage;
+    return 2;
+  }
   std::ofstream metrics;
   if (!out_dir.empty()) {
     mkdir(out_dir.c_str(), 0755);
-    metrics.open(out_dir + "/metrics.jsonl");
+    metrics.open(out_dir + "/metrics.jsonl", resume ? std::ios::app : std::ios::trunc);
     if (!metrics) {
       err << "driftlabd train: cannot write " << out_dir << "/metrics.jsonl\n";
       return 1;
@@ -251,11 +260,15 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
   JsonLinesSink sink(metrics.is_open() ? &metrics : nullptr, err, progress);
   StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(curriculum, config, &sink);
   if (!trainer.ok()) return fail(trainer.status());
+  if (resume) {
+    if (Status s = (*trainer)->LoadCheckpoint(out_dir); !s.ok()) return fail(s);
+    if (!quiet) err << "resuming after episode " << (*trainer)->episodes_done() << "\n";
+  }
   InstallStopHandler();
   const Status run = (*trainer)->Run(&g_stop);
   if (progress) err << "\n";
   if (!out_dir.empty()) {
-    if (Status s = (*trainer)->agent().Save(out_dir + "/checkpoint.pt"); !s.ok()) return fail(s);
+    if (Status s = (*trainer)->SaveCheckpoint(out_dir); !s.ok()) return fail(s);
     std::ofstream summary(out_dir + "/summary.json");
     summary << "{\"preset\":\"" << TrainingPresetName(*preset) << "\",\"track\":"
             << JsonString(track_name) << ",\"episodes_done\":" << (*trainer)->episodes_done()

@@ -20,6 +20,8 @@ class Rng {
   double Uniform() { return static_cast<double>(NextU64() >> 11) * 0x1.0p-53; }
   // Uniform in [lo, hi).
   double Uniform(double lo, double hi) { return lo + (hi - lo) * Uniform(); }
+  // The whole state: Rng(state()) continues this generator's sequence exactly.
+  uint64_t state() const { return state_; }
 
  private:
   uint64_t state_;

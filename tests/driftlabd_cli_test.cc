@@ -121,6 +121,10 @@ TEST(DriftlabdCliTest, TrainWritesMetricsAndACheckpointThatEvaluateReads) {
   int episodes = 0;
   while (std::getline(metrics, line)) episodes += line.find("\"type\":\"episode\"") != std::string::npos;
   EXPECT_EQ(episodes, 3);
+  // --resume continues the same run to 5 episodes, appending to the metrics.
+  r = Driftlabd("train --preset cl-rl --track senato --episodes 5 --quiet --resume --out " + dir);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("trained 5 episodes"), std::string::npos) << r.output;
   r = Driftlabd("evaluate --policy " + dir + "/checkpoint.pt --track senato --centreline --laps 2 --json");
   EXPECT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("\"laps\":2"), std::string::npos) << r.output;

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <fstream>
 #include <string>
 
 namespace driftlab {
@@ -47,6 +48,61 @@ Status ReplayBuffer::Add(const std::vector<double>& obs, const double* action, d
   next_ = (next_ + 1) % capacity_;
   if (size_ < capacity_) ++size_;
   ++total_added_;
+  return Status::Ok();
+}
+
+namespace {
+constexpr uint64_t kBufferMagic = 0x44524c4252554631ULL;  // "DRLBRUF1"
+}  // namespace
+
+Status ReplayBuffer::Save(const std::string& path) const {
+  std::ofstream out(path, std::ios::binary);
+  const int64_t header[6] = {static_cast<int64_t>(kBufferMagic), capacity_, obs_dim_, action_dim_,
+                             size_, next_};
+  out.write(reinterpret_cast<const char*>(header), sizeof header);
+  out.write(reinterpret_cast<const char*>(&total_added_), sizeof total_added_);
+  // Rows [0, size) hold data (the ring fills from 0): only those are written.
+  const std::pair<const std::vector<float>*, int> arrays[] = {
+      {&obs_, obs_dim_}, {&action_, action_dim_}, {&reward_, 1}, {&next_obs_, obs_dim_},
+      {&terminated_, 1}};
+  for (const auto& [v, width] : arrays) {
+    out.write(reinterpret_cast<const char*>(v->data()),
+              static_cast<std::streamsize>(static_cast<size_t>(size_) * width * sizeof(float)));
+  }
+  if (!out) return Status::Internal(path + ": cannot write the replay buffer");
+  return Status::Ok();
+}
+
+Status ReplayBuffer::Load(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return Status::NotFound(path + ": cannot open the replay buffer snapshot");
+  int64_t header[6];
+  in.read(reinterpret_cast<char*>(header), sizeof header);
+  if (!in || header[0] != static_cast<int64_t>(kBufferMagic)) {
+    return Status::InvalidArgument(path + ": not a driftlab replay buffer snapshot");
+  }
+  if (header[1] != capacity_ || header[2] != obs_dim_ || header[3] != action_dim_) {
+    return Status::InvalidArgument(path + ": snapshot of a buffer with capacity " +
+                                   std::to_string(header[1]) + " and sizes " +
+                                   std::to_string(header[2]) + "/" + std::to_string(header[3]) +
+                                   "; this one has " + std::to_string(capacity_) + " and " +
+                                   std::to_string(obs_dim_) + "/" + std::to_string(action_dim_));
+  }
+  if (header[4] < 0 || header[4] > capacity_ || header[5] < 0 || header[5] >= capacity_) {
+    return Status::InvalidArgument(path + ": corrupt replay buffer snapshot header");
+  }
+  in.read(reinterpret_cast<char*>(&total_added_), sizeof total_added_);
+  const int rows = static_cast<int>(header[4]);
+  const std::pair<std::vector<float>*, int> arrays[] = {
+      {&obs_, obs_dim_}, {&action_, action_dim_}, {&reward_, 1}, {&next_obs_, obs_dim_},
+      {&terminated_, 1}};
+  for (const auto& [v, width] : arrays) {
+    in.read(reinterpret_cast<char*>(v->data()),
+            static_cast<std::streamsize>(static_cast<size_t>(rows) * width * sizeof(float)));
+  }
+  if (!in) return Status::InvalidArgument(path + ": truncated replay buffer snapshot");
+  size_ = rows;
+  next_ = static_cast<int>(header[5]);
   return Status::Ok();
 }
 

@@ -5,6 +5,7 @@
 #define DRIFTLAB_TRAINER_REPLAY_BUFFER_H_
 
 #include <cstdint>
+#include <string>
 #include <vector>
 
 #include "sim/random.h"
@@ -30,6 +31,11 @@ class ReplayBuffer {
   // Samples `batch` transitions uniformly, with replacement, from the filled slots only.
   // Precondition: size() > 0.
   void Sample(int batch, Rng* rng, TransitionBatch* out) const;
+
+  // Binary snapshot of the whole buffer (contents and ring position), for resumable training.
+  Status Save(const std::string& path) const;
+  // Restores a snapshot taken from a buffer of the same capacity and sizes.
+  Status Load(const std::string& path);
 
   int size() const { return size_; }
   int capacity() const { return capacity_; }

@@ -64,3 +64,41 @@ TEST(ReplayBufferTest, RejectsBadTransitions) {
 
 }  // namespace
 }  // namespace driftlab
+
+namespace driftlab {
+namespace {
+
+TEST(ReplayBufferTest, SnapshotRoundTripBeforeAndAfterWrapping) {
+  for (int n : {7, 23}) {  // Not full, and wrapped around a capacity of 10.
+    ReplayBuffer a(10, 2, 1);
+    for (int i = 0; i < n; ++i) {
+      const double act = 0.5 * i;
+      ASSERT_TRUE(a.Add({1.0 * i, 2.0 * i}, &act, -i, {i + 0.5, 0.0}, i % 3 == 0).ok());
+    }
+    const std::string path = ::testing::TempDir() + "/replay.bin";
+    ASSERT_TRUE(a.Save(path).ok());
+    ReplayBuffer b(10, 2, 1);
+    ASSERT_TRUE(b.Load(path).ok());
+    EXPECT_EQ(b.size(), a.size());
+    EXPECT_EQ(b.total_added(), n);
+    Rng ra(4), rb(4);
+    TransitionBatch x, y;
+    a.Sample(50, &ra, &x);
+    b.Sample(50, &rb, &y);
+    EXPECT_EQ(x.obs, y.obs);
+    EXPECT_EQ(x.reward, y.reward);
+    EXPECT_EQ(x.terminated, y.terminated);
+    // The ring position travels too: the next Add overwrites the same slot in both.
+    const double act = 9;
+    ASSERT_TRUE(a.Add({99, 99}, &act, 0, {0, 0}, false).ok());
+    ASSERT_TRUE(b.Add({99, 99}, &act, 0, {0, 0}, false).ok());
+    a.Sample(50, &ra, &x);
+    b.Sample(50, &rb, &y);
+    EXPECT_EQ(x.obs, y.obs);
+    ReplayBuffer wrong(11, 2, 1);
+    EXPECT_FALSE(wrong.Load(path).ok());
+  }
+}
+
+}  // namespace
+}  // namespace driftlab

@@ -2,6 +2,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <fstream>
 
 namespace driftlab {
 
@@ -59,6 +60,9 @@ Status TrainerConfig::IsValid() const {
         std::to_string(stage2_episode) + " and " + std::to_string(stage3_episode));
   }
   if (warmup_steps < 0) return Status::InvalidArgument("TrainerConfig.warmup_steps must be >= 0");
+  if (!(reward_scale > 0 && std::isfinite(reward_scale))) {
+    return Status::InvalidArgument("TrainerConfig.reward_scale must be positive and finite");
+  }
   if (updates_per_step < 0 || updates_per_step > 100) {
     return Status::InvalidArgument("TrainerConfig.updates_per_step must be in [0, 100]");
   }
@@ -116,6 +120,34 @@ StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const Curriculum& cur,
   t->agent_ = std::move(agent).value();
   t->buffer_ = std::make_unique<ReplayBuffer>(config.sac.buffer_capacity, obs.size(), act.size());
   return t;
+}
+
+Status Trainer::SaveCheckpoint(const std::string& dir) const {
+  if (Status s = agent_->Save(dir + "/checkpoint.pt"); !s.ok()) return s;
+  if (Status s = buffer_->Save(dir + "/replay.bin"); !s.ok()) return s;
+  std::ofstream out(dir + "/trainer.txt");
+  out << "episodes_done " << episodes_done_ << "\nenv_steps " << env_steps_ << "\nrng "
+      << rng_.state() << "\n";
+  if (!out) return Status::Internal(dir + "/trainer.txt: cannot write");
+  return Status::Ok();
+}
+
+Status Trainer::LoadCheckpoint(const std::string& dir) {
+  std::ifstream in(dir + "/trainer.txt");
+  std::string k1, k2, k3;
+  int episodes = 0;
+  int64_t steps = 0;
+  uint64_t rng_state = 0;
+  if (!(in >> k1 >> episodes >> k2 >> steps >> k3 >> rng_state) || k1 != "episodes_done" ||
+      k2 != "env_steps" || k3 != "rng") {
+    return Status::InvalidArgument(dir + "/trainer.txt: missing or not a trainer checkpoint");
+  }
+  if (Status s = agent_->Load(dir + "/checkpoint.pt"); !s.ok()) return s;
+  if (Status s = buffer_->Load(dir + "/replay.bin"); !s.ok()) return s;
+  episodes_done_ = episodes;
+  env_steps_ = steps;
+  rng_ = Rng(rng_state);
+  return Status::Ok();
 }
 
 int Trainer::StageOf(int episode) const {
@@ -177,7 +209,9 @@ Status Trainer::Run(const std::atomic<bool>* cancel) {
       }
       if (Status s = env.Step(action, 2, &r); !s.ok()) return s;
       // Terminated stops bootstrapping; truncated (max steps) does not.
-      if (Status s = buffer_->Add(obs, action, r.reward, r.observation, r.terminated); !s.ok()) {
+      if (Status s = buffer_->Add(obs, action, config_.reward_scale * r.reward, r.observation,
+                                  r.terminated);
+          !s.ok()) {
         return s;
       }
       obs = r.observation;

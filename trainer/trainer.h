@@ -52,6 +52,10 @@ struct TrainerConfig {
   int stage3_episode = 200;       // P: first episode of the circuit stage (paper: 200).
   int warmup_steps = 2000;        // Uniform random actions before the policy acts.
   int updates_per_step = 1;       // Critic updates per env step once warm.
+  // Rewards are multiplied by this before they reach the critics (metrics report the unscaled
+  // return). The paper's end rewards are ~1e5 against ~1e2 per step; unscaled, Q values reach
+  // -7e4 and the entropy temperature (alpha ~0.2) is irrelevant to the policy's objective.
+  double reward_scale = 1e-3;
   uint64_t seed = 1;              // Env seeds and batch sampling; sac.seed for the networks.
 
   // The config a preset implies on top of `base` (reward preset, action filter).
@@ -100,6 +104,12 @@ class Trainer {
   // Trains until `config.episodes` episodes are done or `cancel` is set (then returns
   // CANCELLED). Resumable: episodes already done (from a checkpoint) are not repeated.
   Status Run(const std::atomic<bool>* cancel = nullptr);
+
+  // Writes everything a run needs to continue exactly into `dir` (which must exist): the agent
+  // (checkpoint.pt), the replay buffer (replay.bin) and the counters and generator (trainer.txt).
+  Status SaveCheckpoint(const std::string& dir) const;
+  // Restores a checkpoint written by SaveCheckpoint; Run then continues with the next episode.
+  Status LoadCheckpoint(const std::string& dir);
 
   // The stage of an episode index under this config.
   int StageOf(int episode) const;

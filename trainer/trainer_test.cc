@@ -92,6 +92,32 @@ TEST(TrainerTest, PresetsWithoutCurriculumTrainOnTheCircuitOnly) {
   EXPECT_FALSE(ParseTrainingPreset("ppo").ok());
 }
 
+TEST(TrainerTest, ResumedTrainingIsIdenticalToUninterrupted) {
+  TrainerConfig c = Tiny(TrainingPreset::kMltTgrl);
+  RecordingSink whole;
+  auto a = Trainer::Create(SmallCurriculum(), c, &whole).value();
+  ASSERT_TRUE(a->Run().ok());
+  // The same run in two halves, through a checkpoint, in a new trainer.
+  TrainerConfig half = c;
+  half.episodes = 3;
+  RecordingSink first, second;
+  auto b = Trainer::Create(SmallCurriculum(), half, &first).value();
+  ASSERT_TRUE(b->Run().ok());
+  const std::string dir = ::testing::TempDir();
+  ASSERT_TRUE(b->SaveCheckpoint(dir).ok());
+  auto resumed = Trainer::Create(SmallCurriculum(), c, &second).value();
+  ASSERT_TRUE(resumed->LoadCheckpoint(dir).ok());
+  ASSERT_TRUE(resumed->Run().ok());
+  ASSERT_EQ(second.episodes.size(), 3u);
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_EQ(second.episodes[i].episode, 3 + i);
+    EXPECT_EQ(second.episodes[i].episode_return, whole.episodes[3 + i].episode_return) << i;
+    EXPECT_EQ(second.episodes[i].env_steps, whole.episodes[3 + i].env_steps);
+  }
+  EXPECT_EQ(resumed->agent().critic_updates(), a->agent().critic_updates());
+  EXPECT_FALSE(resumed->LoadCheckpoint("/nonexistent").ok());
+}
+
 TEST(TrainerTest, CancellationStopsARun) {
   std::atomic<bool> cancel{true};
   auto trainer = Trainer::Create(SmallCurriculum(), Tiny(TrainingPreset::kMltTgrl), nullptr).value();
