@@ -3,8 +3,12 @@
 #include <algorithm>
 #include <cmath>
 #include <sstream>
+#include <thread>
 
 #include <torch/torch.h>
+
+// OpenBLAS's thread control, when OpenBLAS is the BLAS in the process (weak: absent otherwise).
+extern "C" void openblas_set_num_threads(int) __attribute__((weak));
 
 namespace driftlab {
 namespace {
@@ -96,6 +100,7 @@ Status SacConfig::IsValid() const {
   if (!(initial_alpha > 0)) return bad("initial_alpha", initial_alpha, "(0, inf)");
   if (!(log_std_min < log_std_max)) return bad("log_std_min", log_std_min, "(-inf, log_std_max)");
   if (torch_threads < 1 || torch_threads > 64) return bad("torch_threads", torch_threads, "[1, 64]");
+  if (blas_threads < 0 || blas_threads > 64) return bad("blas_threads", blas_threads, "[0, 64]");
   return Status::Ok();
 }
 
@@ -141,6 +146,10 @@ StatusOr<std::unique_ptr<SacAgent>> SacAgent::Create(int obs_dim,
     }
   }
   torch::set_num_threads(config.torch_threads);
+  if (openblas_set_num_threads != nullptr) {
+    const int cores = std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
+    openblas_set_num_threads(config.blas_threads > 0 ? config.blas_threads : cores);
+  }
   torch::manual_seed(config.seed);
   auto impl = std::make_unique<Impl>();
   Impl& m = *impl;

@@ -34,6 +34,10 @@ struct SacConfig {
   double log_std_max = 2.0;
   uint64_t seed = 1;               // Network initialisation and action sampling.
   int torch_threads = 1;           // Intra-op threads (docs/benchmarks.md).
+  // OpenBLAS threads (when OpenBLAS is the system BLAS); 0 = one per core, OpenBLAS's own
+  // default. More than one makes a lone update faster but spins through training, doubling the
+  // CPU used for the same wall time (docs/benchmarks.md).
+  int blas_threads = 1;
 
   Status IsValid() const;
 };

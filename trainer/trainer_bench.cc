@@ -9,10 +9,12 @@ namespace {
 
 // One SAC update at the paper's sizes: batch 128, observation 38 (the env's), action 2, two
 // 256-256 critics and a 256-256 actor; the actor and alpha every 5th update (Table 3's 1:5), so
-// the rate is critic updates per second with the actor's share included. Arg: Torch threads.
+// the rate is critic updates per second with the actor's share included.
+// Args: Torch intra-op threads, OpenBLAS threads (0 = OpenBLAS's default, all cores).
 void BM_SacUpdate(benchmark::State& state) {
   SacConfig c;
   c.torch_threads = static_cast<int>(state.range(0));
+  c.blas_threads = static_cast<int>(state.range(1));
   auto agent = SacAgent::Create(38, {-0.8, 0.6}, {0.8, 1.0}, c).value();
   ReplayBuffer buffer(10000, 38, 2);
   Rng rng(1);
@@ -30,7 +32,13 @@ void BM_SacUpdate(benchmark::State& state) {
   }
   state.SetItemsProcessed(state.iterations());
 }
-BENCHMARK(BM_SacUpdate)->Arg(1)->Arg(2)->UseRealTime()->MinTime(3.0);
+BENCHMARK(BM_SacUpdate)
+    ->Args({1, 1})
+    ->Args({1, 0})
+    ->Args({2, 1})
+    ->Args({2, 0})
+    ->UseRealTime()
+    ->MinTime(3.0);
 
 }  // namespace
 }  // namespace driftlab
