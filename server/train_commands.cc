@@ -10,6 +10,7 @@
 #include <iomanip>
 #include <memory>
 #include <ostream>
+#include <filesystem>
 #include <sys/stat.h>
 
 #include "planner/planner.h"
@@ -28,13 +29,15 @@ constexpr const char* kTrainUsage =
     "usage: driftlabd train --preset mlt-tgrl|mlt-rl|cl-tgrl|cl-rl|cai2020 --track <file|name>\n"
     "       [--plan plan.csv] [--episodes N] [--stages M,P] [--seed S] [--out DIR] [--resume]\n"
     "       [--quiet]\n"
-    "writes DIR/metrics.jsonl (episode, update and stage records), DIR/checkpoint.pt (the agent),\n"
-    "DIR/replay.bin and DIR/trainer.txt (with the agent: everything --resume needs to continue\n"
-    "the same run), DIR/summary.json\n"
+    "       [--checkpoint-every N]\n"
+    "writes DIR/metrics.jsonl (episode, update and stage records), DIR/checkpoint/ (agent,\n"
+    "replay buffer, counters: everything --resume needs to continue the same run; replaced\n"
+    "atomically every N episodes, default 50, and at the end), DIR/summary.json\n"
     "exit codes: 0 done, 1 bad input or failure, 2 usage, 130 cancelled (checkpoint written)\n";
 constexpr const char* kEvaluateUsage =
-    "usage: driftlabd evaluate (--policy CKPT | --classical) --track <file|name>\n"
-    "       [--plan plan.csv | --centreline] [--laps K] [--seed S] [--json]\n"
+    "usage: driftlabd evaluate (--policy RUN_DIR|CKPT | --classical) --track <file|name>\n"
+    "       [--plan plan.csv | --centreline] [--preset P] [--laps K] [--seed S] [--json]\n"
+    "the env is configured for the run's preset (from its checkpoint, or --preset)\n"
     "exit codes: 0 done, 1 bad input, 2 usage\n";
 
 std::atomic<bool> g_stop{false};
@@ -105,12 +108,42 @@ StatusOr<TrainingTask> MakeTask(const std::string& name, bool use_plan, std::ost
   return task;
 }
 
+// Writes the trainer's checkpoint to DIR/checkpoint atomically: into DIR/checkpoint.tmp, then
+// renamed over the old one, so that a kill at any moment leaves a whole checkpoint.
+Status SaveCheckpointAtomically(const Trainer& trainer, const std::string& dir) {
+  namespace fs = std::filesystem;
+  const fs::path tmp = fs::path(dir) / "checkpoint.tmp", final_dir = fs::path(dir) / "checkpoint";
+  const fs::path old = fs::path(dir) / "checkpoint.old";
+  std::error_code ec;
+  fs::remove_all(tmp, ec);
+  fs::create_directories(tmp, ec);
+  if (ec) return Status::Internal(tmp.string() + ": cannot create: " + ec.message());
+  if (Status s = trainer.SaveCheckpoint(tmp.string()); !s.ok()) return s;
+  fs::remove_all(old, ec);
+  if (fs::exists(final_dir)) fs::rename(final_dir, old, ec);
+  fs::rename(tmp, final_dir, ec);
+  if (ec) return Status::Internal(final_dir.string() + ": cannot replace: " + ec.message());
+  fs::remove_all(old, ec);
+  return Status::Ok();
+}
+
 // Metrics as JSON lines, plus a one-line progress display on a terminal.
 class JsonLinesSink : public MetricsSink {
  public:
   JsonLinesSink(std::ostream* file, std::ostream& err, bool progress)
       : file_(file), err_(err), progress_(progress) {}
+  // Checkpoints every `every` episodes into `dir` (an episode boundary: safe to save).
+  void CheckpointEvery(const Trainer* trainer, std::string dir, int every) {
+    trainer_ = trainer;
+    dir_ = std::move(dir);
+    every_ = every;
+  }
+  Status checkpoint_status() const { return checkpoint_status_; }
+
   void OnEpisode(const EpisodeMetrics& m) override {
+    if (trainer_ && every_ > 0 && (m.episode + 1) % every_ == 0 && checkpoint_status_.ok()) {
+      checkpoint_status_ = SaveCheckpointAtomically(*trainer_, dir_);
+    }
     if (file_) {
       *file_ << std::setprecision(8) << "{\"type\":\"episode\",\"episode\":" << m.episode
              << ",\"stage\":" << m.stage << ",\"track\":" << JsonString(m.track)
@@ -143,6 +176,10 @@ class JsonLinesSink : public MetricsSink {
   std::ostream* file_;
   std::ostream& err_;
   bool progress_;
+  const Trainer* trainer_ = nullptr;
+  std::string dir_;
+  int every_ = 0;
+  Status checkpoint_status_;
 };
 
 }  // namespace
@@ -150,6 +187,7 @@ class JsonLinesSink : public MetricsSink {
 int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err) {
   std::string preset_name, track_name, plan_path, out_dir;
   bool quiet = false, resume = false;
+  int checkpoint_every = 50;
   TrainerConfig base;
   long long v = 0;
   for (size_t i = 0; i < args.size(); ++i) {
@@ -175,7 +213,7 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
         return 2;
       }
       base.seed = static_cast<uint64_t>(v);
-      base.sac.seed = static_cast<uint64_t>(v) + 1;
+      base.sac.seed = static_cast<uint64_t>(v);
     } else if (a == "--stages" && has) {
       const std::string s = args[++i];
       const auto comma = s.find(',');
@@ -191,6 +229,12 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
       quiet = true;
     } else if (a == "--resume") {
       resume = true;
+    } else if (a == "--checkpoint-every" && has) {
+      if (!ParseInt(args[++i], 1, 100000000, &v)) {
+        err << "driftlabd train: --checkpoint-every needs a whole number >= 1\n" << kTrainUsage;
+        return 2;
+      }
+      checkpoint_every = static_cast<int>(v);
     } else if (a == "--help" || a == "-h") {
       out << kTrainUsage;
       return 0;
@@ -260,15 +304,20 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
   JsonLinesSink sink(metrics.is_open() ? &metrics : nullptr, err, progress);
   StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(curriculum, config, &sink);
   if (!trainer.ok()) return fail(trainer.status());
+  if (!out_dir.empty()) sink.CheckpointEvery(trainer->get(), out_dir, checkpoint_every);
   if (resume) {
-    if (Status s = (*trainer)->LoadCheckpoint(out_dir); !s.ok()) return fail(s);
+    if (Status s = (*trainer)->LoadCheckpoint(out_dir + "/checkpoint"); !s.ok()) return fail(s);
     if (!quiet) err << "resuming after episode " << (*trainer)->episodes_done() << "\n";
   }
   InstallStopHandler();
   const Status run = (*trainer)->Run(&g_stop);
   if (progress) err << "\n";
+  // A failed run keeps the last good checkpoint; a finished or cancelled one (cancellation stops at
+  // an episode boundary) is saved.
+  if (!run.ok() && run.code() != StatusCode::kCancelled) return fail(run);
+  if (!sink.checkpoint_status().ok()) return fail(sink.checkpoint_status());
   if (!out_dir.empty()) {
-    if (Status s = (*trainer)->SaveCheckpoint(out_dir); !s.ok()) return fail(s);
+    if (Status s = SaveCheckpointAtomically(**trainer, out_dir); !s.ok()) return fail(s);
     std::ofstream summary(out_dir + "/summary.json");
     summary << "{\"preset\":\"" << TrainingPresetName(*preset) << "\",\"track\":"
             << JsonString(track_name) << ",\"episodes_done\":" << (*trainer)->episodes_done()
@@ -281,7 +330,6 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
     err << "driftlabd train: cancelled after " << (*trainer)->episodes_done() << " episodes\n";
     return 130;
   }
-  if (!run.ok()) return fail(run);
   out << "trained " << (*trainer)->episodes_done() << " episodes, " << (*trainer)->env_steps()
       << " env steps, " << (*trainer)->agent().critic_updates() << " critic updates\n";
   return 0;
@@ -289,7 +337,7 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
 
 int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out,
                        std::ostream& err) {
-  std::string policy, track_name, plan_path;
+  std::string policy, track_name, plan_path, preset_name;
   bool classical = false, centreline = false, json = false;
   int laps = 10;
   uint64_t seed = 1;
@@ -305,6 +353,8 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out,
       plan_path = args[++i];
     } else if (a == "--classical") {
       classical = true;
+    } else if (a == "--preset" && has) {
+      preset_name = args[++i];
     } else if (a == "--centreline") {
       centreline = true;
     } else if (a == "--json") {
@@ -361,7 +411,27 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out,
     if (!r.ok()) return fail(r.status());
     ref = *r;
   }
+  // The policy's checkpoint: a run directory, its checkpoint directory, or the .pt file.
+  namespace fs = std::filesystem;
+  std::string ckpt_dir;
+  if (!classical) {
+    if (fs::is_directory(fs::path(policy) / "checkpoint")) policy = (fs::path(policy) / "checkpoint").string();
+    if (fs::is_directory(policy)) policy = (fs::path(policy) / "checkpoint.pt").string();
+    ckpt_dir = fs::path(policy).parent_path().string();
+    // The run's preset, from its trainer.txt, unless given.
+    std::ifstream meta(fs::path(ckpt_dir) / "trainer.txt");
+    std::string line;
+    while (preset_name.empty() && std::getline(meta, line)) {
+      const auto at = line.find("preset=");
+      if (at != std::string::npos) preset_name = line.substr(at + 7, line.find(' ', at) - at - 7);
+    }
+  }
   EnvConfig env_config;
+  if (!preset_name.empty()) {
+    StatusOr<TrainingPreset> p = ParseTrainingPreset(preset_name);
+    if (!p.ok()) return fail(p.status());
+    env_config = TrainerConfig::ForPreset(*p).env;
+  }
   if (classical) {
     env_config.throttle_min = 0.0;
     env_config.smoothing.enabled = false;
@@ -374,6 +444,12 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out,
     StatusOr<std::unique_ptr<SacAgent>> a = SacAgent::FromCheckpoint(policy, spec.low, spec.high);
     if (!a.ok()) return fail(a.status());
     agent = std::move(a).value();
+    if (agent->obs_dim() != (*env)->observation_spec().size()) {
+      return fail(Status::InvalidArgument(
+          policy + ": the policy takes " + std::to_string(agent->obs_dim()) +
+          " observations; this environment gives " +
+          std::to_string((*env)->observation_spec().size())));
+    }
   }
   ClassicalController controller;
   std::vector<LapTrace> traces;

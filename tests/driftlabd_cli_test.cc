@@ -7,7 +7,12 @@
 
 #include <gtest/gtest.h>
 
+#include "trainer/sac.h"
+
 namespace {
+
+using driftlab::SacAgent;
+using driftlab::SacConfig;
 
 struct CommandResult {
   int exit_code;
@@ -125,13 +130,23 @@ TEST(DriftlabdCliTest, TrainWritesMetricsAndACheckpointThatEvaluateReads) {
   r = Driftlabd("train --preset cl-rl --track senato --episodes 5 --quiet --resume --out " + dir);
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("trained 5 episodes"), std::string::npos) << r.output;
-  r = Driftlabd("evaluate --policy " + dir + "/checkpoint.pt --track senato --centreline --laps 2 --json");
+  r = Driftlabd("evaluate --policy " + dir + " --track senato --centreline --laps 2 --json");
   EXPECT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("\"laps\":2"), std::string::npos) << r.output;
   // The classical baseline laps hairpin-5.
   r = Driftlabd("evaluate --classical --track hairpin-5 --laps 1 --json");
   EXPECT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("\"completed\":1"), std::string::npos) << r.output;
+}
+
+TEST(DriftlabdCliTest, EvaluateRefusesAPolicyOfAnotherObservationSize) {
+  auto agent = SacAgent::Create(30, {-0.8, 0.6}, {0.8, 1.0}, SacConfig()).value();
+  const std::string path = ::testing::TempDir() + "/obs30.pt";
+  ASSERT_TRUE(agent->Save(path).ok());
+  const CommandResult r = Driftlabd("evaluate --policy " + path + " --track senato --centreline");
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.output.find("takes 30 observations; this environment gives 38"), std::string::npos)
+      << r.output;
 }
 
 TEST(DriftlabdCliTest, TrainAndEvaluateBadInput) {

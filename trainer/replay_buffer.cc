@@ -88,10 +88,13 @@ Status ReplayBuffer::Load(const std::string& path) {
                                    "; this one has " + std::to_string(capacity_) + " and " +
                                    std::to_string(obs_dim_) + "/" + std::to_string(action_dim_));
   }
-  if (header[4] < 0 || header[4] > capacity_ || header[5] < 0 || header[5] >= capacity_) {
+  // The ring fills from slot 0: until full, the next slot is the size.
+  if (header[4] < 0 || header[4] > capacity_ || header[5] < 0 || header[5] >= capacity_ ||
+      (header[4] < capacity_ && header[5] != header[4])) {
     return Status::InvalidArgument(path + ": corrupt replay buffer snapshot header");
   }
-  in.read(reinterpret_cast<char*>(&total_added_), sizeof total_added_);
+  int64_t total = 0;
+  in.read(reinterpret_cast<char*>(&total), sizeof total);
   const int rows = static_cast<int>(header[4]);
   const std::pair<std::vector<float>*, int> arrays[] = {
       {&obs_, obs_dim_}, {&action_, action_dim_}, {&reward_, 1}, {&next_obs_, obs_dim_},
@@ -101,6 +104,7 @@ Status ReplayBuffer::Load(const std::string& path) {
             static_cast<std::streamsize>(static_cast<size_t>(rows) * width * sizeof(float)));
   }
   if (!in) return Status::InvalidArgument(path + ": truncated replay buffer snapshot");
+  total_added_ = total;
   size_ = rows;
   next_ = static_cast<int>(header[5]);
   return Status::Ok();

@@ -190,6 +190,7 @@ StatusOr<std::unique_ptr<SacAgent>> SacAgent::Create(int obs_dim,
 
 void SacAgent::Act(const std::vector<double>& obs, bool deterministic, double* action) {
   Impl& m = *impl_;
+  DRIFTLAB_CHECK(static_cast<int>(obs.size()) == m.obs_dim);
   torch::NoGradGuard no_grad;
   std::vector<float> o(obs.begin(), obs.end());
   const torch::Tensor t = torch::from_blob(o.data(), {1, m.obs_dim}, torch::kFloat32);
@@ -302,6 +303,8 @@ Status SacAgent::Save(const std::string& path) const {
                                     static_cast<int64_t>(m.c.hidden_layers)}));
     ar.write("critic_updates", torch::tensor({m.critic_updates}));
     ar.write("generator", m.gen.get_state());
+    ar.write("last_info", torch::tensor({m.last.actor_loss, m.last.alpha_loss, m.last.entropy},
+                                        torch::kFloat64));
     ar.save_to(path);
   } catch (const c10::Error& e) {
     return Status::Internal(path + ": cannot write checkpoint: " + e.what_without_backtrace());
@@ -322,6 +325,14 @@ Status SacAgent::Load(const std::string& path) {
           path + ": checkpoint is for " + std::to_string(dims[0].item<int64_t>()) +
           " observations and " + std::to_string(dims[1].item<int64_t>()) + " actions; this agent has " +
           std::to_string(m.obs_dim) + " and " + std::to_string(m.act_dim));
+    }
+    torch::Tensor arch;
+    ar.read("arch", arch);
+    if (arch[0].item<int64_t>() != m.c.hidden_units || arch[1].item<int64_t>() != m.c.hidden_layers) {
+      return Status::InvalidArgument(
+          path + ": checkpoint networks have " + std::to_string(arch[1].item<int64_t>()) + " x " +
+          std::to_string(arch[0].item<int64_t>()) + " hidden units; this agent has " +
+          std::to_string(m.c.hidden_layers) + " x " + std::to_string(m.c.hidden_units));
     }
     auto module = [&ar](const char* key, torch::nn::Module& mod) {
       torch::serialize::InputArchive sub;
@@ -351,6 +362,12 @@ Status SacAgent::Load(const std::string& path) {
     m.critic_updates = updates[0].item<int64_t>();
     ar.read("generator", gen_state);
     m.gen.set_state(gen_state);
+    torch::Tensor last;
+    ar.read("last_info", last);
+    m.last.actor_loss = last[0].item<double>();
+    m.last.alpha_loss = last[1].item<double>();
+    m.last.entropy = last[2].item<double>();
+    m.last.alpha = m.log_alpha.exp().item<double>();
   } catch (const c10::Error& e) {
     return Status::InvalidArgument(path + ": not a readable SAC checkpoint: " +
                                    e.what_without_backtrace());
@@ -383,6 +400,7 @@ StatusOr<std::unique_ptr<SacAgent>> SacAgent::FromCheckpoint(const std::string& 
 }
 
 int64_t SacAgent::critic_updates() const { return impl_->critic_updates; }
+int SacAgent::obs_dim() const { return impl_->obs_dim; }
 double SacAgent::alpha() const { return impl_->log_alpha.exp().item<double>(); }
 const SacConfig& SacAgent::config() const { return impl_->c; }
 

@@ -62,13 +62,14 @@ class SacAgent {
                                                     const SacConfig& config);
   ~SacAgent();
 
-  // An action for `obs` within the bounds: sampled from the policy, or its mean when
-  // `deterministic`.
+  // An action for `obs` (exactly obs_dim() values; a programmer error otherwise) within the
+  // bounds: sampled from the policy, or its mean when `deterministic`.
   void Act(const std::vector<double>& obs, bool deterministic, double* action);
   // One critic update (and the actor, alpha every actor_update_interval-th call).
   SacUpdateInfo Update(const TransitionBatch& batch);
 
   int64_t critic_updates() const;
+  int obs_dim() const;
   double alpha() const;
   const SacConfig& config() const;
 

@@ -119,7 +119,7 @@ TEST(SacAgentTest, CheckpointRoundTripResumesTheSameRun) {
   SacConfig c;
   c.hidden_units = 32;
   c.batch_size = 16;
-  c.actor_update_interval = 2;
+  c.actor_update_interval = 3;  // 25 updates end between actor updates: the last info travels.
   auto a = SacAgent::Create(3, {-1.0, 0.0}, {1.0, 2.0}, c).value();
   ReplayBuffer buffer(1000, 3, 2);
   Rng fill(5);
@@ -201,6 +201,40 @@ TEST(SacAgentTest, LearnsASmallControlTask) {
   RecordProperty("eval_return", std::to_string(eval));
   EXPECT_GT(eval, -3.0) << "mean evaluation return";
   EXPECT_GT(agent->critic_updates(), 2000);
+}
+
+}  // namespace
+}  // namespace driftlab
+
+namespace driftlab {
+namespace {
+
+TEST(SacAgentTest, BellmanTargetBootstrapsOnlyWithoutTermination) {
+  // One state, reward 1. Terminated transitions: Q -> 1. Not terminated (a truncated step or a
+  // self-loop): Q -> 1 / (1 - gamma) = 10. Entropy switched off (alpha ~ 0), hard target updates.
+  for (bool terminated : {true, false}) {
+    SacConfig c;
+    c.hidden_units = 32;
+    c.batch_size = 32;
+    c.gamma = 0.9;
+    c.tau = 1.0;
+    c.auto_entropy = false;
+    c.initial_alpha = 1e-9;
+    c.critic_lr = 3e-3;
+    auto agent = SacAgent::Create(1, {-1.0}, {1.0}, c).value();
+    TransitionBatch b;
+    b.size = 32;
+    b.obs.assign(32, 0.5f);
+    b.next_obs.assign(32, 0.5f);
+    b.reward.assign(32, 1.0f);
+    b.terminated.assign(32, terminated ? 1.0f : 0.0f);
+    Rng rng(1);
+    b.action.resize(32);
+    for (float& a : b.action) a = static_cast<float>(rng.Uniform(-1, 1));
+    double q = 0.0;
+    for (int k = 0; k < 1500; ++k) q = agent->Update(b).q_mean;
+    EXPECT_NEAR(q, terminated ? 1.0 : 10.0, terminated ? 0.05 : 0.5) << "terminated " << terminated;
+  }
 }
 
 }  // namespace

@@ -3,6 +3,7 @@
 #include <chrono>
 #include <cmath>
 #include <fstream>
+#include <sstream>
 
 namespace driftlab {
 
@@ -127,7 +128,7 @@ Status Trainer::SaveCheckpoint(const std::string& dir) const {
   if (Status s = buffer_->Save(dir + "/replay.bin"); !s.ok()) return s;
   std::ofstream out(dir + "/trainer.txt");
   out << "episodes_done " << episodes_done_ << "\nenv_steps " << env_steps_ << "\nrng "
-      << rng_.state() << "\n";
+      << rng_.state() << "\n" << ConfigKey() << "\n";
   if (!out) return Status::Internal(dir + "/trainer.txt: cannot write");
   return Status::Ok();
 }
@@ -142,12 +143,28 @@ Status Trainer::LoadCheckpoint(const std::string& dir) {
       k2 != "env_steps" || k3 != "rng") {
     return Status::InvalidArgument(dir + "/trainer.txt: missing or not a trainer checkpoint");
   }
+  std::string key;
+  std::getline(in >> std::ws, key);
+  if (key != ConfigKey()) {
+    return Status::FailedPrecondition(dir + ": the checkpoint is of another run (" + key +
+                                      "); this one is " + ConfigKey());
+  }
   if (Status s = agent_->Load(dir + "/checkpoint.pt"); !s.ok()) return s;
   if (Status s = buffer_->Load(dir + "/replay.bin"); !s.ok()) return s;
   episodes_done_ = episodes;
   env_steps_ = steps;
   rng_ = Rng(rng_state);
   return Status::Ok();
+}
+
+std::string Trainer::ConfigKey() const {
+  std::ostringstream os;
+  os << "run preset=" << TrainingPresetName(config_.preset) << " seed=" << config_.seed
+     << " sac_seed=" << config_.sac.seed << " stages=" << config_.stage2_episode << ","
+     << config_.stage3_episode << " reward_scale=" << config_.reward_scale
+     << " warmup=" << config_.warmup_steps << " hidden=" << config_.sac.hidden_layers << "x"
+     << config_.sac.hidden_units;
+  return os.str();
 }
 
 int Trainer::StageOf(int episode) const {
@@ -198,8 +215,10 @@ Status Trainer::Run(const std::atomic<bool>* cancel) {
     em.episode = episode;
     em.stage = stage;
     em.track = track_name;
+    // Cancellation takes effect between episodes, so that a checkpoint always lies on an episode
+    // boundary and resuming reproduces the uninterrupted run.
+    if (cancel && cancel->load()) return Status::Cancelled("training was cancelled");
     while (!env.episode_done()) {
-      if (cancel && cancel->load()) return Status::Cancelled("training was cancelled");
       double action[2];
       const BoxSpec& spec = env.action_spec();
       if (env_steps_ < config_.warmup_steps) {
@@ -222,7 +241,8 @@ Status Trainer::Run(const std::atomic<bool>* cancel) {
         for (int u = 0; u < config_.updates_per_step; ++u) {
           buffer_->Sample(config_.sac.batch_size, &rng_, &batch);
           const SacUpdateInfo info = agent_->Update(batch);
-          if (sink_ && agent_->critic_updates() % update_metrics_every == 0) {
+          if (sink_ && update_metrics_every > 0 &&
+              agent_->critic_updates() % update_metrics_every == 0) {
             sink_->OnUpdate({agent_->critic_updates(), info});
           }
         }

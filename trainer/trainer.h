@@ -39,7 +39,7 @@ struct TrainingTask {
 // The tracks of each stage; without the curriculum only `circuit` is used.
 struct Curriculum {
   std::vector<TrainingTask> straight;
-  std::vector<TrainingTask> hairpins;  // Cycled in order, easy to hard.
+  std::vector<TrainingTask> hairpins;  // In order, easy to hard, each for an equal share of stage 2.
   TrainingTask circuit;
 };
 
@@ -102,7 +102,8 @@ class Trainer {
   ~Trainer();
 
   // Trains until `config.episodes` episodes are done or `cancel` is set (then returns
-  // CANCELLED). Resumable: episodes already done (from a checkpoint) are not repeated.
+  // CANCELLED at the next episode boundary). Resumable: episodes already done (from a
+  // checkpoint) are not repeated.
   Status Run(const std::atomic<bool>* cancel = nullptr);
 
   // Writes everything a run needs to continue exactly into `dir` (which must exist): the agent
@@ -122,6 +123,8 @@ class Trainer {
  private:
   Trainer() = default;
   DriftEnv& EnvFor(int episode, std::string* track_name);
+  // The settings a checkpoint must match to be resumed by this trainer.
+  std::string ConfigKey() const;
 
   TrainerConfig config_;
   MetricsSink* sink_ = nullptr;

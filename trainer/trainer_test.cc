@@ -116,13 +116,35 @@ TEST(TrainerTest, ResumedTrainingIsIdenticalToUninterrupted) {
   }
   EXPECT_EQ(resumed->agent().critic_updates(), a->agent().critic_updates());
   EXPECT_FALSE(resumed->LoadCheckpoint("/nonexistent").ok());
+  // A checkpoint of another run (another seed) is refused, naming both.
+  TrainerConfig other = c;
+  other.seed = 77;
+  auto foreign = Trainer::Create(SmallCurriculum(), other, nullptr).value();
+  const Status st = foreign->LoadCheckpoint(dir);
+  EXPECT_EQ(st.code(), StatusCode::kFailedPrecondition);
+  EXPECT_NE(st.message().find("seed=1"), std::string::npos) << st.message();
 }
 
-TEST(TrainerTest, CancellationStopsARun) {
-  std::atomic<bool> cancel{true};
-  auto trainer = Trainer::Create(SmallCurriculum(), Tiny(TrainingPreset::kMltTgrl), nullptr).value();
+// Cancels after a given number of episodes, from the sink (as a signal handler would).
+struct CancellingSink : RecordingSink {
+  std::atomic<bool>* cancel;
+  size_t after;
+  void OnEpisode(const EpisodeMetrics& m) override {
+    RecordingSink::OnEpisode(m);
+    if (episodes.size() == after) cancel->store(true);
+  }
+};
+
+TEST(TrainerTest, CancellationStopsAtAnEpisodeBoundary) {
+  std::atomic<bool> cancel{false};
+  CancellingSink sink;
+  sink.cancel = &cancel;
+  sink.after = 2;
+  auto trainer = Trainer::Create(SmallCurriculum(), Tiny(TrainingPreset::kMltTgrl), &sink).value();
   const Status s = trainer->Run(&cancel);
   EXPECT_EQ(s.code(), StatusCode::kCancelled);
+  EXPECT_EQ(trainer->episodes_done(), 2);
+  EXPECT_EQ(trainer->env_steps(), sink.episodes.back().env_steps);  // No partial episode.
 }
 
 }  // namespace
