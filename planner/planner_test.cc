@@ -10,6 +10,7 @@
 #include <gtest/gtest.h>
 
 #include "sim/angles.h"
+#include "sim/bisect.h"
 #include "sim/builtin_tracks.h"
 
 namespace driftlab {
@@ -130,23 +131,6 @@ TEST(PlannerTest, NeverFasterThanAPointMassOnTheSamePath) {
   RecordProperty("plan_over_point_mass", std::to_string(plan.lap_time_s / point_mass));
   EXPECT_GE(plan.lap_time_s, point_mass);
   EXPECT_LT(plan.lap_time_s, 1.3 * point_mass);  // And not absurdly slower.
-}
-
-// Bisection for f(x) = 0 on [lo, hi]; false when there is no sign change.
-bool Bisect(const std::function<double(double)>& f, double lo, double hi, double* root) {
-  double flo = f(lo);
-  if (flo * f(hi) > 0) return false;
-  for (int i = 0; i < 100; ++i) {
-    const double mid = 0.5 * (lo + hi), fm = f(mid);
-    if ((fm < 0) == (flo < 0)) {
-      lo = mid;
-      flo = fm;
-    } else {
-      hi = mid;
-    }
-  }
-  *root = 0.5 * (lo + hi);
-  return true;
 }
 
 // Whether steady-state cornering at speed v on radius rho exists within the planner's bounds,

@@ -11,6 +11,7 @@
 
 #include "planner/planner.h"
 #include "server/commands.h"
+#include "server/signals.h"
 #include "sim/angles.h"
 #include "sim/builtin_tracks.h"
 
@@ -22,19 +23,6 @@ constexpr const char* kPlanUsage =
     "       [--mu MU] [--max-speed MPS] [--margin M] [--threads N] [--max-outer N] [--quiet]\n"
     "exit codes: 0 converged, 3 not converged (best iterate written), 1 bad input or failure,\n"
     "            2 usage, 130 cancelled (SIGINT/SIGTERM; a second signal kills)\n";
-
-std::atomic<bool> g_cancel{false};
-void OnSignal(int) { g_cancel.store(true); }
-
-// Cancels on the first SIGINT/SIGTERM; the default action (kill) on the second.
-void InstallCancelHandler() {
-  struct sigaction sa = {};
-  sa.sa_handler = OnSignal;
-  sa.sa_flags = SA_RESETHAND;
-  sigemptyset(&sa.sa_mask);
-  sigaction(SIGINT, &sa, nullptr);
-  sigaction(SIGTERM, &sa, nullptr);
-}
 
 int Usage(std::ostream& err, const std::string& problem) {
   err << "driftlabd plan: " << problem << "\n" << kPlanUsage;
@@ -118,9 +106,8 @@ int RunPlanCommand(const std::vector<std::string>& args, std::ostream& out, std:
       return 1;
     }
   }
-  InstallCancelHandler();
   PlannerControl control;
-  control.cancel = &g_cancel;
+  control.cancel = InstallCancelOnSignal();
   if (!quiet && !json && isatty(STDERR_FILENO)) {
     control.on_progress = [&err](const PlannerProgress& p) {
       err << "\rlevel " << p.level + 1 << "/" << p.levels << "  iteration " << std::setw(3)

@@ -15,6 +15,7 @@
 
 #include "planner/planner.h"
 #include "server/commands.h"
+#include "server/signals.h"
 #include "sim/angles.h"
 #include "sim/builtin_tracks.h"
 #include "sim/json.h"
@@ -39,18 +40,6 @@ constexpr const char* kEvaluateUsage =
     "       [--plan plan.csv | --centreline] [--preset P] [--laps K] [--seed S] [--json]\n"
     "the env is configured for the run's preset (from its checkpoint, or --preset)\n"
     "exit codes: 0 done, 1 bad input, 2 usage\n";
-
-std::atomic<bool> g_stop{false};
-void OnStop(int) { g_stop.store(true); }
-
-void InstallStopHandler() {
-  struct sigaction sa = {};
-  sa.sa_handler = OnStop;
-  sa.sa_flags = SA_RESETHAND;
-  sigemptyset(&sa.sa_mask);
-  sigaction(SIGINT, &sa, nullptr);
-  sigaction(SIGTERM, &sa, nullptr);
-}
 
 bool ParseInt(const std::string& s, long long lo, long long hi, long long* v) {
   char* end = nullptr;
@@ -309,8 +298,7 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
     if (Status s = (*trainer)->LoadCheckpoint(out_dir + "/checkpoint"); !s.ok()) return fail(s);
     if (!quiet) err << "resuming after episode " << (*trainer)->episodes_done() << "\n";
   }
-  InstallStopHandler();
-  const Status run = (*trainer)->Run(&g_stop);
+  const Status run = (*trainer)->Run(InstallCancelOnSignal());
   if (progress) err << "\n";
   // A failed run keeps the last good checkpoint; a finished or cancelled one (cancellation stops at
   // an episode boundary) is saved.

@@ -10,9 +10,7 @@ namespace driftlab {
 namespace {
 
 Status OutOfRange(const char* field, double v, const char* range) {
-  std::ostringstream os;
-  os << "PlantParams." << field << " = " << v << " is out of range " << range;
-  return Status::InvalidArgument(os.str());
+  return driftlab::OutOfRange("PlantParams", field, v, range);
 }
 
 }  // namespace

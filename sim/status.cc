@@ -1,5 +1,7 @@
 #include "sim/status.h"
 
+#include <sstream>
+
 namespace driftlab {
 
 const char* StatusCodeName(StatusCode code) {
@@ -14,6 +16,12 @@ const char* StatusCodeName(StatusCode code) {
     case StatusCode::kInternal: return "INTERNAL";
   }
   return "UNKNOWN";
+}
+
+Status OutOfRange(const char* owner, const char* field, double value, const char* range) {
+  std::ostringstream os;
+  os << owner << "." << field << " = " << value << " is out of range " << range;
+  return Status::InvalidArgument(os.str());
 }
 
 std::string Status::ToString() const {

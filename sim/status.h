@@ -89,6 +89,10 @@ class StatusOr {
   std::optional<T> value_;
 };
 
+// INVALID_ARGUMENT "<owner>.<field> = <value> is out of range <range>", the message every
+// Options/Params IsValid() gives.
+Status OutOfRange(const char* owner, const char* field, double value, const char* range);
+
 // Aborts with `message` when `condition` is false: for programmer errors only.
 #define DRIFTLAB_CHECK(condition)                                                   \
   do {                                                                              \

@@ -7,9 +7,7 @@ namespace driftlab {
 namespace {
 
 Status OutOfRange(const char* field, double v, const char* range) {
-  std::ostringstream os;
-  os << "VehicleParams." << field << " = " << v << " is out of range " << range;
-  return Status::InvalidArgument(os.str());
+  return driftlab::OutOfRange("VehicleParams", field, v, range);
 }
 
 }  // namespace

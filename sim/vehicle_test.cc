@@ -8,6 +8,7 @@
 #include <gtest/gtest.h>
 
 #include "sim/angles.h"
+#include "sim/bisect.h"
 
 namespace driftlab {
 namespace {
@@ -164,20 +165,11 @@ TEST(VehicleModelTest, SpatialFormIsTimeFormDividedBySDot) {
   EXPECT_NEAR(sp.dt, 1 / s_dot, 1e-15);
 }
 
-// Bisection for f(x) = 0 on [lo, hi] with a sign change.
+// Bisection for f(x) = 0 on [lo, hi]; a missing sign change fails the test.
 double Bisect(const std::function<double(double)>& f, double lo, double hi) {
-  double flo = f(lo);
-  EXPECT_LT(flo * f(hi), 0.0) << "no sign change on [" << lo << ", " << hi << "]";
-  for (int i = 0; i < 200; ++i) {
-    const double mid = 0.5 * (lo + hi), fm = f(mid);
-    if ((fm < 0) == (flo < 0)) {
-      lo = mid;
-      flo = fm;
-    } else {
-      hi = mid;
-    }
-  }
-  return 0.5 * (lo + hi);
+  double root = 0.0;
+  EXPECT_TRUE(driftlab::Bisect(f, lo, hi, &root)) << "no sign change on [" << lo << ", " << hi << "]";
+  return root;
 }
 
 struct Equilibrium {
