@@ -80,14 +80,13 @@ StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const Curriculum& cur,
   t->config_ = config;
   t->sink_ = sink;
   t->rng_ = Rng(config.seed);
-  auto make = [&](const TrainingTask& task, std::string* name) -> StatusOr<std::unique_ptr<DriftEnv>> {
+  auto make = [&](const TrainingTask& task) -> StatusOr<std::unique_ptr<DriftEnv>> {
     if (!task.track || !task.reference) {
       return Status::InvalidArgument("a training task needs a track and a reference");
     }
-    *name = task.track->name();
     return DriftEnv::Create(task.track, task.reference, config.env);
   };
-  StatusOr<std::unique_ptr<DriftEnv>> circuit = make(cur.circuit, &t->circuit_name_);
+  StatusOr<std::unique_ptr<DriftEnv>> circuit = make(cur.circuit);
   if (!circuit.ok()) return Status(circuit.status().code(), "circuit: " + circuit.status().message());
   t->circuit_ = std::move(circuit).value();
   if (PresetUsesCurriculum(config.preset)) {
@@ -97,20 +96,17 @@ StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const Curriculum& cur,
     if (config.stage3_episode > config.stage2_episode && cur.hairpins.empty()) {
       return Status::InvalidArgument("the curriculum's stage 2 needs at least one hairpin");
     }
-    for (const TrainingTask& task : cur.straight) {
-      std::string name;
-      StatusOr<std::unique_ptr<DriftEnv>> env = make(task, &name);
-      if (!env.ok()) return Status(env.status().code(), "straight: " + env.status().message());
-      t->straight_.push_back(std::move(env).value());
-      t->straight_names_.push_back(name);
-    }
-    for (const TrainingTask& task : cur.hairpins) {
-      std::string name;
-      StatusOr<std::unique_ptr<DriftEnv>> env = make(task, &name);
-      if (!env.ok()) return Status(env.status().code(), "hairpin: " + env.status().message());
-      t->hairpins_.push_back(std::move(env).value());
-      t->hairpin_names_.push_back(name);
-    }
+    auto make_all = [&](const std::vector<TrainingTask>& tasks, const char* stage,
+                        std::vector<std::unique_ptr<DriftEnv>>* envs) -> Status {
+      for (const TrainingTask& task : tasks) {
+        StatusOr<std::unique_ptr<DriftEnv>> env = make(task);
+        if (!env.ok()) return Status(env.status().code(), stage + env.status().message());
+        envs->push_back(std::move(env).value());
+      }
+      return Status::Ok();
+    };
+    if (Status s = make_all(cur.straight, "straight: ", &t->straight_); !s.ok()) return s;
+    if (Status s = make_all(cur.hairpins, "hairpin: ", &t->hairpins_); !s.ok()) return s;
   }
   // Every env shares the observation layout (same config): one agent and one buffer for all.
   const BoxSpec& obs = t->circuit_->observation_spec();
@@ -174,24 +170,18 @@ int Trainer::StageOf(int episode) const {
   return 3;
 }
 
-DriftEnv& Trainer::EnvFor(int episode, std::string* name) {
+DriftEnv& Trainer::EnvFor(int episode) {
   switch (StageOf(episode)) {
-    case 1: {
-      const size_t i = static_cast<size_t>(episode) % straight_.size();
-      *name = straight_names_[i];
-      return *straight_[i];
-    }
+    case 1:
+      return *straight_[static_cast<size_t>(episode) % straight_.size()];
     case 2: {
-      // Graded hairpins in order, each for an equal share of the stage, then cycled.
+      // Graded hairpins in order, each for an equal share of the stage.
       const int into = episode - config_.stage2_episode;
       const int span = std::max(1, config_.stage3_episode - config_.stage2_episode);
-      const size_t i = std::min(hairpins_.size() - 1,
-                                static_cast<size_t>(into) * hairpins_.size() / span);
-      *name = hairpin_names_[i];
-      return *hairpins_[i];
+      return *hairpins_[std::min(hairpins_.size() - 1,
+                                 static_cast<size_t>(into) * hairpins_.size() / span)];
     }
     default:
-      *name = circuit_name_;
       return *circuit_;
   }
 }
@@ -208,13 +198,12 @@ Status Trainer::Run(const std::atomic<bool>* cancel) {
       if (sink_) sink_->OnStageChange(episode, stage);
       last_stage = stage;
     }
-    std::string track_name;
-    DriftEnv& env = EnvFor(episode, &track_name);
+    DriftEnv& env = EnvFor(episode);
     env.Reset(config_.seed * 1000003ULL + static_cast<uint64_t>(episode), &obs);
     EpisodeMetrics em;
     em.episode = episode;
     em.stage = stage;
-    em.track = track_name;
+    em.track = env.track().name();
     // Cancellation takes effect between episodes, so that a checkpoint always lies on an episode
     // boundary and resuming reproduces the uninterrupted run.
     if (cancel && cancel->load()) return Status::Cancelled("training was cancelled");

@@ -122,7 +122,7 @@ class Trainer {
 
  private:
   Trainer() = default;
-  DriftEnv& EnvFor(int episode, std::string* track_name);
+  DriftEnv& EnvFor(int episode);
   // The settings a checkpoint must match to be resumed by this trainer.
   std::string ConfigKey() const;
 
@@ -130,8 +130,6 @@ class Trainer {
   MetricsSink* sink_ = nullptr;
   std::vector<std::unique_ptr<DriftEnv>> straight_, hairpins_;
   std::unique_ptr<DriftEnv> circuit_;
-  std::vector<std::string> straight_names_, hairpin_names_;
-  std::string circuit_name_;
   std::unique_ptr<SacAgent> agent_;
   std::unique_ptr<ReplayBuffer> buffer_;
   Rng rng_{1};
