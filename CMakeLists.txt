@@ -27,12 +27,24 @@ find_package(benchmark REQUIRED)
 find_package(Threads REQUIRED)
 find_package(Ceres 2.1 REQUIRED)
 find_package(Torch REQUIRED)
+find_package(Protobuf REQUIRED)
+find_package(gRPC CONFIG REQUIRED)
+find_package(SQLite3 REQUIRED)
+
+# The code version stored with every run: the project version and the git revision at configure.
+execute_process(COMMAND git describe --always --dirty --tags
+                WORKING_DIRECTORY "${CMAKE_SOURCE_DIR}" OUTPUT_VARIABLE DRIFTLAB_GIT_REVISION
+                OUTPUT_STRIP_TRAILING_WHITESPACE ERROR_QUIET)
+if(NOT DRIFTLAB_GIT_REVISION)
+  set(DRIFTLAB_GIT_REVISION "unknown")
+endif()
 
 enable_testing()
 
 add_subdirectory(sim)
 add_subdirectory(planner)
 add_subdirectory(trainer)
+add_subdirectory(proto)
 add_subdirectory(server)
 add_subdirectory(tests)
 

@@ -23,6 +23,9 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
 int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out,
                        std::ostream& err);
 
+// `driftlabd serve [--listen HOST:PORT] [--db FILE] ...`: the gRPC server, until SIGTERM/SIGINT.
+int RunServeCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
+
 }  // namespace driftlab
 
 #endif  // DRIFTLAB_SERVER_COMMANDS_H_

@@ -1,5 +1,5 @@
-// driftlabd: the driftlab server binary. One-shot subcommands make it usable from scripts and
-// batch schedulers; `serve` (the gRPC server) comes with the server issue.
+// driftlabd: the driftlab server binary: `serve` runs the gRPC server; one-shot subcommands
+// make the same work usable from scripts and batch schedulers without a server.
 #include <iostream>
 #include <string>
 #include <vector>
@@ -11,6 +11,7 @@ namespace {
 constexpr const char* kUsage =
     "usage: driftlabd <command> [args]\n"
     "commands:\n"
+    "  serve [--listen 127.0.0.1:50051] [--db var/driftlab.db]   the gRPC server (see serve --help)\n"
     "  track info <file|name> [--json] [--step M]   length, closure, widths, curvature, smoothing\n"
     "  track list [--json]                          built-in track names\n"
     "  plan --track <file|name> [--ds M] [--out plan.csv] [--json]\n"
@@ -30,6 +31,7 @@ int main(int argc, char** argv) {
   }
   const std::string cmd = args[0];
   args.erase(args.begin());
+  if (cmd == "serve") return driftlab::RunServeCommand(args, std::cout, std::cerr);
   if (cmd == "track") return driftlab::RunTrackCommand(args, std::cout, std::cerr);
   if (cmd == "plan") return driftlab::RunPlanCommand(args, std::cout, std::cerr);
   if (cmd == "train") return driftlab::RunTrainCommand(args, std::cout, std::cerr);

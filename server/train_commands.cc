@@ -16,10 +16,10 @@
 #include "planner/planner.h"
 #include "server/commands.h"
 #include "server/signals.h"
+#include "server/workflows.h"
 #include "sim/angles.h"
 #include "sim/builtin_tracks.h"
 #include "sim/json.h"
-#include "trainer/classical_controller.h"
 #include "trainer/evaluation.h"
 #include "trainer/trainer.h"
 
@@ -47,73 +47,11 @@ bool ParseInt(const std::string& s, long long lo, long long hi, long long* v) {
   return !s.empty() && *end == '\0' && *v >= lo && *v <= hi;
 }
 
-// A plan of `track` as a reference, planned with a clearance that leaves a tracking controller
-// room (the planner's default 5 cm margin is for the lap-time bound, docs/trainer.md).
-StatusOr<std::shared_ptr<const Reference>> PlanReference(const Track& track, std::ostream& err,
-                                                         bool quiet) {
-  PlannerOptions o;
-  o.ds_m = 2.0;
-  o.boundary_margin_m = 0.5;
-  if (!quiet) err << "planning " << track.name() << " ...\n";
-  StatusOr<Plan> plan = PlanMinimumLapTime(track, o);
-  if (!plan.ok()) return plan.status();
-  // A reference needs a good plan, not the planner's 1e-6 defect tolerance.
-  if (!plan->summary.converged) {
-    if (plan->summary.max_scaled_defect > 1e-3 || plan->summary.max_boundary_violation_m > 0.05) {
-      return Status::FailedPrecondition("the plan of '" + track.name() +
-                                        "' did not converge: " + plan->summary.termination);
-    }
-    if (!quiet) {
-      err << "note: the plan of " << track.name() << " stopped short of the tolerances (max "
-          << "scaled defect " << plan->summary.max_scaled_defect << "); used as a reference\n";
-    }
-  }
-  std::vector<ReferencePoint> pts;
-  for (const PlanNode& n : plan->nodes) {
-    pts.push_back({n.x_m, n.y_m, n.yaw_rad, n.speed_mps, n.sideslip_rad, n.yaw_rate_radps,
-                   n.time_s});
-  }
-  StatusOr<Reference> ref =
-      Reference::FromPoints(pts, plan->closed, plan->lap_time_s, track.name() + ":plan");
-  if (!ref.ok()) return ref.status();
-  return std::shared_ptr<const Reference>(std::make_shared<Reference>(std::move(ref).value()));
-}
-
-StatusOr<TrainingTask> MakeTask(const std::string& name, bool use_plan, std::ostream& err,
-                                bool quiet) {
+// The circuit's task by name or file (the one-shot commands may read files).
+StatusOr<TrainingTask> MakeNamedTask(const std::string& name, bool use_plan, const NoteFn& note) {
   StatusOr<Track> track = LoadTrack(name);
   if (!track.ok()) return track.status();
-  TrainingTask task;
-  task.track = std::make_shared<Track>(std::move(track).value());
-  if (use_plan) {
-    StatusOr<std::shared_ptr<const Reference>> ref = PlanReference(*task.track, err, quiet);
-    if (!ref.ok()) return ref.status();
-    task.reference = *ref;
-  } else {
-    StatusOr<Reference> ref = Reference::Centreline(*task.track, SpeedProfileOptions());
-    if (!ref.ok()) return ref.status();
-    task.reference = std::make_shared<Reference>(std::move(ref).value());
-  }
-  return task;
-}
-
-// Writes the trainer's checkpoint to DIR/checkpoint atomically: into DIR/checkpoint.tmp, then
-// renamed over the old one, so that a kill at any moment leaves a whole checkpoint.
-Status SaveCheckpointAtomically(const Trainer& trainer, const std::string& dir) {
-  namespace fs = std::filesystem;
-  const fs::path tmp = fs::path(dir) / "checkpoint.tmp", final_dir = fs::path(dir) / "checkpoint";
-  const fs::path old = fs::path(dir) / "checkpoint.old";
-  std::error_code ec;
-  fs::remove_all(tmp, ec);
-  fs::create_directories(tmp, ec);
-  if (ec) return Status::Internal(tmp.string() + ": cannot create: " + ec.message());
-  if (Status s = trainer.SaveCheckpoint(tmp.string()); !s.ok()) return s;
-  fs::remove_all(old, ec);
-  if (fs::exists(final_dir)) fs::rename(final_dir, old, ec);
-  fs::rename(tmp, final_dir, ec);
-  if (ec) return Status::Internal(final_dir.string() + ": cannot replace: " + ec.message());
-  fs::remove_all(old, ec);
-  return Status::Ok();
+  return MakeTask(std::make_shared<Track>(std::move(track).value()), use_plan, note);
 }
 
 // Metrics as JSON lines, plus a one-line progress display on a terminal.
@@ -261,34 +199,30 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
   }
   // The tracks and their references.
   const bool plans = PresetUsesPlans(*preset);
-  Curriculum curriculum;
   auto fail = [&err](const Status& s) {
     err << "driftlabd train: " << s.message() << "\n";
     return 1;
   };
+  const NoteFn note = [&err, quiet](const std::string& m) {
+    if (!quiet) err << m << "\n";
+  };
+  TrainingTask circuit;
   if (!plan_path.empty()) {
     if (!plans) return fail(Status::InvalidArgument("--plan is for the mlt-* presets"));
     StatusOr<Track> track = LoadTrack(track_name);
     if (!track.ok()) return fail(track.status());
     StatusOr<Reference> ref = Reference::LoadPlanCsv(plan_path);
     if (!ref.ok()) return fail(ref.status());
-    curriculum.circuit.track = std::make_shared<Track>(std::move(track).value());
-    curriculum.circuit.reference = std::make_shared<Reference>(std::move(ref).value());
+    circuit.track = std::make_shared<Track>(std::move(track).value());
+    circuit.reference = std::make_shared<Reference>(std::move(ref).value());
   } else {
-    StatusOr<TrainingTask> circuit = MakeTask(track_name, plans, err, quiet);
-    if (!circuit.ok()) return fail(circuit.status());
-    curriculum.circuit = *circuit;
+    StatusOr<TrainingTask> task = MakeNamedTask(track_name, plans, note);
+    if (!task.ok()) return fail(task.status());
+    circuit = *task;
   }
-  if (PresetUsesCurriculum(*preset)) {
-    StatusOr<TrainingTask> straight = MakeTask("straight", plans, err, quiet);
-    if (!straight.ok()) return fail(straight.status());
-    curriculum.straight.push_back(*straight);
-    for (int level = 1; level <= 5; ++level) {
-      StatusOr<TrainingTask> h = MakeTask("hairpin-" + std::to_string(level), plans, err, quiet);
-      if (!h.ok()) return fail(h.status());
-      curriculum.hairpins.push_back(*h);
-    }
-  }
+  StatusOr<Curriculum> built = BuildCurriculum(*preset, circuit, note);
+  if (!built.ok()) return fail(built.status());
+  const Curriculum& curriculum = *built;
   const bool progress = !quiet && isatty(STDERR_FILENO);
   JsonLinesSink sink(metrics.is_open() ? &metrics : nullptr, err, progress);
   StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(curriculum, config, &sink);
@@ -386,84 +320,32 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out,
     if (!r.ok()) return fail(r.status());
     ref = std::make_shared<Reference>(std::move(r).value());
   } else if (centreline || classical) {
-    SpeedProfileOptions conservative;  // The classical baseline's profile (docs/trainer.md).
-    if (classical) {
-      conservative.mu = 0.4;
-      conservative.max_decel_mps2 = 1.0;
-    }
-    StatusOr<Reference> r = Reference::Centreline(*track, conservative);
+    StatusOr<std::shared_ptr<const Reference>> r = CentrelineReference(*track, classical);
     if (!r.ok()) return fail(r.status());
-    ref = std::make_shared<Reference>(std::move(r).value());
+    ref = *r;
   } else {
-    StatusOr<std::shared_ptr<const Reference>> r = PlanReference(*track, err, json);
+    const NoteFn note = [&err, json](const std::string& m) {
+      if (!json) err << m << "\n";
+    };
+    StatusOr<std::shared_ptr<const Reference>> r = PlanReference(*track, note);
     if (!r.ok()) return fail(r.status());
     ref = *r;
   }
-  // The policy's checkpoint: a run directory, its checkpoint directory, or the .pt file.
-  namespace fs = std::filesystem;
-  std::string ckpt_dir;
+  // The policy's checkpoint: a run directory, its checkpoint directory, or the .pt file; the env
+  // is configured for the run's preset unless --preset says otherwise.
   if (!classical) {
-    if (fs::is_directory(fs::path(policy) / "checkpoint")) policy = (fs::path(policy) / "checkpoint").string();
-    if (fs::is_directory(policy)) policy = (fs::path(policy) / "checkpoint.pt").string();
-    ckpt_dir = fs::path(policy).parent_path().string();
-    // The run's preset, from its trainer.txt, unless given.
-    std::ifstream meta(fs::path(ckpt_dir) / "trainer.txt");
-    std::string line;
-    while (preset_name.empty() && std::getline(meta, line)) {
-      const auto at = line.find("preset=");
-      if (at != std::string::npos) preset_name = line.substr(at + 7, line.find(' ', at) - at - 7);
-    }
+    const PolicyLocation loc = LocatePolicy(policy);
+    policy = loc.checkpoint_pt;
+    if (preset_name.empty()) preset_name = loc.preset;
   }
-  EnvConfig env_config;
-  if (!preset_name.empty()) {
-    StatusOr<TrainingPreset> p = ParseTrainingPreset(preset_name);
-    if (!p.ok()) return fail(p.status());
-    env_config = TrainerConfig::ForPreset(*p).env;
-  }
-  if (classical) {
-    env_config.throttle_min = 0.0;
-    env_config.smoothing.enabled = false;
-  }
-  StatusOr<std::unique_ptr<DriftEnv>> env = DriftEnv::Create(track, ref, env_config);
+  StatusOr<EnvConfig> env_config = EvaluationEnvConfig(preset_name, classical);
+  if (!env_config.ok()) return fail(env_config.status());
+  StatusOr<std::unique_ptr<DriftEnv>> env = DriftEnv::Create(track, ref, *env_config);
   if (!env.ok()) return fail(env.status());
-  std::unique_ptr<SacAgent> agent;
-  if (!classical) {
-    const BoxSpec& spec = (*env)->action_spec();
-    StatusOr<std::unique_ptr<SacAgent>> a = SacAgent::FromCheckpoint(policy, spec.low, spec.high);
-    if (!a.ok()) return fail(a.status());
-    agent = std::move(a).value();
-    if (agent->obs_dim() != (*env)->observation_spec().size()) {
-      return fail(Status::InvalidArgument(
-          policy + ": the policy takes " + std::to_string(agent->obs_dim()) +
-          " observations; this environment gives " +
-          std::to_string((*env)->observation_spec().size())));
-    }
-  }
-  ClassicalController controller;
-  std::vector<LapTrace> traces;
-  for (int lap = 0; lap < laps; ++lap) {
-    LapTrace trace;
-    std::vector<double> obs;
-    StepInfo first;
-    (*env)->Reset(seed + lap, &obs, &first);
-    controller.Reset();
-    trace.steps.push_back(first);
-    StepResult r;
-    while (!(*env)->episode_done()) {
-      double action[2];
-      if (classical) {
-        controller.Act(**env, action);
-      } else {
-        agent->Act(obs, /*deterministic=*/true, action);
-      }
-      if (Status s = (*env)->Step(action, 2, &r); !s.ok()) return fail(s);
-      obs = r.observation;
-      trace.steps.push_back(r.info);
-    }
-    trace.end_reason = r.end_reason;
-    trace.lap_time_s = r.info.lap_time_s;
-    traces.push_back(std::move(trace));
-  }
+  StatusOr<std::vector<LapTrace>> laps_run =
+      RunEvaluationLaps(**env, classical ? "" : policy, laps, seed);
+  if (!laps_run.ok()) return fail(laps_run.status());
+  const std::vector<LapTrace>& traces = *laps_run;
   const EvaluationSummary s = SummariseLaps(traces);
   if (json) {
     out << std::setprecision(8) << "{\"track\":" << JsonString(track->name())

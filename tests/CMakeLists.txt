@@ -6,3 +6,7 @@ driftlab_add_test(NAME planner_all_tracks_test SOURCES planner_all_tracks_test.c
                   LIBS driftlab_planner Threads::Threads)
 set_tests_properties(planner_all_tracks_test PROPERTIES TIMEOUT 900 LABELS slow)
 driftlab_add_test(NAME plan_reference_test SOURCES plan_reference_test.cc LIBS driftlab_planner)
+driftlab_add_test(NAME server_e2e_test SOURCES server_e2e_test.cc
+                  LIBS driftlab_service driftlab_proto driftlab_trainer)
+driftlab_prefer_system_blas(server_e2e_test)
+add_dependencies(server_e2e_test driftlabd)

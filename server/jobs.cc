@@ -1,0 +1,424 @@
+#include "server/jobs.h"
+
+#include <chrono>
+#include <exception>
+
+namespace driftlab {
+namespace {
+
+bool Ended(const std::string& state) {
+  return state == "succeeded" || state == "failed" || state == "cancelled" ||
+         state == "interrupted";
+}
+
+}  // namespace
+
+double UnixNow() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+struct JobRunner::Live {
+  JobRecord job;
+  JobBody body;
+  std::atomic<bool> cancel{false};
+  bool shutdown_cancel = false;
+  std::deque<JobEventRecord> events;
+  int64_t sequence = 0;
+  int64_t final_sequence = 0;  // The event that carries the ended state; 0 while running.
+  double last_persist_s = 0.0;
+};
+
+double JobContext::elapsed_s() const { return UnixNow() - start_; }
+
+void JobContext::Progress(double fraction, const std::string& text) {
+  std::shared_ptr<JobRunner::Live> live;
+  bool persist = false;
+  {
+    std::lock_guard<std::mutex> lock(runner_->mu_);
+    auto it = runner_->live_.find(job_id_);
+    if (it == runner_->live_.end()) return;
+    live = it->second;
+    live->job.progress = std::min(1.0, std::max(0.0, fraction));
+    live->job.progress_text = text;
+    const double now = UnixNow();
+    if (now - live->last_persist_s >= 1.0) {
+      live->last_persist_s = now;
+      persist = true;
+    }
+  }
+  runner_->EmitJob(live, persist);
+}
+
+void JobContext::Metrics(std::vector<MetricPoint> points) {
+  if (points.empty()) return;
+  std::shared_ptr<JobRunner::Live> live;
+  {
+    std::lock_guard<std::mutex> lock(runner_->mu_);
+    auto it = runner_->live_.find(job_id_);
+    if (it == runner_->live_.end()) return;
+    live = it->second;
+  }
+  store_->AppendMetrics(run_id_, points);
+  JobEventRecord e;
+  e.metrics = std::move(points);
+  runner_->Emit(live, std::move(e));
+}
+
+void JobContext::SetResult(const std::function<void(JobRecord&)>& update) {
+  std::shared_ptr<JobRunner::Live> live;
+  {
+    std::lock_guard<std::mutex> lock(runner_->mu_);
+    auto it = runner_->live_.find(job_id_);
+    if (it == runner_->live_.end()) return;
+    live = it->second;
+    update(live->job);
+  }
+  runner_->EmitJob(live, /*persist=*/true);
+}
+
+JobRunner::JobRunner(Store* store, const JobRunnerOptions& options)
+    : store_(store), options_(options) {}
+
+JobRunner::~JobRunner() {
+  bool started;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    started = !threads_.empty() && !stopping_;
+  }
+  if (started) Shutdown(0.0);
+}
+
+Status JobRunner::Start() {
+  StatusOr<int64_t> max = store_->MaxJobNumber();
+  if (!max.ok()) return max.status();
+  std::lock_guard<std::mutex> lock(mu_);
+  next_number_ = *max + 1;
+  accepting_ = true;
+  for (int i = 0; i < options_.workers; ++i) threads_.emplace_back([this] { WorkerLoop(); });
+  return Status::Ok();
+}
+
+RunRecord JobRunner::RunOf(const JobRecord& job, const std::string& status) const {
+  RunRecord r;
+  r.id = job.run_id;
+  r.status = status;
+  r.started_unix_s = job.started_unix_s;
+  r.finished_unix_s = job.finished_unix_s;
+  r.error = job.error;
+  r.job_id = job.id;
+  return r;
+}
+
+StatusOr<JobRecord> JobRunner::Submit(const JobSubmission& sub, JobBody body) {
+  std::shared_ptr<Live> live;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (!accepting_) return Status::Unavailable("the server is shutting down; no new jobs");
+    if (!sub.request_id.empty()) {
+      const JobRecord* seen = nullptr;
+      for (const auto& [id, l] : live_) {
+        if (l->job.request_id == sub.request_id) seen = &l->job;
+      }
+      std::optional<JobRecord> stored;
+      if (!seen) {
+        StatusOr<std::optional<JobRecord>> found = store_->FindJobByRequestId(sub.request_id);
+        if (!found.ok()) return found.status();
+        stored = *found;
+        if (stored) seen = &*stored;
+      }
+      if (seen) {
+        if (seen->kind != sub.kind || seen->request != sub.request) {
+          return Status::InvalidArgument("request_id '" + sub.request_id +
+                                         "' was already used for a different request (" +
+                                         seen->id + ")");
+        }
+        return *seen;
+      }
+    }
+    if (static_cast<int>(queue_.size()) >= options_.queue_limit) {
+      return Status::ResourceExhausted("the job queue is full (" +
+                                       std::to_string(options_.queue_limit) +
+                                       " queued); retry later");
+    }
+    RunRecord run;
+    run.experiment = sub.experiment.empty() ? "default" : sub.experiment;
+    run.kind = sub.kind;
+    run.status = "queued";
+    run.config_json = sub.config_json;
+    run.seed = sub.seed;
+    run.code_version = sub.code_version;
+    run.created_unix_s = UnixNow();
+    run.params = sub.params;
+    JobRecord job;
+    job.id = "job-" + std::to_string(next_number_);
+    run.job_id = job.id;
+    StatusOr<int64_t> run_id = store_->CreateRun(run);
+    if (!run_id.ok()) return run_id.status();
+    job.kind = sub.kind;
+    job.state = "queued";
+    job.request_id = sub.request_id;
+    job.request = sub.request;
+    job.experiment = run.experiment;
+    job.run_id = *run_id;
+    job.created_unix_s = run.created_unix_s;
+    job.progress_text = "queued";
+    if (Status s = store_->PutJob(job); !s.ok()) return s;
+    ++next_number_;
+    live = std::make_shared<Live>();
+    live->job = job;
+    live->body = std::move(body);
+    live_[job.id] = live;
+    queue_.push_back(live);
+  }
+  EmitJob(live, /*persist=*/false);
+  cv_.notify_one();
+  return Get(live->job.id);
+}
+
+StatusOr<JobRecord> JobRunner::Get(const std::string& id) {
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    auto it = live_.find(id);
+    if (it != live_.end()) {
+      JobRecord j = it->second->job;
+      j.last_sequence = it->second->sequence;
+      return j;
+    }
+  }
+  StatusOr<JobRecord> stored = store_->GetJob(id);
+  if (stored.ok()) stored->last_sequence = 1;
+  return stored;
+}
+
+StatusOr<JobRecord> JobRunner::Cancel(const std::string& id) {
+  std::shared_ptr<Live> live;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    auto it = live_.find(id);
+    if (it == live_.end()) {
+      StatusOr<JobRecord> stored = store_->GetJob(id);
+      if (!stored.ok()) return stored.status();
+      return Status::FailedPrecondition("job " + id + " has already ended (" + stored->state + ")");
+    }
+    live = it->second;
+    if (Ended(live->job.state)) {
+      return Status::FailedPrecondition("job " + id + " has already ended (" + live->job.state + ")");
+    }
+    live->cancel = true;
+    if (live->job.state != "queued") return live->job;  // The body stops at its next check.
+    for (auto q = queue_.begin(); q != queue_.end(); ++q) {
+      if (*q == live) {
+        queue_.erase(q);
+        break;
+      }
+    }
+    live->job.state = "cancelled";
+    live->job.finished_unix_s = UnixNow();
+    live->job.progress_text = "cancelled before it ran";
+  }
+  store_->PutJob(live->job);
+  store_->UpdateRun(RunOf(live->job, "cancelled"));
+  EmitJob(live, false);
+  return live->job;
+}
+
+void JobRunner::WorkerLoop() {
+  for (;;) {
+    std::shared_ptr<Live> live;
+    {
+      std::unique_lock<std::mutex> lock(mu_);
+      cv_.wait(lock, [&] { return stopping_ || !queue_.empty(); });
+      if (stopping_) return;
+      live = queue_.front();
+      queue_.pop_front();
+      live->job.state = "running";
+      live->job.started_unix_s = UnixNow();
+      live->job.progress_text = "running";
+      ++running_;
+    }
+    Run(live);
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      --running_;
+    }
+    idle_cv_.notify_all();
+  }
+}
+
+void JobRunner::Run(const std::shared_ptr<Live>& live) {
+  store_->UpdateRun(RunOf(live->job, "running"));
+  EmitJob(live, /*persist=*/true);
+  JobContext ctx;
+  ctx.runner_ = this;
+  ctx.store_ = store_;
+  ctx.cancel_ = &live->cancel;
+  ctx.job_id_ = live->job.id;
+  ctx.run_id_ = live->job.run_id;
+  ctx.start_ = live->job.started_unix_s;
+  Status st;
+  try {
+    st = live->body(ctx);
+  } catch (const std::exception& e) {
+    st = Status::Internal(std::string("the job failed with an exception: ") + e.what());
+  }
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    JobRecord& j = live->job;
+    j.finished_unix_s = UnixNow();
+    if (st.ok()) {
+      j.state = "succeeded";
+      j.progress = 1.0;
+      j.progress_text = "done";
+    } else if (st.code() == StatusCode::kCancelled) {
+      j.state = live->shutdown_cancel ? "interrupted" : "cancelled";
+      j.error = live->shutdown_cancel ? "the server shut down while the job ran" : "";
+      j.progress_text = j.state;
+    } else {
+      j.state = "failed";
+      j.error = st.ToString();
+      j.progress_text = "failed";
+    }
+    live->body = nullptr;
+  }
+  store_->AppendMetrics(live->job.run_id, {});
+  store_->UpdateRun(RunOf(live->job, live->job.state));
+  EmitJob(live, /*persist=*/true);
+}
+
+void JobRunner::Emit(const std::shared_ptr<Live>& live, JobEventRecord event) {
+  std::string id;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    event.sequence = ++live->sequence;
+    if (event.has_job) event.job.last_sequence = event.sequence;
+    if (event.has_job && Ended(event.job.state) && live->final_sequence == 0) {
+      live->final_sequence = event.sequence;
+    }
+    live->events.push_back(std::move(event));
+    while (live->events.size() > options_.max_events_per_job) live->events.pop_front();
+    id = live->job.id;
+  }
+  Notify(id);
+}
+
+void JobRunner::EmitJob(const std::shared_ptr<Live>& live, bool persist) {
+  JobEventRecord e;
+  e.has_job = true;
+  JobRecord snapshot;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    snapshot = live->job;
+  }
+  if (persist) store_->PutJob(snapshot);
+  e.job = std::move(snapshot);
+  Emit(live, std::move(e));
+}
+
+void JobRunner::Notify(const std::string& id) {
+  std::lock_guard<std::mutex> lock(sub_mu_);
+  for (auto& [token, sub] : subscribers_) {
+    if (sub.first == id) sub.second();
+  }
+}
+
+Status JobRunner::EventsAfter(const std::string& id, int64_t after, size_t max,
+                              std::vector<JobEventRecord>* events, bool* ended) {
+  events->clear();
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    auto it = live_.find(id);
+    if (it != live_.end()) {
+      const Live& l = *it->second;
+      for (const JobEventRecord& e : l.events) {
+        if (e.sequence > after && events->size() < max) events->push_back(e);
+      }
+      const int64_t last = events->empty() ? after : events->back().sequence;
+      *ended = l.final_sequence > 0 && last >= l.sequence;
+      return Status::Ok();
+    }
+  }
+  StatusOr<JobRecord> stored = store_->GetJob(id);
+  if (!stored.ok()) return stored.status();
+  if (after < 1) {
+    JobEventRecord e;
+    e.sequence = 1;
+    e.has_job = true;
+    e.job = *stored;
+    events->push_back(std::move(e));
+  }
+  *ended = true;
+  return Status::Ok();
+}
+
+int64_t JobRunner::Subscribe(const std::string& id, std::function<void()> fn) {
+  std::lock_guard<std::mutex> lock(sub_mu_);
+  const int64_t token = next_token_++;
+  subscribers_[token] = {id, std::move(fn)};
+  return token;
+}
+
+void JobRunner::Unsubscribe(int64_t token) {
+  std::lock_guard<std::mutex> lock(sub_mu_);
+  subscribers_.erase(token);
+}
+
+int JobRunner::Shutdown(double grace_s) {
+  std::vector<std::shared_ptr<Live>> dropped;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    accepting_ = false;
+    for (auto& l : queue_) {
+      l->job.state = "interrupted";
+      l->job.error = "the server shut down before the job ran";
+      l->job.finished_unix_s = UnixNow();
+      dropped.push_back(l);
+    }
+    queue_.clear();
+    for (auto& [id, l] : live_) {
+      if (l->job.state == "running") {
+        l->shutdown_cancel = true;
+        l->cancel = true;
+      }
+    }
+  }
+  for (auto& l : dropped) {
+    store_->PutJob(l->job);
+    store_->UpdateRun(RunOf(l->job, "interrupted"));
+    EmitJob(l, false);
+  }
+  int interrupted = static_cast<int>(dropped.size());
+  std::vector<std::shared_ptr<Live>> stragglers;
+  {
+    std::unique_lock<std::mutex> lock(mu_);
+    idle_cv_.wait_for(lock, std::chrono::duration<double>(grace_s), [&] { return running_ == 0; });
+    stopping_ = true;
+    for (auto& [id, l] : live_) {
+      if (l->shutdown_cancel && l->job.state == "interrupted") ++interrupted;
+      if (l->job.state == "running") {
+        l->job.state = "interrupted";
+        l->job.error = "the server shut down while the job ran (grace period over)";
+        l->job.finished_unix_s = UnixNow();
+        stragglers.push_back(l);
+      }
+    }
+  }
+  cv_.notify_all();
+  for (auto& l : stragglers) {
+    store_->PutJob(l->job);
+    store_->UpdateRun(RunOf(l->job, "interrupted"));
+    EmitJob(l, false);
+  }
+  interrupted += static_cast<int>(stragglers.size());
+  for (std::thread& t : threads_) {
+    // A body past the grace period keeps its thread; the process is about to exit.
+    if (stragglers.empty()) {
+      t.join();
+    } else {
+      t.detach();
+    }
+  }
+  threads_.clear();
+  return interrupted;
+}
+
+}  // namespace driftlab

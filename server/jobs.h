@@ -1,0 +1,148 @@
+// The job runner: a bounded queue in front of a fixed set of worker threads, after the
+// long-running-operation pattern. Each job has a run in the store (params, metrics, results) and
+// an in-memory event log (state changes and metric batches, numbered from 1) that watchers read
+// and resume from. Job bodies cancel cooperatively through JobContext::cancelled().
+//
+// Proto-free: the service converts records to API messages.
+#ifndef DRIFTLAB_SERVER_JOBS_H_
+#define DRIFTLAB_SERVER_JOBS_H_
+
+#include <atomic>
+#include <condition_variable>
+#include <deque>
+#include <functional>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "server/store.h"
+#include "sim/status.h"
+
+namespace driftlab {
+
+struct JobEventRecord {
+  int64_t sequence = 0;
+  bool has_job = false;            // A state/progress snapshot ...
+  JobRecord job;
+  std::vector<MetricPoint> metrics;  // ... or a metric batch.
+};
+
+class JobRunner;
+
+// What a running job body sees.
+class JobContext {
+ public:
+  // Set by CancelJob or by shutdown; the body should return soon after (CANCELLED).
+  const std::atomic<bool>* cancel_flag() const { return cancel_; }
+  bool cancelled() const { return cancel_->load(); }
+  int64_t run_id() const { return run_id_; }
+  const std::string& job_id() const { return job_id_; }
+  // Seconds since the job started.
+  double elapsed_s() const;
+  // Progress in [0, 1] with a line of text; emitted as a job event (stored at most once a second).
+  void Progress(double fraction, const std::string& text);
+  // Stores the metrics with the run and emits them as one event.
+  void Metrics(std::vector<MetricPoint> points);
+  // Changes the job's result fields (plan id, lap ids, ...) and emits the job.
+  void SetResult(const std::function<void(JobRecord&)>& update);
+  Store& store() { return *store_; }
+
+ private:
+  friend class JobRunner;
+  JobRunner* runner_ = nullptr;
+  Store* store_ = nullptr;
+  const std::atomic<bool>* cancel_ = nullptr;
+  std::string job_id_;
+  int64_t run_id_ = 0;
+  double start_ = 0.0;
+};
+
+using JobBody = std::function<Status(JobContext&)>;
+
+struct JobRunnerOptions {
+  int workers = 1;
+  int queue_limit = 16;                // Queued (not yet running) jobs; beyond: RESOURCE_EXHAUSTED.
+  size_t max_events_per_job = 100000;  // Older events are dropped (a watcher resumes at the oldest kept).
+};
+
+// A new job's description.
+struct JobSubmission {
+  std::string kind;          // "plan", "train", "evaluate".
+  std::string request_id;    // Idempotency key; empty: none.
+  std::string request;       // Serialized request, compared on a repeated request id.
+  std::string experiment;    // Default "default".
+  std::string config_json;   // Stored with the run.
+  std::map<std::string, std::string> params;
+  uint64_t seed = 0;
+  std::string code_version;
+};
+
+class JobRunner {
+ public:
+  JobRunner(Store* store, const JobRunnerOptions& options);
+  ~JobRunner();  // Shutdown(0) if not done.
+
+  // Continues the job numbering after the store's jobs. Call once before Submit.
+  Status Start();
+
+  // Queues a job; returns it at once (QUEUED). A request id seen before returns that job, or
+  // INVALID_ARGUMENT when it came with a different request. RESOURCE_EXHAUSTED when the queue is
+  // full; UNAVAILABLE after Shutdown began.
+  StatusOr<JobRecord> Submit(const JobSubmission& submission, JobBody body);
+  StatusOr<JobRecord> Get(const std::string& id);
+  // A queued job is cancelled at once; a running one is asked to stop. FAILED_PRECONDITION for a
+  // job that has ended.
+  StatusOr<JobRecord> Cancel(const std::string& id);
+
+  // Events after `after_sequence` (at most `max`), and whether the job has ended (no more events
+  // will come once these are read). A job of an earlier server process yields its final state.
+  Status EventsAfter(const std::string& id, int64_t after_sequence, size_t max,
+                     std::vector<JobEventRecord>* events, bool* ended);
+  // Calls `fn` (on the thread that emits) whenever the job has a new event or ends; returns a
+  // token for Unsubscribe. After Unsubscribe returns, `fn` is not running and is not called again.
+  int64_t Subscribe(const std::string& id, std::function<void()> fn);
+  void Unsubscribe(int64_t token);
+
+  // Stops accepting jobs, cancels queued ones, asks running ones to stop, and waits up to
+  // `grace_s` for them. Jobs still running after the grace period, and those that stopped
+  // because of the shutdown, are marked INTERRUPTED. Returns how many were interrupted.
+  int Shutdown(double grace_s);
+
+  int workers() const { return options_.workers; }
+  int queue_limit() const { return options_.queue_limit; }
+
+ private:
+  friend class JobContext;
+  struct Live;
+  void WorkerLoop();
+  void Run(const std::shared_ptr<Live>& live);
+  // Appends an event (under mu_) and notifies subscribers (outside mu_).
+  void Emit(const std::shared_ptr<Live>& live, JobEventRecord event);
+  void EmitJob(const std::shared_ptr<Live>& live, bool persist);
+  void Notify(const std::string& id);
+  RunRecord RunOf(const JobRecord& job, const std::string& status) const;
+
+  Store* store_;
+  JobRunnerOptions options_;
+  std::mutex mu_;
+  std::condition_variable cv_, idle_cv_;
+  std::map<std::string, std::shared_ptr<Live>> live_;  // Jobs of this process.
+  std::deque<std::shared_ptr<Live>> queue_;
+  std::vector<std::thread> threads_;
+  int64_t next_number_ = 1;
+  int running_ = 0;
+  bool accepting_ = false, stopping_ = false;
+
+  std::mutex sub_mu_;
+  int64_t next_token_ = 1;
+  std::map<int64_t, std::pair<std::string, std::function<void()>>> subscribers_;
+};
+
+double UnixNow();
+
+}  // namespace driftlab
+
+#endif  // DRIFTLAB_SERVER_JOBS_H_

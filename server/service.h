@@ -1,0 +1,47 @@
+// The gRPC server: the Jobs, Sim and Query services of proto/driftlab/v1, standard health and
+// reflection, over a Store, a JobRunner and a SessionManager. This header keeps gRPC and the
+// generated code out of its includers.
+#ifndef DRIFTLAB_SERVER_SERVICE_H_
+#define DRIFTLAB_SERVER_SERVICE_H_
+
+#include <memory>
+#include <string>
+
+#include "server/jobs.h"
+#include "server/sessions.h"
+#include "server/store.h"
+#include "sim/status.h"
+
+namespace driftlab {
+
+struct ServerOptions {
+  std::string listen = "127.0.0.1:50051";  // Port 0 picks a free one (see DriftlabServer::port).
+  std::string data_dir = "var";            // Checkpoints go to data_dir/runs/<run id>/.
+  JobRunnerOptions jobs;
+  SessionLimits sessions;
+  int max_message_bytes = 64 << 20;        // Traces of long laps fit.
+  int planner_threads = 1;                 // Default Ceres threads of a plan job.
+};
+
+class DriftlabServer {
+ public:
+  // Starts listening and serving. `store` must outlive the server.
+  static StatusOr<std::unique_ptr<DriftlabServer>> Start(Store* store, const ServerOptions& options);
+  ~DriftlabServer();
+
+  int port() const;
+  // Graceful shutdown: refuse new calls (UNAVAILABLE) and jobs, report NOT_SERVING, stop running
+  // jobs (a train job checkpoints at its next episode boundary) within `grace_s`, end the streams,
+  // flush the store. Returns how many jobs were interrupted.
+  int Shutdown(double grace_s);
+
+  class Impl;
+
+ private:
+  explicit DriftlabServer(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace driftlab
+
+#endif  // DRIFTLAB_SERVER_SERVICE_H_

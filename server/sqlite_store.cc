@@ -1,0 +1,822 @@
+#include "server/sqlite_store.h"
+
+#include <sqlite3.h>
+
+#include <cmath>
+#include <condition_variable>
+#include <deque>
+#include <filesystem>
+#include <functional>
+#include <future>
+#include <limits>
+#include <mutex>
+#include <sstream>
+#include <thread>
+#include <unordered_map>
+#include <iostream>
+#include <cstdlib>
+#include <ctime>
+
+namespace driftlab {
+namespace {
+
+// Each entry moves the schema from version i to i + 1.
+const char* const kMigrations[] = {
+    R"SQL(
+CREATE TABLE experiments(
+  id INTEGER PRIMARY KEY,
+  name TEXT NOT NULL UNIQUE,
+  created_unix_s REAL NOT NULL
+) STRICT;
+CREATE TABLE runs(
+  id INTEGER PRIMARY KEY,
+  experiment_id INTEGER NOT NULL REFERENCES experiments(id),
+  kind TEXT NOT NULL,
+  status TEXT NOT NULL,
+  config_json TEXT NOT NULL,
+  seed INTEGER NOT NULL,
+  code_version TEXT NOT NULL,
+  created_unix_s REAL NOT NULL,
+  started_unix_s REAL NOT NULL DEFAULT 0,
+  finished_unix_s REAL NOT NULL DEFAULT 0,
+  error TEXT NOT NULL DEFAULT '',
+  job_id TEXT NOT NULL DEFAULT ''
+) STRICT;
+CREATE INDEX runs_experiment ON runs(experiment_id, id);
+CREATE TABLE params(
+  run_id INTEGER NOT NULL REFERENCES runs(id),
+  key TEXT NOT NULL,
+  value TEXT NOT NULL,
+  PRIMARY KEY(run_id, key)
+) STRICT, WITHOUT ROWID;
+-- value is NULL for NaN (SQLite stores NaN as NULL); NOT NULL otherwise.
+CREATE TABLE metrics(
+  run_id INTEGER NOT NULL,
+  key TEXT NOT NULL,
+  step INTEGER NOT NULL,
+  value REAL,
+  wall_time_s REAL NOT NULL
+) STRICT;
+CREATE INDEX metrics_run_key_step ON metrics(run_id, key, step);
+CREATE TABLE latest_metrics(
+  run_id INTEGER NOT NULL,
+  key TEXT NOT NULL,
+  step INTEGER NOT NULL,
+  value REAL,
+  PRIMARY KEY(run_id, key)
+) STRICT, WITHOUT ROWID;
+CREATE TABLE jobs(
+  id TEXT PRIMARY KEY,
+  number INTEGER NOT NULL,
+  kind TEXT NOT NULL,
+  state TEXT NOT NULL,
+  request_id TEXT NOT NULL,
+  request BLOB NOT NULL,
+  experiment TEXT NOT NULL,
+  run_id INTEGER NOT NULL,
+  progress REAL NOT NULL,
+  progress_text TEXT NOT NULL,
+  created_unix_s REAL NOT NULL,
+  started_unix_s REAL NOT NULL,
+  finished_unix_s REAL NOT NULL,
+  error TEXT NOT NULL,
+  plan_id INTEGER NOT NULL,
+  lap_ids TEXT NOT NULL,
+  has_checkpoint INTEGER NOT NULL,
+  lap_time_s REAL NOT NULL
+) STRICT;
+CREATE UNIQUE INDEX jobs_request_id ON jobs(request_id) WHERE request_id <> '';
+CREATE INDEX jobs_number ON jobs(number);
+CREATE TABLE plans(
+  id INTEGER PRIMARY KEY,
+  run_id INTEGER NOT NULL,
+  track TEXT NOT NULL,
+  closed INTEGER NOT NULL,
+  lap_time_s REAL NOT NULL,
+  converged INTEGER NOT NULL,
+  summary_json TEXT NOT NULL,
+  nodes BLOB NOT NULL,
+  created_unix_s REAL NOT NULL
+) STRICT;
+CREATE TABLE laps(
+  id INTEGER PRIMARY KEY,
+  run_id INTEGER NOT NULL,
+  track TEXT NOT NULL,
+  method TEXT NOT NULL,
+  completed INTEGER NOT NULL,
+  end_reason TEXT NOT NULL,
+  lap_time_s REAL NOT NULL,
+  sideslip_max_deg REAL NOT NULL,
+  speed_max_mps REAL NOT NULL,
+  speed_avg_mps REAL NOT NULL,
+  yaw_error_max_deg REAL NOT NULL,
+  offset_max_m REAL NOT NULL,
+  offset_avg_m REAL NOT NULL,
+  created_unix_s REAL NOT NULL,
+  trace BLOB NOT NULL
+) STRICT;
+CREATE INDEX laps_track_method ON laps(track, method, lap_time_s);
+CREATE INDEX laps_run ON laps(run_id);
+CREATE TABLE checkpoints(
+  run_id INTEGER NOT NULL,
+  episode INTEGER NOT NULL,
+  path TEXT NOT NULL,
+  created_unix_s REAL NOT NULL
+) STRICT;
+CREATE INDEX checkpoints_run ON checkpoints(run_id, episode);
+)SQL",
+};
+constexpr int kNumMigrations = sizeof(kMigrations) / sizeof(kMigrations[0]);
+
+// A prepared statement in use: reset when it goes out of scope, so that no statement keeps a
+// read snapshot (or a write lock) open between calls.
+class Stmt {
+ public:
+  explicit Stmt(sqlite3_stmt* s) : s_(s) {}
+  Stmt(const Stmt&) = delete;
+  Stmt& operator=(const Stmt&) = delete;
+  ~Stmt() {
+    if (s_) sqlite3_reset(s_);
+  }
+  operator sqlite3_stmt*() const { return s_; }  // NOLINT: used as the handle.
+
+ private:
+  sqlite3_stmt* s_;
+};
+
+// A connection with its prepared statements.
+class Conn {
+ public:
+  ~Conn() {
+    for (auto& [sql, stmt] : stmts_) sqlite3_finalize(stmt);
+    if (db_) sqlite3_close(db_);
+  }
+  Status Open(const std::string& path, int busy_ms) {
+    if (sqlite3_open_v2(path.c_str(), &db_,
+                        SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_NOMUTEX,
+                        nullptr) != SQLITE_OK) {
+      return Status::InvalidArgument(path + ": cannot open database: " +
+                                     (db_ ? sqlite3_errmsg(db_) : "out of memory"));
+    }
+    sqlite3_busy_timeout(db_, busy_ms);
+    sqlite3_extended_result_codes(db_, 1);
+    return Status::Ok();
+  }
+  Status Exec(const std::string& sql) {
+    char* msg = nullptr;
+    if (sqlite3_exec(db_, sql.c_str(), nullptr, nullptr, &msg) != SQLITE_OK) {
+      std::string m = msg ? msg : sqlite3_errmsg(db_);
+      sqlite3_free(msg);
+      return Status::Internal("sqlite: " + m);
+    }
+    return Status::Ok();
+  }
+  // A prepared statement with its bindings cleared. Every statement is a literal of this file;
+  // one that does not compile is a bug.
+  sqlite3_stmt* Raw(const char* sql) {
+    auto it = stmts_.find(sql);
+    if (it != stmts_.end()) {
+      sqlite3_reset(it->second);
+      sqlite3_clear_bindings(it->second);
+      return it->second;
+    }
+    sqlite3_stmt* stmt = nullptr;
+    if (sqlite3_prepare_v3(db_, sql, -1, SQLITE_PREPARE_PERSISTENT, &stmt, nullptr) != SQLITE_OK) {
+      std::cerr << "driftlab store: cannot prepare [" << sql << "]: " << sqlite3_errmsg(db_) << "\n";
+      std::abort();
+    }
+    stmts_.emplace(sql, stmt);
+    return stmt;
+  }
+  std::string Error() const { return sqlite3_errmsg(db_); }
+  sqlite3* db() { return db_; }
+
+ private:
+  sqlite3* db_ = nullptr;
+  std::unordered_map<const char*, sqlite3_stmt*> stmts_;
+};
+
+// Binds values by position from 1.
+struct Binder {
+  sqlite3_stmt* s;
+  int i = 1;
+  Binder& operator()(int64_t v) { sqlite3_bind_int64(s, i++, v); return *this; }
+  Binder& operator()(int v) { sqlite3_bind_int64(s, i++, v); return *this; }
+  Binder& operator()(uint64_t v) { sqlite3_bind_int64(s, i++, static_cast<int64_t>(v)); return *this; }
+  Binder& operator()(bool v) { sqlite3_bind_int64(s, i++, v ? 1 : 0); return *this; }
+  Binder& operator()(double v) {
+    if (std::isnan(v)) {
+      sqlite3_bind_null(s, i++);
+    } else {
+      sqlite3_bind_double(s, i++, v);
+    }
+    return *this;
+  }
+  Binder& operator()(const std::string& v) {
+    sqlite3_bind_text(s, i++, v.data(), static_cast<int>(v.size()), SQLITE_TRANSIENT);
+    return *this;
+  }
+  Binder& operator()(const char* v) { return (*this)(std::string(v)); }
+  Binder& Blob(const std::string& v) {
+    sqlite3_bind_blob(s, i++, v.data(), static_cast<int>(v.size()), SQLITE_TRANSIENT);
+    return *this;
+  }
+};
+
+std::string Text(sqlite3_stmt* s, int col) {
+  const unsigned char* t = sqlite3_column_text(s, col);
+  return t ? std::string(reinterpret_cast<const char*>(t), sqlite3_column_bytes(s, col)) : "";
+}
+std::string BlobOf(sqlite3_stmt* s, int col) {
+  const void* b = sqlite3_column_blob(s, col);
+  return b ? std::string(static_cast<const char*>(b), sqlite3_column_bytes(s, col)) : "";
+}
+double Real(sqlite3_stmt* s, int col) {
+  return sqlite3_column_type(s, col) == SQLITE_NULL ? std::numeric_limits<double>::quiet_NaN()
+                                                    : sqlite3_column_double(s, col);
+}
+int64_t Int(sqlite3_stmt* s, int col) { return sqlite3_column_int64(s, col); }
+
+Status StepDone(Conn& c, sqlite3_stmt* s, const char* what) {
+  const int rc = sqlite3_step(s);
+  if (rc != SQLITE_DONE && rc != SQLITE_ROW) {
+    return Status::Internal(std::string("sqlite: ") + what + ": " + c.Error());
+  }
+  return Status::Ok();
+}
+
+std::string JoinIds(const std::vector<int64_t>& ids) {
+  std::string out;
+  for (int64_t id : ids) out += (out.empty() ? "" : ",") + std::to_string(id);
+  return out;
+}
+std::vector<int64_t> SplitIds(const std::string& s) {
+  std::vector<int64_t> ids;
+  std::stringstream ss(s);
+  std::string part;
+  while (std::getline(ss, part, ',')) {
+    if (!part.empty()) ids.push_back(std::stoll(part));
+  }
+  return ids;
+}
+
+int64_t JobNumber(const std::string& id) {
+  const auto dash = id.rfind('-');
+  if (dash == std::string::npos) return 0;
+  char* end = nullptr;
+  const long long n = std::strtoll(id.c_str() + dash + 1, &end, 10);
+  return *end == '\0' ? n : 0;
+}
+
+}  // namespace
+
+class SqliteStore::Impl {
+ public:
+  std::string path;
+  SqliteStoreOptions options;
+  Conn writer, reader;
+  std::mutex read_mu;
+
+  struct Op {
+    std::function<Status(Conn&)> fn;
+    std::promise<Status>* done = nullptr;  // Null for fire-and-forget writes.
+  };
+  std::mutex mu;
+  std::condition_variable cv;
+  std::deque<Op> queue;
+  bool stop = false;
+  Status last_async_error;
+  std::thread thread;
+
+  void WriterLoop() {
+    std::vector<Op> batch;
+    for (;;) {
+      {
+        std::unique_lock<std::mutex> lock(mu);
+        cv.wait(lock, [&] { return stop || !queue.empty(); });
+        if (queue.empty() && stop) return;
+        while (!queue.empty() && static_cast<int>(batch.size()) < options.max_batch) {
+          batch.push_back(std::move(queue.front()));
+          queue.pop_front();
+        }
+      }
+      std::vector<Status> results(batch.size());
+      Status begin = writer.Exec("BEGIN IMMEDIATE");
+      if (begin.ok()) {
+        for (size_t i = 0; i < batch.size(); ++i) {
+          // A savepoint per write: a failed one leaves the others of the batch intact.
+          writer.Exec("SAVEPOINT w");
+          results[i] = batch[i].fn(writer);
+          if (!results[i].ok()) writer.Exec("ROLLBACK TO w");
+          writer.Exec("RELEASE w");
+        }
+        Status commit = writer.Exec("COMMIT");
+        if (!commit.ok()) {
+          writer.Exec("ROLLBACK");
+          for (Status& r : results) r = commit;
+        }
+      } else {
+        for (Status& r : results) r = begin;
+      }
+      for (size_t i = 0; i < batch.size(); ++i) {
+        if (batch[i].done) {
+          batch[i].done->set_value(results[i]);
+        } else if (!results[i].ok()) {
+          std::lock_guard<std::mutex> lock(mu);
+          last_async_error = results[i];
+        }
+      }
+      batch.clear();
+    }
+  }
+
+  void Enqueue(Op op) {
+    {
+      std::lock_guard<std::mutex> lock(mu);
+      queue.push_back(std::move(op));
+    }
+    cv.notify_one();
+  }
+
+  // Runs `fn` on the writer connection inside a transaction and waits for its commit.
+  Status Write(std::function<Status(Conn&)> fn) {
+    std::promise<Status> done;
+    std::future<Status> f = done.get_future();
+    Enqueue(Op{std::move(fn), &done});
+    return f.get();
+  }
+
+  int64_t ExperimentId(Conn& c, const std::string& name, double now, Status* st) {
+    {
+      Stmt s(c.Raw("INSERT INTO experiments(name, created_unix_s) VALUES(?, ?) "
+                   "ON CONFLICT(name) DO NOTHING"));
+      Binder{s}(name)(now);
+      *st = StepDone(c, s, "insert experiment");
+    }
+    Stmt q(c.Raw("SELECT id FROM experiments WHERE name = ?"));
+    Binder{q}(name);
+    return sqlite3_step(q) == SQLITE_ROW ? Int(q, 0) : 0;
+  }
+};
+
+SqliteStore::SqliteStore(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+
+SqliteStore::~SqliteStore() {
+  {
+    std::lock_guard<std::mutex> lock(impl_->mu);
+    impl_->stop = true;
+  }
+  impl_->cv.notify_one();
+  if (impl_->thread.joinable()) impl_->thread.join();
+}
+
+int SqliteStore::SchemaVersion() { return kNumMigrations; }
+
+StatusOr<std::unique_ptr<SqliteStore>> SqliteStore::Open(const std::string& path,
+                                                         const SqliteStoreOptions& options) {
+  auto impl = std::make_unique<Impl>();
+  impl->path = path;
+  impl->options = options;
+  const std::filesystem::path parent = std::filesystem::path(path).parent_path();
+  std::error_code ec;
+  if (!parent.empty()) std::filesystem::create_directories(parent, ec);
+  if (Status s = impl->writer.Open(path, options.busy_timeout_ms); !s.ok()) return s;
+  Conn& w = impl->writer;
+  auto fail = [&path](const Status& s) {
+    return Status(s.code() == StatusCode::kInternal ? StatusCode::kFailedPrecondition : s.code(),
+                  path + ": " + s.message());
+  };
+  if (Status s = w.Exec("PRAGMA journal_mode=WAL; PRAGMA synchronous=NORMAL; "
+                        "PRAGMA foreign_keys=ON;");
+      !s.ok()) {
+    return fail(s);  // e.g. "file is not a database".
+  }
+  Stmt v(w.Raw("PRAGMA user_version"));
+  if (!v || sqlite3_step(v) != SQLITE_ROW) return fail(Status::Internal(w.Error()));
+  const int version = static_cast<int>(Int(v, 0));
+  sqlite3_reset(v);
+  if (version > kNumMigrations) {
+    return Status::FailedPrecondition(path + ": database schema version " +
+                                      std::to_string(version) + " is newer than this build's (" +
+                                      std::to_string(kNumMigrations) + ")");
+  }
+  for (int i = version; i < kNumMigrations; ++i) {
+    Status s = w.Exec(std::string("BEGIN IMMEDIATE;") + kMigrations[i] +
+                      "PRAGMA user_version=" + std::to_string(i + 1) + "; COMMIT;");
+    if (!s.ok()) {
+      w.Exec("ROLLBACK");
+      return fail(Status::Internal("migration to schema " + std::to_string(i + 1) +
+                                   " failed: " + s.message()));
+    }
+  }
+  if (Status s = impl->reader.Open(path, options.busy_timeout_ms); !s.ok()) return s;
+  impl->reader.Exec("PRAGMA foreign_keys=ON;");
+  Impl* raw = impl.get();
+  impl->thread = std::thread([raw] { raw->WriterLoop(); });
+  return std::unique_ptr<SqliteStore>(new SqliteStore(std::move(impl)));
+}
+
+std::string SqliteStore::location() const { return impl_->path; }
+
+StatusOr<int64_t> SqliteStore::CreateRun(const RunRecord& run) {
+  int64_t id = 0;
+  Status st = impl_->Write([&](Conn& c) {
+    Status e;
+    const int64_t exp = impl_->ExperimentId(c, run.experiment, run.created_unix_s, &e);
+    if (!e.ok()) return e;
+    Stmt s(c.Raw(
+        "INSERT INTO runs(experiment_id, kind, status, config_json, seed, code_version, "
+        "created_unix_s, started_unix_s, finished_unix_s, error, job_id) "
+        "VALUES(?,?,?,?,?,?,?,?,?,?,?)"));
+    Binder{s}(exp)(run.kind)(run.status)(run.config_json)(run.seed)(run.code_version)(
+        run.created_unix_s)(run.started_unix_s)(run.finished_unix_s)(run.error)(run.job_id);
+    if (Status r = StepDone(c, s, "insert run"); !r.ok()) return r;
+    id = sqlite3_last_insert_rowid(c.db());
+    for (const auto& [k, v] : run.params) {
+      Stmt p(c.Raw("INSERT OR REPLACE INTO params(run_id, key, value) VALUES(?,?,?)"));
+      Binder{p}(id)(k)(v);
+      if (Status r = StepDone(c, p, "insert param"); !r.ok()) return r;
+    }
+    return Status::Ok();
+  });
+  if (!st.ok()) return st;
+  return id;
+}
+
+Status SqliteStore::UpdateRun(const RunRecord& run) {
+  return impl_->Write([&](Conn& c) {
+    Stmt s(c.Raw(
+        "UPDATE runs SET status=?, started_unix_s=?, finished_unix_s=?, error=?, job_id=? "
+        "WHERE id=?"));
+    Binder{s}(run.status)(run.started_unix_s)(run.finished_unix_s)(run.error)(run.job_id)(run.id);
+    if (Status r = StepDone(c, s, "update run"); !r.ok()) return r;
+    if (sqlite3_changes(c.db()) == 0) return Status::NotFound("run " + std::to_string(run.id));
+    return Status::Ok();
+  });
+}
+
+namespace {
+constexpr const char* kRunColumns =
+    "SELECT r.id, e.name, r.kind, r.status, r.config_json, r.seed, r.code_version, "
+    "r.created_unix_s, r.started_unix_s, r.finished_unix_s, r.error, r.job_id FROM runs r "
+    "JOIN experiments e ON e.id = r.experiment_id ";
+
+RunRecord ReadRun(sqlite3_stmt* s) {
+  RunRecord r;
+  r.id = Int(s, 0);
+  r.experiment = Text(s, 1);
+  r.kind = Text(s, 2);
+  r.status = Text(s, 3);
+  r.config_json = Text(s, 4);
+  r.seed = static_cast<uint64_t>(Int(s, 5));
+  r.code_version = Text(s, 6);
+  r.created_unix_s = Real(s, 7);
+  r.started_unix_s = Real(s, 8);
+  r.finished_unix_s = Real(s, 9);
+  r.error = Text(s, 10);
+  r.job_id = Text(s, 11);
+  return r;
+}
+
+void ReadRunDetails(Conn& c, RunRecord* r) {
+  Stmt p(c.Raw("SELECT key, value FROM params WHERE run_id = ?"));
+  Binder{p}(r->id);
+  while (sqlite3_step(p) == SQLITE_ROW) r->params[Text(p, 0)] = Text(p, 1);
+  Stmt m(c.Raw("SELECT key, value FROM latest_metrics WHERE run_id = ?"));
+  Binder{m}(r->id);
+  while (sqlite3_step(m) == SQLITE_ROW) r->latest_metrics[Text(m, 0)] = Real(m, 1);
+}
+}  // namespace
+
+StatusOr<RunRecord> SqliteStore::GetRun(int64_t id) {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  Conn& c = impl_->reader;
+  static const std::string sql = std::string(kRunColumns) + "WHERE r.id = ?";
+  Stmt s(c.Raw(sql.c_str()));
+  Binder{s}(id);
+  if (sqlite3_step(s) != SQLITE_ROW) return Status::NotFound("run_id " + std::to_string(id) + " does not exist");
+  RunRecord r = ReadRun(s);
+  sqlite3_reset(s);
+  ReadRunDetails(c, &r);
+  return r;
+}
+
+StatusOr<std::vector<RunRecord>> SqliteStore::ListRuns(const std::string& experiment,
+                                                       const std::string& kind, int limit,
+                                                       int offset) {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  Conn& c = impl_->reader;
+  static const std::string sql = std::string(kRunColumns) +
+                                 "WHERE (?1 = '' OR e.name = ?1) AND (?2 = '' OR r.kind = ?2) "
+                                 "ORDER BY r.id DESC LIMIT ?3 OFFSET ?4";
+  Stmt s(c.Raw(sql.c_str()));
+  Binder{s}(experiment)(kind)(limit)(offset);
+  std::vector<RunRecord> runs;
+  while (sqlite3_step(s) == SQLITE_ROW) runs.push_back(ReadRun(s));
+  sqlite3_reset(s);
+  for (RunRecord& r : runs) ReadRunDetails(c, &r);
+  return runs;
+}
+
+StatusOr<std::vector<ExperimentRecord>> SqliteStore::ListExperiments() {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  Conn& c = impl_->reader;
+  Stmt s(c.Raw(
+      "SELECT e.name, e.created_unix_s, (SELECT COUNT(*) FROM runs r WHERE r.experiment_id = e.id) "
+      "FROM experiments e ORDER BY e.name"));
+  std::vector<ExperimentRecord> out;
+  while (sqlite3_step(s) == SQLITE_ROW) out.push_back({Text(s, 0), Real(s, 1), Int(s, 2)});
+  return out;
+}
+
+void SqliteStore::AppendMetrics(int64_t run_id, std::vector<MetricPoint> points) {
+  if (points.empty()) return;
+  impl_->Enqueue(Impl::Op{[run_id, points = std::move(points)](Conn& c) {
+    Stmt s(c.Raw(
+        "INSERT INTO metrics(run_id, key, step, value, wall_time_s) VALUES(?,?,?,?,?)"));
+    std::unordered_map<std::string, const MetricPoint*> latest;
+    for (const MetricPoint& p : points) {
+      sqlite3_reset(s);
+      Binder{s}(run_id)(p.key)(p.step)(p.value)(p.wall_time_s);
+      if (Status r = StepDone(c, s, "insert metric"); !r.ok()) return r;
+      const MetricPoint*& l = latest[p.key];
+      if (!l || p.step >= l->step) l = &p;
+    }
+    Stmt u(c.Raw(
+        "INSERT INTO latest_metrics(run_id, key, step, value) VALUES(?1,?2,?3,?4) "
+        "ON CONFLICT(run_id, key) DO UPDATE SET step = ?3, value = ?4 WHERE ?3 >= step"));
+    for (const auto& [key, p] : latest) {
+      sqlite3_reset(u);
+      Binder{u}(run_id)(key)(p->step)(p->value);
+      if (Status r = StepDone(c, u, "update latest metric"); !r.ok()) return r;
+    }
+    return Status::Ok();
+  }});
+}
+
+StatusOr<std::vector<MetricPoint>> SqliteStore::GetMetrics(int64_t run_id, const std::string& key) {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  Conn& c = impl_->reader;
+  Stmt s(c.Raw(
+      "SELECT step, value, wall_time_s FROM metrics WHERE run_id = ? AND key = ? "
+      "ORDER BY step, rowid"));
+  Binder{s}(run_id)(key);
+  std::vector<MetricPoint> out;
+  while (sqlite3_step(s) == SQLITE_ROW) out.push_back({key, Int(s, 0), Real(s, 1), Real(s, 2)});
+  return out;
+}
+
+Status SqliteStore::PutJob(const JobRecord& j) {
+  return impl_->Write([&](Conn& c) {
+    Stmt s(c.Raw(
+        "INSERT OR REPLACE INTO jobs(id, number, kind, state, request_id, request, experiment, "
+        "run_id, progress, progress_text, created_unix_s, started_unix_s, finished_unix_s, error, "
+        "plan_id, lap_ids, has_checkpoint, lap_time_s) VALUES(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)"));
+    Binder b{s};
+    b(j.id)(JobNumber(j.id))(j.kind)(j.state)(j.request_id).Blob(j.request)(j.experiment)(j.run_id)(
+        j.progress)(j.progress_text)(j.created_unix_s)(j.started_unix_s)(j.finished_unix_s)(j.error)(
+        j.plan_id)(JoinIds(j.lap_ids))(j.has_checkpoint)(j.lap_time_s);
+    return StepDone(c, s, "write job");
+  });
+}
+
+namespace {
+constexpr const char* kJobColumns =
+    "SELECT id, kind, state, request_id, request, experiment, run_id, progress, progress_text, "
+    "created_unix_s, started_unix_s, finished_unix_s, error, plan_id, lap_ids, has_checkpoint, "
+    "lap_time_s FROM jobs ";
+JobRecord ReadJob(sqlite3_stmt* s) {
+  JobRecord j;
+  j.id = Text(s, 0);
+  j.kind = Text(s, 1);
+  j.state = Text(s, 2);
+  j.request_id = Text(s, 3);
+  j.request = BlobOf(s, 4);
+  j.experiment = Text(s, 5);
+  j.run_id = Int(s, 6);
+  j.progress = Real(s, 7);
+  j.progress_text = Text(s, 8);
+  j.created_unix_s = Real(s, 9);
+  j.started_unix_s = Real(s, 10);
+  j.finished_unix_s = Real(s, 11);
+  j.error = Text(s, 12);
+  j.plan_id = Int(s, 13);
+  j.lap_ids = SplitIds(Text(s, 14));
+  j.has_checkpoint = Int(s, 15) != 0;
+  j.lap_time_s = Real(s, 16);
+  return j;
+}
+}  // namespace
+
+StatusOr<JobRecord> SqliteStore::GetJob(const std::string& id) {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  static const std::string sql = std::string(kJobColumns) + "WHERE id = ?";
+  Stmt s(impl_->reader.Raw(sql.c_str()));
+  Binder{s}(id);
+  if (sqlite3_step(s) != SQLITE_ROW) return Status::NotFound("job_id '" + id + "' does not exist");
+  return ReadJob(s);
+}
+
+StatusOr<std::optional<JobRecord>> SqliteStore::FindJobByRequestId(const std::string& request_id) {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  static const std::string sql = std::string(kJobColumns) + "WHERE request_id = ? AND request_id <> ''";
+  Stmt s(impl_->reader.Raw(sql.c_str()));
+  Binder{s}(request_id);
+  if (sqlite3_step(s) != SQLITE_ROW) return std::optional<JobRecord>();
+  return std::optional<JobRecord>(ReadJob(s));
+}
+
+StatusOr<std::vector<JobRecord>> SqliteStore::ListJobs(const JobFilter& f) {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  static const std::string sql = std::string(kJobColumns) +
+                                 "WHERE (?1 = '' OR kind = ?1) AND (?2 = '' OR state = ?2) AND "
+                                 "(?3 = '' OR experiment = ?3) ORDER BY number DESC LIMIT ?4 OFFSET ?5";
+  Stmt s(impl_->reader.Raw(sql.c_str()));
+  Binder{s}(f.kind)(f.state)(f.experiment)(f.limit)(f.offset);
+  std::vector<JobRecord> out;
+  while (sqlite3_step(s) == SQLITE_ROW) out.push_back(ReadJob(s));
+  return out;
+}
+
+StatusOr<int> SqliteStore::MarkUnfinishedJobsInterrupted(double now) {
+  int n = 0;
+  Status st = impl_->Write([&](Conn& c) {
+    const char* msg = "the server stopped while the job ran";
+    Stmt r(c.Raw(
+        "UPDATE runs SET status='interrupted', finished_unix_s=?, error=? WHERE status IN "
+        "('queued','running')"));
+    Binder{r}(now)(msg);
+    if (Status e = StepDone(c, r, "mark runs"); !e.ok()) return e;
+    Stmt s(c.Raw(
+        "UPDATE jobs SET state='interrupted', finished_unix_s=?, error=? WHERE state IN "
+        "('queued','running')"));
+    Binder{s}(now)(msg);
+    if (Status e = StepDone(c, s, "mark jobs"); !e.ok()) return e;
+    n = sqlite3_changes(c.db());
+    return Status::Ok();
+  });
+  if (!st.ok()) return st;
+  return n;
+}
+
+StatusOr<int64_t> SqliteStore::MaxJobNumber() {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  Stmt s(impl_->reader.Raw("SELECT COALESCE(MAX(number), 0) FROM jobs"));
+  if (sqlite3_step(s) != SQLITE_ROW) return Status::Internal("sqlite: " + impl_->reader.Error());
+  return Int(s, 0);
+}
+
+StatusOr<int64_t> SqliteStore::PutPlan(const PlanRecord& p) {
+  int64_t id = 0;
+  const std::string blob = EncodeTraceBlob(p.nodes);
+  Status st = impl_->Write([&](Conn& c) {
+    Stmt s(c.Raw(
+        "INSERT INTO plans(run_id, track, closed, lap_time_s, converged, summary_json, nodes, "
+        "created_unix_s) VALUES(?,?,?,?,?,?,?,?)"));
+    Binder{s}(p.run_id)(p.track)(p.closed)(p.lap_time_s)(p.converged)(p.summary_json).Blob(blob)(
+        p.created_unix_s);
+    if (Status r = StepDone(c, s, "insert plan"); !r.ok()) return r;
+    id = sqlite3_last_insert_rowid(c.db());
+    return Status::Ok();
+  });
+  if (!st.ok()) return st;
+  return id;
+}
+
+StatusOr<PlanRecord> SqliteStore::GetPlan(int64_t id) {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  Stmt s(impl_->reader.Raw(
+      "SELECT id, run_id, track, closed, lap_time_s, converged, summary_json, nodes, "
+      "created_unix_s FROM plans WHERE id = ?"));
+  Binder{s}(id);
+  if (sqlite3_step(s) != SQLITE_ROW) return Status::NotFound("plan_id " + std::to_string(id) + " does not exist");
+  PlanRecord p;
+  p.id = Int(s, 0);
+  p.run_id = Int(s, 1);
+  p.track = Text(s, 2);
+  p.closed = Int(s, 3) != 0;
+  p.lap_time_s = Real(s, 4);
+  p.converged = Int(s, 5) != 0;
+  p.summary_json = Text(s, 6);
+  StatusOr<TraceTable> nodes = DecodeTraceBlob(BlobOf(s, 7));
+  if (!nodes.ok()) return Status::Internal("plan " + std::to_string(id) + ": " + nodes.status().message());
+  p.nodes = std::move(nodes).value();
+  p.created_unix_s = Real(s, 8);
+  return p;
+}
+
+StatusOr<int64_t> SqliteStore::PutLap(const LapRecord& l) {
+  int64_t id = 0;
+  const std::string blob = EncodeTraceBlob(l.trace);
+  Status st = impl_->Write([&](Conn& c) {
+    Stmt s(c.Raw(
+        "INSERT INTO laps(run_id, track, method, completed, end_reason, lap_time_s, "
+        "sideslip_max_deg, speed_max_mps, speed_avg_mps, yaw_error_max_deg, offset_max_m, "
+        "offset_avg_m, created_unix_s, trace) VALUES(?,?,?,?,?,?,?,?,?,?,?,?,?,?)"));
+    Binder{s}(l.run_id)(l.track)(l.method)(l.completed)(l.end_reason)(l.lap_time_s)(
+        l.sideslip_max_deg)(l.speed_max_mps)(l.speed_avg_mps)(l.yaw_error_max_deg)(l.offset_max_m)(
+        l.offset_avg_m)(l.created_unix_s).Blob(blob);
+    if (Status r = StepDone(c, s, "insert lap"); !r.ok()) return r;
+    id = sqlite3_last_insert_rowid(c.db());
+    return Status::Ok();
+  });
+  if (!st.ok()) return st;
+  return id;
+}
+
+namespace {
+constexpr const char* kLapColumns =
+    "SELECT id, run_id, track, method, completed, end_reason, lap_time_s, sideslip_max_deg, "
+    "speed_max_mps, speed_avg_mps, yaw_error_max_deg, offset_max_m, offset_avg_m, "
+    "created_unix_s FROM laps ";
+LapRecord ReadLap(sqlite3_stmt* s) {
+  LapRecord l;
+  l.id = Int(s, 0);
+  l.run_id = Int(s, 1);
+  l.track = Text(s, 2);
+  l.method = Text(s, 3);
+  l.completed = Int(s, 4) != 0;
+  l.end_reason = Text(s, 5);
+  l.lap_time_s = Real(s, 6);
+  l.sideslip_max_deg = Real(s, 7);
+  l.speed_max_mps = Real(s, 8);
+  l.speed_avg_mps = Real(s, 9);
+  l.yaw_error_max_deg = Real(s, 10);
+  l.offset_max_m = Real(s, 11);
+  l.offset_avg_m = Real(s, 12);
+  l.created_unix_s = Real(s, 13);
+  return l;
+}
+}  // namespace
+
+StatusOr<LapRecord> SqliteStore::GetLap(int64_t id) {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  static const std::string sql =
+      std::string(kLapColumns).replace(std::string(kLapColumns).find(" FROM"), 0, ", trace") +
+      "WHERE id = ?";
+  Stmt s(impl_->reader.Raw(sql.c_str()));
+  Binder{s}(id);
+  if (sqlite3_step(s) != SQLITE_ROW) return Status::NotFound("lap_id " + std::to_string(id) + " does not exist");
+  LapRecord l = ReadLap(s);
+  StatusOr<TraceTable> trace = DecodeTraceBlob(BlobOf(s, 14));
+  if (!trace.ok()) return Status::Internal("lap " + std::to_string(id) + ": " + trace.status().message());
+  l.trace = std::move(trace).value();
+  return l;
+}
+
+StatusOr<std::vector<LapRecord>> SqliteStore::ListLaps(const LapFilter& f) {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  static const std::string sql =
+      std::string(kLapColumns) +
+      "WHERE (?1 = '' OR track = ?1) AND (?2 = '' OR method = ?2) AND (?3 = 0 OR run_id = ?3) "
+      "AND (?4 = 0 OR (completed = 1 AND lap_time_s <= ?4)) AND (?5 = 0 OR completed = 1) "
+      "ORDER BY completed DESC, CASE WHEN completed = 1 THEN lap_time_s END ASC, id DESC "
+      "LIMIT ?6 OFFSET ?7";
+  Stmt s(impl_->reader.Raw(sql.c_str()));
+  Binder{s}(f.track)(f.method)(f.run_id)(f.max_lap_time_s)(f.completed_only)(f.limit)(f.offset);
+  std::vector<LapRecord> out;
+  while (sqlite3_step(s) == SQLITE_ROW) out.push_back(ReadLap(s));
+  return out;
+}
+
+Status SqliteStore::PutCheckpoint(int64_t run_id, int episode, const std::string& path) {
+  const double now = static_cast<double>(time(nullptr));
+  return impl_->Write([=](Conn& c) {
+    Stmt s(c.Raw(
+        "INSERT INTO checkpoints(run_id, episode, path, created_unix_s) VALUES(?,?,?,?)"));
+    Binder{s}(run_id)(episode)(path)(now);
+    return StepDone(c, s, "insert checkpoint");
+  });
+}
+
+StatusOr<std::string> SqliteStore::LatestCheckpoint(int64_t run_id) {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  Stmt s(impl_->reader.Raw(
+      "SELECT path FROM checkpoints WHERE run_id = ? ORDER BY episode DESC, rowid DESC LIMIT 1"));
+  Binder{s}(run_id);
+  if (sqlite3_step(s) != SQLITE_ROW) {
+    return Status::NotFound("run " + std::to_string(run_id) + " has no checkpoint");
+  }
+  return Text(s, 0);
+}
+
+Status SqliteStore::Flush() {
+  Status st = impl_->Write([](Conn&) { return Status::Ok(); });
+  std::lock_guard<std::mutex> lock(impl_->mu);
+  if (!impl_->last_async_error.ok()) {
+    Status e = impl_->last_async_error;
+    impl_->last_async_error = Status::Ok();
+    return e;
+  }
+  return st;
+}
+
+StatusOr<std::string> SqliteStore::IntegrityCheck() {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  Stmt s(impl_->reader.Raw("PRAGMA integrity_check"));
+  std::string out;
+  while (sqlite3_step(s) == SQLITE_ROW) out += (out.empty() ? "" : "\n") + Text(s, 0);
+  return out;
+}
+
+}  // namespace driftlab

@@ -1,0 +1,269 @@
+#include "server/sqlite_store.h"
+
+#include <gtest/gtest.h>
+#include <sqlite3.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <filesystem>
+#include <limits>
+#include <thread>
+
+#include "server/trace_blob.h"
+
+namespace driftlab {
+namespace {
+
+class StoreTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = std::filesystem::temp_directory_path() /
+           ("driftlab_store_test_" + std::to_string(getpid()) + "_" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    std::filesystem::remove_all(dir_);
+    path_ = (dir_ / "sub" / "test.db").string();
+  }
+  void TearDown() override { std::filesystem::remove_all(dir_); }
+  std::unique_ptr<SqliteStore> Open() {
+    StatusOr<std::unique_ptr<SqliteStore>> s = SqliteStore::Open(path_);
+    EXPECT_TRUE(s.ok()) << s.status().ToString();
+    return s.ok() ? std::move(s).value() : nullptr;
+  }
+  int64_t NewRun(Store& s, const std::string& experiment = "e1", const std::string& kind = "train") {
+    RunRecord r;
+    r.experiment = experiment;
+    r.kind = kind;
+    r.status = "queued";
+    r.config_json = "{}";
+    r.seed = 7;
+    r.code_version = "test";
+    r.created_unix_s = 100;
+    r.params = {{"preset", "mlt-tgrl"}, {"track", "senato"}};
+    StatusOr<int64_t> id = s.CreateRun(r);
+    EXPECT_TRUE(id.ok()) << id.status().ToString();
+    return id.ok() ? *id : 0;
+  }
+  std::filesystem::path dir_;
+  std::string path_;
+};
+
+TEST(TraceBlobTest, RoundTripKeepsColumnsAndBits) {
+  TraceTable t;
+  ASSERT_TRUE(t.AddColumn("time_s", {0.0, 0.05, 0.1}).ok());
+  ASSERT_TRUE(t.AddColumn("speed_mps", {1.0, std::numeric_limits<double>::quiet_NaN(), -0.0}).ok());
+  EXPECT_FALSE(t.AddColumn("short", {1.0}).ok());
+  StatusOr<TraceTable> back = DecodeTraceBlob(EncodeTraceBlob(t));
+  ASSERT_TRUE(back.ok()) << back.status().ToString();
+  EXPECT_EQ(back->columns, (std::vector<std::string>{"time_s", "speed_mps"}));
+  EXPECT_EQ(back->rows, 3);
+  EXPECT_EQ(back->Column("time_s")[1], 0.05);
+  EXPECT_TRUE(std::isnan(back->Column("speed_mps")[1]));
+  EXPECT_TRUE(std::signbit(back->Column("speed_mps")[2]));
+  EXPECT_TRUE(back->Column("missing").empty());
+}
+
+TEST(TraceBlobTest, CorruptBlobsAreRejectedWithAReason) {
+  TraceTable t;
+  ASSERT_TRUE(t.AddColumn("x", {1, 2, 3}).ok());
+  const std::string blob = EncodeTraceBlob(t);
+  EXPECT_NE(DecodeTraceBlob("nonsense").status().message().find("no DLTR header"), std::string::npos);
+  EXPECT_NE(DecodeTraceBlob(blob.substr(0, blob.size() - 1)).status().message().find("value bytes"),
+            std::string::npos);
+  std::string v2 = blob;
+  v2[4] = 2;
+  EXPECT_NE(DecodeTraceBlob(v2).status().message().find("version 2"), std::string::npos);
+}
+
+TEST_F(StoreTest, CreatesTheSchemaWithWalAndStrictTables) {
+  auto s = Open();
+  ASSERT_TRUE(s);
+  EXPECT_EQ(*s->IntegrityCheck(), "ok");
+  s.reset();
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(path_.c_str(), &db), SQLITE_OK);
+  auto scalar = [db](const char* sql) {
+    sqlite3_stmt* st = nullptr;
+    sqlite3_prepare_v2(db, sql, -1, &st, nullptr);
+    std::string out;
+    if (sqlite3_step(st) == SQLITE_ROW) out = reinterpret_cast<const char*>(sqlite3_column_text(st, 0));
+    sqlite3_finalize(st);
+    return out;
+  };
+  EXPECT_EQ(scalar("PRAGMA journal_mode"), "wal");
+  EXPECT_EQ(scalar("PRAGMA user_version"), std::to_string(SqliteStore::SchemaVersion()));
+  // STRICT: a text in a REAL column is refused.
+  char* msg = nullptr;
+  EXPECT_NE(sqlite3_exec(db, "INSERT INTO metrics VALUES(1, 'k', 0, 'abc', 0)", nullptr, nullptr, &msg),
+            SQLITE_OK);
+  sqlite3_free(msg);
+  sqlite3_close(db);
+}
+
+TEST_F(StoreTest, RefusesANewerSchemaAndAForeignFile) {
+  {
+    auto s = Open();
+    ASSERT_TRUE(s);
+  }
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(path_.c_str(), &db), SQLITE_OK);
+  sqlite3_exec(db, "PRAGMA user_version = 99", nullptr, nullptr, nullptr);
+  sqlite3_close(db);
+  StatusOr<std::unique_ptr<SqliteStore>> newer = SqliteStore::Open(path_);
+  ASSERT_FALSE(newer.ok());
+  EXPECT_EQ(newer.status().code(), StatusCode::kFailedPrecondition);
+  EXPECT_NE(newer.status().message().find("schema version 99 is newer"), std::string::npos);
+  EXPECT_NE(newer.status().message().find(path_), std::string::npos);
+
+  const std::string junk = (dir_ / "junk.db").string();
+  FILE* f = fopen(junk.c_str(), "w");
+  fputs("this is not a database, just text that is long enough to be looked at ...........\n", f);
+  fclose(f);
+  StatusOr<std::unique_ptr<SqliteStore>> foreign = SqliteStore::Open(junk);
+  ASSERT_FALSE(foreign.ok());
+  EXPECT_NE(foreign.status().message().find(junk), std::string::npos);
+}
+
+TEST_F(StoreTest, RunsWithParamsAndLatestMetrics) {
+  auto s = Open();
+  const int64_t a = NewRun(*s, "e1"), b = NewRun(*s, "e2", "plan");
+  ASSERT_GT(b, a);
+  s->AppendMetrics(a, {{"return", 0, 1.0, 0.1}, {"return", 1, 2.0, 0.2}, {"loss", 5, 0.5, 0.3}});
+  s->AppendMetrics(a, {{"return", 2, 3.0, 0.4}});
+  ASSERT_TRUE(s->Flush().ok());
+  StatusOr<RunRecord> r = s->GetRun(a);
+  ASSERT_TRUE(r.ok());
+  EXPECT_EQ(r->experiment, "e1");
+  EXPECT_EQ(r->params.at("preset"), "mlt-tgrl");
+  EXPECT_EQ(r->latest_metrics.at("return"), 3.0);
+  EXPECT_EQ(r->latest_metrics.at("loss"), 0.5);
+  EXPECT_EQ(s->ListRuns("e1", "", 10, 0)->size(), 1u);
+  EXPECT_EQ(s->ListRuns("", "plan", 10, 0)->front().id, b);
+  EXPECT_EQ(s->ListRuns("", "", 10, 0)->front().id, b);  // Newest first.
+  EXPECT_EQ(s->ListExperiments()->size(), 2u);
+  EXPECT_EQ(s->GetRun(999).status().code(), StatusCode::kNotFound);
+  RunRecord upd = *r;
+  upd.status = "succeeded";
+  upd.finished_unix_s = 200;
+  ASSERT_TRUE(s->UpdateRun(upd).ok());
+  EXPECT_EQ(s->GetRun(a)->status, "succeeded");
+}
+
+TEST_F(StoreTest, NanMetricsSurviveTheRoundTrip) {
+  auto s = Open();
+  const int64_t run = NewRun(*s);
+  const double inf = std::numeric_limits<double>::infinity();
+  s->AppendMetrics(run, {{"lap_time_s", 0, std::nan(""), 1.0},
+                         {"lap_time_s", 1, 31.5, 2.0},
+                         {"lap_time_s", 2, inf, 3.0},
+                         {"lap_time_s", 3, -0.25, 4.0}});
+  ASSERT_TRUE(s->Flush().ok());
+  s.reset();
+  s = Open();  // From the file, not a cache.
+  StatusOr<std::vector<MetricPoint>> m = s->GetMetrics(run, "lap_time_s");
+  ASSERT_TRUE(m.ok());
+  ASSERT_EQ(m->size(), 4u);
+  EXPECT_TRUE(std::isnan((*m)[0].value));
+  EXPECT_EQ((*m)[1].value, 31.5);
+  EXPECT_EQ((*m)[2].value, inf);
+  EXPECT_EQ((*m)[3].value, -0.25);
+  EXPECT_EQ((*m)[3].wall_time_s, 4.0);
+  EXPECT_EQ(s->GetRun(run)->latest_metrics.at("lap_time_s"), -0.25);
+}
+
+TEST_F(StoreTest, JobsByIdRequestIdAndFilterAndInterruption) {
+  auto s = Open();
+  const int64_t run = NewRun(*s);
+  for (int i = 1; i <= 3; ++i) {
+    JobRecord j;
+    j.id = "job-" + std::to_string(i);
+    j.kind = i == 2 ? "plan" : "train";
+    j.state = i == 3 ? "succeeded" : "running";
+    j.request_id = i == 1 ? "req-a" : "";
+    j.request = std::string("\x00\x01\x02", 3);
+    j.experiment = "e1";
+    j.run_id = run;
+    j.lap_ids = {4, 5};
+    ASSERT_TRUE(s->PutJob(j).ok());
+  }
+  EXPECT_EQ(s->GetJob("job-1")->request, std::string("\x00\x01\x02", 3));
+  EXPECT_EQ(s->GetJob("job-1")->lap_ids, (std::vector<int64_t>{4, 5}));
+  EXPECT_EQ((*s->FindJobByRequestId("req-a"))->id, "job-1");
+  EXPECT_FALSE(s->FindJobByRequestId("")->has_value());
+  EXPECT_EQ(*s->MaxJobNumber(), 3);
+  JobFilter f;
+  f.kind = "train";
+  EXPECT_EQ(s->ListJobs(f)->size(), 2u);
+  EXPECT_EQ(s->ListJobs(f)->front().id, "job-3");
+  EXPECT_EQ(*s->MarkUnfinishedJobsInterrupted(300), 2);
+  EXPECT_EQ(s->GetJob("job-1")->state, "interrupted");
+  EXPECT_EQ(s->GetJob("job-3")->state, "succeeded");
+  EXPECT_EQ(s->GetRun(run)->status, "interrupted");
+  EXPECT_EQ(s->GetJob("job-9").status().code(), StatusCode::kNotFound);
+}
+
+TEST_F(StoreTest, PlansLapsAndCheckpoints) {
+  auto s = Open();
+  const int64_t run = NewRun(*s);
+  PlanRecord p;
+  p.run_id = run;
+  p.track = "senato";
+  p.lap_time_s = 30.1;
+  p.converged = true;
+  p.summary_json = "{\"x\":1}";
+  ASSERT_TRUE(p.nodes.AddColumn("x_m", {1, 2, 3}).ok());
+  const int64_t plan_id = *s->PutPlan(p);
+  EXPECT_EQ(s->GetPlan(plan_id)->nodes.Column("x_m"), (std::vector<double>{1, 2, 3}));
+  EXPECT_EQ(s->GetPlan(plan_id + 1).status().code(), StatusCode::kNotFound);
+  for (double t : {33.0, 0.0, 31.0, 35.0}) {
+    LapRecord l;
+    l.run_id = run;
+    l.track = t == 35.0 ? "vendrell" : "senato";
+    l.method = "mlt-tgrl";
+    l.completed = t > 0;
+    l.end_reason = t > 0 ? "goal" : "collision";
+    l.lap_time_s = t;
+    ASSERT_TRUE(l.trace.AddColumn("speed_mps", std::vector<double>(1000, t)).ok());
+    ASSERT_TRUE(s->PutLap(l).ok());
+  }
+  LapFilter f;
+  f.track = "senato";
+  StatusOr<std::vector<LapRecord>> laps = s->ListLaps(f);
+  ASSERT_EQ(laps->size(), 3u);
+  EXPECT_EQ((*laps)[0].lap_time_s, 31.0);  // Fastest completed first, then the rest.
+  EXPECT_EQ((*laps)[1].lap_time_s, 33.0);
+  EXPECT_FALSE((*laps)[2].completed);
+  EXPECT_TRUE((*laps)[0].trace.empty());  // Lists carry no traces.
+  f.max_lap_time_s = 32;
+  EXPECT_EQ(s->ListLaps(f)->size(), 1u);
+  f = LapFilter();
+  f.completed_only = true;
+  EXPECT_EQ(s->ListLaps(f)->size(), 3u);
+  EXPECT_EQ(s->GetLap((*laps)[0].id)->trace.Column("speed_mps").size(), 1000u);
+  EXPECT_EQ(s->LatestCheckpoint(run).status().code(), StatusCode::kNotFound);
+  ASSERT_TRUE(s->PutCheckpoint(run, 50, "/a").ok());
+  ASSERT_TRUE(s->PutCheckpoint(run, 100, "/b").ok());
+  EXPECT_EQ(*s->LatestCheckpoint(run), "/b");
+}
+
+TEST_F(StoreTest, ConcurrentWritersAndReadersAllLand) {
+  auto s = Open();
+  const int64_t run = NewRun(*s);
+  std::vector<std::thread> threads;
+  for (int t = 0; t < 4; ++t) {
+    threads.emplace_back([&, t] {
+      for (int i = 0; i < 250; ++i) {
+        s->AppendMetrics(run, {{"k" + std::to_string(t), i, static_cast<double>(i), 0.0}});
+        if (i % 50 == 0) (void)s->GetRun(run);
+      }
+    });
+  }
+  for (auto& th : threads) th.join();
+  ASSERT_TRUE(s->Flush().ok());
+  for (int t = 0; t < 4; ++t) {
+    EXPECT_EQ(s->GetMetrics(run, "k" + std::to_string(t))->size(), 250u);
+    EXPECT_EQ(s->GetRun(run)->latest_metrics.at("k" + std::to_string(t)), 249.0);
+  }
+}
+
+}  // namespace
+}  // namespace driftlab

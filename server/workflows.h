@@ -1,0 +1,78 @@
+// Where the planner and the trainer meet: the steps that the one-shot commands (driftlabd plan,
+// train, evaluate) and the server's jobs share. Plans become references here, as data; the
+// trainer never links the planner.
+#ifndef DRIFTLAB_SERVER_WORKFLOWS_H_
+#define DRIFTLAB_SERVER_WORKFLOWS_H_
+
+#include <atomic>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "planner/planner.h"
+#include "sim/env.h"
+#include "sim/status.h"
+#include "trainer/evaluation.h"
+#include "trainer/trainer.h"
+
+namespace driftlab {
+
+// Human-readable notes of long steps ("planning senato ..."); may be empty.
+using NoteFn = std::function<void(const std::string&)>;
+
+// A plan's raceline as a tracking reference.
+StatusOr<std::shared_ptr<const Reference>> ReferenceFromPlan(const Plan& plan);
+
+// Plans `track` for use as a reference: a 2 m grid with 0.5 m corner clearance so that a
+// tracking controller has room (the planner's 5 cm default is for the lap-time bound;
+// docs/trainer.md). A plan that stopped short of the tolerances is accepted when its defects
+// are small (max scaled defect 1e-3, boundary 5 cm), with a note.
+StatusOr<std::shared_ptr<const Reference>> PlanReference(const Track& track, const NoteFn& note,
+                                                         const std::atomic<bool>* cancel = nullptr);
+
+// The centreline with a quasi-steady speed profile. For the classical controller a conservative
+// profile (mu 0.4, 1 m/s^2 braking; docs/trainer.md), which it can hold.
+StatusOr<std::shared_ptr<const Reference>> CentrelineReference(const Track& track, bool classical);
+
+// A stored plan's nodes (columns as PlanToCsv) as a reference.
+StatusOr<std::shared_ptr<const Reference>> ReferenceFromNodes(
+    const std::vector<ReferencePoint>& points, bool closed, double lap_time_s,
+    const std::string& name);
+
+// A track with its reference: a plan (PlanReference) or the centreline with a speed profile.
+StatusOr<TrainingTask> MakeTask(std::shared_ptr<const Track> track, bool use_plan,
+                                const NoteFn& note, const std::atomic<bool>* cancel = nullptr);
+
+// The preset's curriculum around `circuit`: the straight and hairpin-1..5 when the preset uses
+// the curriculum, each with the preset's kind of reference.
+StatusOr<Curriculum> BuildCurriculum(TrainingPreset preset, const TrainingTask& circuit,
+                                     const NoteFn& note, const std::atomic<bool>* cancel = nullptr);
+
+// Writes the trainer's checkpoint to DIR/checkpoint atomically (via DIR/checkpoint.tmp and a
+// rename), so that a kill at any moment leaves a whole checkpoint.
+Status SaveCheckpointAtomically(const Trainer& trainer, const std::string& dir);
+
+// The env configuration for evaluating a controller: a policy runs in its preset's env; the
+// classical controller gets the full throttle range and no action smoothing.
+StatusOr<EnvConfig> EvaluationEnvConfig(const std::string& preset_name, bool classical);
+
+// Resolves a policy given as a run directory, its checkpoint directory or the .pt file to the
+// .pt path, and reads the run's preset from its trainer.txt (empty when unknown).
+struct PolicyLocation {
+  std::string checkpoint_pt;
+  std::string preset;
+};
+PolicyLocation LocatePolicy(const std::string& policy);
+
+// Runs K episodes deterministically (seeds seed, seed + 1, ...) with the policy at `policy_pt`
+// or, when it is empty, the classical controller; returns every lap's per-step trace. Checks
+// that the policy fits the env's observation size. Stops early with CANCELLED when `cancel` is
+// set between laps.
+StatusOr<std::vector<LapTrace>> RunEvaluationLaps(DriftEnv& env, const std::string& policy_pt,
+                                                  int laps, uint64_t seed,
+                                                  const std::atomic<bool>* cancel = nullptr);
+
+}  // namespace driftlab
+
+#endif  // DRIFTLAB_SERVER_WORKFLOWS_H_
