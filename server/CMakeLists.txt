@@ -24,3 +24,4 @@ target_link_libraries(driftlabd PRIVATE driftlab_sim driftlab_planner driftlab_t
 driftlab_prefer_system_blas(driftlabd)
 
 driftlab_add_test(NAME server_store_test SOURCES store_test.cc LIBS driftlab_store)
+driftlab_add_bench(SOURCES server_bench.cc LIBS driftlab_service driftlab_proto)

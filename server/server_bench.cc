@@ -1,0 +1,105 @@
+// Server figures (docs/benchmarks.md): Step round trips over loopback gRPC from a C++ client, one
+// env per call and batched; metric rows into SQLite.
+#include <benchmark/benchmark.h>
+#include <grpcpp/grpcpp.h>
+#include <unistd.h>
+
+#include <filesystem>
+
+#include "driftlab/v1/driftlab.grpc.pb.h"
+#include "server/service.h"
+#include "server/sqlite_store.h"
+
+namespace driftlab {
+namespace {
+
+namespace pb = ::driftlab::v1;
+
+std::string BenchDb(const char* tag) {
+  const auto dir = std::filesystem::temp_directory_path() /
+                   ("driftlab_bench_" + std::string(tag) + "_" + std::to_string(getpid()));
+  std::filesystem::remove_all(dir);
+  return (dir / "bench.db").string();
+}
+
+void BM_SimStep(benchmark::State& state) {
+  const int envs = static_cast<int>(state.range(0));
+  const std::string db = BenchDb("sim");
+  auto store = std::move(SqliteStore::Open(db)).value();
+  ServerOptions o;
+  o.listen = "127.0.0.1:0";
+  o.data_dir = std::filesystem::path(db).parent_path().string();
+  auto server = std::move(DriftlabServer::Start(store.get(), o)).value();
+  auto channel = grpc::CreateChannel("127.0.0.1:" + std::to_string(server->port()),
+                                     grpc::InsecureChannelCredentials());
+  auto sim = pb::Sim::NewStub(channel);
+  pb::CreateSessionRequest c;
+  c.mutable_track()->set_name("senato");
+  c.set_num_envs(envs);
+  c.set_auto_reset(true);
+  pb::CreateSessionResponse sess;
+  {
+    grpc::ClientContext ctx;
+    if (!sim->CreateSession(&ctx, c, &sess).ok()) state.SkipWithError("CreateSession failed");
+  }
+  {
+    grpc::ClientContext ctx;
+    pb::ResetRequest r;
+    r.set_session_id(sess.session_id());
+    pb::ResetResponse rr;
+    sim->Reset(&ctx, r, &rr);
+  }
+  pb::StepRequest step;
+  step.set_session_id(sess.session_id());
+  for (int i = 0; i < envs; ++i) {
+    step.add_actions(0.02);
+    step.add_actions(0.65);
+  }
+  pb::StepResponse resp;
+  for (auto _ : state) {
+    grpc::ClientContext ctx;
+    grpc::Status st = sim->Step(&ctx, step, &resp);
+    if (!st.ok()) {
+      state.SkipWithError(st.error_message().c_str());
+      break;
+    }
+    benchmark::DoNotOptimize(resp.rewards_size());
+  }
+  state.SetItemsProcessed(state.iterations() * envs);  // Env steps.
+  state.counters["calls_per_s"] = benchmark::Counter(static_cast<double>(state.iterations()),
+                                                     benchmark::Counter::kIsRate);
+  server->Shutdown(1.0);
+  std::filesystem::remove_all(std::filesystem::path(db).parent_path());
+}
+BENCHMARK(BM_SimStep)->Arg(1)->Arg(16)->Arg(64)->Arg(256)->UseRealTime()->Unit(benchmark::kMicrosecond);
+
+// Metric rows committed per second: batches of 1000 rows, each committed (Flush) inside the
+// timing.
+void BM_StoreMetricRows(benchmark::State& state) {
+  const std::string db = BenchDb("store");
+  auto store = std::move(SqliteStore::Open(db)).value();
+  RunRecord r;
+  r.experiment = "bench";
+  r.kind = "train";
+  r.status = "running";
+  r.config_json = "{}";
+  const int64_t run = *store->CreateRun(r);
+  const int batch = static_cast<int>(state.range(0));
+  int64_t step = 0;
+  for (auto _ : state) {
+    std::vector<MetricPoint> pts;
+    pts.reserve(batch);
+    for (int i = 0; i < batch; ++i, ++step) {
+      pts.push_back({i % 2 ? "critic_loss" : "episode_return", step, 0.5 * step, 0.001 * step});
+    }
+    store->AppendMetrics(run, std::move(pts));
+    store->Flush();  // Committed, durable.
+  }
+  state.SetItemsProcessed(state.iterations() * batch);
+  store.reset();
+  std::filesystem::remove_all(std::filesystem::path(db).parent_path());
+}
+BENCHMARK(BM_StoreMetricRows)->Arg(1000)->UseRealTime()->Unit(benchmark::kMicrosecond);
+
+}  // namespace
+}  // namespace driftlab
