@@ -46,6 +46,7 @@ add_subdirectory(planner)
 add_subdirectory(trainer)
 add_subdirectory(proto)
 add_subdirectory(server)
+add_subdirectory(client)
 add_subdirectory(tests)
 
 # One benchmark binary for every component: build/bin/driftlab_bench.

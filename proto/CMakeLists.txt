@@ -5,6 +5,7 @@ set(gen "${CMAKE_CURRENT_BINARY_DIR}/gen")
 set(gen_files "${gen}/driftlab/v1/driftlab.pb.cc" "${gen}/driftlab/v1/driftlab.pb.h"
               "${gen}/driftlab/v1/driftlab.grpc.pb.cc" "${gen}/driftlab/v1/driftlab.grpc.pb.h")
 find_program(DRIFTLAB_PROTOC protoc REQUIRED)
+set(DRIFTLAB_PROTOC "${DRIFTLAB_PROTOC}" PARENT_SCOPE)
 find_program(DRIFTLAB_GRPC_CPP_PLUGIN grpc_cpp_plugin REQUIRED)
 add_custom_command(
   OUTPUT ${gen_files}

@@ -951,7 +951,7 @@ class SimService final : public pb::Sim::CallbackService {
       if (!r.ok()) return r.status();
       spec.reference = *r;
     } else {
-      StatusOr<std::shared_ptr<const Reference>> r = CentrelineReference(**track, false);
+      StatusOr<std::shared_ptr<const Reference>> r = CentrelineReference(**track, req.classical_env());
       if (!r.ok()) return InField("track", r.status());
       spec.reference = *r;
     }
@@ -962,6 +962,11 @@ class SimService final : public pb::Sim::CallbackService {
       preset = *p;
     }
     spec.env = TrainerConfig::ForPreset(preset).env;
+    if (req.classical_env()) {
+      StatusOr<EnvConfig> classical = EvaluationEnvConfig("", /*classical=*/true);
+      if (!classical.ok()) return classical.status();
+      spec.env = *classical;
+    }
     spec.env.plant.action_latency_steps = req.action_latency() ? 1 : 0;
     if (req.randomise()) {
       spec.env.plant.friction_randomisation = 0.1;

@@ -1,0 +1,24 @@
+# client/: thin clients that know only the proto.
+add_subdirectory(cli)
+
+# Python stubs, generated at build time into build/python (client/python/driftlab finds them
+# there, or in $DRIFTLAB_PY_STUBS).
+find_program(DRIFTLAB_GRPC_PYTHON_PLUGIN grpc_python_plugin)
+if(DRIFTLAB_GRPC_PYTHON_PLUGIN)
+  set(py_out "${CMAKE_BINARY_DIR}/python")
+  add_custom_command(
+    OUTPUT "${py_out}/driftlab_pb2.py" "${py_out}/driftlab_pb2_grpc.py"
+    COMMAND ${CMAKE_COMMAND} -E make_directory "${py_out}"
+    COMMAND ${DRIFTLAB_PROTOC} -I "${CMAKE_SOURCE_DIR}/proto/driftlab/v1" --python_out "${py_out}"
+            --grpc_out "${py_out}" --plugin=protoc-gen-grpc=${DRIFTLAB_GRPC_PYTHON_PLUGIN}
+            "${CMAKE_SOURCE_DIR}/proto/driftlab/v1/driftlab.proto"
+    DEPENDS "${CMAKE_SOURCE_DIR}/proto/driftlab/v1/driftlab.proto"
+    COMMENT "protoc (python) driftlab/v1/driftlab.proto")
+  add_custom_target(driftlab_python_stubs ALL
+                    DEPENDS "${py_out}/driftlab_pb2.py" "${py_out}/driftlab_pb2_grpc.py")
+  # The Python client's tests: pytest with Debian's interpreter, against a real server.
+  add_test(NAME python_client_test
+           COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider "${CMAKE_SOURCE_DIR}/client/python/tests")
+  set_tests_properties(python_client_test PROPERTIES TIMEOUT 600 ENVIRONMENT
+    "DRIFTLAB_PY_STUBS=${py_out};DRIFTLAB_BIN_DIR=${CMAKE_BINARY_DIR}/bin;PYTHONDONTWRITEBYTECODE=1")
+endif()

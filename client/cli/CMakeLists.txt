@@ -1,0 +1,1 @@
+# driftctl comes next

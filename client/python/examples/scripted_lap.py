@@ -1,0 +1,63 @@
+#!/usr/bin/python3
+"""A scripted controller (pure pursuit on the reference points in the observation, speed from
+e_v) that drives a lap from Python. No learning, no simulator code: only the observation.
+
+    ./driftlab serve &
+    /usr/bin/python3 client/python/examples/scripted_lap.py [--server HOST:PORT] [--track senato]
+"""
+import argparse
+import math
+import os
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+from driftlab import Client, RemoteEnv  # noqa: E402
+
+WHEELBASE_M = 2.8
+FULL_LOCK_RAD = math.radians(30.0)
+
+
+def act(obs, names, speed_mps, low, high):
+    """Pure pursuit to the reference point about 0.55 s ahead (at least 6 m), yaw-rate damping,
+    and a throttle that holds the reference speed (e_v is speed minus reference speed)."""
+    o = dict(zip(names, obs))
+    k = int(np.clip(round(max(6.0, 0.55 * speed_mps) / 3.0), 1, 10))  # Points are 3 m apart.
+    x, y = o[f"x_ref_{k}_m"], o[f"y_ref_{k}_m"]
+    alpha = math.atan2(y, x)
+    steer_rad = math.atan2(2.0 * WHEELBASE_M * math.sin(alpha), max(math.hypot(x, y), 1.0))
+    steer_rad -= 0.1 * o["de_psi_radps"]
+    throttle = 0.35 + 0.015 * speed_mps - 0.08 * o["e_v_mps"]
+    return np.clip([steer_rad / FULL_LOCK_RAD, throttle], low, high)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--server", default=None)
+    p.add_argument("--track", default="senato")
+    p.add_argument("--plan", type=int, default=0, help="a stored plan id as reference (default: centreline)")
+    a = p.parse_args()
+    # The classical env: throttle in [0, 1], so the controller can slow down for corners.
+    env = RemoteEnv(Client(a.server), track=a.track, reference_plan_id=a.plan, classical_env=True)
+    obs, _ = env.reset(seed=1)
+    names = env.observation_space.names if hasattr(env.observation_space, "names") else \
+        [f"o{i}" for i in range(38)]
+    low, high = env.action_space.low, env.action_space.high
+    steps, speed = 0, 0.0
+    while True:
+        obs, reward, terminated, truncated, info = env.step(act(obs, names, speed, low, high))
+        speed = info["speed_mps"]
+        steps += 1
+        if terminated or truncated:
+            break
+    print(f"{info['end_reason']} after {steps} steps, {info['progress_m']:.1f} m of "
+          f"{env.track_length_m:.1f} m" +
+          (f", lap time {info['lap_time_s']:.2f} s (reference {env.reference_lap_time_s:.2f} s)"
+           if info["end_reason"] == "goal" else ""))
+    env.close()
+    return 0 if info["end_reason"] == "goal" else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

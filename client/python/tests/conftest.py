@@ -1,0 +1,65 @@
+"""Starts a real driftlabd server on a free loopback port with a fresh SQLite file."""
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+
+import pytest
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.abspath(os.path.join(HERE, "..", "..", ".."))
+sys.path.insert(0, os.path.join(ROOT, "client", "python"))
+BIN_DIR = os.environ.get("DRIFTLAB_BIN_DIR", os.path.join(ROOT, "build", "bin"))
+
+
+class Server:
+    def __init__(self, tmp):
+        self.db = os.path.join(tmp, "py.db")
+        self.log_path = os.path.join(tmp, "server.log")
+        self.log = open(self.log_path, "w")
+        self.proc = subprocess.Popen(
+            [os.path.join(BIN_DIR, "driftlabd"), "serve", "--listen", "127.0.0.1:0", "--db",
+             self.db, "--workers", "1"], stderr=self.log, stdout=subprocess.DEVNULL)
+        self.target = None
+        deadline = time.monotonic() + 30
+        while self.target is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+            with open(self.log_path) as f:
+                m = re.search(r"serving on (127\.0\.0\.1:\d+)", f.read())
+            if m:
+                self.target = m.group(1)
+            if self.proc.poll() is not None:
+                break
+        if self.target is None:
+            with open(self.log_path) as f:
+                raise RuntimeError("driftlabd did not start:\n" + f.read())
+
+    def stop(self):
+        self.proc.terminate()
+        self.proc.wait(timeout=30)
+        self.log.close()
+
+
+@pytest.fixture(scope="session")
+def server():
+    with tempfile.TemporaryDirectory() as tmp:
+        s = Server(tmp)
+        yield s
+        s.stop()
+        assert s.proc.returncode == 0
+
+
+@pytest.fixture(scope="session")
+def client(server):
+    from driftlab import Client
+    with Client(server.target) as c:
+        yield c
+
+
+@pytest.fixture(scope="session")
+def senato_plan(client):
+    """A converged plan of senato at 2 m, shared by the tests (~1 s)."""
+    job = client.submit_plan(track="senato", ds_m=2.0, boundary_margin_m=0.5)
+    return client.wait(job.id, timeout_s=120)
