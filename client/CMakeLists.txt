@@ -16,9 +16,10 @@ if(DRIFTLAB_GRPC_PYTHON_PLUGIN)
     COMMENT "protoc (python) driftlab/v1/driftlab.proto")
   add_custom_target(driftlab_python_stubs ALL
                     DEPENDS "${py_out}/driftlab_pb2.py" "${py_out}/driftlab_pb2_grpc.py")
-  # The Python client's tests: pytest with Debian's interpreter, against a real server.
-  add_test(NAME python_client_test
+  # The Python client's and driftctl's end-to-end tests: pytest with Debian's interpreter,
+  # against a real server.
+  add_test(NAME clients_e2e_test
            COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider "${CMAKE_SOURCE_DIR}/client/python/tests")
-  set_tests_properties(python_client_test PROPERTIES TIMEOUT 600 ENVIRONMENT
+  set_tests_properties(clients_e2e_test PROPERTIES TIMEOUT 600 ENVIRONMENT
     "DRIFTLAB_PY_STUBS=${py_out};DRIFTLAB_BIN_DIR=${CMAKE_BINARY_DIR}/bin;PYTHONDONTWRITEBYTECODE=1")
 endif()

@@ -1,1 +1,3 @@
-# driftctl comes next
+# driftctl: the command-line client. Knows only the proto.
+add_executable(driftctl driftctl.cc)
+target_link_libraries(driftctl PRIVATE driftlab_proto)
