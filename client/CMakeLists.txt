@@ -23,3 +23,12 @@ if(DRIFTLAB_GRPC_PYTHON_PLUGIN)
   set_tests_properties(clients_e2e_test PROPERTIES TIMEOUT 600 ENVIRONMENT
     "DRIFTLAB_PY_STUBS=${py_out};DRIFTLAB_BIN_DIR=${CMAKE_BINARY_DIR}/bin;PYTHONDONTWRITEBYTECODE=1")
 endif()
+
+# The dashboard in a real browser (Debian's chromium via playwright-core), against a real server.
+find_program(DRIFTLAB_NODE node)
+if(DRIFTLAB_NODE)
+  add_test(NAME dashboard_browser_test
+           COMMAND ${DRIFTLAB_NODE} "${CMAKE_SOURCE_DIR}/client/dashboard/test/browser_test.js")
+  set_tests_properties(dashboard_browser_test PROPERTIES TIMEOUT 300
+                       ENVIRONMENT "DRIFTLAB_BIN_DIR=${CMAKE_BINARY_DIR}/bin")
+endif()

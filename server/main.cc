@@ -4,6 +4,7 @@
 #include <string>
 #include <vector>
 
+#include "server/build_info.h"
 #include "server/commands.h"
 
 namespace {
@@ -37,7 +38,7 @@ int main(int argc, char** argv) {
   if (cmd == "train") return driftlab::RunTrainCommand(args, std::cout, std::cerr);
   if (cmd == "evaluate") return driftlab::RunEvaluateCommand(args, std::cout, std::cerr);
   if (cmd == "version") {
-    std::cout << "driftlabd " << DRIFTLAB_VERSION << "\n";
+    std::cout << "driftlabd " << driftlab::kDriftlabVersion << " (" << driftlab::kDriftlabBuild << ")\n";
     return 0;
   }
   std::cerr << "driftlabd: unknown command '" << cmd << "'\n" << kUsage;

@@ -19,6 +19,7 @@
 
 #include "driftlab/v1/driftlab.grpc.pb.h"
 #include "planner/planner.h"
+#include "server/build_info.h"
 #include "server/workflows.h"
 #include "sim/angles.h"
 #include "sim/builtin_tracks.h"
@@ -346,7 +347,7 @@ class DriftlabServer::Impl {
   std::mutex reaper_mu;
   std::condition_variable reaper_cv;
   bool stop_reaper = false;
-  std::string code_version = std::string(DRIFTLAB_VERSION) + " (" + DRIFTLAB_BUILD + ")";
+  std::string code_version = std::string(kDriftlabVersion) + " (" + kDriftlabBuild + ")";
   std::vector<std::unique_ptr<grpc::Service>> services;  // Outlive the grpc::Server.
 
   bool Draining() const { return draining.load(); }
@@ -1093,8 +1094,8 @@ class QueryService final : public pb::Query::CallbackService {
                                           const pb::GetServerInfoRequest*,
                                           pb::ServerInfo* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    resp->set_version(DRIFTLAB_VERSION);
-    resp->set_build(DRIFTLAB_BUILD);
+    resp->set_version(kDriftlabVersion);
+    resp->set_build(kDriftlabBuild);
     resp->set_started_unix_s(impl_->started_unix_s);
     resp->set_database(impl_->store->location());
     resp->set_workers(impl_->runner->workers());
