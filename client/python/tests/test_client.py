@@ -93,3 +93,10 @@ def test_tracks_health_and_reflection(server, client):
                                        request_serializer=lambda x: x,
                                        response_deserializer=lambda x: x)
     assert check(b"", timeout=5) == b"\x08\x01"
+    # Server reflection lists the services: ServerReflectionRequest{list_services: ""}.
+    info = client.channel.stream_stream(
+        "/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo",
+        request_serializer=lambda x: x, response_deserializer=lambda x: x)
+    reply = b"".join(info(iter([b"\x3a\x00"]), timeout=5))
+    for service in (b"driftlab.v1.Jobs", b"driftlab.v1.Sim", b"driftlab.v1.Query"):
+        assert service in reply
