@@ -32,3 +32,5 @@ driftlab_prefer_system_blas(driftlabd)
 
 driftlab_add_test(NAME server_store_test SOURCES store_test.cc LIBS driftlab_store)
 driftlab_add_bench(SOURCES server_bench.cc LIBS driftlab_service driftlab_proto)
+driftlab_add_test(NAME server_jobs_test SOURCES jobs_test.cc LIBS driftlab_service)
+driftlab_prefer_system_blas(server_jobs_test)

@@ -18,7 +18,8 @@ double UnixNow() {
 }
 
 struct JobRunner::Live {
-  JobRecord job;
+  JobRecord job;         // Without `request` (kept once below, not in every event).
+  std::string request;   // The serialized request, for idempotency checks.
   JobBody body;
   std::atomic<bool> cancel{false};
   bool shutdown_cancel = false;
@@ -83,9 +84,12 @@ JobRunner::~JobRunner() {
   bool started;
   {
     std::lock_guard<std::mutex> lock(mu_);
-    started = !threads_.empty() && !stopping_;
+    started = !stopping_ && accepting_;
   }
   if (started) Shutdown(0.0);
+  for (std::thread& t : threads_) {
+    if (t.joinable()) t.join();
+  }
 }
 
 Status JobRunner::Start() {
@@ -115,16 +119,18 @@ StatusOr<JobRecord> JobRunner::Submit(const JobSubmission& sub, JobBody body) {
     std::lock_guard<std::mutex> lock(mu_);
     if (!accepting_) return Status::Unavailable("the server is shutting down; no new jobs");
     if (!sub.request_id.empty()) {
-      const JobRecord* seen = nullptr;
+      std::optional<JobRecord> seen;
       for (const auto& [id, l] : live_) {
-        if (l->job.request_id == sub.request_id) seen = &l->job;
+        if (l->job.request_id == sub.request_id) {
+          seen = l->job;
+          seen->request = l->request;
+          seen->last_sequence = l->sequence;
+        }
       }
-      std::optional<JobRecord> stored;
       if (!seen) {
         StatusOr<std::optional<JobRecord>> found = store_->FindJobByRequestId(sub.request_id);
         if (!found.ok()) return found.status();
-        stored = *found;
-        if (stored) seen = &*stored;
+        seen = *found;
       }
       if (seen) {
         if (seen->kind != sub.kind || seen->request != sub.request) {
@@ -132,10 +138,13 @@ StatusOr<JobRecord> JobRunner::Submit(const JobSubmission& sub, JobBody body) {
                                          "' was already used for a different request (" +
                                          seen->id + ")");
         }
+        seen->request.clear();
         return *seen;
       }
     }
-    if (static_cast<int>(queue_.size()) >= options_.queue_limit) {
+    // Jobs that an idle worker takes at once do not count against the queue limit.
+    const int idle = std::max(0, options_.workers - running_);
+    if (static_cast<int>(queue_.size()) >= options_.queue_limit + idle) {
       return Status::ResourceExhausted("the job queue is full (" +
                                        std::to_string(options_.queue_limit) +
                                        " queued); retry later");
@@ -166,6 +175,8 @@ StatusOr<JobRecord> JobRunner::Submit(const JobSubmission& sub, JobBody body) {
     ++next_number_;
     live = std::make_shared<Live>();
     live->job = job;
+    live->job.request.clear();
+    live->request = sub.request;
     live->body = std::move(body);
     live_[job.id] = live;
     queue_.push_back(live);
@@ -264,6 +275,9 @@ void JobRunner::Run(const std::shared_ptr<Live>& live) {
   {
     std::lock_guard<std::mutex> lock(mu_);
     JobRecord& j = live->job;
+    live->body = nullptr;
+    // Past the shutdown grace period the job was already marked INTERRUPTED and published.
+    if (Ended(j.state)) return;
     j.finished_unix_s = UnixNow();
     if (st.ok()) {
       j.state = "succeeded";
@@ -278,11 +292,22 @@ void JobRunner::Run(const std::shared_ptr<Live>& live) {
       j.error = st.ToString();
       j.progress_text = "failed";
     }
-    live->body = nullptr;
   }
-  store_->AppendMetrics(live->job.run_id, {});
   store_->UpdateRun(RunOf(live->job, live->job.state));
   EmitJob(live, /*persist=*/true);
+  Retire(live->job.id);
+}
+
+void JobRunner::Retire(const std::string& id) {
+  // Ended jobs keep their event log for watchers for a while; beyond the newest
+  // kMaxEndedJobsKept, a watcher gets the stored final state only.
+  constexpr size_t kMaxEndedJobsKept = 32;
+  std::lock_guard<std::mutex> lock(mu_);
+  ended_.push_back(id);
+  while (ended_.size() > kMaxEndedJobsKept) {
+    live_.erase(ended_.front());
+    ended_.pop_front();
+  }
 }
 
 void JobRunner::Emit(const std::shared_ptr<Live>& live, JobEventRecord event) {
@@ -329,8 +354,13 @@ Status JobRunner::EventsAfter(const std::string& id, int64_t after, size_t max,
     auto it = live_.find(id);
     if (it != live_.end()) {
       const Live& l = *it->second;
-      for (const JobEventRecord& e : l.events) {
-        if (e.sequence > after && events->size() < max) events->push_back(e);
+      if (!l.events.empty()) {
+        // Sequence numbers are consecutive: index straight into the log.
+        const int64_t first = l.events.front().sequence;
+        for (size_t i = static_cast<size_t>(std::max<int64_t>(0, after + 1 - first));
+             i < l.events.size() && events->size() < max; ++i) {
+          events->push_back(l.events[i]);
+        }
       }
       const int64_t last = events->empty() ? after : events->back().sequence;
       *ended = l.final_sequence > 0 && last >= l.sequence;
@@ -339,11 +369,15 @@ Status JobRunner::EventsAfter(const std::string& id, int64_t after, size_t max,
   }
   StatusOr<JobRecord> stored = store_->GetJob(id);
   if (!stored.ok()) return stored.status();
-  if (after < 1) {
+  // A job of an earlier process (or retired): its final state, numbered after whatever the
+  // watcher saw, so that a watcher reconnecting across a restart still gets it.
+  {
     JobEventRecord e;
-    e.sequence = 1;
+    e.sequence = std::max<int64_t>(after + 1, 1);
     e.has_job = true;
     e.job = *stored;
+    e.job.request.clear();
+    e.job.last_sequence = e.sequence;
     events->push_back(std::move(e));
   }
   *ended = true;
@@ -409,15 +443,12 @@ int JobRunner::Shutdown(double grace_s) {
     EmitJob(l, false);
   }
   interrupted += static_cast<int>(stragglers.size());
-  for (std::thread& t : threads_) {
-    // A body past the grace period keeps its thread; the process is about to exit.
-    if (stragglers.empty()) {
-      t.join();
-    } else {
-      t.detach();
-    }
+  if (stragglers.empty()) {
+    for (std::thread& t : threads_) t.join();
+    threads_.clear();
+  } else {
+    stragglers_ = true;  // The destructor joins them.
   }
-  threads_.clear();
   return interrupted;
 }
 

@@ -83,7 +83,7 @@ struct JobSubmission {
 class JobRunner {
  public:
   JobRunner(Store* store, const JobRunnerOptions& options);
-  ~JobRunner();  // Shutdown(0) if not done.
+  ~JobRunner();  // Shutdown(0) if not done; joins every worker (waits for running bodies).
 
   // Continues the job numbering after the store's jobs. Call once before Submit.
   Status Start();
@@ -98,7 +98,9 @@ class JobRunner {
   StatusOr<JobRecord> Cancel(const std::string& id);
 
   // Events after `after_sequence` (at most `max`), and whether the job has ended (no more events
-  // will come once these are read). A job of an earlier server process yields its final state.
+  // will come once these are read). A job of an earlier server process (or one retired from
+  // memory) yields its final state, numbered after_sequence + 1, every time: a watcher stops
+  // after an event that carries an ended state.
   Status EventsAfter(const std::string& id, int64_t after_sequence, size_t max,
                      std::vector<JobEventRecord>* events, bool* ended);
   // Calls `fn` (on the thread that emits) whenever the job has a new event or ends; returns a
@@ -110,6 +112,9 @@ class JobRunner {
   // `grace_s` for them. Jobs still running after the grace period, and those that stopped
   // because of the shutdown, are marked INTERRUPTED. Returns how many were interrupted.
   int Shutdown(double grace_s);
+  // Whether a job body was still running at the end of Shutdown's grace period. Its thread is
+  // joined by the destructor; a process about to exit may skip that with _Exit.
+  bool has_stragglers() const { return stragglers_; }
 
   int workers() const { return options_.workers; }
   int queue_limit() const { return options_.queue_limit; }
@@ -123,6 +128,7 @@ class JobRunner {
   void Emit(const std::shared_ptr<Live>& live, JobEventRecord event);
   void EmitJob(const std::shared_ptr<Live>& live, bool persist);
   void Notify(const std::string& id);
+  void Retire(const std::string& id);
   RunRecord RunOf(const JobRecord& job, const std::string& status) const;
 
   Store* store_;
@@ -131,10 +137,12 @@ class JobRunner {
   std::condition_variable cv_, idle_cv_;
   std::map<std::string, std::shared_ptr<Live>> live_;  // Jobs of this process.
   std::deque<std::shared_ptr<Live>> queue_;
+  std::deque<std::string> ended_;  // Ended jobs still in live_, oldest first.
   std::vector<std::thread> threads_;
   int64_t next_number_ = 1;
   int running_ = 0;
   bool accepting_ = false, stopping_ = false;
+  std::atomic<bool> stragglers_{false};
 
   std::mutex sub_mu_;
   int64_t next_token_ = 1;

@@ -101,14 +101,12 @@ int RunServeCommand(const std::vector<std::string>& args, std::ostream& out, std
   const int interrupted = (*server)->Shutdown(grace_s);
   err << "driftlabd: stopped" << (interrupted ? ", " + std::to_string(interrupted) + " job(s) interrupted" : "")
       << std::endl;
-  if (Status s = (*store)->Flush(); !s.ok()) {
-    err << "driftlabd serve: " << s.message() << "\n";
-    return 1;
-  }
-  // A job body past its grace period still holds its (detached) thread: leave without running
-  // destructors under it. Everything it reported is committed.
-  if (interrupted > 0) std::_Exit(0);
-  return 0;
+  const Status flushed = (*store)->Flush();
+  if (!flushed.ok()) err << "driftlabd serve: " << flushed.message() << "\n";
+  // A job body past its grace period still runs: leave without waiting for it. Everything it
+  // reported before the shutdown is committed (the flush above).
+  if ((*server)->has_stragglers()) std::_Exit(flushed.ok() ? 0 : 1);
+  return flushed.ok() ? 0 : 1;
 }
 
 }  // namespace driftlab

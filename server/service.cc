@@ -462,6 +462,10 @@ class DriftlabServer::Impl {
     base.sac.seed = base.seed;
     const TrainerConfig config = TrainerConfig::ForPreset(*preset, base);
     if (Status s = config.IsValid(); !s.ok()) return s;
+    if (plan_ref) {  // The plan must be of this track: an env on them must build.
+      StatusOr<std::unique_ptr<DriftEnv>> probe = DriftEnv::Create(*track, plan_ref, config.env);
+      if (!probe.ok()) return InField("reference_plan_id", probe.status());
+    }
     const int every = req.checkpoint_every() != 0 ? req.checkpoint_every() : 50;
     JobSubmission sub = Submission("train", req, req.request_id(), req.experiment(), config.seed);
     sub.params["preset"] = TrainingPresetName(*preset);
@@ -586,6 +590,10 @@ class DriftlabServer::Impl {
     const uint64_t seed = req.seed() != 0 ? req.seed() : 1;
     StatusOr<EnvConfig> env_config = EvaluationEnvConfig(preset, classical);
     if (!env_config.ok()) return env_config.status();
+    if (plan_ref) {  // The plan must be of this track: an env on them must build.
+      StatusOr<std::unique_ptr<DriftEnv>> probe = DriftEnv::Create(*track, plan_ref, *env_config);
+      if (!probe.ok()) return InField("reference_plan_id", probe.status());
+    }
     JobSubmission sub = Submission("evaluate", req, req.request_id(), req.experiment(), seed);
     sub.params["track"] = TrackLabel(req.track());
     sub.params["controller"] = classical ? "classical" : "run " + std::to_string(req.policy_run_id());
@@ -734,11 +742,15 @@ class WatchReactor : public grpc::ServerWriteReactor<pb::JobEvent> {
       FinishLocked(ToGrpc(s));
       return;
     }
-    if (events.empty()) {
-      if (ended) FinishLocked(grpc::Status::OK);
+    if (events.empty() || final_written_) {
+      if (ended || final_written_) FinishLocked(grpc::Status::OK);
       return;  // Woken again by the next event.
     }
     const JobEventRecord& e = events.front();
+    const std::string& st = e.job.state;
+    if (e.has_job && (st == "succeeded" || st == "failed" || st == "cancelled" || st == "interrupted")) {
+      final_written_ = true;  // The stream ends after this event.
+    }
     after_ = e.sequence;
     event_.Clear();
     event_.set_sequence(e.sequence);
@@ -768,7 +780,7 @@ class WatchReactor : public grpc::ServerWriteReactor<pb::JobEvent> {
   int64_t token_ = 0;
   std::mutex mu_;
   pb::JobEvent event_;
-  bool writing_ = false, finished_ = false, cancelled_ = false;
+  bool writing_ = false, finished_ = false, cancelled_ = false, final_written_ = false;
 };
 
 class JobsService final : public pb::Jobs::CallbackService {
@@ -979,20 +991,18 @@ class SimService final : public pb::Sim::CallbackService {
     spec.num_envs = req.num_envs() == 0 ? 1 : req.num_envs();
     spec.seed = req.seed();
     spec.auto_reset = req.auto_reset();
-    StatusOr<std::string> id = impl_->sessions->Create(spec, UnixNow());
-    if (!id.ok()) return id.status();
-    StatusOr<const DriftEnv*> env = impl_->sessions->Env(*id);
-    if (!env.ok()) return env.status();
-    resp->set_session_id(*id);
+    StatusOr<SessionInfo> info = impl_->sessions->Create(spec, UnixNow());
+    if (!info.ok()) return InField(req.reference_plan_id() != 0 ? "reference_plan_id" : "track", info.status());
+    resp->set_session_id(info->id);
     auto box = [](const BoxSpec& b, pb::BoxSpec* out) {
       out->mutable_low()->Add(b.low.begin(), b.low.end());
       out->mutable_high()->Add(b.high.begin(), b.high.end());
       for (const std::string& n : b.names) out->add_names(n);
     };
-    box((*env)->observation_spec(), resp->mutable_observation_spec());
-    box((*env)->action_spec(), resp->mutable_action_spec());
+    box(info->observation_spec, resp->mutable_observation_spec());
+    box(info->action_spec, resp->mutable_action_spec());
     resp->set_num_envs(spec.num_envs);
-    resp->set_control_period_s((*env)->config().control_dt_s);
+    resp->set_control_period_s(info->control_period_s);
     resp->set_reference_lap_time_s(spec.reference->total_time_s());
     resp->set_track_length_m((*track)->length_m());
     resp->set_idle_timeout_s(impl_->sessions->limits().idle_timeout_s);
@@ -1112,6 +1122,7 @@ class QueryService final : public pb::Query::CallbackService {
     if (!size.ok()) return size.status();
     StatusOr<int> offset = ParsePageToken(req.page_token());
     if (!offset.ok()) return offset.status();
+    if (!pb::JobKind_IsValid(req.kind())) return Status::InvalidArgument("kind is not a JobKind");
     StatusOr<std::vector<RunRecord>> runs =
         impl_->store->ListRuns(req.experiment(), KindName(req.kind()), *size + 1, *offset);
     if (!runs.ok()) return runs.status();
@@ -1185,6 +1196,8 @@ DriftlabServer::~DriftlabServer() {
 }
 
 int DriftlabServer::port() const { return impl_->port; }
+
+bool DriftlabServer::has_stragglers() const { return impl_->runner->has_stragglers(); }
 
 StatusOr<std::unique_ptr<DriftlabServer>> DriftlabServer::Start(Store* store,
                                                                 const ServerOptions& options) {

@@ -34,6 +34,9 @@ class DriftlabServer {
   // jobs (a train job checkpoints at its next episode boundary) within `grace_s`, end the streams,
   // flush the store. Returns how many jobs were interrupted.
   int Shutdown(double grace_s);
+  // After Shutdown: a job body outlived the grace period (its thread is joined on destruction;
+  // a process about to exit can _Exit instead).
+  bool has_stragglers() const;
 
   class Impl;
 

@@ -15,7 +15,7 @@ struct SessionManager::Session {
   bool closed = false;
 };
 
-StatusOr<std::string> SessionManager::Create(const SessionSpec& spec, double now_s) {
+StatusOr<SessionInfo> SessionManager::Create(const SessionSpec& spec, double now_s) {
   if (spec.num_envs < 1 || spec.num_envs > limits_.max_envs_per_session) {
     return Status::InvalidArgument("num_envs = " + std::to_string(spec.num_envs) +
                                    " is out of range [1, " +
@@ -43,9 +43,14 @@ StatusOr<std::string> SessionManager::Create(const SessionSpec& spec, double now
     return Status::ResourceExhausted("the server has " + std::to_string(sessions_.size()) +
                                      " open sessions, its limit; close one first");
   }
-  const std::string id = "sess-" + std::to_string(next_++);
-  sessions_[id] = s;
-  return id;
+  SessionInfo info;
+  info.id = "sess-" + std::to_string(next_++);
+  info.observation_spec = s->envs[0]->observation_spec();
+  info.action_spec = s->envs[0]->action_spec();
+  info.control_period_s = s->envs[0]->config().control_dt_s;
+  s->last_used_s = now_s;
+  sessions_[info.id] = s;
+  return info;
 }
 
 StatusOr<std::shared_ptr<SessionManager::Session>> SessionManager::Find(const std::string& id,
@@ -57,13 +62,6 @@ StatusOr<std::shared_ptr<SessionManager::Session>> SessionManager::Find(const st
   }
   it->second->last_used_s = now_s;
   return it->second;
-}
-
-StatusOr<const DriftEnv*> SessionManager::Env(const std::string& id) {
-  std::lock_guard<std::mutex> lock(mu_);
-  auto it = sessions_.find(id);
-  if (it == sessions_.end()) return Status::NotFound("session_id '" + id + "' is not open");
-  return static_cast<const DriftEnv*>(it->second->envs[0].get());
 }
 
 Status SessionManager::Reset(const std::string& id, const std::vector<int>& env_indices,
@@ -79,7 +77,16 @@ Status SessionManager::Reset(const std::string& id, const std::vector<int>& env_
   if (list.empty()) {
     for (int i = 0; i < n; ++i) list.push_back(i);
   }
+  if (static_cast<int>(list.size()) > n) {
+    return Status::InvalidArgument("env_indices has " + std::to_string(list.size()) +
+                                   " entries; the session has " + std::to_string(n) + " envs");
+  }
+  std::vector<uint8_t> seen(n, 0);
   for (size_t k = 0; k < list.size(); ++k) {
+    if (list[k] >= 0 && list[k] < n && seen[list[k]]++) {
+      return Status::InvalidArgument("env_indices[" + std::to_string(k) + "] = " +
+                                     std::to_string(list[k]) + " is listed twice");
+    }
     if (list[k] < 0 || list[k] >= n) {
       return Status::InvalidArgument("env_indices[" + std::to_string(k) + "] = " +
                                      std::to_string(list[k]) + " is out of range [0, " +

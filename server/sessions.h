@@ -42,17 +42,22 @@ struct StepBatch {
   std::vector<double> final_observations;  // With auto_reset: the last observation of each ended env.
 };
 
+// What a client needs to know about a new session.
+struct SessionInfo {
+  std::string id;
+  BoxSpec observation_spec, action_spec;
+  double control_period_s = 0.0;
+};
+
 class SessionManager {
  public:
   explicit SessionManager(const SessionLimits& limits) : limits_(limits) {}
 
   // RESOURCE_EXHAUSTED when max_sessions are open; INVALID_ARGUMENT for num_envs out of range or
-  // an env that cannot be built. Returns the id.
-  StatusOr<std::string> Create(const SessionSpec& spec, double now_s);
-  // The first env of a session, for its specs.
-  StatusOr<const DriftEnv*> Env(const std::string& id);
-  // Resets the listed envs (all when empty); env k of the list with seed + k when given, else
-  // with its own next seed. Writes their observations, row-major.
+  // an env that cannot be built.
+  StatusOr<SessionInfo> Create(const SessionSpec& spec, double now_s);
+  // Resets the listed envs (all when empty; each at most once); env k of the list with seed + k
+  // when given, else with its own next seed. Writes their observations, row-major.
   Status Reset(const std::string& id, const std::vector<int>& env_indices,
                std::optional<uint64_t> seed, double now_s, std::vector<double>* observations,
                int* obs_dim);

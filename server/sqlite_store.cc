@@ -395,6 +395,18 @@ StatusOr<std::unique_ptr<SqliteStore>> SqliteStore::Open(const std::string& path
   if (!v || sqlite3_step(v) != SQLITE_ROW) return fail(Status::Internal(w.Error()));
   const int version = static_cast<int>(Int(v, 0));
   sqlite3_reset(v);
+  // 0x44524c42 = "DRLB": marks the file as driftlab's.
+  constexpr int kApplicationId = 0x44524c42;
+  Stmt app(w.Raw("PRAGMA application_id"));
+  const int application_id = sqlite3_step(app) == SQLITE_ROW ? static_cast<int>(Int(app, 0)) : 0;
+  sqlite3_reset(app);
+  Stmt tables(w.Raw("SELECT COUNT(*) FROM sqlite_master"));
+  const int64_t objects = sqlite3_step(tables) == SQLITE_ROW ? Int(tables, 0) : 0;
+  sqlite3_reset(tables);
+  if (application_id != kApplicationId && (version != 0 || objects != 0)) {
+    return Status::FailedPrecondition(path + ": is a SQLite database of another application (not "
+                                      "driftlab's); refusing to change it");
+  }
   if (version > kNumMigrations) {
     return Status::FailedPrecondition(path + ": database schema version " +
                                       std::to_string(version) + " is newer than this build's (" +
@@ -402,7 +414,8 @@ StatusOr<std::unique_ptr<SqliteStore>> SqliteStore::Open(const std::string& path
   }
   for (int i = version; i < kNumMigrations; ++i) {
     Status s = w.Exec(std::string("BEGIN IMMEDIATE;") + kMigrations[i] +
-                      "PRAGMA user_version=" + std::to_string(i + 1) + "; COMMIT;");
+                      "PRAGMA user_version=" + std::to_string(i + 1) +
+                      "; PRAGMA application_id=" + std::to_string(kApplicationId) + "; COMMIT;");
     if (!s.ok()) {
       w.Exec("ROLLBACK");
       return fail(Status::Internal("migration to schema " + std::to_string(i + 1) +
@@ -568,10 +581,16 @@ StatusOr<std::vector<MetricPoint>> SqliteStore::GetMetrics(int64_t run_id, const
 
 Status SqliteStore::PutJob(const JobRecord& j) {
   return impl_->Write([&](Conn& c) {
+    // The request, its id and the creation time are written once; later writes update the rest.
     Stmt s(c.Raw(
-        "INSERT OR REPLACE INTO jobs(id, number, kind, state, request_id, request, experiment, "
+        "INSERT INTO jobs(id, number, kind, state, request_id, request, experiment, "
         "run_id, progress, progress_text, created_unix_s, started_unix_s, finished_unix_s, error, "
-        "plan_id, lap_ids, has_checkpoint, lap_time_s) VALUES(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)"));
+        "plan_id, lap_ids, has_checkpoint, lap_time_s) VALUES(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?) "
+        "ON CONFLICT(id) DO UPDATE SET state=excluded.state, progress=excluded.progress, "
+        "progress_text=excluded.progress_text, started_unix_s=excluded.started_unix_s, "
+        "finished_unix_s=excluded.finished_unix_s, error=excluded.error, plan_id=excluded.plan_id, "
+        "lap_ids=excluded.lap_ids, has_checkpoint=excluded.has_checkpoint, "
+        "lap_time_s=excluded.lap_time_s"));
     Binder b{s};
     b(j.id)(JobNumber(j.id))(j.kind)(j.state)(j.request_id).Blob(j.request)(j.experiment)(j.run_id)(
         j.progress)(j.progress_text)(j.created_unix_s)(j.started_unix_s)(j.finished_unix_s)(j.error)(

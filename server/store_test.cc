@@ -121,6 +121,22 @@ TEST_F(StoreTest, RefusesANewerSchemaAndAForeignFile) {
   StatusOr<std::unique_ptr<SqliteStore>> foreign = SqliteStore::Open(junk);
   ASSERT_FALSE(foreign.ok());
   EXPECT_NE(foreign.status().message().find(junk), std::string::npos);
+
+  // Another application's SQLite database is refused, not migrated.
+  const std::string other = (dir_ / "other.db").string();
+  ASSERT_EQ(sqlite3_open(other.c_str(), &db), SQLITE_OK);
+  sqlite3_exec(db, "CREATE TABLE notes(x TEXT)", nullptr, nullptr, nullptr);
+  sqlite3_close(db);
+  StatusOr<std::unique_ptr<SqliteStore>> theirs = SqliteStore::Open(other);
+  ASSERT_FALSE(theirs.ok());
+  EXPECT_NE(theirs.status().message().find("another application"), std::string::npos);
+  ASSERT_EQ(sqlite3_open(other.c_str(), &db), SQLITE_OK);
+  sqlite3_stmt* st = nullptr;
+  sqlite3_prepare_v2(db, "SELECT COUNT(*) FROM sqlite_master", -1, &st, nullptr);
+  ASSERT_EQ(sqlite3_step(st), SQLITE_ROW);
+  EXPECT_EQ(sqlite3_column_int(st, 0), 1);  // Untouched: only its own table.
+  sqlite3_finalize(st);
+  sqlite3_close(db);
 }
 
 TEST_F(StoreTest, RunsWithParamsAndLatestMetrics) {
@@ -186,6 +202,13 @@ TEST_F(StoreTest, JobsByIdRequestIdAndFilterAndInterruption) {
     ASSERT_TRUE(s->PutJob(j).ok());
   }
   EXPECT_EQ(s->GetJob("job-1")->request, std::string("\x00\x01\x02", 3));
+  // Later writes of a job (progress, state) keep its request.
+  JobRecord update = *s->GetJob("job-1");
+  update.request.clear();
+  update.progress = 0.5;
+  ASSERT_TRUE(s->PutJob(update).ok());
+  EXPECT_EQ(s->GetJob("job-1")->request, std::string("\x00\x01\x02", 3));
+  EXPECT_EQ(s->GetJob("job-1")->progress, 0.5);
   EXPECT_EQ(s->GetJob("job-1")->lap_ids, (std::vector<int64_t>{4, 5}));
   EXPECT_EQ((*s->FindJobByRequestId("req-a"))->id, "job-1");
   EXPECT_FALSE(s->FindJobByRequestId("")->has_value());

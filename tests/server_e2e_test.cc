@@ -138,6 +138,19 @@ TEST_F(ServerTest, PlanJobEndToEnd) {
   ASSERT_EQ(done.lap_ids_size(), 1);
   EXPECT_NEAR(done.lap_time_s(), 30.1, 1.0);
 
+  // The plan of senato is refused as the reference of another track, at submit.
+  {
+    pb::TrainRequest t;
+    t.set_preset("mlt-tgrl");
+    t.mutable_track()->set_name("vendrell");
+    t.set_reference_plan_id(done.plan_id());
+    grpc::ClientContext ctx;
+    pb::Job j;
+    grpc::Status st = stubs_->jobs->SubmitTrain(&ctx, t, &j);
+    EXPECT_EQ(st.error_code(), grpc::StatusCode::INVALID_ARGUMENT) << st.error_message();
+    EXPECT_NE(st.error_message().find("reference_plan_id"), std::string::npos) << st.error_message();
+  }
+
   // Resuming from a sequence number gives exactly the later events.
   std::vector<pb::JobEvent> tail = WatchAll(*stubs_, job.id(), events.size() - 2);
   ASSERT_EQ(tail.size(), 2u);
@@ -466,6 +479,21 @@ TEST_F(ServerTest, IdleSessionsExpire) {
   EXPECT_NE(st.error_message().find("expired"), std::string::npos);
 }
 
+TEST_F(ServerTest, AnIdleWorkerTakesAJobEvenWithQueueLimitZero) {
+  ServerOptions o;
+  o.jobs.workers = 1;
+  o.jobs.queue_limit = 0;
+  StartServer(o);
+  pb::PlanRequest p;
+  p.mutable_track()->set_name("straight");
+  p.set_ds_m(2.0);
+  grpc::ClientContext ctx;
+  pb::Job j;
+  grpc::Status st = stubs_->jobs->SubmitPlan(&ctx, p, &j);
+  ASSERT_TRUE(st.ok()) << st.error_message();
+  EXPECT_EQ(WatchAll(*stubs_, j.id()).back().job().state(), pb::JOB_STATE_SUCCEEDED);
+}
+
 TEST_F(ServerTest, AFullQueueIsResourceExhausted) {
   ServerOptions o;
   o.jobs.workers = 1;
@@ -563,6 +591,21 @@ TEST_F(ServerTest, BadRequestsGetTheirStatusAndNameTheField) {
        grpc::StatusCode::INVALID_ARGUMENT, "max_lap_time_s"},
       {"unknown plan", [&] { grpc::ClientContext c; pb::Plan j; pb::GetPlanRequest r; r.set_plan_id(3); return s.query->GetPlan(&c, r, &j); },
        grpc::StatusCode::NOT_FOUND, "plan_id"},
+      {"reset duplicate env", [&] {
+         grpc::ClientContext c0; pb::CreateSessionRequest cr; cr.mutable_track()->set_name("straight"); cr.set_num_envs(2);
+         pb::CreateSessionResponse sess; s.sim->CreateSession(&c0, cr, &sess);
+         grpc::ClientContext c; pb::ResetResponse j; pb::ResetRequest r; r.set_session_id(sess.session_id());
+         r.add_env_indices(1); r.add_env_indices(1); return s.sim->Reset(&c, r, &j); },
+       grpc::StatusCode::INVALID_ARGUMENT, "listed twice"},
+      {"reset too many envs", [&] {
+         grpc::ClientContext c0; pb::CreateSessionRequest cr; cr.mutable_track()->set_name("straight");
+         pb::CreateSessionResponse sess; s.sim->CreateSession(&c0, cr, &sess);
+         grpc::ClientContext c; pb::ResetResponse j; pb::ResetRequest r; r.set_session_id(sess.session_id());
+         for (int i = 0; i < 1000; ++i) r.add_env_indices(0);
+         return s.sim->Reset(&c, r, &j); },
+       grpc::StatusCode::INVALID_ARGUMENT, "env_indices has 1000 entries"},
+      {"runs bad kind", [&] { grpc::ClientContext c; pb::ListRunsResponse j; pb::ListRunsRequest r; r.set_kind(static_cast<pb::JobKind>(17)); return s.query->ListRuns(&c, r, &j); },
+       grpc::StatusCode::INVALID_ARGUMENT, "kind"},
       {"oversized csv", [&] { grpc::ClientContext c; pb::Job j; pb::PlanRequest r; r.mutable_track()->set_csv(std::string(9 << 20, '1')); return s.jobs->SubmitPlan(&c, r, &j); },
        grpc::StatusCode::INVALID_ARGUMENT, "track.csv"},
       {"oversized message", [&] { grpc::ClientContext c; pb::StepResponse j; pb::StepRequest r; r.set_session_id(std::string(70 << 20, 'x')); return s.sim->Step(&c, r, &j); },
@@ -662,6 +705,11 @@ TEST(ServerProcessTest, KillNineLosesNothingCommittedAndRestartMarksTheJobInterr
     // A watcher of the interrupted job gets its final state and the end of the stream.
     std::vector<pb::JobEvent> ev = WatchAll(s, job_id);
     ASSERT_EQ(ev.size(), 1u);
+    EXPECT_EQ(ev[0].job().state(), pb::JOB_STATE_INTERRUPTED);
+    // So does one reconnecting with the sequence number it had reached before the crash.
+    ev = WatchAll(s, job_id, 57);
+    ASSERT_EQ(ev.size(), 1u);
+    EXPECT_EQ(ev[0].sequence(), 58);
     EXPECT_EQ(ev[0].job().state(), pb::JOB_STATE_INTERRUPTED);
     // New jobs continue the numbering.
     pb::PlanRequest p;

@@ -163,13 +163,17 @@ function addMetrics(metrics) {
   scheduleRedraw();
 }
 
+let selection = 0;  // Bumped on every selection: late answers for an older one are dropped.
+
 async function selectJob(id) {
+  const mine = ++selection;
   selectedJob = id;
-  if (watchSource) watchSource.close();
+  if (watchSource) { watchSource.close(); watchSource = null; }
   series = {};
   stages = [];
   let job = jobsById[id];
   try { job = await api(`/api/jobs/${id}`); } catch (e) { return; }
+  if (mine !== selection) return;
   $('job-title').textContent = `Job ${id}`;
   renderJobDetail(job);
   renderJobs(Object.values(jobsById).sort((a, b) => Number(b.id.split('-')[1]) - Number(a.id.split('-')[1])));
@@ -182,22 +186,27 @@ async function selectJob(id) {
     await Promise.all(keys.map(async (k) => {
       try {
         const h = await api(`/api/runs/${job.run_id}/metrics/${k}?max_points=5000`);
-        addMetrics(h.steps.map((s, i) => ({key: k, step: s, value: h.values[i]})));
+        if (mine === selection) addMetrics(h.steps.map((s, i) => ({key: k, step: s, value: h.values[i]})));
       } catch (e) { /* no such metric yet */ }
     }));
+    if (mine !== selection) return;
   } else {
     $('curves').innerHTML = '';
     charts = [];
   }
-  watchSource = new EventSource(`/api/watch/${id}?after=${job.last_sequence || 0}`);
-  watchSource.addEventListener('metrics', (e) => addMetrics(JSON.parse(e.data)));
-  watchSource.addEventListener('job', (e) => {
+  const source = new EventSource(`/api/watch/${id}?after=${job.last_sequence || 0}`);
+  watchSource = source;
+  source.addEventListener('metrics', (e) => { if (mine === selection) addMetrics(JSON.parse(e.data)); });
+  source.addEventListener('job', (e) => {
+    if (mine !== selection) return;
     const j = JSON.parse(e.data);
     jobsById[j.id] = j;
     renderJobDetail(j);
     if (j.plan_id && stateName(j.state) === 'succeeded') showPlan(j.plan_id);
   });
-  watchSource.addEventListener('end', () => watchSource.close());
+  // The stream ended with the job, or failed for good (e.g. an unknown job): no reconnects.
+  source.addEventListener('end', () => source.close());
+  source.addEventListener('failure', () => source.close());
   if (job.plan_id) showPlan(job.plan_id);
   else if (job.lap_ids && job.lap_ids.length) showLap(job.lap_ids[0]);
   else clearMap();

@@ -158,23 +158,29 @@ class Client:
                 return
             req.page_token = resp.next_page_token
 
-    def watch(self, job_id, after_sequence=0, reconnect_s=30.0):
+    def watch(self, job_id, after_sequence=0, reconnect_s=30.0, timeout_s=None):
         """Yields the job's events (JobEvent: .sequence, and .job or .metrics) until it has ended.
 
         Resumable: pass the last sequence seen as after_sequence. A dropped stream is reopened
         from the last event received, for up to reconnect_s seconds of failed attempts.
+        timeout_s bounds the whole watch (TimeoutError).
         """
         last = after_sequence
         deadline = None
+        end = None if timeout_s is None else time.monotonic() + timeout_s
         while True:
             try:
+                remaining = None if end is None else max(0.001, end - time.monotonic())
                 for event in self.jobs.WatchJob(pb.WatchJobRequest(job_id=job_id,
-                                                                   after_sequence=last)):
+                                                                   after_sequence=last),
+                                                timeout=remaining):
                     last = event.sequence
                     deadline = None
                     yield event
                 return
             except grpc.RpcError as err:
+                if err.code() == grpc.StatusCode.DEADLINE_EXCEEDED and end is not None:
+                    raise TimeoutError(f"watching job {job_id}: no end after {timeout_s} s") from None
                 if err.code() != grpc.StatusCode.UNAVAILABLE:
                     raise from_rpc_error(err) from None
                 deadline = deadline or time.monotonic() + reconnect_s
@@ -185,15 +191,9 @@ class Client:
     def wait(self, job_id, timeout_s=None, on_event=None):
         """Watches the job to its end and returns the final Job. Raises JobFailed unless it
         SUCCEEDED, TimeoutError after timeout_s."""
-        start = time.monotonic()
-        job = self.get_job(job_id)
-        for event in self.watch(job_id):
+        for event in self.watch(job_id, timeout_s=timeout_s):
             if on_event:
                 on_event(event)
-            if event.HasField("job"):
-                job = event.job
-            if timeout_s is not None and time.monotonic() - start > timeout_s:
-                raise TimeoutError(f"job {job_id} still {job_state_name(job.state)} after {timeout_s} s")
         job = self.get_job(job_id)
         if job.state != pb.JOB_STATE_SUCCEEDED:
             raise JobFailed(job)

@@ -54,6 +54,43 @@ def _space(spec, batch=None):
     return Box(low, high, names=spec.names)
 
 
+def _varint(buf, i):
+    shift = value = 0
+    while True:
+        b = buf[i]
+        i += 1
+        value |= (b & 0x7F) << shift
+        if b < 0x80:
+            return value, i
+        shift += 7
+
+
+def _packed_doubles(buf, fields):
+    """{field number: float64 array} of packed repeated double fields at the top level of a
+    serialized message, read straight from the wire bytes (numpy.asarray over a protobuf
+    repeated field costs ~0.2 us per element; this is a memory copy)."""
+    chunks = {f: [] for f in fields}
+    i, n = 0, len(buf)
+    while i < n:
+        tag, i = _varint(buf, i)
+        field, wire = tag >> 3, tag & 7
+        if wire == 2:
+            length, i = _varint(buf, i)
+            if field in chunks:
+                chunks[field].append(np.frombuffer(buf, dtype="<f8", count=length // 8, offset=i))
+            i += length
+        elif wire == 0:
+            _, i = _varint(buf, i)
+        elif wire == 1:
+            i += 8
+        elif wire == 5:
+            i += 4
+        else:
+            raise ValueError(f"unexpected wire type {wire} in a StepResponse")
+    return {f: (np.concatenate(c) if len(c) > 1 else (c[0].copy() if c else np.zeros(0)))
+            for f, c in chunks.items()}
+
+
 class _Session:
     """One server session; closes itself."""
 
@@ -69,6 +106,10 @@ class _Session:
         self.id = self.spec.session_id
         self.obs_dim = len(self.spec.observation_spec.low)
         self._step = pb.StepRequest(session_id=self.id)
+        # Step returns the raw bytes: observations are decoded with numpy (_packed_doubles).
+        self._raw_step = self.client.channel.unary_unary(
+            "/driftlab.v1.Sim/Step", request_serializer=pb.StepRequest.SerializeToString,
+            response_deserializer=lambda b: b)
         self.closed = False
 
     def reset(self, seed=None):
@@ -79,9 +120,12 @@ class _Session:
         return np.asarray(r.observations, dtype=np.float64).reshape(-1, self.obs_dim)
 
     def step(self, actions):
+        """(StepResponse, observations float64 [n * obs_dim], final_observations)."""
         del self._step.actions[:]
-        self._step.actions.extend(actions)
-        return self.client.call(self.client.sim.Step, self._step)
+        self._step.actions.extend(np.asarray(actions, dtype=np.float64).tolist())
+        raw = self.client.call(self._raw_step, self._step)
+        arrays = _packed_doubles(raw, (1, 11))
+        return pb.StepResponse.FromString(raw), arrays[1], arrays[11]
 
     def close(self):
         if not self.closed:
@@ -132,9 +176,7 @@ class RemoteEnv(_gym.Env if _gym is not None else object):
         return obs, {"session_id": self._s.id}
 
     def step(self, action):
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        r = self._s.step(a)
-        obs = np.asarray(r.observations, dtype=np.float64)
+        r, obs, _ = self._s.step(np.asarray(action, dtype=np.float64).reshape(-1))
         return obs, float(r.rewards[0]), bool(r.terminated[0]), bool(r.truncated[0]), _info(r, 0)
 
     def close(self):
@@ -166,10 +208,9 @@ class VectorRemoteEnv:
         return self._s.reset(seed), {}
 
     def step(self, actions):
-        a = np.asarray(actions, dtype=np.float64).reshape(-1)
-        r = self._s.step(a)
+        r, flat, final_flat = self._s.step(np.asarray(actions, dtype=np.float64).reshape(-1))
         n, d = self.num_envs, self._s.obs_dim
-        obs = np.asarray(r.observations, dtype=np.float64).reshape(n, d)
+        obs = flat.reshape(n, d)
         terminated = np.asarray(r.terminated, dtype=bool)
         truncated = np.asarray(r.truncated, dtype=bool)
         ended = terminated | truncated
@@ -177,7 +218,7 @@ class VectorRemoteEnv:
                 "lap_time_s": np.asarray(r.lap_time_s), "progress_m": np.asarray(r.progress_m),
                 "speed_mps": np.asarray(r.speed_mps)}
         if ended.any():
-            finals = np.asarray(r.final_observations, dtype=np.float64).reshape(-1, d)
+            finals = final_flat.reshape(-1, d)
             final = np.empty(n, dtype=object)
             for k, i in enumerate(np.flatnonzero(ended)):
                 final[i] = finals[k]

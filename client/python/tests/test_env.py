@@ -96,3 +96,21 @@ def test_plan_reference(client, senato_plan):
     env = RemoteEnv(client, track="senato", reference_plan_id=senato_plan.plan_id)
     assert env.reference_lap_time_s == pytest.approx(client.get_plan(senato_plan.plan_id).lap_time_s)
     env.close()
+
+
+def test_wire_decoding_matches_protobuf():
+    from driftlab._stubs import pb
+    from driftlab.env import _packed_doubles
+    rng = np.random.default_rng(0)
+    m = pb.StepResponse(obs_dim=38)
+    m.observations.extend(rng.normal(size=3 * 38).tolist())
+    m.rewards.extend([1.5, -2.0, 3.0])
+    m.terminated.extend([True, False, True])
+    m.end_reasons.extend([1, 0, 4])
+    m.final_observations.extend(rng.normal(size=2 * 38).tolist())
+    raw = m.SerializeToString()
+    got = _packed_doubles(raw, (1, 11, 2))
+    assert np.array_equal(got[1], np.asarray(m.observations))
+    assert np.array_equal(got[11], np.asarray(m.final_observations))
+    assert np.array_equal(got[2], np.asarray(m.rewards))
+    assert _packed_doubles(pb.StepResponse().SerializeToString(), (1,))[1].size == 0
