@@ -277,6 +277,29 @@ class Cli {
     std::cout << "\n";
   }
 
+  // The flags every submit takes (--experiment, --request-id, --detach), then the submit itself
+  // and, unless detached, the watch.
+  template <typename Req, typename Fn>
+  int Submit(Args& a, Req& r, Fn submit) {
+    r.set_experiment(a.str("experiment"));
+    r.set_request_id(a.str("request-id"));
+    const bool detach = a.has("detach");
+    a.str("detach");
+    a.Done();
+    pb::Job job;
+    if (int rc = Call(submit, r, &job)) return rc;
+    return Submitted(job, detach);
+  }
+
+  // --kind plan|train|evaluate, when given.
+  static bool Kind(Args& a, pb::JobKind* kind) {
+    if (!a.has("kind")) return false;
+    std::string n = a.str("kind");
+    for (char& c : n) c = static_cast<char>(std::toupper(c));
+    if (!pb::JobKind_Parse("JOB_KIND_" + n, kind)) throw Usage{"--kind: plan, train or evaluate"};
+    return true;
+  }
+
   int Plan(const std::vector<std::string>& rest) {
     Args a(rest, {"detach"});
     pb::PlanRequest r;
@@ -285,14 +308,7 @@ class Cli {
     r.set_mu(a.num("mu"));
     r.set_boundary_margin_m(a.num("margin"));
     r.set_max_speed_mps(a.num("max-speed"));
-    r.set_experiment(a.str("experiment"));
-    r.set_request_id(a.str("request-id"));
-    const bool detach = a.has("detach");
-    a.str("detach");
-    a.Done();
-    pb::Job job;
-    if (int rc = Call([&](auto* c, auto& q, auto* o) { return jobs_->SubmitPlan(c, q, o); }, r, &job)) return rc;
-    return Submitted(job, detach);
+    return Submit(a, r, [&](auto* c, auto& q, auto* o) { return jobs_->SubmitPlan(c, q, o); });
   }
 
   int Train(const std::vector<std::string>& rest) {
@@ -304,20 +320,13 @@ class Cli {
     r.set_seed(static_cast<uint64_t>(a.integer("seed")));
     r.set_reference_plan_id(a.integer("plan-id"));
     r.set_checkpoint_every(static_cast<int>(a.integer("checkpoint-every")));
-    r.set_experiment(a.str("experiment"));
-    r.set_request_id(a.str("request-id"));
     if (a.has("stages")) {
       int m = 0, p = 0;
       if (std::sscanf(a.str("stages").c_str(), "%d,%d", &m, &p) != 2) throw Usage{"--stages needs M,P"};
       r.set_stage2_episode(m);
       r.set_stage3_episode(p);
     }
-    const bool detach = a.has("detach");
-    a.str("detach");
-    a.Done();
-    pb::Job job;
-    if (int rc = Call([&](auto* c, auto& q, auto* o) { return jobs_->SubmitTrain(c, q, o); }, r, &job)) return rc;
-    return Submitted(job, detach);
+    return Submit(a, r, [&](auto* c, auto& q, auto* o) { return jobs_->SubmitTrain(c, q, o); });
   }
 
   int Evaluate(const std::vector<std::string>& rest) {
@@ -336,14 +345,7 @@ class Cli {
     r.set_reference_plan_id(a.integer("plan-id"));
     r.set_centreline(a.has("centreline"));
     a.str("centreline");
-    r.set_experiment(a.str("experiment"));
-    r.set_request_id(a.str("request-id"));
-    const bool detach = a.has("detach");
-    a.str("detach");
-    a.Done();
-    pb::Job job;
-    if (int rc = Call([&](auto* c, auto& q, auto* o) { return jobs_->SubmitEvaluate(c, q, o); }, r, &job)) return rc;
-    return Submitted(job, detach);
+    return Submit(a, r, [&](auto* c, auto& q, auto* o) { return jobs_->SubmitEvaluate(c, q, o); });
   }
 
   int Jobs(const std::vector<std::string>& rest) {
@@ -352,13 +354,8 @@ class Cli {
     Args a(std::vector<std::string>(rest.begin() + 1, rest.end()), {});
     if (sub == "list") {
       pb::ListJobsRequest r;
-      if (a.has("kind")) {
-        pb::JobKind k;
-        std::string n = a.str("kind");
-        for (char& c : n) c = static_cast<char>(std::toupper(c));
-        if (!pb::JobKind_Parse("JOB_KIND_" + n, &k)) throw Usage{"--kind: plan, train or evaluate"};
-        r.set_kind(k);
-      }
+      pb::JobKind k;
+      if (Kind(a, &k)) r.set_kind(k);
       if (a.has("state")) {
         pb::JobState s;
         std::string n = a.str("state");
@@ -492,13 +489,8 @@ class Cli {
     if (sub == "list") {
       pb::ListRunsRequest r;
       r.set_experiment(a.str("experiment"));
-      if (a.has("kind")) {
-        pb::JobKind k;
-        std::string n = a.str("kind");
-        for (char& c : n) c = static_cast<char>(std::toupper(c));
-        if (!pb::JobKind_Parse("JOB_KIND_" + n, &k)) throw Usage{"--kind: plan, train or evaluate"};
-        r.set_kind(k);
-      }
+      pb::JobKind k;
+      if (Kind(a, &k)) r.set_kind(k);
       a.Done();
       do {
         pb::ListRunsResponse resp;
