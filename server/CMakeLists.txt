@@ -20,7 +20,7 @@ const char* const kDriftlabVersion = \"${PROJECT_VERSION}\";
 const char* const kDriftlabBuild = \"${CMAKE_CXX_COMPILER_ID} ${CMAKE_CXX_COMPILER_VERSION} ${CMAKE_BUILD_TYPE}, git ${DRIFTLAB_GIT_REVISION}\";
 }  // namespace driftlab
 ")
-add_library(driftlab_service STATIC service.cc jobs.cc sessions.cc "${CMAKE_CURRENT_BINARY_DIR}/build_info.cc")
+add_library(driftlab_service STATIC service.cc jobs.cc sessions.cc parallel.cc "${CMAKE_CURRENT_BINARY_DIR}/build_info.cc")
 target_link_libraries(driftlab_service PUBLIC driftlab_store driftlab_workflows
   PRIVATE driftlab_proto gRPC::grpc++_reflection)
 

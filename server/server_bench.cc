@@ -24,11 +24,13 @@ std::string BenchDb(const char* tag) {
 
 void BM_SimStep(benchmark::State& state) {
   const int envs = static_cast<int>(state.range(0));
+  const int step_threads = static_cast<int>(state.range(1));
   const std::string db = BenchDb("sim");
   auto store = std::move(SqliteStore::Open(db)).value();
   ServerOptions o;
   o.listen = "127.0.0.1:0";
   o.data_dir = std::filesystem::path(db).parent_path().string();
+  o.sessions.step_threads = step_threads;
   auto server = std::move(DriftlabServer::Start(store.get(), o)).value();
   auto channel = grpc::CreateChannel("127.0.0.1:" + std::to_string(server->port()),
                                      grpc::InsecureChannelCredentials());
@@ -71,7 +73,17 @@ void BM_SimStep(benchmark::State& state) {
   server->Shutdown(1.0);
   std::filesystem::remove_all(std::filesystem::path(db).parent_path());
 }
-BENCHMARK(BM_SimStep)->Arg(1)->Arg(16)->Arg(64)->Arg(256)->UseRealTime()->Unit(benchmark::kMicrosecond);
+// Args: envs per call, threads beside the handler that step a batch (0: the handler alone).
+BENCHMARK(BM_SimStep)
+    ->ArgNames({"envs", "step_threads"})
+    ->Args({1, 0})
+    ->Args({16, 0})
+    ->Args({64, 0})
+    ->Args({256, 0})
+    ->Args({64, 1})
+    ->Args({256, 1})
+    ->UseRealTime()
+    ->Unit(benchmark::kMicrosecond);
 
 // Metric rows committed per second: batches of 1000 rows, each committed (Flush) inside the
 // timing.

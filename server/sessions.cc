@@ -2,14 +2,29 @@
 
 #include <cmath>
 #include <sstream>
+#include <thread>
 
 namespace driftlab {
+
+namespace {
+int StepThreads(const SessionLimits& l) {
+  if (l.step_threads >= 0) return l.step_threads;
+  return std::max(0, static_cast<int>(std::thread::hardware_concurrency()) - 1);
+}
+// Envs per chunk of a parallel batch: an env step is ~5 us, a hand-off ~1 us.
+constexpr size_t kEnvsPerChunk = 16;
+}  // namespace
+
+SessionManager::SessionManager(const SessionLimits& limits)
+    : limits_(limits), pool_(StepThreads(limits)) {}
 
 struct SessionManager::Session {
   std::mutex mu;
   std::vector<std::unique_ptr<DriftEnv>> envs;
   std::vector<uint8_t> ready;       // Reset and not ended.
   std::vector<uint64_t> next_seed;  // Seed of each env's next reset.
+  std::vector<StepResult> results;  // Per env, reused across steps.
+  std::vector<std::vector<double>> reset_obs;
   bool auto_reset = false;
   double last_used_s = 0.0;
   bool closed = false;
@@ -152,11 +167,15 @@ Status SessionManager::Step(const std::string& id, const double* actions, size_t
   out->truncated.resize(n);
   out->end_reasons.resize(n);
   out->final_observations.clear();
-  StepResult r;
-  std::vector<double> obs;
-  for (size_t e = 0; e < n; ++e) {
+  s.results.resize(n);
+  s.reset_obs.resize(n);
+  std::vector<uint8_t> reset(n, 0);
+  // Each env writes only its own slots, so the batch steps in parallel and stays deterministic.
+  auto step_one = [&](size_t e) {
     DriftEnv& env = *s.envs[e];
-    if (Status st = env.Step(actions + e * dim, dim, &r); !st.ok()) return st;
+    StepResult& r = s.results[e];
+    // Validated above (actions in range, episode running): Step cannot fail here.
+    (void)env.Step(actions + e * dim, static_cast<int>(dim), &r);
     out->rewards[e] = r.reward;
     out->terminated[e] = r.terminated;
     out->truncated[e] = r.truncated;
@@ -169,16 +188,22 @@ Status SessionManager::Step(const std::string& id, const double* actions, size_t
     const std::vector<double>* next = &r.observation;
     if (r.terminated || r.truncated) {
       if (s.auto_reset) {
-        out->final_observations.insert(out->final_observations.end(), r.observation.begin(),
-                                       r.observation.end());
-        env.Reset(s.next_seed[e], &obs);
+        env.Reset(s.next_seed[e], &s.reset_obs[e]);
         s.next_seed[e] += n;
-        next = &obs;
+        next = &s.reset_obs[e];
+        reset[e] = 1;
       } else {
         s.ready[e] = 0;
       }
     }
     std::copy(next->begin(), next->end(), out->observations.begin() + e * obs_dim);
+  };
+  pool_.Run(n, kEnvsPerChunk, step_one);
+  for (size_t e = 0; e < n; ++e) {
+    if (reset[e]) {
+      const std::vector<double>& last = s.results[e].observation;
+      out->final_observations.insert(out->final_observations.end(), last.begin(), last.end());
+    }
   }
   return Status::Ok();
 }

@@ -12,6 +12,7 @@
 #include <string>
 #include <vector>
 
+#include "server/parallel.h"
 #include "sim/env.h"
 #include "sim/status.h"
 
@@ -21,6 +22,8 @@ struct SessionLimits {
   int max_sessions = 64;
   int max_envs_per_session = 1024;
   double idle_timeout_s = 600.0;
+  // Threads beside the caller that step the envs of a large batch (-1: one per core but one).
+  int step_threads = -1;
 };
 
 struct SessionSpec {
@@ -51,7 +54,7 @@ struct SessionInfo {
 
 class SessionManager {
  public:
-  explicit SessionManager(const SessionLimits& limits) : limits_(limits) {}
+  explicit SessionManager(const SessionLimits& limits);
 
   // RESOURCE_EXHAUSTED when max_sessions are open; INVALID_ARGUMENT for num_envs out of range or
   // an env that cannot be built.
@@ -77,6 +80,7 @@ class SessionManager {
   StatusOr<std::shared_ptr<Session>> Find(const std::string& id, double now_s);
 
   SessionLimits limits_;
+  ParallelFor pool_;
   mutable std::mutex mu_;
   std::map<std::string, std::shared_ptr<Session>> sessions_;
   uint64_t next_ = 1;
