@@ -17,12 +17,15 @@ namespace {
 constexpr const char* kServeUsage =
     "usage: driftlabd serve [--listen HOST:PORT] [--db FILE] [--data-dir DIR] [--workers N]\n"
     "       [--queue-limit N] [--max-sessions N] [--session-idle-timeout S] [--grace S]\n"
+    "       [--step-threads N]\n"
     "  --listen                127.0.0.1:50051 (loopback; port 0 picks a free port)\n"
     "  --db                    var/driftlab.db (SQLite, created with its directory)\n"
     "  --data-dir              the db's directory; checkpoints go to DIR/runs/<run id>/\n"
     "  --workers               1 job at a time; --queue-limit 16 queued jobs at most\n"
     "  --max-sessions          64 open simulator sessions; --session-idle-timeout 600 s\n"
     "  --grace                 10 s for running jobs to stop on SIGTERM/SIGINT\n"
+    "  --step-threads          threads beside the handler that step a large Step batch\n"
+    "                          (default: one per core but one; 0: the handler alone)\n"
     "prints 'driftlabd: serving on HOST:PORT' on stderr when ready; exit 0 after a clean\n"
     "shutdown, 1 when it cannot start, 2 on a usage error\n";
 
@@ -69,6 +72,9 @@ int RunServeCommand(const std::vector<std::string>& args, std::ostream& out, std
     } else if (a == "--session-idle-timeout") {
       if (!number(0.01, 1e9)) return 2;
       options.sessions.idle_timeout_s = v;
+    } else if (a == "--step-threads") {
+      if (!number(0, 256)) return 2;
+      options.sessions.step_threads = static_cast<int>(v);
     } else if (a == "--grace") {
       if (!number(0, 3600)) return 2;
       grace_s = v;
