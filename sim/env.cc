@@ -85,24 +85,28 @@ StatusOr<std::unique_ptr<DriftEnv>> DriftEnv::Create(std::shared_ptr<const Track
   std::unique_ptr<DriftEnv> env(new DriftEnv(std::move(track), std::move(reference), config));
   const int n = config.lookahead_points;
   BoxSpec& o = env->obs_spec_;
-  auto add = [&](const std::string& name, double lo, double hi) {
+  // Bounds (wide: clipping only guards against nonsense) and typical magnitudes (docs/env.md).
+  auto add = [&](const std::string& name, double lo, double hi, double scale) {
     o.names.push_back(name);
     o.low.push_back(lo);
     o.high.push_back(hi);
+    o.scale.push_back(scale);
   };
-  add("e_y_m", -50, 50);
-  add("de_y_mps", -kRateBound, kRateBound);
-  add("e_psi_rad", -kPi, kPi);
-  add("de_psi_radps", -kRateBound, kRateBound);
-  add("e_beta_rad", -kPi, kPi);
-  add("de_beta_radps", -kRateBound, kRateBound);
-  add("e_v_mps", -100, 100);
-  add("de_v_mps2", -kRateBound, kRateBound);
-  for (int k = 1; k <= n; ++k) add("beta_ref_" + std::to_string(k) + "_rad", -kPi, kPi);
+  add("e_y_m", -50, 50, 2.0);
+  add("de_y_mps", -kRateBound, kRateBound, 5.0);
+  add("e_psi_rad", -kPi, kPi, 0.5);
+  add("de_psi_radps", -kRateBound, kRateBound, 2.0);
+  add("e_beta_rad", -kPi, kPi, 0.5);
+  add("de_beta_radps", -kRateBound, kRateBound, 2.0);
+  add("e_v_mps", -100, 100, 5.0);
+  add("de_v_mps2", -kRateBound, kRateBound, 10.0);
+  for (int k = 1; k <= n; ++k) add("beta_ref_" + std::to_string(k) + "_rad", -kPi, kPi, 0.5);
   const double reach = n * config.lookahead_spacing_m + 60.0;
+  // The look-ahead points by the look-ahead's length / 3 (10 m for the default 10 x 3 m).
+  const double point_scale = n * config.lookahead_spacing_m / 3.0;
   for (int k = 1; k <= n; ++k) {
-    add("x_ref_" + std::to_string(k) + "_m", -reach, reach);
-    add("y_ref_" + std::to_string(k) + "_m", -reach, reach);
+    add("x_ref_" + std::to_string(k) + "_m", -reach, reach, point_scale);
+    add("y_ref_" + std::to_string(k) + "_m", -reach, reach, point_scale);
   }
   BoxSpec& a = env->action_spec_;
   a.names = {"steer", "throttle"};

@@ -28,6 +28,9 @@ namespace driftlab {
 struct BoxSpec {
   std::vector<std::string> names;
   std::vector<double> low, high;
+  // Typical magnitude of each element (observations only; empty for actions): what a learner
+  // divides by to bring its inputs to O(1). Not a bound: values may exceed it several times.
+  std::vector<double> scale;
   int size() const { return static_cast<int>(names.size()); }
 };
 

@@ -137,6 +137,11 @@ TEST(EnvTest, SpecsHaveThePaperShapeAndBounds) {
   EXPECT_EQ(o.names[0], "e_y_m");
   EXPECT_EQ(o.names[8], "beta_ref_1_rad");
   EXPECT_EQ(o.names[18], "x_ref_1_m");
+  // Typical magnitudes for normalising a learner's inputs: one per value, positive.
+  ASSERT_EQ(o.scale.size(), o.names.size());
+  for (double sc : o.scale) EXPECT_GT(sc, 0.0);
+  EXPECT_EQ(o.scale[0], 2.0);    // e_y, m.
+  EXPECT_EQ(o.scale[18], 10.0);  // Look-ahead points: 10 x 3 m / 3.
   const BoxSpec& a = s.env->action_spec();
   ASSERT_EQ(a.size(), 2);
   EXPECT_EQ(a.low[0], -0.8);

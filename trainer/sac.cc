@@ -101,6 +101,14 @@ Status SacConfig::IsValid() const {
   if (!(log_std_min < log_std_max)) return bad("log_std_min", log_std_min, "(-inf, log_std_max)");
   if (torch_threads < 1 || torch_threads > 64) return bad("torch_threads", torch_threads, "[1, 64]");
   if (blas_threads < 0 || blas_threads > 64) return bad("blas_threads", blas_threads, "[0, 64]");
+  for (size_t i = 0; i < observation_scale.size(); ++i) {
+    if (!(observation_scale[i] > 0 && std::isfinite(observation_scale[i]))) {
+      std::ostringstream os;
+      os << "SacConfig.observation_scale[" << i << "] = " << observation_scale[i]
+         << " must be positive and finite";
+      return Status::InvalidArgument(os.str());
+    }
+  }
   return Status::Ok();
 }
 
@@ -108,6 +116,7 @@ struct SacAgent::Impl {
   SacConfig c;
   int obs_dim, act_dim;
   torch::Tensor scale, offset, log_scale;  // a = offset + scale * tanh(u).
+  torch::Tensor inv_obs_scale;               // [obs_dim]: observations are multiplied by it.
   std::vector<double> low, high;             // The action bounds, exactly.
   Actor actor{nullptr};
   Critic q1{nullptr}, q2{nullptr}, q1_target{nullptr}, q2_target{nullptr};
@@ -136,6 +145,12 @@ StatusOr<std::unique_ptr<SacAgent>> SacAgent::Create(int obs_dim,
                                                      const SacConfig& config) {
   if (Status s = config.IsValid(); !s.ok()) return s;
   if (obs_dim < 1) return Status::InvalidArgument("SAC needs at least one observation value");
+  if (!config.observation_scale.empty() &&
+      static_cast<int>(config.observation_scale.size()) != obs_dim) {
+    return Status::InvalidArgument("SacConfig.observation_scale has " +
+                                   std::to_string(config.observation_scale.size()) +
+                                   " values; the observation has " + std::to_string(obs_dim));
+  }
   if (low.empty() || low.size() != high.size()) {
     return Status::InvalidArgument("SAC action bounds: low and high must be non-empty, same size");
   }
@@ -167,6 +182,11 @@ StatusOr<std::unique_ptr<SacAgent>> SacAgent::Create(int obs_dim,
   m.scale = torch::tensor(sc);
   m.offset = torch::tensor(off);
   m.log_scale = torch::log(m.scale);
+  std::vector<float> inv(obs_dim, 1.0f);
+  for (size_t i = 0; i < config.observation_scale.size(); ++i) {
+    inv[i] = static_cast<float>(1.0 / config.observation_scale[i]);
+  }
+  m.inv_obs_scale = torch::tensor(inv);
   m.actor = Actor(obs_dim, m.act_dim, config);
   m.q1 = Critic(obs_dim, m.act_dim, config);
   m.q2 = Critic(obs_dim, m.act_dim, config);
@@ -193,7 +213,8 @@ void SacAgent::Act(const std::vector<double>& obs, bool deterministic, double* a
   DRIFTLAB_CHECK(static_cast<int>(obs.size()) == m.obs_dim);
   torch::NoGradGuard no_grad;
   std::vector<float> o(obs.begin(), obs.end());
-  const torch::Tensor t = torch::from_blob(o.data(), {1, m.obs_dim}, torch::kFloat32);
+  const torch::Tensor t =
+      torch::from_blob(o.data(), {1, m.obs_dim}, torch::kFloat32) * m.inv_obs_scale;
   torch::Tensor a;
   if (deterministic) {
     a = m.offset + m.scale * torch::tanh(m.actor->Forward(t).first);
@@ -212,9 +233,9 @@ SacUpdateInfo SacAgent::Update(const TransitionBatch& b) {
   auto as_tensor = [n](const std::vector<float>& v, int64_t cols) {
     return torch::from_blob(const_cast<float*>(v.data()), {n, cols}, torch::kFloat32).clone();
   };
-  const torch::Tensor obs = as_tensor(b.obs, m.obs_dim);
+  const torch::Tensor obs = as_tensor(b.obs, m.obs_dim) * m.inv_obs_scale;
   const torch::Tensor act = as_tensor(b.action, m.act_dim);
-  const torch::Tensor next_obs = as_tensor(b.next_obs, m.obs_dim);
+  const torch::Tensor next_obs = as_tensor(b.next_obs, m.obs_dim) * m.inv_obs_scale;
   const torch::Tensor reward = as_tensor(b.reward, 1).squeeze(-1);
   const torch::Tensor terminated = as_tensor(b.terminated, 1).squeeze(-1);
   const double alpha = m.log_alpha.exp().item<double>();
@@ -302,6 +323,10 @@ Status SacAgent::Save(const std::string& path) const {
     ar.write("arch", torch::tensor({static_cast<int64_t>(m.c.hidden_units),
                                     static_cast<int64_t>(m.c.hidden_layers)}));
     ar.write("critic_updates", torch::tensor({m.critic_updates}));
+    ar.write("observation_scale", torch::tensor(m.c.observation_scale.empty()
+                                                    ? std::vector<double>(m.obs_dim, 1.0)
+                                                    : m.c.observation_scale,
+                                                torch::kFloat64));
     ar.write("generator", m.gen.get_state());
     ar.write("last_info", torch::tensor({m.last.actor_loss, m.last.alpha_loss, m.last.entropy},
                                         torch::kFloat64));
@@ -333,6 +358,21 @@ Status SacAgent::Load(const std::string& path) {
           path + ": checkpoint networks have " + std::to_string(arch[1].item<int64_t>()) + " x " +
           std::to_string(arch[0].item<int64_t>()) + " hidden units; this agent has " +
           std::to_string(m.c.hidden_layers) + " x " + std::to_string(m.c.hidden_units));
+    }
+    // Checkpoints from before observation scaling have none: scale 1.
+    std::vector<double> stored(m.obs_dim, 1.0);
+    torch::Tensor obs_scale;
+    if (ar.try_read("observation_scale", obs_scale)) {
+      obs_scale = obs_scale.to(torch::kFloat64).contiguous();
+      stored.assign(obs_scale.data_ptr<double>(), obs_scale.data_ptr<double>() + obs_scale.numel());
+    }
+    const std::vector<double> mine = m.c.observation_scale.empty()
+                                         ? std::vector<double>(m.obs_dim, 1.0)
+                                         : m.c.observation_scale;
+    if (stored != mine) {
+      return Status::InvalidArgument(path +
+                                     ": the checkpoint's observation scales differ from this "
+                                     "agent's (SacConfig.observation_scale)");
     }
     auto module = [&ar](const char* key, torch::nn::Module& mod) {
       torch::serialize::InputArchive sub;
@@ -389,6 +429,12 @@ StatusOr<std::unique_ptr<SacAgent>> SacAgent::FromCheckpoint(const std::string& 
     obs_dim = static_cast<int>(dims[0].item<int64_t>());
     c.hidden_units = static_cast<int>(arch[0].item<int64_t>());
     c.hidden_layers = static_cast<int>(arch[1].item<int64_t>());
+    torch::Tensor obs_scale;
+    if (ar.try_read("observation_scale", obs_scale)) {
+      obs_scale = obs_scale.to(torch::kFloat64).contiguous();
+      c.observation_scale.assign(obs_scale.data_ptr<double>(),
+                                 obs_scale.data_ptr<double>() + obs_scale.numel());
+    }
   } catch (const c10::Error& e) {
     return Status::InvalidArgument(path + ": not a readable SAC checkpoint: " +
                                    e.what_without_backtrace());

@@ -38,6 +38,11 @@ struct SacConfig {
   // default. More than one makes a lone update faster but spins through training, doubling the
   // CPU used for the same wall time (docs/benchmarks.md).
   int blas_threads = 1;
+  // Observations are divided by these (one per value, positive) before they reach the networks,
+  // so that inputs in raw units (metres, up to ~30 ahead) arrive at O(1). Empty: no scaling.
+  // Fixed (not running statistics), so that a checkpoint carries them and evaluation needs
+  // nothing else. Not in the paper.
+  std::vector<double> observation_scale;
 
   Status IsValid() const;
 };

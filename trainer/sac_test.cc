@@ -174,6 +174,43 @@ TEST(SacAgentTest, CheckpointRoundTripResumesTheSameRun) {
   EXPECT_NE(st.message().find("no_such.ckpt"), std::string::npos);
 }
 
+// The networks see obs / observation_scale: an agent with scales acting on obs behaves exactly
+// as the same networks without scales acting on the scaled obs; checkpoints carry the scales.
+TEST(SacAgentTest, ObservationScaleDividesTheInputsAndTravelsInTheCheckpoint) {
+  SacConfig plain;
+  plain.hidden_units = 16;
+  SacConfig scaled = plain;
+  scaled.observation_scale = {10.0, 0.5, 2.0};
+  auto a = SacAgent::Create(3, {-1.0, 0.0}, {1.0, 2.0}, scaled).value();
+  auto b = SacAgent::Create(3, {-1.0, 0.0}, {1.0, 2.0}, plain).value();  // Same seed: same nets.
+  const std::vector<double> obs = {25.0, -0.4, 3.0};
+  const std::vector<double> divided = {2.5, -0.8, 1.5};
+  double x[2], y[2];
+  a->Act(obs, true, x);
+  b->Act(divided, true, y);
+  EXPECT_FLOAT_EQ(x[0], y[0]);
+  EXPECT_FLOAT_EQ(x[1], y[1]);
+  // The checkpoint carries the scales: FromCheckpoint rebuilds the same policy; an agent with
+  // other scales refuses it.
+  const std::string path = ::testing::TempDir() + "/scaled.ckpt";
+  ASSERT_TRUE(a->Save(path).ok());
+  auto c = SacAgent::FromCheckpoint(path, {-1.0, 0.0}, {1.0, 2.0}).value();
+  EXPECT_EQ(c->config().observation_scale, scaled.observation_scale);
+  double z[2];
+  c->Act(obs, true, z);
+  EXPECT_EQ(z[0], x[0]);
+  EXPECT_EQ(z[1], x[1]);
+  const Status st = b->Load(path);
+  EXPECT_EQ(st.code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(st.message().find("observation scales"), std::string::npos) << st.message();
+  // Wrong sizes and non-positive scales are refused.
+  SacConfig bad = plain;
+  bad.observation_scale = {1.0, 2.0};
+  EXPECT_FALSE(SacAgent::Create(3, {-1.0, 0.0}, {1.0, 2.0}, bad).ok());
+  bad.observation_scale = {1.0, 0.0, 2.0};
+  EXPECT_FALSE(bad.IsValid().ok());
+}
+
 TEST(SacAgentTest, LearnsASmallControlTask) {
   SacConfig c;
   c.hidden_units = 64;

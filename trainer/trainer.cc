@@ -111,8 +111,9 @@ StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const Curriculum& cur,
   // Every env shares the observation layout (same config): one agent and one buffer for all.
   const BoxSpec& obs = t->circuit_->observation_spec();
   const BoxSpec& act = t->circuit_->action_spec();
-  StatusOr<std::unique_ptr<SacAgent>> agent =
-      SacAgent::Create(obs.size(), act.low, act.high, config.sac);
+  SacConfig sac = config.sac;
+  if (config.normalise_observations) sac.observation_scale = obs.scale;
+  StatusOr<std::unique_ptr<SacAgent>> agent = SacAgent::Create(obs.size(), act.low, act.high, sac);
   if (!agent.ok()) return agent.status();
   t->agent_ = std::move(agent).value();
   t->buffer_ = std::make_unique<ReplayBuffer>(config.sac.buffer_capacity, obs.size(), act.size());
@@ -159,7 +160,7 @@ std::string Trainer::ConfigKey() const {
      << " sac_seed=" << config_.sac.seed << " stages=" << config_.stage2_episode << ","
      << config_.stage3_episode << " reward_scale=" << config_.reward_scale
      << " warmup=" << config_.warmup_steps << " hidden=" << config_.sac.hidden_layers << "x"
-     << config_.sac.hidden_units;
+     << config_.sac.hidden_units << " obs_norm=" << (config_.normalise_observations ? 1 : 0);
   return os.str();
 }
 

@@ -56,6 +56,9 @@ struct TrainerConfig {
   // return). The paper's end rewards are ~1e5 against ~1e2 per step; unscaled, Q values reach
   // -7e4 and the entropy temperature (alpha ~0.2) is irrelevant to the policy's objective.
   double reward_scale = 1e-3;
+  // Divide observations by the env's typical magnitudes (BoxSpec::scale) before the networks
+  // (SacConfig.observation_scale; not in the paper, docs/trainer.md).
+  bool normalise_observations = true;
   uint64_t seed = 1;              // Env seeds and batch sampling; sac.seed for the networks.
 
   // The config a preset implies on top of `base` (reward preset, action filter).
