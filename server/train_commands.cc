@@ -29,11 +29,13 @@ namespace {
 constexpr const char* kTrainUsage =
     "usage: driftlabd train --preset mlt-tgrl|mlt-rl|cl-tgrl|cl-rl|cai2020 --track <file|name>\n"
     "       [--plan plan.csv] [--episodes N] [--stages M,P] [--seed S] [--out DIR] [--resume]\n"
-    "       [--quiet]\n"
+    "       [--quiet] [--until-lap]\n"
     "       [--checkpoint-every N]\n"
     "writes DIR/metrics.jsonl (episode, update and stage records), DIR/checkpoint/ (agent,\n"
     "replay buffer, counters: everything --resume needs to continue the same run; replaced\n"
-    "atomically every N episodes, default 50, and at the end), DIR/summary.json\n"
+    "atomically every N episodes, default 50, and at the end), DIR/summary.json (with the\n"
+    "plan's lap time and the first deterministic evaluation lap, run every 10 circuit episodes)\n"
+    "--until-lap stops at the first evaluation lap without collision\n"
     "exit codes: 0 done, 1 bad input or failure, 2 usage, 130 cancelled (checkpoint written)\n";
 constexpr const char* kEvaluateUsage =
     "usage: driftlabd evaluate (--policy RUN_DIR|CKPT | --classical) --track <file|name>\n"
@@ -157,6 +159,19 @@ class JsonLinesSink : public MetricsSink {
            << ",\"alpha\":" << i.alpha << ",\"entropy\":" << i.entropy
            << ",\"q_mean\":" << i.q_mean << "}\n";
   }
+  void OnEvaluation(const EvaluationMetrics& m) override {
+    if (file_) {
+      *file_ << std::setprecision(8) << "{\"type\":\"evaluation\",\"episode\":" << m.episode
+             << ",\"return\":" << m.episode_return << ",\"length\":" << m.length
+             << ",\"end_reason\":\"" << m.end_reason << "\",\"lap_time_s\":" << m.lap_time_s
+             << ",\"progress_m\":" << m.progress_m << ",\"env_steps\":" << m.env_steps
+             << ",\"wall_time_s\":" << m.wall_time_s << "}\n";
+      file_->flush();
+    }
+    if (progress_ && m.end_reason == "goal") {
+      err_ << "\nevaluation lap after episode " << m.episode << ": " << m.lap_time_s << " s\n";
+    }
+  }
   void OnStageChange(int episode, int stage) override {
     if (file_) *file_ << "{\"type\":\"stage\",\"episode\":" << episode << ",\"stage\":" << stage << "}\n";
   }
@@ -216,6 +231,8 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
       base.stage3_episode = static_cast<int>(p);
     } else if (a == "--quiet") {
       quiet = true;
+    } else if (a == "--until-lap") {
+      base.stop_at_first_lap = true;
     } else if (a == "--resume") {
       resume = true;
     } else if (a == "--checkpoint-every" && has) {
@@ -312,7 +329,18 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
             << ",\"env_steps\":" << (*trainer)->env_steps()
             << ",\"critic_updates\":" << (*trainer)->agent().critic_updates()
             << ",\"seed\":" << config.seed << ",\"cancelled\":"
-            << (run.code() == StatusCode::kCancelled ? "true" : "false") << "}\n";
+            << (run.code() == StatusCode::kCancelled ? "true" : "false") << std::setprecision(8)
+            << ",\"plan_lap_time_s\":" << curriculum.circuit.reference->total_time_s();
+    const EvaluationMetrics& lap = (*trainer)->first_lap();
+    if (lap.episode >= 0) {
+      summary << ",\"first_lap\":{\"after_episode\":" << lap.episode
+              << ",\"env_steps\":" << lap.env_steps << ",\"wall_time_s\":" << lap.wall_time_s
+              << ",\"lap_time_s\":" << lap.lap_time_s << ",\"lap_time_ratio\":"
+              << lap.lap_time_s / curriculum.circuit.reference->total_time_s() << "}";
+    } else {
+      summary << ",\"first_lap\":null";
+    }
+    summary << "}\n";
   }
   if (run.code() == StatusCode::kCancelled) {
     err << "driftlabd train: cancelled after " << (*trainer)->episodes_done() << " episodes\n";
@@ -414,12 +442,13 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out,
       if (at != std::string::npos) preset_name = line.substr(at + 7, line.find(' ', at) - at - 7);
     }
   }
-  EnvConfig env_config;
+  EnvConfig env_config = classical ? EnvConfig() : TrainingEnvConfig();
   if (!preset_name.empty()) {
     StatusOr<TrainingPreset> p = ParseTrainingPreset(preset_name);
     if (!p.ok()) return fail(p.status());
     env_config = TrainerConfig::ForPreset(*p).env;
   }
+  env_config.random_start = false;  // Evaluation laps start at the start line.
   if (classical) {
     env_config.throttle_min = 0.0;
     env_config.smoothing.enabled = false;

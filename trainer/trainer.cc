@@ -36,6 +36,13 @@ bool PresetUsesCurriculum(TrainingPreset p) {
   return p == TrainingPreset::kMltTgrl || p == TrainingPreset::kClTgrl;
 }
 
+EnvConfig TrainingEnvConfig() {
+  EnvConfig c;
+  c.throttle_min = 0.3;
+  c.random_start = true;
+  return c;
+}
+
 TrainerConfig TrainerConfig::ForPreset(TrainingPreset preset, const TrainerConfig& base) {
   TrainerConfig c = base;
   c.preset = preset;
@@ -64,6 +71,7 @@ Status TrainerConfig::IsValid() const {
   if (!(reward_scale > 0 && std::isfinite(reward_scale))) {
     return Status::InvalidArgument("TrainerConfig.reward_scale must be positive and finite");
   }
+  if (eval_every < 0) return Status::InvalidArgument("TrainerConfig.eval_every must be >= 0");
   if (updates_per_step < 0 || updates_per_step > 100) {
     return Status::InvalidArgument("TrainerConfig.updates_per_step must be in [0, 100]");
   }
@@ -89,6 +97,12 @@ StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const Curriculum& cur,
   StatusOr<std::unique_ptr<DriftEnv>> circuit = make(cur.circuit);
   if (!circuit.ok()) return Status(circuit.status().code(), "circuit: " + circuit.status().message());
   t->circuit_ = std::move(circuit).value();
+  EnvConfig eval_config = config.env;
+  eval_config.random_start = false;
+  StatusOr<std::unique_ptr<DriftEnv>> eval_env =
+      DriftEnv::Create(cur.circuit.track, cur.circuit.reference, eval_config);
+  if (!eval_env.ok()) return eval_env.status();
+  t->eval_env_ = std::move(eval_env).value();
   if (PresetUsesCurriculum(config.preset)) {
     if (config.stage2_episode > 0 && cur.straight.empty()) {
       return Status::InvalidArgument("the curriculum's stage 1 needs a straight track");
@@ -125,7 +139,9 @@ Status Trainer::SaveCheckpoint(const std::string& dir) const {
   if (Status s = buffer_->Save(dir + "/replay.bin"); !s.ok()) return s;
   std::ofstream out(dir + "/trainer.txt");
   out << "episodes_done " << episodes_done_ << "\nenv_steps " << env_steps_ << "\nrng "
-      << rng_.state() << "\n" << ConfigKey() << "\n";
+      << rng_.state() << "\n" << ConfigKey() << "\n"
+      << "first_lap " << first_lap_.episode << " " << first_lap_.env_steps << " "
+      << first_lap_.lap_time_s << " " << first_lap_.wall_time_s << "\n";
   if (!out) return Status::Internal(dir + "/trainer.txt: cannot write");
   return Status::Ok();
 }
@@ -146,8 +162,16 @@ Status Trainer::LoadCheckpoint(const std::string& dir) {
     return Status::FailedPrecondition(dir + ": the checkpoint is of another run (" + key +
                                       "); this one is " + ConfigKey());
   }
+  std::string k4;
+  EvaluationMetrics lap;
+  lap.episode = -1;
+  if (in >> k4 && k4 == "first_lap") {
+    in >> lap.episode >> lap.env_steps >> lap.lap_time_s >> lap.wall_time_s;
+    if (lap.episode >= 0) lap.end_reason = "goal";
+  }
   if (Status s = agent_->Load(dir + "/checkpoint.pt"); !s.ok()) return s;
   if (Status s = buffer_->Load(dir + "/replay.bin"); !s.ok()) return s;
+  first_lap_ = lap;
   episodes_done_ = episodes;
   env_steps_ = steps;
   rng_ = Rng(rng_state);
@@ -160,7 +184,9 @@ std::string Trainer::ConfigKey() const {
      << " sac_seed=" << config_.sac.seed << " stages=" << config_.stage2_episode << ","
      << config_.stage3_episode << " reward_scale=" << config_.reward_scale
      << " warmup=" << config_.warmup_steps << " hidden=" << config_.sac.hidden_layers << "x"
-     << config_.sac.hidden_units << " obs_norm=" << (config_.normalise_observations ? 1 : 0);
+     << config_.sac.hidden_units << " obs_norm=" << (config_.normalise_observations ? 1 : 0)
+     << " throttle_min=" << config_.env.throttle_min
+     << " random_start=" << (config_.env.random_start ? 1 : 0);
   return os.str();
 }
 
@@ -185,6 +211,29 @@ DriftEnv& Trainer::EnvFor(int episode) {
     default:
       return *circuit_;
   }
+}
+
+void Trainer::Evaluate(double wall_time_s) {
+  std::vector<double> obs;
+  eval_env_->Reset(config_.seed * 1000003ULL + 999999937ULL, &obs);
+  EvaluationMetrics m;
+  m.episode = episodes_done_;
+  StepResult r;
+  while (!eval_env_->episode_done()) {
+    double action[2];
+    agent_->Act(obs, /*deterministic=*/true, action);
+    if (!eval_env_->Step(action, 2, &r).ok()) break;  // Actions are inside the spec.
+    obs = r.observation;
+    m.episode_return += r.reward;
+    ++m.length;
+  }
+  m.end_reason = EndReasonName(r.end_reason);
+  m.lap_time_s = r.end_reason == EndReason::kGoal ? r.info.lap_time_s : 0.0;
+  m.progress_m = r.info.progress_m;
+  m.env_steps = env_steps_;
+  m.wall_time_s = wall_time_s;
+  if (r.end_reason == EndReason::kGoal && first_lap_.episode < 0) first_lap_ = m;
+  if (sink_) sink_->OnEvaluation(m);
 }
 
 Status Trainer::Run(const std::atomic<bool>* cancel) {
@@ -247,6 +296,12 @@ Status Trainer::Run(const std::atomic<bool>* cancel) {
         std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     episodes_done_ = episode + 1;
     if (sink_) sink_->OnEpisode(em);
+    const int first_circuit_episode = PresetUsesCurriculum(config_.preset) ? config_.stage3_episode : 0;
+    if (stage == 3 && config_.eval_every > 0 &&
+        (episode + 1 - first_circuit_episode) % config_.eval_every == 0) {
+      Evaluate(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+      if (config_.stop_at_first_lap && first_lap_.episode >= 0) break;
+    }
   }
   return Status::Ok();
 }

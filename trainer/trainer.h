@@ -43,10 +43,19 @@ struct Curriculum {
   TrainingTask circuit;
 };
 
+// The env settings training uses where they differ from EnvConfig's (the paper's) defaults
+// (docs/trainer.md, docs/paper-notes.md):
+// - throttle in [0.3, 1], not [0.6, 1]: on this plant throttle 0.6 holds 19 m/s on a straight,
+//   above the senato plan's top speed (17.3 m/s), and the car cannot slow for the first corner;
+//   0.3 holds ~5 m/s, below the slowest plan speed (6 m/s);
+// - random starts on a closed track, so that every corner is met from the first circuit episode
+//   (evaluation laps start at s = 0).
+EnvConfig TrainingEnvConfig();
+
 struct TrainerConfig {
   TrainingPreset preset = TrainingPreset::kMltTgrl;
   SacConfig sac;
-  EnvConfig env;                  // The preset adjusts reward and smoothing (ForPreset).
+  EnvConfig env = TrainingEnvConfig();  // The preset adjusts reward and smoothing (ForPreset).
   int episodes = 300;             // Total episodes.
   int stage2_episode = 100;       // M: first episode of the hairpin stage (paper: 100).
   int stage3_episode = 200;       // P: first episode of the circuit stage (paper: 200).
@@ -60,6 +69,10 @@ struct TrainerConfig {
   // (SacConfig.observation_scale; not in the paper, docs/trainer.md).
   bool normalise_observations = true;
   uint64_t seed = 1;              // Env seeds and batch sampling; sac.seed for the networks.
+  // Every this many circuit episodes (stage 3), one deterministic evaluation lap on the circuit
+  // from its start (s = 0, no random start), not stored in the buffer; 0 = never.
+  int eval_every = 10;
+  bool stop_at_first_lap = false;  // End Run after the first evaluation lap without collision.
 
   // The config a preset implies on top of `base` (reward preset, action filter).
   static TrainerConfig ForPreset(TrainingPreset preset, const TrainerConfig& base);
@@ -81,6 +94,18 @@ struct EpisodeMetrics {
   double wall_time_s = 0.0;       // Since Run started.
 };
 
+// One deterministic evaluation lap (TrainerConfig.eval_every).
+struct EvaluationMetrics {
+  int episode = 0;                // Training episodes done before it.
+  std::string end_reason;
+  double lap_time_s = 0.0;        // When end_reason is "goal"; else 0.
+  double progress_m = 0.0;
+  int length = 0;
+  double episode_return = 0.0;
+  int64_t env_steps = 0;          // Training env steps so far.
+  double wall_time_s = 0.0;       // Since Run started (including evaluations).
+};
+
 struct UpdateMetrics {
   int64_t update = 0;
   SacUpdateInfo info;
@@ -95,6 +120,7 @@ class MetricsSink {
   // Called every `update_metrics_every` critic updates.
   virtual void OnUpdate(const UpdateMetrics& m) = 0;
   virtual void OnStageChange(int episode, int stage) = 0;
+  virtual void OnEvaluation(const EvaluationMetrics& m) {}
 };
 
 class Trainer {
@@ -119,6 +145,8 @@ class Trainer {
   int StageOf(int episode) const;
   SacAgent& agent() { return *agent_; }
   int episodes_done() const { return episodes_done_; }
+  // The first evaluation lap that reached the goal (episode < 0: none yet).
+  const EvaluationMetrics& first_lap() const { return first_lap_; }
   int64_t env_steps() const { return env_steps_; }
 
   int update_metrics_every = 100;
@@ -132,7 +160,10 @@ class Trainer {
   TrainerConfig config_;
   MetricsSink* sink_ = nullptr;
   std::vector<std::unique_ptr<DriftEnv>> straight_, hairpins_;
-  std::unique_ptr<DriftEnv> circuit_;
+  std::unique_ptr<DriftEnv> circuit_, eval_env_;
+  EvaluationMetrics first_lap_{-1};
+  // Runs one evaluation lap, reports it and records the first lap.
+  void Evaluate(double wall_time_s);
   std::unique_ptr<SacAgent> agent_;
   std::unique_ptr<ReplayBuffer> buffer_;
   Rng rng_{1};

@@ -28,9 +28,11 @@ struct RecordingSink : MetricsSink {
   std::vector<EpisodeMetrics> episodes;
   std::vector<UpdateMetrics> updates;
   std::vector<std::pair<int, int>> stages;
+  std::vector<EvaluationMetrics> evaluations;
   void OnEpisode(const EpisodeMetrics& m) override { episodes.push_back(m); }
   void OnUpdate(const UpdateMetrics& m) override { updates.push_back(m); }
   void OnStageChange(int episode, int stage) override { stages.push_back({episode, stage}); }
+  void OnEvaluation(const EvaluationMetrics& m) override { evaluations.push_back(m); }
 };
 
 TrainerConfig Tiny(TrainingPreset preset) {
@@ -145,6 +147,52 @@ TEST(TrainerTest, CancellationStopsAtAnEpisodeBoundary) {
   EXPECT_EQ(s.code(), StatusCode::kCancelled);
   EXPECT_EQ(trainer->episodes_done(), 2);
   EXPECT_EQ(trainer->env_steps(), sink.episodes.back().env_steps);  // No partial episode.
+}
+
+// Training's env departs from the paper's action range and start (docs/paper-notes.md): throttle
+// in [0.3, 1] and random starts on the circuit; evaluation laps start at s = 0.
+TEST(TrainerTest, TrainingEnvThrottleRangeAndRandomStart) {
+  const TrainerConfig c = TrainerConfig::ForPreset(TrainingPreset::kMltTgrl);
+  EXPECT_EQ(c.env.throttle_min, 0.3);
+  EXPECT_EQ(c.env.throttle_max, 1.0);
+  EXPECT_EQ(c.env.steer_action_limit, 0.8);
+  EXPECT_TRUE(c.env.random_start);
+  EXPECT_TRUE(c.normalise_observations);
+  // The bare env keeps the paper's bounds.
+  EXPECT_EQ(EnvConfig().throttle_min, 0.6);
+  EXPECT_FALSE(EnvConfig().random_start);
+}
+
+// Every eval_every circuit episodes one deterministic lap from the start is reported; it touches
+// neither the buffer nor the generators, so training is the same with and without it.
+TEST(TrainerTest, EvaluationLapsAreReportedAndLeaveTrainingUnchanged) {
+  TrainerConfig c = Tiny(TrainingPreset::kMltTgrl);
+  c.episodes = 8;  // Circuit episodes 4..7.
+  c.eval_every = 2;
+  RecordingSink with, without;
+  auto a = Trainer::Create(SmallCurriculum(), c, &with).value();
+  ASSERT_TRUE(a->Run().ok());
+  ASSERT_EQ(with.evaluations.size(), 2u);
+  EXPECT_EQ(with.evaluations[0].episode, 6);  // After circuit episodes 4 and 5.
+  EXPECT_EQ(with.evaluations[1].episode, 8);
+  for (const EvaluationMetrics& m : with.evaluations) {
+    EXPECT_GT(m.length, 0);
+    EXPECT_FALSE(m.end_reason.empty());
+  }
+  // Evaluation laps add no training steps.
+  EXPECT_EQ(with.evaluations[0].env_steps, with.episodes[5].env_steps);
+  EXPECT_EQ(with.evaluations[1].env_steps, with.episodes[7].env_steps);
+  EXPECT_LT(a->first_lap().episode, 0);  // No lap in 40 steps.
+  c.eval_every = 0;
+  auto b = Trainer::Create(SmallCurriculum(), c, &without).value();
+  ASSERT_TRUE(b->Run().ok());
+  EXPECT_TRUE(without.evaluations.empty());
+  ASSERT_EQ(without.episodes.size(), with.episodes.size());
+  for (size_t i = 0; i < with.episodes.size(); ++i) {
+    EXPECT_EQ(without.episodes[i].episode_return, with.episodes[i].episode_return) << i;
+  }
+  c.eval_every = -1;
+  EXPECT_FALSE(c.IsValid().ok());
 }
 
 }  // namespace
