@@ -458,6 +458,7 @@ class DriftlabServer::Impl {
       return OutOfRangeField("stage3_episode", base.stage3_episode,
                              "[stage2_episode = " + std::to_string(base.stage2_episode) + ", inf)");
     }
+    base.stop_at_first_lap = req.until_lap();
     base.seed = req.seed() != 0 ? req.seed() : 1;
     base.sac.seed = base.seed;
     const TrainerConfig config = TrainerConfig::ForPreset(*preset, base);
@@ -524,6 +525,23 @@ class DriftlabServer::Impl {
         void OnStageChange(int episode, int stage) override {
           ctx_.Metrics({{"stage_change", episode, static_cast<double>(stage), ctx_.elapsed_s()}});
         }
+        // The deterministic evaluation laps (step = training episodes done before each).
+        void OnEvaluation(const EvaluationMetrics& m) override {
+          const double t = m.wall_time_s;
+          std::vector<MetricPoint> pts = {{"eval_return", m.episode, m.episode_return, t},
+                                          {"eval_progress_m", m.episode, m.progress_m, t}};
+          if (m.end_reason == "goal") {
+            pts.push_back({"eval_lap_time_s", m.episode, m.lap_time_s, t});
+            if (!first_lap_) {
+              first_lap_ = true;
+              pts.push_back({"first_lap_time_s", m.episode, m.lap_time_s, t});
+              pts.push_back({"first_lap_wall_time_s", m.episode, t, t});
+              pts.push_back({"first_lap_env_steps", m.episode, static_cast<double>(m.env_steps), t});
+            }
+          }
+          ctx_.Metrics(std::move(pts));
+        }
+        bool first_lap_ = false;
         std::function<void(int)> after_episode;
 
        private:
@@ -987,6 +1005,7 @@ class SimService final : public pb::Sim::CallbackService {
     }
     if (req.max_steps() < 0) return OutOfRangeField("max_steps", req.max_steps(), "[0, inf)");
     spec.env.max_steps = req.max_steps();
+    spec.env.random_start = req.random_start();
     if (req.num_envs() < 0) return OutOfRangeField("num_envs", req.num_envs(), "[0, inf)");
     spec.num_envs = req.num_envs() == 0 ? 1 : req.num_envs();
     spec.seed = req.seed();

@@ -117,12 +117,14 @@ Status SaveCheckpointAtomically(const Trainer& trainer, const std::string& dir) 
 }
 
 StatusOr<EnvConfig> EvaluationEnvConfig(const std::string& preset_name, bool classical) {
-  EnvConfig env_config;
+  // A policy is evaluated in the env it was trained in (TrainingEnvConfig, docs/trainer.md).
+  EnvConfig env_config = classical ? EnvConfig() : TrainingEnvConfig();
   if (!preset_name.empty()) {
     StatusOr<TrainingPreset> p = ParseTrainingPreset(preset_name);
     if (!p.ok()) return p.status();
     env_config = TrainerConfig::ForPreset(*p).env;
   }
+  env_config.random_start = false;  // Evaluation laps start at the start line.
   if (classical) {
     env_config.throttle_min = 0.0;
     env_config.smoothing.enabled = false;

@@ -328,7 +328,8 @@ TEST_F(ServerTest, SessionStepsMatchALocalEnvAndBatchesWork) {
   }
   ASSERT_EQ(sess.observation_spec().low_size(), 38);
   ASSERT_EQ(sess.action_spec().names_size(), 2);
-  EXPECT_DOUBLE_EQ(sess.action_spec().low(1), 0.6);
+  // The preset's training env (TrainingEnvConfig: throttle from 0.3, docs/trainer.md).
+  EXPECT_DOUBLE_EQ(sess.action_spec().low(1), TrainingEnvConfig().throttle_min);
   {
     // Step before Reset.
     grpc::ClientContext ctx;
@@ -354,7 +355,9 @@ TEST_F(ServerTest, SessionStepsMatchALocalEnvAndBatchesWork) {
   StatusOr<Track> track = LoadBuiltinTrack("senato");
   auto tr = std::make_shared<Track>(std::move(track).value());
   auto ref = std::make_shared<Reference>(*Reference::Centreline(*tr, SpeedProfileOptions()));
-  auto local = DriftEnv::Create(tr, ref, TrainerConfig::ForPreset(TrainingPreset::kMltTgrl).env);
+  EnvConfig local_config = TrainerConfig::ForPreset(TrainingPreset::kMltTgrl).env;
+  local_config.random_start = false;  // The session's default: the start line.
+  auto local = DriftEnv::Create(tr, ref, local_config);
   ASSERT_TRUE(local.ok());
   std::vector<double> obs;
   (*local)->Reset(13, &obs);

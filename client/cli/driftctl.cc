@@ -26,14 +26,14 @@ namespace pb = ::driftlab::v1;
 
 constexpr const char* kUsage = R"(usage: driftctl [--server HOST:PORT] [--json] <command> [args]
   plan --track T [--csv FILE] [--ds M] [--mu MU] [--margin M] [--experiment E] [--request-id ID] [--detach]
-  train --preset P --track T [--episodes N] [--stages M,P] [--seed S] [--plan-id N] [--detach]
+  train --preset P --track T [--episodes N] [--stages M,P] [--seed S] [--plan-id N] [--until-lap] [--detach]
   evaluate (--run N | --classical) --track T [--laps K] [--plan-id N | --centreline] [--detach]
   jobs list [--kind K] [--state S] [--experiment E] | jobs show ID | jobs watch ID [--after N] | jobs cancel ID
   laps list [--track T] [--method M] [--run N] [--max-time S] [--completed] | laps show ID
   laps export ID [--out FILE]          the lap's per-step trace as CSV
   runs list [--experiment E] [--kind K] | runs compare ID ID...
   tracks                               built-in tracks
-  sim --track T [--envs N] [--seed S] [--plan-id N] [--classical-env] [--auto-reset]
+  sim --track T [--envs N] [--seed S] [--plan-id N] [--classical-env] [--auto-reset] [--random-start]
                                        a session stepped from stdin: one line per step with
                                        envs x 2 numbers (steer throttle ...), or "reset"; prints
                                        one JSON line per step
@@ -312,8 +312,10 @@ class Cli {
   }
 
   int Train(const std::vector<std::string>& rest) {
-    Args a(rest, {"detach"});
+    Args a(rest, {"detach", "until-lap"});
     pb::TrainRequest r;
+    r.set_until_lap(a.has("until-lap"));
+    a.str("until-lap");
     r.set_preset(a.required("preset"));
     Track(a, r.mutable_track());
     r.set_episodes(static_cast<int>(a.integer("episodes")));
@@ -574,7 +576,7 @@ class Cli {
   }
 
   int Sim(const std::vector<std::string>& rest) {
-    Args a(rest, {"classical-env", "auto-reset"});
+    Args a(rest, {"classical-env", "auto-reset", "random-start"});
     pb::CreateSessionRequest c;
     Track(a, c.mutable_track());
     c.set_num_envs(static_cast<int>(a.integer("envs", 1)));
@@ -584,6 +586,8 @@ class Cli {
     c.set_max_steps(static_cast<int>(a.integer("max-steps")));
     c.set_classical_env(a.has("classical-env"));
     c.set_auto_reset(a.has("auto-reset"));
+    c.set_random_start(a.has("random-start"));
+    a.str("random-start");
     a.str("classical-env");
     a.str("auto-reset");
     a.Done();

@@ -114,12 +114,14 @@ class Client:
         return self.call(self.jobs.SubmitPlan, req)
 
     def submit_train(self, preset, track, episodes=0, stages=None, seed=0, reference_plan_id=0,
-                     checkpoint_every=0, request_id="", experiment=""):
+                     checkpoint_every=0, until_lap=False, request_id="", experiment=""):
         """Queues SAC training with a preset (mlt-tgrl, mlt-rl, cl-tgrl, cl-rl, cai2020).
-        stages=(M, P) sets the curriculum boundaries (paper: 100, 200)."""
+        stages=(M, P) sets the curriculum boundaries (paper: 100, 200); until_lap stops at the
+        first deterministic evaluation lap without collision."""
         req = pb.TrainRequest(preset=preset, track=_track(track), episodes=episodes, seed=seed,
                               reference_plan_id=reference_plan_id,
-                              checkpoint_every=checkpoint_every, request_id=request_id,
+                              checkpoint_every=checkpoint_every, until_lap=until_lap,
+                              request_id=request_id,
                               experiment=experiment)
         if stages is not None:
             req.stage2_episode, req.stage3_episode = stages

@@ -95,13 +95,13 @@ class _Session:
     """One server session; closes itself."""
 
     def __init__(self, client, track, num_envs, reference_plan_id, preset, seed, max_steps,
-                 randomise, action_latency, auto_reset, classical_env=False):
+                 randomise, action_latency, auto_reset, classical_env=False, random_start=False):
         self.client = client if isinstance(client, Client) else Client(client)
         req = pb.CreateSessionRequest(track=_track(track), num_envs=num_envs,
                                       reference_plan_id=reference_plan_id, preset=preset,
                                       seed=seed, max_steps=max_steps, randomise=randomise,
                                       action_latency=action_latency, auto_reset=auto_reset,
-                                      classical_env=classical_env)
+                                      classical_env=classical_env, random_start=random_start)
         self.spec = self.client.call(self.client.sim.CreateSession, req)
         self.id = self.spec.session_id
         self.obs_dim = len(self.spec.observation_spec.low)
@@ -151,15 +151,17 @@ class RemoteEnv(_gym.Env if _gym is not None else object):
     preset: the env configuration of a training preset (default mlt-tgrl's).
     max_steps: truncation limit (0: the server's, 3x the reference time + 10 s).
     classical_env: throttle in [0, 1] and no action smoothing (for scripted controllers).
+    random_start: start episodes at a point drawn from the seed (closed tracks), as the trainer.
     """
 
     metadata = {"render_modes": []}
 
     def __init__(self, client=None, track="senato", reference_plan_id=0, preset="", seed=0,
-                 max_steps=0, randomise=False, action_latency=False, classical_env=False):
+                 max_steps=0, randomise=False, action_latency=False, classical_env=False,
+                 random_start=False):
         self._s = _Session(client or Client(), track, 1, reference_plan_id, preset, seed,
                            max_steps, randomise, action_latency, auto_reset=False,
-                           classical_env=classical_env)
+                           classical_env=classical_env, random_start=random_start)
         self.observation_space = _space(self._s.spec.observation_spec)
         self.action_space = _space(self._s.spec.action_spec)
         self.control_period_s = self._s.spec.control_period_s
@@ -195,10 +197,11 @@ class VectorRemoteEnv:
     info["final_observation"][i], with info["_final_observation"][i] True)."""
 
     def __init__(self, num_envs, client=None, track="senato", reference_plan_id=0, preset="",
-                 seed=0, max_steps=0, randomise=False, action_latency=False):
+                 seed=0, max_steps=0, randomise=False, action_latency=False, random_start=False):
         self.num_envs = num_envs
         self._s = _Session(client or Client(), track, num_envs, reference_plan_id, preset, seed,
-                           max_steps, randomise, action_latency, auto_reset=True)
+                           max_steps, randomise, action_latency, auto_reset=True,
+                           random_start=random_start)
         self.single_observation_space = _space(self._s.spec.observation_spec)
         self.single_action_space = _space(self._s.spec.action_spec)
         self.observation_space = _space(self._s.spec.observation_spec, num_envs)

@@ -20,7 +20,7 @@ def test_spaces_shapes_and_dtypes(client):
     env = RemoteEnv(client, track="senato")
     assert env.observation_space.shape == (38,)
     assert env.action_space.shape == (2,)
-    assert env.action_space.low.tolist() == [-0.8, 0.6]
+    assert env.action_space.low.tolist() == [-0.8, 0.3]  # The trainer's env (docs/trainer.md).
     assert env.action_space.high.tolist() == [0.8, 1.0]
     obs, info = env.reset(seed=3)
     assert obs.shape == (38,) and obs.dtype == np.float64
