@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include <filesystem>
+#include <thread>
 
 #include "driftlab/v1/driftlab.grpc.pb.h"
 #include "server/service.h"
@@ -84,6 +85,62 @@ BENCHMARK(BM_SimStep)
     ->Args({256, 1})
     ->UseRealTime()
     ->Unit(benchmark::kMicrosecond);
+
+// Unary Step round trips with K client threads in flight at once, each on its own one-env
+// session (one call per thread at a time): items = calls.
+void BM_SimStepConcurrentClients(benchmark::State& state) {
+  const int clients = static_cast<int>(state.range(0));
+  const std::string db = BenchDb("simc");
+  auto store = std::move(SqliteStore::Open(db)).value();
+  ServerOptions o;
+  o.listen = "127.0.0.1:0";
+  o.data_dir = std::filesystem::path(db).parent_path().string();
+  auto server = std::move(DriftlabServer::Start(store.get(), o)).value();
+  const std::string target = "127.0.0.1:" + std::to_string(server->port());
+  struct Client {
+    std::unique_ptr<pb::Sim::Stub> sim;
+    pb::StepRequest step;
+  };
+  std::vector<Client> cs(clients);
+  for (Client& c : cs) {
+    // A channel per client thread, as separate client processes would have.
+    grpc::ChannelArguments args;
+    args.SetInt("grpc.channel_id", static_cast<int>(&c - cs.data()));
+    c.sim = pb::Sim::NewStub(grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args));
+    pb::CreateSessionRequest req;
+    req.mutable_track()->set_name("senato");
+    req.set_auto_reset(true);
+    pb::CreateSessionResponse sess;
+    grpc::ClientContext ctx;
+    c.sim->CreateSession(&ctx, req, &sess);
+    grpc::ClientContext rctx;
+    pb::ResetRequest r;
+    r.set_session_id(sess.session_id());
+    pb::ResetResponse rr;
+    c.sim->Reset(&rctx, r, &rr);
+    c.step.set_session_id(sess.session_id());
+    c.step.add_actions(0.02);
+    c.step.add_actions(0.65);
+  }
+  constexpr int kCallsPerThread = 500;
+  for (auto _ : state) {
+    std::vector<std::thread> threads;
+    for (Client& c : cs) {
+      threads.emplace_back([&c] {
+        pb::StepResponse resp;
+        for (int i = 0; i < kCallsPerThread; ++i) {
+          grpc::ClientContext ctx;
+          c.sim->Step(&ctx, c.step, &resp);
+        }
+      });
+    }
+    for (std::thread& t : threads) t.join();
+  }
+  state.SetItemsProcessed(state.iterations() * clients * kCallsPerThread);
+  server->Shutdown(1.0);
+  std::filesystem::remove_all(std::filesystem::path(db).parent_path());
+}
+BENCHMARK(BM_SimStepConcurrentClients)->Arg(1)->Arg(2)->Arg(4)->UseRealTime()->Unit(benchmark::kMillisecond);
 
 // Metric rows committed per second: batches of 1000 rows, each committed (Flush) inside the
 // timing.
