@@ -79,7 +79,7 @@ function renderJobDetail(j) {
 
 const CURVES = [
   {title: 'Episode return', keys: ['episode_return']},
-  {title: 'Lap time (s)', keys: ['lap_time_s']},
+  {title: 'Lap time (s): training, evaluation', keys: ['lap_time_s', 'eval_lap_time_s']},
   {title: 'Losses', keys: ['critic_loss', 'actor_loss']},
   {title: 'Entropy temperature α', keys: ['alpha']},
 ];
@@ -182,7 +182,8 @@ async function selectJob(id) {
   if (train) {
     buildCharts();
     // What is stored so far, then the live stream from the job's latest event on.
-    const keys = ['episode_return', 'lap_time_s', 'critic_loss', 'actor_loss', 'alpha', 'stage_change'];
+    const keys = ['episode_return', 'lap_time_s', 'eval_lap_time_s', 'critic_loss', 'actor_loss', 'alpha',
+      'stage_change'];
     await Promise.all(keys.map(async (k) => {
       try {
         const h = await api(`/api/runs/${job.run_id}/metrics/${k}?max_points=5000`);
