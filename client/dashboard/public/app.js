@@ -109,15 +109,16 @@ function stagePlugin() {
     ctx.setLineDash([4, 4]);
     ctx.fillStyle = '#666';
     ctx.font = `${10 * devicePixelRatio}px sans-serif`;
-    for (const s of stages) {
+    stages.forEach((s, k) => {
       const x = u.valToPos(s.step, 'x', true);
-      if (x < u.bbox.left || x > u.bbox.left + u.bbox.width) continue;
+      if (x < u.bbox.left || x > u.bbox.left + u.bbox.width) return;
       ctx.beginPath();
       ctx.moveTo(x, u.bbox.top);
       ctx.lineTo(x, u.bbox.top + u.bbox.height);
       ctx.stroke();
-      ctx.fillText(`stage ${s.stage}`, x + 3, u.bbox.top + 12);
-    }
+      // Labels step down so that close boundaries stay readable.
+      ctx.fillText(`stage ${s.stage}`, x + 3, u.bbox.top + (12 + 12 * (k % 3)) * devicePixelRatio);
+    });
     ctx.restore();
   }]}};
 }
