@@ -320,9 +320,8 @@ LapRecord PlanLap(const Plan& plan, int64_t run_id) {
   }
   l.created_unix_s = UnixNow();
   TraceTable t = PlanNodesTable(plan);
-  // Rename to the lap-trace vocabulary where the quantity is the same.
+  // The lap-trace name of the lateral offset to the centreline.
   for (std::string& c : t.columns) {
-    if (c == "s_m") c = "s_m";
     if (c == "lateral_m") c = "offset_m";
   }
   l.trace = std::move(t);
