@@ -4,14 +4,11 @@
 #include <exception>
 
 namespace driftlab {
-namespace {
 
-bool Ended(const std::string& state) {
+bool JobStateEnded(const std::string& state) {
   return state == "succeeded" || state == "failed" || state == "cancelled" ||
          state == "interrupted";
 }
-
-}  // namespace
 
 double UnixNow() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
@@ -212,7 +209,7 @@ StatusOr<JobRecord> JobRunner::Cancel(const std::string& id) {
       return Status::FailedPrecondition("job " + id + " has already ended (" + stored->state + ")");
     }
     live = it->second;
-    if (Ended(live->job.state)) {
+    if (JobStateEnded(live->job.state)) {
       return Status::FailedPrecondition("job " + id + " has already ended (" + live->job.state + ")");
     }
     live->cancel = true;
@@ -277,7 +274,7 @@ void JobRunner::Run(const std::shared_ptr<Live>& live) {
     JobRecord& j = live->job;
     live->body = nullptr;
     // Past the shutdown grace period the job was already marked INTERRUPTED and published.
-    if (Ended(j.state)) return;
+    if (JobStateEnded(j.state)) return;
     j.finished_unix_s = UnixNow();
     if (st.ok()) {
       j.state = "succeeded";
@@ -316,7 +313,7 @@ void JobRunner::Emit(const std::shared_ptr<Live>& live, JobEventRecord event) {
     std::lock_guard<std::mutex> lock(mu_);
     event.sequence = ++live->sequence;
     if (event.has_job) event.job.last_sequence = event.sequence;
-    if (event.has_job && Ended(event.job.state) && live->final_sequence == 0) {
+    if (event.has_job && JobStateEnded(event.job.state) && live->final_sequence == 0) {
       live->final_sequence = event.sequence;
     }
     live->events.push_back(std::move(event));

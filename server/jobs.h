@@ -151,6 +151,9 @@ class JobRunner {
 
 double UnixNow();
 
+// Whether a job state is final: succeeded, failed, cancelled or interrupted.
+bool JobStateEnded(const std::string& state);
+
 }  // namespace driftlab
 
 #endif  // DRIFTLAB_SERVER_JOBS_H_

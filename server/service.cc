@@ -764,8 +764,7 @@ class WatchReactor : public grpc::ServerWriteReactor<pb::JobEvent> {
       return;  // Woken again by the next event.
     }
     const JobEventRecord& e = events.front();
-    const std::string& st = e.job.state;
-    if (e.has_job && (st == "succeeded" || st == "failed" || st == "cancelled" || st == "interrupted")) {
+    if (e.has_job && JobStateEnded(e.job.state)) {
       final_written_ = true;  // The stream ends after this event.
     }
     after_ = e.sequence;

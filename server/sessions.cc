@@ -25,6 +25,7 @@ struct SessionManager::Session {
   std::vector<uint64_t> next_seed;  // Seed of each env's next reset.
   std::vector<StepResult> results;  // Per env, reused across steps.
   std::vector<std::vector<double>> reset_obs;
+  std::vector<uint8_t> reset;       // Per env: auto-reset in this step.
   bool auto_reset = false;
   double last_used_s = 0.0;
   bool closed = false;
@@ -169,7 +170,8 @@ Status SessionManager::Step(const std::string& id, const double* actions, size_t
   out->final_observations.clear();
   s.results.resize(n);
   s.reset_obs.resize(n);
-  std::vector<uint8_t> reset(n, 0);
+  s.reset.assign(n, 0);
+  std::vector<uint8_t>& reset = s.reset;
   // Each env writes only its own slots, so the batch steps in parallel and stays deterministic.
   auto step_one = [&](size_t e) {
     DriftEnv& env = *s.envs[e];

@@ -6,19 +6,9 @@ import grpc
 import numpy as np
 
 from driftlab._stubs import pb, rpc
-from driftlab.errors import JobFailed, Unavailable, from_rpc_error
+from driftlab.errors import JobFailed, Unavailable, from_rpc_error, job_state_name  # noqa: F401
 
 DEFAULT_SERVER = "127.0.0.1:50051"
-
-
-def job_state_name(state):
-    """'queued', 'running', 'succeeded', 'failed', 'cancelled' or 'interrupted'."""
-    return pb.JobState.Name(state).replace("JOB_STATE_", "").lower()
-
-
-def _ended(job):
-    return job.state in (pb.JOB_STATE_SUCCEEDED, pb.JOB_STATE_FAILED, pb.JOB_STATE_CANCELLED,
-                         pb.JOB_STATE_INTERRUPTED)
 
 
 def _trace_dict(trace):

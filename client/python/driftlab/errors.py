@@ -35,11 +35,12 @@ class JobFailed(RuntimeError):
     """A job ended FAILED, CANCELLED or INTERRUPTED while being waited for."""
 
     def __init__(self, job):
-        super().__init__(f"job {job.id} ended {_state_name(job.state)}: {job.error}")
+        super().__init__(f"job {job.id} ended {job_state_name(job.state)}: {job.error}")
         self.job = job
 
 
-def _state_name(state):
+def job_state_name(state):
+    """'queued', 'running', 'succeeded', 'failed', 'cancelled' or 'interrupted'."""
     from driftlab._stubs import pb
     return pb.JobState.Name(state).replace("JOB_STATE_", "").lower()
 
