@@ -17,6 +17,18 @@ endif()
 
 set(CMAKE_RUNTIME_OUTPUT_DIRECTORY "${CMAKE_BINARY_DIR}/bin")
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
+# Warnings are errors in the project's own code (generated protobuf code is exempt: see proto/).
+option(DRIFTLAB_WERROR "Treat compiler warnings as errors" ON)
+if(DRIFTLAB_WERROR)
+  add_compile_options(-Werror)
+endif()
+# A ThreadSanitizer build (./driftlab test runs the server, job-runner, session and vector-env
+# tests in one, build-tsan/).
+option(DRIFTLAB_TSAN "Build with -fsanitize=thread" OFF)
+if(DRIFTLAB_TSAN)
+  add_compile_options(-fsanitize=thread -g -O1)
+  add_link_options(-fsanitize=thread)
+endif()
 
 list(APPEND CMAKE_MODULE_PATH "${CMAKE_SOURCE_DIR}/cmake")
 include(DriftlabHelpers)
@@ -41,6 +53,7 @@ endif()
 
 enable_testing()
 
+add_subdirectory(base)
 add_subdirectory(sim)
 add_subdirectory(planner)
 add_subdirectory(trainer)

@@ -6,16 +6,21 @@ add_subdirectory(cli)
 find_program(DRIFTLAB_GRPC_PYTHON_PLUGIN grpc_python_plugin)
 if(DRIFTLAB_GRPC_PYTHON_PLUGIN)
   set(py_out "${CMAKE_BINARY_DIR}/python")
+  set(py_files "${py_out}/driftlab_pb2.py" "${py_out}/driftlab_pb2_grpc.py"
+               "${py_out}/google/rpc/status_pb2.py" "${py_out}/google/rpc/error_details_pb2.py")
   add_custom_command(
-    OUTPUT "${py_out}/driftlab_pb2.py" "${py_out}/driftlab_pb2_grpc.py"
+    OUTPUT ${py_files}
     COMMAND ${CMAKE_COMMAND} -E make_directory "${py_out}"
-    COMMAND ${DRIFTLAB_PROTOC} -I "${CMAKE_SOURCE_DIR}/proto/driftlab/v1" --python_out "${py_out}"
+    COMMAND ${DRIFTLAB_PROTOC} -I "${DRIFTLAB_GOOGLEAPIS_DIR}" --python_out "${py_out}"
+            google/rpc/status.proto google/rpc/error_details.proto
+    COMMAND ${DRIFTLAB_PROTOC} -I "${CMAKE_SOURCE_DIR}/proto/driftlab/v1"
+            -I "${DRIFTLAB_GOOGLEAPIS_DIR}" --python_out "${py_out}"
             --grpc_out "${py_out}" --plugin=protoc-gen-grpc=${DRIFTLAB_GRPC_PYTHON_PLUGIN}
             "${CMAKE_SOURCE_DIR}/proto/driftlab/v1/driftlab.proto"
     DEPENDS "${CMAKE_SOURCE_DIR}/proto/driftlab/v1/driftlab.proto"
     COMMENT "protoc (python) driftlab/v1/driftlab.proto")
   add_custom_target(driftlab_python_stubs ALL
-                    DEPENDS "${py_out}/driftlab_pb2.py" "${py_out}/driftlab_pb2_grpc.py")
+                    DEPENDS ${py_files})
   # The Python client's and driftctl's end-to-end tests: pytest with Debian's interpreter,
   # against a real server.
   add_test(NAME clients_e2e_test

@@ -1,5 +1,7 @@
 #include "planner/planner.h"
 
+#include <ceres/ceres.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -8,37 +10,48 @@
 #include <memory>
 #include <sstream>
 
-#include <ceres/ceres.h>
-
-#include "sim/angles.h"
-#include "sim/json.h"
+#include "base/angles.h"
+#include "base/json.h"
+#include "planner/planner_internal.h"
 #include "sim/reference.h"
 
 namespace driftlab {
 namespace {
 
-// Node variables z = [v, beta, r, l, dpsi, delta, lambda] and, per node, 11 inequalities g <= 0:
-// the four body corners, then the bounds v <= v_max, +-beta, +-delta, lambda_min <= lambda <=
-// lambda_max. The bounds that optimal laps hit are AL inequalities rather than Ceres bounds,
-// whose projected steps stall when a variable sits on its bound (docs/planner.md); Ceres keeps a
-// slightly wider box as a hard safety limit.
-constexpr int kNz = 7;
+using planner_internal::IntervalCost;
+using planner_internal::kBeta;
+using planner_internal::kDefectScale;
+using planner_internal::kDelta;
+using planner_internal::kDpsi;
+using planner_internal::kL;
+using planner_internal::kLambda;
+using planner_internal::kNz;
+using planner_internal::kR;
+using planner_internal::kV;
+using planner_internal::Multipliers;
+using planner_internal::NodeCache;
+using planner_internal::NodeRates;
+
+// Node variables z = [v, beta, r, l, dpsi, delta, lambda] (planner_internal.h) and, per node, 11
+// inequalities g <= 0: the four body corners, then the bounds v <= v_max, +-beta, +-delta,
+// lambda_min <= lambda <= lambda_max. The bounds that optimal laps hit are AL inequalities rather
+// than Ceres bounds, whose projected steps stall when a variable sits on its bound
+// (docs/planner.md); Ceres keeps a slightly wider box as a hard safety limit.
 constexpr int kNs = 11;
 constexpr int kNumCorners = 4;
-enum { kV = 0, kBeta, kR, kL, kDpsi, kDelta, kLambda };
-// Defect scales: a defect of one scale unit is "large". Scaled defects are dimensionless.
-constexpr double kDefectScale[5] = {10.0, 0.5, 1.0, 1.0, 0.5};
 constexpr double kCornerScale = 1.0;  // m.
 // dt/ds evaluations with s_dot below this are rejected (the step is refused by Ceres).
 constexpr double kMinSDot = 0.2;
 
 double Value(double x) { return x; }
 template <int N>
-double Value(const ceres::Jet<double, N>& x) { return x.a; }
+double Value(const ceres::Jet<double, N>& x) {
+  return x.a;
+}
 
 // The track data at the nodes of one grid.
 struct Grid {
-  int n = 0;            // Nodes.
+  int n = 0;  // Nodes.
   bool closed = true;
   double ds = 1.0;
   std::vector<double> s, kappa, width_left, width_right;
@@ -62,24 +75,6 @@ Grid MakeGrid(const Track& track, double ds_target) {
   return g;
 }
 
-// Shared augmented-Lagrangian state read by every cost function.
-struct Multipliers {
-  double rho = 10.0;
-  std::vector<double> defect;  // 5 per interval.
-  std::vector<double> corner;  // kNs per node: corners and bounds.
-};
-
-// The planning model at every node, evaluated once per Ceres evaluation (with 7-dimensional
-// Jets for the Jacobians) and shared by the interval costs: each node's dynamics would otherwise
-// be differentiated three times, with 14-dimensional Jets.
-struct NodeRates {
-  double f[5];       // d/ds of [v, beta, r, l, dpsi].
-  double df[5][kNz]; // Their derivatives w.r.t. the node's variables.
-  double dtds;       // dt/ds, the objective's integrand.
-  double ddtds[kNz];
-  bool valid;        // s_dot large enough.
-};
-
 template <typename T>
 bool EvalNode(const VehicleParams& p, const T* z, double kappa, T f[5], T* dtds) {
   using std::cos;
@@ -100,49 +95,66 @@ bool EvalNode(const VehicleParams& p, const T* z, double kappa, T f[5], T* dtds)
   return true;
 }
 
-class NodeCache : public ceres::EvaluationCallback {
- public:
-  NodeCache(const VehicleParams* p, const std::vector<double>* kappa, std::vector<double>* z)
-      : p_(p), kappa_(kappa), z_(z), nodes_(kappa->size()) {}
+}  // namespace
 
-  void PrepareForEvaluation(bool evaluate_jacobians, bool new_evaluation_point) override {
-    if (!new_evaluation_point && (!evaluate_jacobians || have_jacobians_)) return;
-    Refresh(evaluate_jacobians);
-  }
+namespace planner_internal {
 
-  // Recomputes every node at the current variables.
-  void Refresh(bool jacobians) {
-    using Jet = ceres::Jet<double, kNz>;
-    for (size_t k = 0; k < nodes_.size(); ++k) {
-      const double* z = &(*z_)[k * kNz];
-      NodeRates& n = nodes_[k];
-      if (jacobians) {
-        Jet zj[kNz], f[5], t;
-        for (int i = 0; i < kNz; ++i) zj[i] = Jet(z[i], i);
-        n.valid = EvalNode(*p_, zj, (*kappa_)[k], f, &t);
-        if (!n.valid) continue;
-        for (int i = 0; i < 5; ++i) {
-          n.f[i] = f[i].a;
-          for (int c = 0; c < kNz; ++c) n.df[i][c] = f[i].v[c];
-        }
-        n.dtds = t.a;
-        for (int c = 0; c < kNz; ++c) n.ddtds[c] = t.v[c];
-      } else {
-        n.valid = EvalNode(*p_, z, (*kappa_)[k], n.f, &n.dtds);
+void NodeCache::Refresh(bool jacobians) {
+  using Jet = ceres::Jet<double, kNz>;
+  for (size_t k = 0; k < nodes_.size(); ++k) {
+    const double* z = &(*z_)[k * kNz];
+    NodeRates& n = nodes_[k];
+    if (jacobians) {
+      Jet zj[kNz], f[5], t;
+      for (int i = 0; i < kNz; ++i) zj[i] = Jet(z[i], i);
+      n.valid = EvalNode(*p_, zj, (*kappa_)[k], f, &t);
+      if (!n.valid) continue;
+      for (int i = 0; i < 5; ++i) {
+        n.f[i] = f[i].a;
+        for (int c = 0; c < kNz; ++c) n.df[i][c] = f[i].v[c];
       }
+      n.dtds = t.a;
+      for (int c = 0; c < kNz; ++c) n.ddtds[c] = t.v[c];
+    } else {
+      n.valid = EvalNode(*p_, z, (*kappa_)[k], n.f, &n.dtds);
     }
-    have_jacobians_ = jacobians;
   }
+  have_jacobians_ = jacobians;
+}
 
-  const NodeRates& node(int k) const { return nodes_[k]; }
+bool IntervalCost::Evaluate(const double* const* x, double* res, double** jac) const {
+  const NodeRates& a = cache_->node(k_);
+  const NodeRates& b = cache_->node(j_);
+  if (!a.valid || !b.valid) return false;
+  const double h = 0.5 * ds_, sr = std::sqrt(m_->rho), wd = time_weight_ * ds_;
+  for (int i = 0; i < 5; ++i) {
+    const double d = x[1][i] - x[0][i] - h * (a.f[i] + b.f[i]);
+    res[i] = sr * d / kDefectScale[i] + m_->defect[5 * k_ + i] / sr;
+  }
+  res[5] = std::sqrt(wd * (a.dtds + b.dtds));
+  res[6] = rate_scale_ * (x[1][kDelta] - x[0][kDelta]);
+  res[7] = rate_scale_ * (x[1][kLambda] - x[0][kLambda]);
+  for (int side = 0; side < 2; ++side) {
+    if (!jac || !jac[side]) continue;
+    double* J = jac[side];
+    const NodeRates& n = side == 0 ? a : b;
+    const double sign = side == 0 ? -1.0 : 1.0;
+    for (int i = 0; i < 5; ++i) {
+      const double w = sr / kDefectScale[i];
+      for (int c = 0; c < kNz; ++c) J[i * kNz + c] = w * ((c == i ? sign : 0.0) - h * n.df[i][c]);
+    }
+    for (int c = 0; c < kNz; ++c) J[5 * kNz + c] = wd * n.ddtds[c] / (2.0 * res[5]);
+    for (int c = 0; c < kNz; ++c) {
+      J[6 * kNz + c] = c == kDelta ? sign * rate_scale_ : 0.0;
+      J[7 * kNz + c] = c == kLambda ? sign * rate_scale_ : 0.0;
+    }
+  }
+  return true;
+}
 
- private:
-  const VehicleParams* p_;
-  const std::vector<double>* kappa_;
-  std::vector<double>* z_;
-  std::vector<NodeRates> nodes_;
-  bool have_jacobians_ = false;
-};
+}  // namespace planner_internal
+
+namespace {
 
 // Lateral positions of the four body corners (paper Eq. drivable roads, generalised from the
 // front-left and rear-right corners to all four): l + x_c sin(dpsi) + y_c cos(dpsi).
@@ -183,59 +195,6 @@ bool NodeDtDs(const VehicleParams& p, const double* z, double kappa, double* out
   double f[5];
   return EvalNode(p, z, kappa, f, out);
 }
-
-// Everything of interval k in one residual block (fewer blocks: Ceres' per-block overhead was a
-// third of the evaluation time):
-// - residuals 0..4, the trapezoidal collocation defect (paper Eq. state_equ in the spatial
-//   form) x_{k+1} - x_k - ds/2 (f(z_k) + f(z_{k+1})), scaled, as AL terms sqrt(rho) (c + mu/rho);
-// - residual 5, the objective: sqrt(w ds (T_k + T_{k+1})) squared over 2 is w times the
-//   trapezoidal lap-time integral (w normalises the lap time to ~1);
-// - residuals 6, 7, the control-rate regularisation sqrt(2 w_u / ds) (u_{k+1} - u_k) / 0.1, which
-//   gives the Gauss-Newton model curvature where the lap time alone leaves it flat (chattering
-//   controls).
-class IntervalCost : public ceres::SizedCostFunction<8, kNz, kNz> {
- public:
-  IntervalCost(const NodeCache* cache, int k, int j, double ds, double time_weight,
-               double rate_weight, const Multipliers* m)
-      : cache_(cache), k_(k), j_(j), ds_(ds), time_weight_(time_weight),
-        rate_scale_(std::sqrt(2.0 * rate_weight / ds) / 0.1), m_(m) {}
-
-  bool Evaluate(const double* const* x, double* res, double** jac) const override {
-    const NodeRates& a = cache_->node(k_);
-    const NodeRates& b = cache_->node(j_);
-    if (!a.valid || !b.valid) return false;
-    const double h = 0.5 * ds_, sr = std::sqrt(m_->rho), wd = time_weight_ * ds_;
-    for (int i = 0; i < 5; ++i) {
-      const double d = x[1][i] - x[0][i] - h * (a.f[i] + b.f[i]);
-      res[i] = sr * d / kDefectScale[i] + m_->defect[5 * k_ + i] / sr;
-    }
-    res[5] = std::sqrt(wd * (a.dtds + b.dtds));
-    res[6] = rate_scale_ * (x[1][kDelta] - x[0][kDelta]);
-    res[7] = rate_scale_ * (x[1][kLambda] - x[0][kLambda]);
-    for (int side = 0; side < 2; ++side) {
-      if (!jac || !jac[side]) continue;
-      double* J = jac[side];
-      const NodeRates& n = side == 0 ? a : b;
-      const double sign = side == 0 ? -1.0 : 1.0;
-      for (int i = 0; i < 5; ++i) {
-        const double w = sr / kDefectScale[i];
-        for (int c = 0; c < kNz; ++c) J[i * kNz + c] = w * ((c == i ? sign : 0.0) - h * n.df[i][c]);
-      }
-      for (int c = 0; c < kNz; ++c) J[5 * kNz + c] = wd * n.ddtds[c] / (2.0 * res[5]);
-      for (int c = 0; c < kNz; ++c) {
-        J[6 * kNz + c] = c == kDelta ? sign * rate_scale_ : 0.0;
-        J[7 * kNz + c] = c == kLambda ? sign * rate_scale_ : 0.0;
-      }
-    }
-    return true;
-  }
-
- private:
-  const NodeCache* cache_;
-  int k_, j_;
-  double ds_, time_weight_, rate_scale_;
-  const Multipliers* m_;
-};
 
 // Inequalities g <= 0. With a slack, g + slack = 0, slack >= 0, the AL term
 // (rho/2) (g + slack + mu/rho)^2 is minimised over the slack in closed form by
@@ -306,14 +265,13 @@ class Ocp {
     problem_ = std::make_unique<ceres::Problem>(po);
     for (int k = 0; k < g_.intervals(); ++k) {
       const int j = (k + 1) % g_.n;
-      problem_->AddResidualBlock(new IntervalCost(cache_.get(), k, j, g_.ds, time_weight,
-                                                  o_.control_rate_weight, &m_),
-                                 nullptr, z(k), z(j));
+      problem_->AddResidualBlock(
+          new IntervalCost(cache_.get(), k, j, g_.ds, time_weight, o_.control_rate_weight, &m_),
+          nullptr, z(k), z(j));
     }
     for (int k = 0; k < g_.n; ++k) {
       auto* ineq = new ceres::AutoDiffCostFunction<InequalityCost, kNs, kNz>(
-          new InequalityCost{&o_.vehicle, &o_, g_.width_left[k], g_.width_right[k], &m_,
-                             kNs * k});
+          new InequalityCost{&o_.vehicle, &o_, g_.width_left[k], g_.width_right[k], &m_, kNs * k});
       problem_->AddResidualBlock(ineq, nullptr, z(k));
       // The hard box: the AL-handled bounds widened, so that they never bind at a solution.
       const double lo[kNz] = {o_.min_speed_mps,
@@ -323,8 +281,8 @@ class Ocp {
                               -o_.max_heading_error_rad,
                               -o_.max_steer_rad - 0.1,
                               std::max(-0.95, o_.min_slip_ratio - 0.2)};
-      const double hi[kNz] = {o_.max_speed_mps + 2.0, o_.max_sideslip_rad + 0.1,
-                              o_.max_yaw_rate_radps, g_.width_left[k],
+      const double hi[kNz] = {o_.max_speed_mps + 2.0,   o_.max_sideslip_rad + 0.1,
+                              o_.max_yaw_rate_radps,    g_.width_left[k],
                               o_.max_heading_error_rad, o_.max_steer_rad + 0.1,
                               o_.max_slip_ratio + 0.2};
       for (int i = 0; i < kNz; ++i) {
@@ -404,8 +362,7 @@ class Ocp {
       for (int jj = 0; jj < kNs; ++jj) {
         (*corner)[kNs * k + jj] = std::max(g[jj], -m_.corner[kNs * k + jj] / m_.rho);
         if (jj < kNumCorners) {
-          e->max_boundary_violation_m =
-              std::max(e->max_boundary_violation_m, g[jj] * kCornerScale);
+          e->max_boundary_violation_m = std::max(e->max_boundary_violation_m, g[jj] * kCornerScale);
         } else {
           e->max_bound_violation = std::max(e->max_bound_violation, g[jj]);
         }
@@ -468,10 +425,221 @@ void Interpolate(const Ocp& from, Ocp* to) {
   }
 }
 
-std::string Fmt(double v) {
-  std::ostringstream os;
-  os << v;
-  return os.str();
+// OK when the car fits everywhere: free width on each side at least half the body width plus
+// the margin; else INVALID_ARGUMENT naming where it does not.
+Status CheckTheCarFits(const Track& track, const PlannerOptions& o) {
+  const double need = 0.5 * o.vehicle.width_m + o.boundary_margin_m;
+  for (int i = 0; i < track.centreline().num_nodes(); ++i) {
+    const double s = track.centreline().node_s(i);
+    if (track.WidthLeft(s) + track.WidthRight(s) < 2 * need) {
+      return Status::InvalidArgument(
+          "track '" + track.name() + "' is narrower than the car at s = " + FormatNumber(s) +
+          " m: total width " + FormatNumber(track.WidthLeft(s) + track.WidthRight(s)) +
+          " m, the car needs " + FormatNumber(2 * need) + " m (width " +
+          FormatNumber(o.vehicle.width_m) + " m plus margins)");
+    }
+  }
+  return Status::Ok();
+}
+
+// The OCP of mesh level `level` (0 = coarsest) of `levels`, built on its grid and started from
+// `prev`, the previous level's solution (interpolated), or from the initial guess when null.
+// *start gets the residuals of the start.
+std::unique_ptr<Ocp> BuildLevel(const Track& track, const PlannerOptions& o, int level, int levels,
+                                const Ocp* prev, Evaluation* start) {
+  const double ds = o.ds_m * std::pow(2.0, levels - 1 - level);
+  Grid grid = MakeGrid(track, ds);
+  auto ocp = std::make_unique<Ocp>(grid, o);
+  if (prev) {
+    Interpolate(*prev, ocp.get());
+  } else {
+    InitialGuess(track, o, ocp.get());
+  }
+  std::vector<double> defect, corner;
+  ocp->Constraints(&defect, &corner, start);
+  // The objective is normalised by the start's lap time.
+  const double time_weight = 1.0 / std::max(start->lap_time_s, 1.0);
+  ocp->Build(time_weight);
+  return ocp;
+}
+
+// How one mesh level ended.
+struct LevelOutcome {
+  bool converged = false;
+  std::string failure;  // Why Ceres failed, in words; empty when it did not.
+  Evaluation eval;      // Residuals of the iterate left in the OCP.
+};
+
+// The augmented-Lagrangian outer loop on one mesh level: inner Ceres solves at fixed
+// multipliers and penalty, then a multiplier update (good progress on feasibility) or a penalty
+// increase, until the level's tolerances hold, Ceres fails or max_outer_iterations. A level that
+// does not converge is left at its best iterate (smallest constraint violation). Counts the
+// iterations into *sum; fails with CANCELLED when the caller cancels.
+StatusOr<LevelOutcome> RunAugmentedLagrangian(const Track& track, const PlannerOptions& o,
+                                              const PlannerControl& control, int level, int levels,
+                                              const Evaluation& start, Ocp* ocp,
+                                              PlannerSummary* sum) {
+  Multipliers& m = ocp->multipliers();
+  const bool final_level = level == levels - 1;
+  // Coarse levels only need a good start for the next: looser tolerances.
+  const double defect_tol = final_level ? o.defect_tolerance : 1e-4;
+  const double boundary_tol = final_level ? o.boundary_tolerance_m : 1e-2;
+  const double time_tol = final_level ? o.lap_time_tolerance : 1e-4;
+  double eta = 1.0 / std::pow(m.rho, 0.1);  // Violation target for a multiplier update.
+  LevelOutcome outcome;
+  Evaluation& eval = outcome.eval;
+  eval = start;
+  double last_time = eval.lap_time_s;
+  // The best iterate so far (smallest constraint violation), returned if the solve does not
+  // converge.
+  std::vector<double> best_z = ocp->raw_z();
+  double best_violation = std::numeric_limits<double>::infinity();
+  Evaluation best_eval = eval;
+  std::vector<double> defect, corner;
+  for (int outer = 0; outer < o.max_outer_iterations; ++outer) {
+    const ceres::Solver::Summary inner =
+        ocp->Solve(o.max_inner_iterations, final_level ? 1e-12 : 1e-9, control.cancel);
+    // Ceres counts the starting point as iteration 0.
+    sum->inner_iterations += std::max(0, static_cast<int>(inner.iterations.size()) - 1);
+    ++sum->outer_iterations;
+    if (control.cancel && control.cancel->load()) {
+      return Status::Cancelled("planning on '" + track.name() + "' was cancelled");
+    }
+    if (!inner.IsSolutionUsable()) {
+      outcome.failure = "Ceres failed at level " + std::to_string(level + 1) +
+                        ", outer iteration " + std::to_string(outer + 1) + ": " + inner.message;
+      break;
+    }
+    ocp->Constraints(&defect, &corner, &eval);
+    const double change = std::abs(eval.lap_time_s - last_time) / std::max(eval.lap_time_s, 1e-9);
+    last_time = eval.lap_time_s;
+    sum->lap_time_change = change;
+    double viol = 0.0;
+    for (double d : defect) viol = std::max(viol, std::abs(d));
+    for (double c : corner) viol = std::max(viol, std::abs(c));
+    const double merit = std::max({eval.max_scaled_defect, eval.max_bound_violation,
+                                   std::max(0.0, eval.max_boundary_violation_m)});
+    if (eval.valid && merit < best_violation) {
+      best_violation = merit;
+      best_z = ocp->raw_z();
+      best_eval = eval;
+    }
+    if (control.on_progress) {
+      control.on_progress({level, levels, outer, eval.lap_time_s, eval.max_scaled_defect});
+    }
+    if (eval.valid && eval.max_scaled_defect <= defect_tol &&
+        eval.max_bound_violation <= defect_tol && eval.max_boundary_violation_m <= boundary_tol &&
+        change <= time_tol && outer > 0) {
+      outcome.converged = true;
+      break;
+    }
+    if (viol <= eta) {
+      // Good progress on feasibility: first-order multiplier update, tighter target.
+      for (size_t i = 0; i < defect.size(); ++i) m.defect[i] += m.rho * defect[i];
+      for (size_t i = 0; i < corner.size(); ++i) {
+        m.corner[i] = std::max(0.0, m.corner[i] + m.rho * corner[i]);
+      }
+      eta = std::max(eta / std::pow(m.rho, 0.9), 0.1 * defect_tol);
+    } else {
+      m.rho = std::min(10.0 * m.rho, o.max_penalty);
+      eta = std::max(1.0 / std::pow(m.rho, 0.1), 0.1 * defect_tol);
+    }
+  }
+  if (!outcome.converged) {
+    ocp->raw_z() = best_z;  // Continue (or return) from the best iterate, not the last.
+    eval = best_eval;
+  }
+  return outcome;
+}
+
+// The OCP of the last mesh level solved and the residuals of its iterate.
+struct MeshSolution {
+  std::unique_ptr<Ocp> ocp;
+  Evaluation eval;
+};
+
+// Mesh continuation: solves on grids coarse_levels times coarser first, each level started from
+// the previous one's solution, down to ds_m; stops early when Ceres fails. Fills *sum but for the
+// residuals (FinishSummary) and the solve time; fails with CANCELLED when the caller cancels.
+StatusOr<MeshSolution> SolveOnMeshLevels(const Track& track, const PlannerOptions& o,
+                                         const PlannerControl& control, PlannerSummary* sum) {
+  const int levels = o.coarse_levels + 1;
+  MeshSolution solution;
+  for (int level = 0; level < levels; ++level) {
+    Evaluation start;
+    std::unique_ptr<Ocp> ocp = BuildLevel(track, o, level, levels, solution.ocp.get(), &start);
+    StatusOr<LevelOutcome> outcome =
+        RunAugmentedLagrangian(track, o, control, level, levels, start, ocp.get(), sum);
+    if (!outcome.ok()) return outcome.status();
+    sum->converged = outcome->converged && outcome->failure.empty();
+    sum->final_penalty = ocp->multipliers().rho;
+    sum->grid_spacing_m = ocp->grid().ds;
+    if (!outcome->failure.empty()) sum->termination = outcome->failure;
+    solution.ocp = std::move(ocp);
+    solution.eval = outcome->eval;
+    if (!outcome->failure.empty()) break;
+  }
+  return solution;
+}
+
+// The residuals of the returned iterate, the node count and, unless a failure set it, the
+// termination message.
+void FinishSummary(const Evaluation& eval, const Grid& g, const PlannerOptions& o,
+                   PlannerSummary* sum) {
+  sum->max_scaled_defect = eval.max_scaled_defect;
+  sum->max_boundary_violation_m = std::max(0.0, eval.max_boundary_violation_m);
+  sum->max_bound_violation = std::max(0.0, eval.max_bound_violation);
+  sum->nodes = g.n;
+  if (sum->termination.empty()) {
+    sum->termination =
+        sum->converged
+            ? "converged: scaled defect, boundary violation and lap-time change within tolerance"
+            : "not converged after " + std::to_string(o.max_outer_iterations) +
+                  " outer iterations: max scaled defect " + FormatNumber(sum->max_scaled_defect) +
+                  ", boundary violation " + FormatNumber(sum->max_boundary_violation_m) +
+                  " m, bound violation " + FormatNumber(sum->max_bound_violation) +
+                  ", lap-time change " + FormatNumber(sum->lap_time_change) +
+                  "; returning the best iterate";
+  }
+}
+
+// The plan's nodes from the solved OCP: states with world positions and times (trapezoidal in
+// dt/ds). Fails with INTERNAL, quoting `termination`, at a state that does not move along the
+// track.
+StatusOr<std::vector<PlanNode>> ExtractPlanNodes(const Track& track, const PlannerOptions& o,
+                                                 const Ocp& ocp, const std::string& termination) {
+  const Grid& g = ocp.grid();
+  std::vector<PlanNode> nodes;
+  double t = 0.0;
+  for (int k = 0; k < g.n; ++k) {
+    const double* z = ocp.z(k);
+    if (k > 0) {
+      double a = 0, b = 0;
+      if (!NodeDtDs(o.vehicle, ocp.z(k - 1), g.kappa[k - 1], &a) ||
+          !NodeDtDs(o.vehicle, z, g.kappa[k], &b)) {
+        return Status::Internal("planning on '" + track.name() + "' ended at a state that " +
+                                "does not move along the track (s = " + FormatNumber(g.s[k]) +
+                                " m): " + termination);
+      }
+      t += 0.5 * g.ds * (a + b);
+    }
+    PlanNode node;
+    node.s_m = g.s[k];
+    const Eigen::Vector2d p = track.centreline().FromFrenet(g.s[k], z[kL]);
+    node.x_m = p.x();
+    node.y_m = p.y();
+    node.heading_error_rad = z[kDpsi];
+    node.yaw_rad = track.centreline().Heading(g.s[k]) + z[kDpsi];
+    node.speed_mps = z[kV];
+    node.sideslip_rad = z[kBeta];
+    node.yaw_rate_radps = z[kR];
+    node.offset_m = z[kL];
+    node.steer_rad = z[kDelta];
+    node.slip_ratio = z[kLambda];
+    node.time_s = t;
+    nodes.push_back(node);
+  }
+  return nodes;
 }
 
 }  // namespace
@@ -479,15 +647,15 @@ std::string Fmt(double v) {
 Status PlannerOptions::IsValid() const {
   if (Status s = vehicle.IsValid(); !s.ok()) return s;
   auto bad = [](const char* f, double v, const char* range) {
-    return Status::InvalidArgument(std::string("PlannerOptions.") + f + " = " + Fmt(v) +
-                                   " is out of range " + range);
+    return OutOfRange("PlannerOptions", f, v, range);
   };
   if (!(ds_m >= 0.1 && ds_m <= 20)) return bad("ds_m", ds_m, "[0.1, 20] m");
   if (coarse_levels < 0 || coarse_levels > 5) return bad("coarse_levels", coarse_levels, "[0, 5]");
   if (!(min_speed_mps > 0 && min_speed_mps < max_speed_mps)) {
     return bad("min_speed_mps", min_speed_mps, "(0, max_speed_mps)");
   }
-  if (!(max_speed_mps <= 150)) return bad("max_speed_mps", max_speed_mps, "(min_speed_mps, 150] m/s");
+  if (!(max_speed_mps <= 150))
+    return bad("max_speed_mps", max_speed_mps, "(min_speed_mps, 150] m/s");
   if (!(max_sideslip_rad > 0 && max_sideslip_rad < 1.5)) {
     return bad("max_sideslip_rad", max_sideslip_rad, "(0, 1.5) rad");
   }
@@ -509,10 +677,13 @@ Status PlannerOptions::IsValid() const {
   if (!(defect_tolerance > 0 && defect_tolerance < 1)) {
     return bad("defect_tolerance", defect_tolerance, "(0, 1)");
   }
-  if (!(boundary_tolerance_m > 0)) return bad("boundary_tolerance_m", boundary_tolerance_m, "(0, inf) m");
+  if (!(boundary_tolerance_m > 0))
+    return bad("boundary_tolerance_m", boundary_tolerance_m, "(0, inf) m");
   if (!(lap_time_tolerance > 0)) return bad("lap_time_tolerance", lap_time_tolerance, "(0, inf)");
-  if (max_outer_iterations < 1) return bad("max_outer_iterations", max_outer_iterations, "[1, inf)");
-  if (max_inner_iterations < 1) return bad("max_inner_iterations", max_inner_iterations, "[1, inf)");
+  if (max_outer_iterations < 1)
+    return bad("max_outer_iterations", max_outer_iterations, "[1, inf)");
+  if (max_inner_iterations < 1)
+    return bad("max_inner_iterations", max_inner_iterations, "[1, inf)");
   if (!(initial_penalty > 0 && initial_penalty <= max_penalty)) {
     return bad("initial_penalty", initial_penalty, "(0, max_penalty]");
   }
@@ -529,165 +700,21 @@ Status PlannerOptions::IsValid() const {
 StatusOr<Plan> PlanMinimumLapTime(const Track& track, const PlannerOptions& o,
                                   const PlannerControl& control) {
   if (Status s = o.IsValid(); !s.ok()) return s;
-  // The car must fit: free width on each side at least half the body width plus the margin.
-  const double need = 0.5 * o.vehicle.width_m + o.boundary_margin_m;
-  for (int i = 0; i < track.centreline().num_nodes(); ++i) {
-    const double s = track.centreline().node_s(i);
-    if (track.WidthLeft(s) + track.WidthRight(s) < 2 * need) {
-      return Status::InvalidArgument(
-          "track '" + track.name() + "' is narrower than the car at s = " + Fmt(s) +
-          " m: total width " + Fmt(track.WidthLeft(s) + track.WidthRight(s)) + " m, the car needs " +
-          Fmt(2 * need) + " m (width " + Fmt(o.vehicle.width_m) + " m plus margins)");
-    }
-  }
+  if (Status s = CheckTheCarFits(track, o); !s.ok()) return s;
   const auto t_start = std::chrono::steady_clock::now();
   Plan plan;
   plan.track_name = track.name();
   plan.closed = track.closed();
   plan.options = o;
-  PlannerSummary& sum = plan.summary;
-
-  const int levels = o.coarse_levels + 1;
-  std::unique_ptr<Ocp> prev;
-  std::unique_ptr<Ocp> ocp;
-  Evaluation eval;
-  for (int level = 0; level < levels; ++level) {
-    const double ds = o.ds_m * std::pow(2.0, levels - 1 - level);
-    Grid grid = MakeGrid(track, ds);
-    ocp = std::make_unique<Ocp>(grid, o);
-    if (prev) {
-      Interpolate(*prev, ocp.get());
-    } else {
-      InitialGuess(track, o, ocp.get());
-    }
-    std::vector<double> defect, corner;
-    ocp->Constraints(&defect, &corner, &eval);
-    const double time_weight = 1.0 / std::max(eval.lap_time_s, 1.0);
-    ocp->Build(time_weight);
-    Multipliers& m = ocp->multipliers();
-    const bool final_level = level == levels - 1;
-    // Coarse levels only need a good start for the next: looser tolerances.
-    const double defect_tol = final_level ? o.defect_tolerance : 1e-4;
-    const double boundary_tol = final_level ? o.boundary_tolerance_m : 1e-2;
-    const double time_tol = final_level ? o.lap_time_tolerance : 1e-4;
-    double eta = 1.0 / std::pow(m.rho, 0.1);  // Violation target for a multiplier update.
-    double last_time = eval.lap_time_s;
-    bool converged = false;
-    // The best iterate so far (smallest constraint violation), returned if the solve does not
-    // converge.
-    std::vector<double> best_z = ocp->raw_z();
-    double best_violation = std::numeric_limits<double>::infinity();
-    Evaluation best_eval = eval;
-    std::string failure;
-    for (int outer = 0; outer < o.max_outer_iterations; ++outer) {
-      const ceres::Solver::Summary inner =
-          ocp->Solve(o.max_inner_iterations, final_level ? 1e-12 : 1e-9, control.cancel);
-      // Ceres counts the starting point as iteration 0.
-      sum.inner_iterations += std::max(0, static_cast<int>(inner.iterations.size()) - 1);
-      ++sum.outer_iterations;
-      if (control.cancel && control.cancel->load()) {
-        return Status::Cancelled("planning on '" + track.name() + "' was cancelled");
-      }
-      if (!inner.IsSolutionUsable()) {
-        failure = "Ceres failed at level " + std::to_string(level + 1) + ", outer iteration " +
-                  std::to_string(outer + 1) + ": " + inner.message;
-        break;
-      }
-      ocp->Constraints(&defect, &corner, &eval);
-      const double change = std::abs(eval.lap_time_s - last_time) / std::max(eval.lap_time_s, 1e-9);
-      last_time = eval.lap_time_s;
-      sum.lap_time_change = change;
-      double viol = 0.0;
-      for (double d : defect) viol = std::max(viol, std::abs(d));
-      for (double c : corner) viol = std::max(viol, std::abs(c));
-      const double merit = std::max({eval.max_scaled_defect, eval.max_bound_violation,
-                                     std::max(0.0, eval.max_boundary_violation_m)});
-      if (eval.valid && merit < best_violation) {
-        best_violation = merit;
-        best_z = ocp->raw_z();
-        best_eval = eval;
-      }
-      if (control.on_progress) {
-        control.on_progress({level, levels, outer, eval.lap_time_s, eval.max_scaled_defect});
-      }
-      if (eval.valid && eval.max_scaled_defect <= defect_tol &&
-          eval.max_bound_violation <= defect_tol &&
-          eval.max_boundary_violation_m <= boundary_tol && change <= time_tol && outer > 0) {
-        converged = true;
-        break;
-      }
-      if (viol <= eta) {
-        // Good progress on feasibility: first-order multiplier update, tighter target.
-        for (size_t i = 0; i < defect.size(); ++i) m.defect[i] += m.rho * defect[i];
-        for (size_t i = 0; i < corner.size(); ++i) {
-          m.corner[i] = std::max(0.0, m.corner[i] + m.rho * corner[i]);
-        }
-        eta = std::max(eta / std::pow(m.rho, 0.9), 0.1 * defect_tol);
-      } else {
-        m.rho = std::min(10.0 * m.rho, o.max_penalty);
-        eta = std::max(1.0 / std::pow(m.rho, 0.1), 0.1 * defect_tol);
-      }
-    }
-    if (!converged) {
-      ocp->raw_z() = best_z;  // Continue (or return) from the best iterate, not the last.
-      eval = best_eval;
-    }
-    sum.converged = converged && failure.empty();
-    sum.final_penalty = m.rho;
-    sum.grid_spacing_m = grid.ds;
-    if (!failure.empty()) sum.termination = failure;
-    prev = std::move(ocp);
-    if (!failure.empty()) break;
-  }
-  ocp = std::move(prev);
-  const Grid& g = ocp->grid();
-  sum.max_scaled_defect = eval.max_scaled_defect;
-  sum.max_boundary_violation_m = std::max(0.0, eval.max_boundary_violation_m);
-  sum.max_bound_violation = std::max(0.0, eval.max_bound_violation);
-  sum.nodes = g.n;
-  if (sum.termination.empty()) {
-    sum.termination = sum.converged
-                        ? "converged: scaled defect, boundary violation and lap-time change within tolerance"
-                        : "not converged after " + std::to_string(o.max_outer_iterations) +
-                              " outer iterations: max scaled defect " + Fmt(sum.max_scaled_defect) +
-                              ", boundary violation " + Fmt(sum.max_boundary_violation_m) +
-                              " m, bound violation " + Fmt(sum.max_bound_violation) +
-                              ", lap-time change " + Fmt(sum.lap_time_change) +
-                              "; returning the best iterate";
-  }
-
-  // The plan: states with positions and times.
-  double t = 0.0;
-  for (int k = 0; k < g.n; ++k) {
-    const double* z = ocp->z(k);
-    if (k > 0) {
-      double a = 0, b = 0;
-      if (!NodeDtDs(o.vehicle, ocp->z(k - 1), g.kappa[k - 1], &a) ||
-          !NodeDtDs(o.vehicle, z, g.kappa[k], &b)) {
-        return Status::Internal("planning on '" + track.name() + "' ended at a state that " +
-                                "does not move along the track (s = " + Fmt(g.s[k]) + " m): " +
-                                sum.termination);
-      }
-      t += 0.5 * g.ds * (a + b);
-    }
-    PlanNode node;
-    node.s_m = g.s[k];
-    const Eigen::Vector2d p = track.centreline().FromFrenet(g.s[k], z[kL]);
-    node.x_m = p.x();
-    node.y_m = p.y();
-    node.heading_error_rad = z[kDpsi];
-    node.yaw_rad = track.centreline().Heading(g.s[k]) + z[kDpsi];
-    node.speed_mps = z[kV];
-    node.sideslip_rad = z[kBeta];
-    node.yaw_rate_radps = z[kR];
-    node.lateral_m = z[kL];
-    node.steer_rad = z[kDelta];
-    node.slip_ratio = z[kLambda];
-    node.time_s = t;
-    plan.nodes.push_back(node);
-  }
-  plan.lap_time_s = eval.lap_time_s;
-  sum.solve_time_s =
+  StatusOr<MeshSolution> solution = SolveOnMeshLevels(track, o, control, &plan.summary);
+  if (!solution.ok()) return solution.status();
+  FinishSummary(solution->eval, solution->ocp->grid(), o, &plan.summary);
+  StatusOr<std::vector<PlanNode>> nodes =
+      ExtractPlanNodes(track, o, *solution->ocp, plan.summary.termination);
+  if (!nodes.ok()) return nodes.status();
+  plan.nodes = std::move(*nodes);
+  plan.lap_time_s = solution->eval.lap_time_s;
+  plan.summary.solve_time_s =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
   return plan;
 }
@@ -717,7 +744,8 @@ double PointMassLapTime(const std::vector<Eigen::Vector2d>& points, bool closed,
 double PointMassLapTime(const Plan& plan) {
   std::vector<Eigen::Vector2d> pts;
   for (const PlanNode& n : plan.nodes) pts.push_back({n.x_m, n.y_m});
-  const double ds = plan.summary.grid_spacing_m > 0 ? plan.summary.grid_spacing_m : plan.options.ds_m;
+  const double ds =
+      plan.summary.grid_spacing_m > 0 ? plan.summary.grid_spacing_m : plan.options.ds_m;
   return PointMassLapTime(pts, plan.closed, std::min(ds, 1.0), plan.options.vehicle.mu,
                           plan.options.vehicle.gravity_mps2, plan.options.max_speed_mps);
 }
@@ -728,11 +756,11 @@ std::string PlanToCsv(const Plan& plan) {
   os << "# driftlab plan: track " << plan.track_name << ", " << (plan.closed ? "closed" : "open")
      << ", lap time " << plan.lap_time_s << " s\n";
   os << "# summary: " << PlanSummaryJson(plan) << "\n";
-  os << "# s_m,x_m,y_m,yaw_rad,speed_mps,sideslip_rad,yaw_rate_radps,lateral_m,heading_error_rad,"
+  os << "# s_m,x_m,y_m,yaw_rad,speed_mps,sideslip_rad,yaw_rate_radps,offset_m,heading_error_rad,"
         "steer_rad,slip_ratio,time_s\n";
   for (const PlanNode& n : plan.nodes) {
     os << n.s_m << "," << n.x_m << "," << n.y_m << "," << n.yaw_rad << "," << n.speed_mps << ","
-       << n.sideslip_rad << "," << n.yaw_rate_radps << "," << n.lateral_m << ","
+       << n.sideslip_rad << "," << n.yaw_rate_radps << "," << n.offset_m << ","
        << n.heading_error_rad << "," << n.steer_rad << "," << n.slip_ratio << "," << n.time_s
        << "\n";
   }
@@ -752,39 +780,44 @@ std::string PlanSummaryJson(const Plan& plan) {
   const double mean_beta = plan.nodes.empty() ? 0.0 : sum_abs_beta / plan.nodes.size();
   std::ostringstream os;
   os << std::setprecision(10);
-  os << "{\"track\":" << JsonString(plan.track_name) << ",\"closed\":" << (plan.closed ? "true" : "false")
-     << ",\"lap_time_s\":" << plan.lap_time_s << ",\"converged\":" << (s.converged ? "true" : "false")
-     << ",\"termination\":" << JsonString(s.termination) << ",\"outer_iterations\":" << s.outer_iterations
+  os << "{\"track\":" << JsonString(plan.track_name)
+     << ",\"closed\":" << (plan.closed ? "true" : "false") << ",\"lap_time_s\":" << plan.lap_time_s
+     << ",\"converged\":" << (s.converged ? "true" : "false")
+     << ",\"termination\":" << JsonString(s.termination)
+     << ",\"outer_iterations\":" << s.outer_iterations
      << ",\"inner_iterations\":" << s.inner_iterations << ",\"solve_time_s\":" << s.solve_time_s
-     << ",\"final_penalty\":" << s.final_penalty
-     << ",\"max_scaled_defect\":" << s.max_scaled_defect
+     << ",\"final_penalty\":" << s.final_penalty << ",\"max_scaled_defect\":" << s.max_scaled_defect
      << ",\"max_boundary_violation_m\":" << s.max_boundary_violation_m
      << ",\"max_bound_violation\":" << s.max_bound_violation
      << ",\"lap_time_change\":" << s.lap_time_change << ",\"nodes\":" << s.nodes
-     << ",\"max_sideslip_deg\":" << RadToDeg(max_beta) << ",\"mean_abs_sideslip_deg\":"
-     << RadToDeg(mean_beta) << ",\"max_speed_mps\":" << max_v
+     << ",\"max_sideslip_deg\":" << RadToDeg(max_beta)
+     << ",\"mean_abs_sideslip_deg\":" << RadToDeg(mean_beta) << ",\"max_speed_mps\":" << max_v
      << ",\"point_mass_lap_time_s\":" << PointMassLapTime(plan)
      << ",\"options\":{\"ds_m\":" << o.ds_m << ",\"coarse_levels\":" << o.coarse_levels
      << ",\"min_speed_mps\":" << o.min_speed_mps << ",\"max_speed_mps\":" << o.max_speed_mps
-     << ",\"max_sideslip_rad\":" << o.max_sideslip_rad << ",\"max_yaw_rate_radps\":"
-     << o.max_yaw_rate_radps << ",\"max_heading_error_rad\":" << o.max_heading_error_rad
+     << ",\"max_sideslip_rad\":" << o.max_sideslip_rad
+     << ",\"max_yaw_rate_radps\":" << o.max_yaw_rate_radps
+     << ",\"max_heading_error_rad\":" << o.max_heading_error_rad
      << ",\"max_steer_rad\":" << o.max_steer_rad << ",\"min_slip_ratio\":" << o.min_slip_ratio
      << ",\"control_rate_weight\":" << o.control_rate_weight
-     << ",\"grid_spacing_m\":" << s.grid_spacing_m << ",\"max_outer_iterations\":"
-     << o.max_outer_iterations << ",\"max_inner_iterations\":" << o.max_inner_iterations
+     << ",\"grid_spacing_m\":" << s.grid_spacing_m
+     << ",\"max_outer_iterations\":" << o.max_outer_iterations
+     << ",\"max_inner_iterations\":" << o.max_inner_iterations
      << ",\"initial_penalty\":" << o.initial_penalty << ",\"max_penalty\":" << o.max_penalty
-     << ",\"num_threads\":" << o.num_threads << ",\"sparse_backend\":"
-     << static_cast<int>(o.sparse_backend) << ",\"use_dogleg\":"
-     << (o.use_dogleg ? "true" : "false")
-     << ",\"max_slip_ratio\":" << o.max_slip_ratio << ",\"boundary_margin_m\":"
-     << o.boundary_margin_m << ",\"defect_tolerance\":" << o.defect_tolerance
-     << ",\"boundary_tolerance_m\":" << o.boundary_tolerance_m << ",\"lap_time_tolerance\":"
-     << o.lap_time_tolerance << "},\"vehicle\":{\"mass_kg\":" << v.mass_kg
-     << ",\"cg_to_front_m\":" << v.cg_to_front_m << ",\"cg_to_rear_m\":" << v.cg_to_rear_m
-     << ",\"yaw_inertia_kgm2\":" << v.yaw_inertia_kgm2 << ",\"wheel_radius_m\":"
-     << v.wheel_radius_m << ",\"width_m\":" << v.width_m << ",\"mu\":" << v.mu
-     << ",\"gravity_mps2\":" << v.gravity_mps2 << ",\"tyre_b\":" << v.tyre.stiffness_b
-     << ",\"tyre_c\":" << v.tyre.shape_c << ",\"tyre_e\":" << v.tyre.curvature_e << "}}";
+     << ",\"num_threads\":" << o.num_threads
+     << ",\"sparse_backend\":" << static_cast<int>(o.sparse_backend)
+     << ",\"use_dogleg\":" << (o.use_dogleg ? "true" : "false")
+     << ",\"max_slip_ratio\":" << o.max_slip_ratio
+     << ",\"boundary_margin_m\":" << o.boundary_margin_m
+     << ",\"defect_tolerance\":" << o.defect_tolerance
+     << ",\"boundary_tolerance_m\":" << o.boundary_tolerance_m
+     << ",\"lap_time_tolerance\":" << o.lap_time_tolerance
+     << "},\"vehicle\":{\"mass_kg\":" << v.mass_kg << ",\"cg_to_front_m\":" << v.cg_to_front_m
+     << ",\"cg_to_rear_m\":" << v.cg_to_rear_m << ",\"yaw_inertia_kgm2\":" << v.yaw_inertia_kgm2
+     << ",\"wheel_radius_m\":" << v.wheel_radius_m << ",\"width_m\":" << v.width_m
+     << ",\"mu\":" << v.mu << ",\"gravity_mps2\":" << v.gravity_mps2
+     << ",\"tyre_b\":" << v.tyre.stiffness_b << ",\"tyre_c\":" << v.tyre.shape_c
+     << ",\"tyre_e\":" << v.tyre.curvature_e << "}}";
   return os.str();
 }
 

@@ -15,26 +15,26 @@
 #include <string>
 #include <vector>
 
-#include "sim/status.h"
+#include "base/status.h"
 #include "sim/track.h"
 #include "sim/vehicle.h"
 
 namespace driftlab {
 
 struct PlannerOptions {
-  VehicleParams vehicle;              // Paper Table 1 (plus width).
-  double ds_m = 1.0;                  // Grid spacing along the track.
+  VehicleParams vehicle;  // Paper Table 1 (plus width).
+  double ds_m = 1.0;      // Grid spacing along the track.
   // Mesh continuation: solve first on grids this many times coarser (each level halves the
   // spacing down to ds_m). 0 = solve on the final grid only.
   int coarse_levels = 2;
 
   // Bounds (paper Sec. 3.3).
-  double min_speed_mps = 1.0;         // The paper's 0, raised so that dt/ds stays finite.
+  double min_speed_mps = 1.0;  // The paper's 0, raised so that dt/ds stays finite.
   double max_speed_mps = 30.0;
-  double max_sideslip_rad = 0.5235987755982988;     // pi/6.
-  double max_yaw_rate_radps = 1.5707963267948966;   // pi/2.
+  double max_sideslip_rad = 0.5235987755982988;    // pi/6.
+  double max_yaw_rate_radps = 1.5707963267948966;  // pi/2.
   double max_heading_error_rad = 1.5707963267948966;
-  double max_steer_rad = 0.5235987755982988;        // pi/6.
+  double max_steer_rad = 0.5235987755982988;  // pi/6.
   // The paper bounds lambda_r >= -1 (a locked wheel, where s_x is infinite) and gives no upper
   // bound. The tyre force peaks at a combined slip of 0.18 (lambda -0.153 braking, 0.22 driving);
   // at these bounds it is 98.8 % of the peak. Beyond, the force only falls, and the Magic
@@ -42,24 +42,24 @@ struct PlannerOptions {
   // norisring and nelson_ledges with [-0.9, 1]).
   double min_slip_ratio = -0.13;
   double max_slip_ratio = 0.15;
-  double boundary_margin_m = 0.05;    // Body corners stay this far inside the boundaries.
+  double boundary_margin_m = 0.05;  // Body corners stay this far inside the boundaries.
   // Weight of the control-rate regularisation, relative to the (normalised) lap time:
   // w * sum(((d delta/ds)^2 + (d lambda/ds)^2) / 0.1^2 * ds). Conditions the solve.
   double control_rate_weight = 1e-3;
 
   // Convergence (all three must hold).
-  double defect_tolerance = 1e-6;            // Max |defect| / state scale.
-  double boundary_tolerance_m = 1e-3;        // Max corner violation.
-  double lap_time_tolerance = 1e-6;          // Relative change of lap time between outer iterations.
+  double defect_tolerance = 1e-6;      // Max |defect| / state scale.
+  double boundary_tolerance_m = 1e-3;  // Max corner violation.
+  double lap_time_tolerance = 1e-6;    // Relative change of lap time between outer iterations.
   int max_outer_iterations = 30;
-  int max_inner_iterations = 60;             // Ceres iterations per outer iteration.
+  int max_inner_iterations = 60;  // Ceres iterations per outer iteration.
   double initial_penalty = 10.0;
   double max_penalty = 1e10;
-  int num_threads = 1;                       // Ceres residual evaluation threads.
+  int num_threads = 1;  // Ceres residual evaluation threads.
   // Sparse Cholesky library for Ceres' SPARSE_NORMAL_CHOLESKY (docs/benchmarks.md compares them).
   enum class SparseBackend { kSuiteSparse, kEigen, kCxSparse };
   SparseBackend sparse_backend = SparseBackend::kSuiteSparse;
-  bool use_dogleg = true;                    // Trust region: dogleg (measured faster) or LM.
+  bool use_dogleg = true;  // Trust region: dogleg (measured faster) or LM.
 
   Status IsValid() const;
 };
@@ -72,7 +72,7 @@ struct PlanNode {
   double speed_mps = 0.0;          // v.
   double sideslip_rad = 0.0;       // beta.
   double yaw_rate_radps = 0.0;     // r.
-  double lateral_m = 0.0;          // l, left positive.
+  double offset_m = 0.0;           // l, left positive.
   double heading_error_rad = 0.0;  // dpsi.
   double steer_rad = 0.0;          // delta_f.
   double slip_ratio = 0.0;         // lambda_r.
@@ -81,26 +81,26 @@ struct PlanNode {
 
 struct PlannerSummary {
   bool converged = false;
-  std::string termination;          // Why the solve stopped, in words.
+  std::string termination;  // Why the solve stopped, in words.
   int outer_iterations = 0;
-  int inner_iterations = 0;         // Ceres iterations, all levels together.
+  int inner_iterations = 0;  // Ceres iterations, all levels together.
   double solve_time_s = 0.0;
   double max_scaled_defect = 0.0;
   double max_boundary_violation_m = 0.0;
-  double max_bound_violation = 0.0; // Scaled excess over the speed, sideslip, steer, slip bounds.
-  double lap_time_change = 0.0;     // Relative, last outer iteration.
+  double max_bound_violation = 0.0;  // Scaled excess over the speed, sideslip, steer, slip bounds.
+  double lap_time_change = 0.0;      // Relative, last outer iteration.
   double final_penalty = 0.0;
   int nodes = 0;
-  double grid_spacing_m = 0.0;      // The spacing actually used (the track length / intervals).
+  double grid_spacing_m = 0.0;  // The spacing actually used (the track length / intervals).
 };
 
 struct Plan {
   std::string track_name;
   bool closed = true;
-  double lap_time_s = 0.0;          // Closed: one lap; open: start to end.
+  double lap_time_s = 0.0;  // Closed: one lap; open: start to end.
   std::vector<PlanNode> nodes;
   PlannerSummary summary;
-  PlannerOptions options;           // Model and solver parameters used.
+  PlannerOptions options;  // Model and solver parameters used.
 };
 
 // Progress of a solve: level (0 = coarsest), outer iteration, current lap time and violation.
@@ -134,7 +134,7 @@ double PointMassLapTime(const std::vector<Eigen::Vector2d>& points, bool closed,
 double PointMassLapTime(const Plan& plan);
 
 // Writes the plan as CSV: a '#' header with the summary and parameters, then one row per node
-// (s_m,x_m,y_m,yaw_rad,speed_mps,sideslip_rad,yaw_rate_radps,lateral_m,heading_error_rad,
+// (s_m,x_m,y_m,yaw_rad,speed_mps,sideslip_rad,yaw_rate_radps,offset_m,heading_error_rad,
 // steer_rad,slip_ratio,time_s).
 std::string PlanToCsv(const Plan& plan);
 // The summary and the parameters as one JSON object.

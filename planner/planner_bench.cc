@@ -32,7 +32,11 @@ void Solve(benchmark::State& state, const char* track_name, double ds, int threa
 void BM_PlannerSolve(benchmark::State& state) {
   Solve(state, "senato", 1.0, static_cast<int>(state.range(0)));
 }
-BENCHMARK(BM_PlannerSolve)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->Iterations(1)
+BENCHMARK(BM_PlannerSolve)
+    ->Arg(1)
+    ->Arg(2)
+    ->Unit(benchmark::kMillisecond)
+    ->Iterations(1)
     ->UseRealTime();
 
 // Willow Springs Big Willow (3.9 km) at 2 m. Aim: under 30 s.

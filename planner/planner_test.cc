@@ -1,16 +1,19 @@
 #include "planner/planner.h"
 
+#include <ceres/ceres.h>
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <functional>
 #include <map>
+#include <random>
 #include <sstream>
 
-#include <gtest/gtest.h>
-
-#include "sim/angles.h"
-#include "sim/bisect.h"
+#include "base/angles.h"
+#include "base/bisect.h"
+#include "planner/planner_internal.h"
 #include "sim/builtin_tracks.h"
 
 namespace driftlab {
@@ -55,6 +58,128 @@ TEST(PlannerTest, InvalidOptionsAndNarrowTracksAreRefused) {
   ASSERT_FALSE(p.ok());
   EXPECT_NE(p.status().message().find("narrower than the car"), std::string::npos)
       << p.status().message();
+}
+
+// IntervalCost reads each node's model rates from the NodeCache, which Ceres refreshes through
+// the problem's evaluation callback before every evaluation. This functor stands in for that
+// callback on one interval (a cache of its two nodes): it writes the variables into the cache and
+// refreshes it before evaluating, so that a numerical derivative sees the rates move with them.
+class RefreshedInterval {
+ public:
+  RefreshedInterval(const VehicleParams& p, double kappa_k, double kappa_j, double ds,
+                    double time_weight, double rate_weight, const planner_internal::Multipliers* m)
+      : p_(p),
+        kappa_{kappa_k, kappa_j},
+        z_(2 * planner_internal::kNz),
+        cache_(&p_, &kappa_, &z_),
+        cost_(&cache_, 0, 1, ds, time_weight, rate_weight, m) {}
+
+  // The residuals, and the hand-assembled Jacobians when `jacobians` is not null.
+  bool Evaluate(const double* z0, const double* z1, double* residuals, double** jacobians) const {
+    std::copy(z0, z0 + planner_internal::kNz, z_.begin());
+    std::copy(z1, z1 + planner_internal::kNz, z_.begin() + planner_internal::kNz);
+    cache_.Refresh(jacobians != nullptr);
+    const double* x[2] = {z0, z1};
+    return cost_.Evaluate(x, residuals, jacobians);
+  }
+  // The residuals only, for ceres::NumericDiffCostFunction.
+  bool operator()(const double* z0, const double* z1, double* residuals) const {
+    return Evaluate(z0, z1, residuals, nullptr);
+  }
+
+ private:
+  VehicleParams p_;
+  std::vector<double> kappa_;
+  mutable std::vector<double> z_;
+  mutable planner_internal::NodeCache cache_;
+  planner_internal::IntervalCost cost_;
+};
+
+TEST(PlannerTest, IntervalJacobianMatchesNumericalDifferentiation) {
+  using planner_internal::kNz;
+  constexpr int kResiduals = 8;
+  // Each entry of the hand-assembled Jacobian agrees with Ridders' extrapolated central
+  // differences within this fraction of the largest entry of its row in that parameter block
+  // (Ridders agrees to ~1e-10 on 400 random intervals).
+  constexpr double kRelativeTolerance = 1e-7;
+  const Track track = LoadBuiltinTrack("senato").value();
+  const PlannerOptions o;
+  const double ds = 1.0;  // The default grid.
+  std::mt19937 rng(20240610);
+  auto uniform = [&](double lo, double hi) {
+    return std::uniform_real_distribution<>(lo, hi)(rng);
+  };
+  planner_internal::Multipliers m;
+  m.rho = 1e3;
+  for (int i = 0; i < 5; ++i) m.defect.push_back(uniform(-1.0, 1.0));
+  // Real intervals of senato: the tightest corner and random ones elsewhere.
+  double tightest_s = 0.0;
+  for (double s = 0.0; s + ds < track.length_m(); s += ds) {
+    if (std::abs(track.centreline().Curvature(s)) >
+        std::abs(track.centreline().Curvature(tightest_s))) {
+      tightest_s = s;
+    }
+  }
+  std::vector<double> starts = {tightest_s};
+  for (int i = 0; i < 15; ++i) starts.push_back(uniform(0.0, track.length_m() - ds));
+  double worst = 0.0;
+  for (double s : starts) {
+    const double kappa_k = track.centreline().Curvature(s);
+    const double kappa_j = track.centreline().Curvature(s + ds);
+    SCOPED_TRACE("interval at s = " + std::to_string(s) + " m, kappa " + std::to_string(kappa_k) +
+                 " 1/m");
+    // A state at the limit: speed, sideslip, yaw rate near v kappa, lateral offset within the
+    // widths, heading error, steer and slip ratio; the next node close to it.
+    double z[2][kNz];
+    const double v = uniform(8.0, 25.0);
+    const double zk[kNz] = {v,
+                            uniform(-0.4, 0.4),
+                            v * kappa_k + uniform(-0.5, 0.5),
+                            uniform(-0.8 * track.WidthRight(s), 0.8 * track.WidthLeft(s)),
+                            uniform(-0.3, 0.3),
+                            uniform(-0.4, 0.4),
+                            uniform(-0.12, 0.14)};
+    for (int c = 0; c < kNz; ++c) {
+      z[0][c] = zk[c];
+      z[1][c] = zk[c] + uniform(-0.05, 0.05);
+    }
+    const double time_weight = 1.0 / 60.0;  // ~1 / the lap time, as the planner normalises.
+    RefreshedInterval interval(o.vehicle, kappa_k, kappa_j, ds, time_weight, o.control_rate_weight,
+                               &m);
+    double analytic_res[kResiduals], numeric_res[kResiduals];
+    double analytic[2][kResiduals * kNz], numeric[2][kResiduals * kNz];
+    double* analytic_jac[2] = {analytic[0], analytic[1]};
+    double* numeric_jac[2] = {numeric[0], numeric[1]};
+    ASSERT_TRUE(interval.Evaluate(z[0], z[1], analytic_res, analytic_jac));
+    ceres::NumericDiffOptions numeric_options;
+    // Ceres' default first step (1e-2 of the variable) spans too much of the tyre curve.
+    numeric_options.ridders_relative_initial_step_size = 1e-4;
+    ceres::NumericDiffCostFunction<RefreshedInterval, ceres::RIDDERS, kResiduals, kNz, kNz>
+        numeric_cost(&interval, ceres::DO_NOT_TAKE_OWNERSHIP, kResiduals, numeric_options);
+    const double* params[2] = {z[0], z[1]};
+    ASSERT_TRUE(numeric_cost.Evaluate(params, numeric_res, numeric_jac));
+    for (int i = 0; i < kResiduals; ++i) {
+      EXPECT_NEAR(analytic_res[i], numeric_res[i], 1e-12 * std::abs(numeric_res[i]));
+    }
+    for (int block = 0; block < 2; ++block) {
+      for (int i = 0; i < kResiduals; ++i) {
+        double row_scale = 0.0;
+        for (int c = 0; c < kNz; ++c) {
+          row_scale = std::max(row_scale, std::abs(numeric[block][i * kNz + c]));
+        }
+        ASSERT_GT(row_scale, 0.0) << "block " << block << " row " << i;
+        for (int c = 0; c < kNz; ++c) {
+          const double a = analytic[block][i * kNz + c], n = numeric[block][i * kNz + c];
+          const double error = std::abs(a - n) / row_scale;
+          worst = std::max(worst, error);
+          EXPECT_LE(error, kRelativeTolerance)
+              << "block " << block << ", residual " << i << ", variable " << c << ": analytic " << a
+              << ", numeric " << n;
+        }
+      }
+    }
+  }
+  RecordProperty("worst_relative_error", std::to_string(worst));
 }
 
 TEST(PlannerTest, SenatoConvergesWithinTheStatedTolerances) {
@@ -163,7 +288,8 @@ bool SteadyStateExists(const VehicleParams& p, const PlannerOptions& o, double v
     double delta = 0.0;
     auto front = [&](double d) {
       return CombinedSlipForce(p.tyre, p.mu, p.front_load_n(), alpha_geom - d, 0.0).lateral_n *
-                 std::cos(d) - b / (a + b) * m * r * vx;
+                 std::cos(d) -
+             b / (a + b) * m * r * vx;
     };
     *ok = Bisect(front, alpha_geom, std::min(alpha_geom + 0.1784, o.max_steer_rad), &delta);
     if (!*ok) return 0.0;
@@ -206,7 +332,7 @@ TEST(PlannerTest, CircleLapMatchesTheSteadyStateEquilibrium) {
   ASSERT_TRUE(plan.ok()) << plan.status().ToString();
   EXPECT_TRUE(plan->summary.converged) << plan->summary.termination;
   double mean_l = 0.0;
-  for (const PlanNode& n : plan->nodes) mean_l += n.lateral_m / plan->nodes.size();
+  for (const PlanNode& n : plan->nodes) mean_l += n.offset_m / plan->nodes.size();
   const double rho = circle.length_m() / (2 * kPi) - mean_l;  // The CG's path radius.
   double lo = 5.0, hi = 30.0;
   ASSERT_TRUE(SteadyStateExists(o.vehicle, o, lo, rho));

@@ -3,7 +3,7 @@
 # The store: no gRPC, no Torch.
 add_library(driftlab_store STATIC trace_blob.cc sqlite_store.cc)
 target_include_directories(driftlab_store PUBLIC "${CMAKE_SOURCE_DIR}")
-target_link_libraries(driftlab_store PUBLIC driftlab_sim SQLite::SQLite3 Threads::Threads)
+target_link_libraries(driftlab_store PUBLIC driftlab_base SQLite::SQLite3 Threads::Threads)
 
 # Plans as references, curricula, evaluation laps: shared by the commands and the jobs.
 add_library(driftlab_workflows STATIC workflows.cc)
@@ -20,7 +20,9 @@ const char* const kDriftlabVersion = \"${PROJECT_VERSION}\";
 const char* const kDriftlabBuild = \"${CMAKE_CXX_COMPILER_ID} ${CMAKE_CXX_COMPILER_VERSION} ${CMAKE_BUILD_TYPE}, git ${DRIFTLAB_GIT_REVISION}\";
 }  // namespace driftlab
 ")
-add_library(driftlab_service STATIC service.cc jobs.cc sessions.cc parallel.cc "${CMAKE_CURRENT_BINARY_DIR}/build_info.cc")
+add_library(driftlab_service STATIC service.cc api.cc job_service.cc run_service.cc plan_service.cc
+            session_service.cc track_service.cc job_bodies.cc jobs.cc sessions.cc
+            "${CMAKE_CURRENT_BINARY_DIR}/build_info.cc")
 target_link_libraries(driftlab_service PUBLIC driftlab_store driftlab_workflows
   PRIVATE driftlab_proto gRPC::grpc++_reflection)
 

@@ -20,8 +20,7 @@ int RunPlanCommand(const std::vector<std::string>& args, std::ostream& out, std:
 int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
 
 // `driftlabd evaluate (--policy CKPT | --classical) --track T [--laps K] [--json]`.
-int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out,
-                       std::ostream& err);
+int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
 
 // `driftlabd serve [--listen HOST:PORT] [--db FILE] ...`: the gRPC server, until SIGTERM/SIGINT.
 int RunServeCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);

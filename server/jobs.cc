@@ -1,22 +1,71 @@
 #include "server/jobs.h"
 
+#include <algorithm>
+#include <atomic>
 #include <chrono>
+#include <condition_variable>
+#include <deque>
 #include <exception>
+#include <map>
+#include <mutex>
+#include <thread>
 
 namespace driftlab {
 
-bool JobStateEnded(const std::string& state) {
-  return state == "succeeded" || state == "failed" || state == "cancelled" ||
-         state == "interrupted";
-}
+// The runner's state; JobRunner (jobs.h) forwards to it.
+class JobRunnerImpl {
+ public:
+  JobRunnerImpl(Store* store, const JobRunnerOptions& options);
+  ~JobRunnerImpl();
+  Status Start();
+  StatusOr<JobRecord> Submit(const JobSubmission& submission, JobBody body);
+  StatusOr<JobRecord> Get(int64_t id);
+  StatusOr<JobRecord> Cancel(int64_t id);
+  Status EventsAfter(int64_t id, int64_t after_sequence, size_t max,
+                     std::vector<JobEventRecord>* events, bool* ended);
+  int64_t Subscribe(int64_t id, std::function<void()> fn);
+  void Unsubscribe(int64_t token);
+  int Shutdown(double grace_s);
+  bool has_stragglers() const { return stragglers_; }
+  const JobRunnerOptions& options() const { return options_; }
+
+ private:
+  friend class JobContext;
+  struct Live;
+  void WorkerLoop();
+  void Run(const std::shared_ptr<Live>& live);
+  // Appends an event (under mu_) and notifies subscribers (outside mu_).
+  void Emit(const std::shared_ptr<Live>& live, JobEventRecord event);
+  void EmitJob(const std::shared_ptr<Live>& live, bool persist);
+  void Notify(int64_t id);
+  void Retire(int64_t id);
+  RunRecord RunOf(const JobRecord& job, JobState state) const;
+
+  Store* store_;
+  JobRunnerOptions options_;
+  std::mutex mu_;
+  std::condition_variable cv_, idle_cv_;
+  std::map<int64_t, std::shared_ptr<Live>> live_;  // Jobs of this process.
+  std::deque<std::shared_ptr<Live>> queue_;
+  std::deque<int64_t> ended_;  // Ended jobs still in live_, oldest first.
+  std::vector<std::thread> threads_;
+  int64_t next_number_ = 1;
+  int running_ = 0;
+  bool accepting_ = false, stopping_ = false;
+  std::atomic<bool> stragglers_{false};
+
+  std::mutex sub_mu_;
+  int64_t next_token_ = 1;
+  std::map<int64_t, std::pair<int64_t, std::function<void()>>> subscribers_;
+};
 
 double UnixNow() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
 }
 
-struct JobRunner::Live {
-  JobRecord job;         // Without `request` (kept once below, not in every event).
-  std::string request;   // The serialized request, for idempotency checks.
+struct JobRunnerImpl::Live {
+  JobRecord job;        // Without `request` (kept once below, not in every event).
+  std::string request;  // The serialized request, for idempotency checks.
   JobBody body;
   std::atomic<bool> cancel{false};
   bool shutdown_cancel = false;
@@ -29,7 +78,7 @@ struct JobRunner::Live {
 double JobContext::elapsed_s() const { return UnixNow() - start_; }
 
 void JobContext::Progress(double fraction, const std::string& text) {
-  std::shared_ptr<JobRunner::Live> live;
+  std::shared_ptr<JobRunnerImpl::Live> live;
   bool persist = false;
   {
     std::lock_guard<std::mutex> lock(runner_->mu_);
@@ -49,7 +98,7 @@ void JobContext::Progress(double fraction, const std::string& text) {
 
 void JobContext::Metrics(std::vector<MetricPoint> points) {
   if (points.empty()) return;
-  std::shared_ptr<JobRunner::Live> live;
+  std::shared_ptr<JobRunnerImpl::Live> live;
   {
     std::lock_guard<std::mutex> lock(runner_->mu_);
     auto it = runner_->live_.find(job_id_);
@@ -63,7 +112,7 @@ void JobContext::Metrics(std::vector<MetricPoint> points) {
 }
 
 void JobContext::SetResult(const std::function<void(JobRecord&)>& update) {
-  std::shared_ptr<JobRunner::Live> live;
+  std::shared_ptr<JobRunnerImpl::Live> live;
   {
     std::lock_guard<std::mutex> lock(runner_->mu_);
     auto it = runner_->live_.find(job_id_);
@@ -74,10 +123,10 @@ void JobContext::SetResult(const std::function<void(JobRecord&)>& update) {
   runner_->EmitJob(live, /*persist=*/true);
 }
 
-JobRunner::JobRunner(Store* store, const JobRunnerOptions& options)
+JobRunnerImpl::JobRunnerImpl(Store* store, const JobRunnerOptions& options)
     : store_(store), options_(options) {}
 
-JobRunner::~JobRunner() {
+JobRunnerImpl::~JobRunnerImpl() {
   bool started;
   {
     std::lock_guard<std::mutex> lock(mu_);
@@ -89,7 +138,7 @@ JobRunner::~JobRunner() {
   }
 }
 
-Status JobRunner::Start() {
+Status JobRunnerImpl::Start() {
   StatusOr<int64_t> max = store_->MaxJobNumber();
   if (!max.ok()) return max.status();
   std::lock_guard<std::mutex> lock(mu_);
@@ -99,10 +148,11 @@ Status JobRunner::Start() {
   return Status::Ok();
 }
 
-RunRecord JobRunner::RunOf(const JobRecord& job, const std::string& status) const {
+RunRecord JobRunnerImpl::RunOf(const JobRecord& job, JobState state) const {
   RunRecord r;
   r.id = job.run_id;
-  r.status = status;
+  r.state = state;
+  r.error_code = job.error_code;
   r.started_unix_s = job.started_unix_s;
   r.finished_unix_s = job.finished_unix_s;
   r.error = job.error;
@@ -110,7 +160,7 @@ RunRecord JobRunner::RunOf(const JobRecord& job, const std::string& status) cons
   return r;
 }
 
-StatusOr<JobRecord> JobRunner::Submit(const JobSubmission& sub, JobBody body) {
+StatusOr<JobRecord> JobRunnerImpl::Submit(const JobSubmission& sub, JobBody body) {
   std::shared_ptr<Live> live;
   {
     std::lock_guard<std::mutex> lock(mu_);
@@ -131,9 +181,10 @@ StatusOr<JobRecord> JobRunner::Submit(const JobSubmission& sub, JobBody body) {
       }
       if (seen) {
         if (seen->kind != sub.kind || seen->request != sub.request) {
-          return Status::InvalidArgument("request_id '" + sub.request_id +
-                                         "' was already used for a different request (" +
-                                         seen->id + ")");
+          return Status::InvalidArgument("request_id " + QuoteInput(sub.request_id) +
+                                         " was already used for a different request (jobs/" +
+                                         std::to_string(seen->id) + ")")
+              .WithField("request_id");
         }
         seen->request.clear();
         return *seen;
@@ -147,21 +198,21 @@ StatusOr<JobRecord> JobRunner::Submit(const JobSubmission& sub, JobBody body) {
                                        " queued); retry later");
     }
     RunRecord run;
-    run.experiment = sub.experiment.empty() ? "default" : sub.experiment;
+    run.experiment = sub.experiment;
     run.kind = sub.kind;
-    run.status = "queued";
+    run.state = JobState::kQueued;
     run.config_json = sub.config_json;
     run.seed = sub.seed;
     run.code_version = sub.code_version;
     run.created_unix_s = UnixNow();
     run.params = sub.params;
     JobRecord job;
-    job.id = "job-" + std::to_string(next_number_);
+    job.id = next_number_;
     run.job_id = job.id;
     StatusOr<int64_t> run_id = store_->CreateRun(run);
     if (!run_id.ok()) return run_id.status();
     job.kind = sub.kind;
-    job.state = "queued";
+    job.state = JobState::kQueued;
     job.request_id = sub.request_id;
     job.request = sub.request;
     job.experiment = run.experiment;
@@ -183,22 +234,23 @@ StatusOr<JobRecord> JobRunner::Submit(const JobSubmission& sub, JobBody body) {
   return Get(live->job.id);
 }
 
-StatusOr<JobRecord> JobRunner::Get(const std::string& id) {
+StatusOr<JobRecord> JobRunnerImpl::Get(int64_t id) {
   {
     std::lock_guard<std::mutex> lock(mu_);
     auto it = live_.find(id);
     if (it != live_.end()) {
       JobRecord j = it->second->job;
+      j.request = it->second->request;
       j.last_sequence = it->second->sequence;
       return j;
     }
   }
   StatusOr<JobRecord> stored = store_->GetJob(id);
-  if (stored.ok()) stored->last_sequence = 1;
+  if (stored.ok()) stored->last_sequence = std::max<int64_t>(stored->last_sequence, 1);
   return stored;
 }
 
-StatusOr<JobRecord> JobRunner::Cancel(const std::string& id) {
+StatusOr<JobRecord> JobRunnerImpl::Cancel(int64_t id) {
   std::shared_ptr<Live> live;
   {
     std::lock_guard<std::mutex> lock(mu_);
@@ -206,31 +258,38 @@ StatusOr<JobRecord> JobRunner::Cancel(const std::string& id) {
     if (it == live_.end()) {
       StatusOr<JobRecord> stored = store_->GetJob(id);
       if (!stored.ok()) return stored.status();
-      return Status::FailedPrecondition("job " + id + " has already ended (" + stored->state + ")");
+      return Status::FailedPrecondition("jobs/" + std::to_string(id) + " has already ended (" +
+                                        JobStateName(stored->state) + ")");
     }
     live = it->second;
     if (JobStateEnded(live->job.state)) {
-      return Status::FailedPrecondition("job " + id + " has already ended (" + live->job.state + ")");
+      return Status::FailedPrecondition("jobs/" + std::to_string(id) + " has already ended (" +
+                                        JobStateName(live->job.state) + ")");
     }
     live->cancel = true;
-    if (live->job.state != "queued") return live->job;  // The body stops at its next check.
+    if (live->job.state != JobState::kQueued)
+      return live->job;  // The body stops at its next check.
     for (auto q = queue_.begin(); q != queue_.end(); ++q) {
       if (*q == live) {
         queue_.erase(q);
         break;
       }
     }
-    live->job.state = "cancelled";
+    live->job.state = JobState::kCancelled;
+    live->job.error_code = StatusCode::kCancelled;
+    live->job.error = "cancelled by a client before it ran";
     live->job.finished_unix_s = UnixNow();
     live->job.progress_text = "cancelled before it ran";
+    live->body = nullptr;  // Frees what the body holds (its track, the request's copy).
   }
-  store_->PutJob(live->job);
-  store_->UpdateRun(RunOf(live->job, "cancelled"));
-  EmitJob(live, false);
+  store_->UpdateRun(RunOf(live->job, JobState::kCancelled));
+  EmitJob(live, /*persist=*/true);
+  Retire(id);
+  std::lock_guard<std::mutex> lock(mu_);
   return live->job;
 }
 
-void JobRunner::WorkerLoop() {
+void JobRunnerImpl::WorkerLoop() {
   for (;;) {
     std::shared_ptr<Live> live;
     {
@@ -239,7 +298,7 @@ void JobRunner::WorkerLoop() {
       if (stopping_) return;
       live = queue_.front();
       queue_.pop_front();
-      live->job.state = "running";
+      live->job.state = JobState::kRunning;
       live->job.started_unix_s = UnixNow();
       live->job.progress_text = "running";
       ++running_;
@@ -253,8 +312,13 @@ void JobRunner::WorkerLoop() {
   }
 }
 
-void JobRunner::Run(const std::shared_ptr<Live>& live) {
-  store_->UpdateRun(RunOf(live->job, "running"));
+void JobRunnerImpl::Run(const std::shared_ptr<Live>& live) {
+  JobRecord started;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    started = live->job;
+  }
+  store_->UpdateRun(RunOf(started, JobState::kRunning));
   EmitJob(live, /*persist=*/true);
   JobContext ctx;
   ctx.runner_ = this;
@@ -269,6 +333,7 @@ void JobRunner::Run(const std::shared_ptr<Live>& live) {
   } catch (const std::exception& e) {
     st = Status::Internal(std::string("the job failed with an exception: ") + e.what());
   }
+  JobRecord ended;
   {
     std::lock_guard<std::mutex> lock(mu_);
     JobRecord& j = live->job;
@@ -277,25 +342,29 @@ void JobRunner::Run(const std::shared_ptr<Live>& live) {
     if (JobStateEnded(j.state)) return;
     j.finished_unix_s = UnixNow();
     if (st.ok()) {
-      j.state = "succeeded";
+      j.state = JobState::kSucceeded;
       j.progress = 1.0;
       j.progress_text = "done";
     } else if (st.code() == StatusCode::kCancelled) {
-      j.state = live->shutdown_cancel ? "interrupted" : "cancelled";
-      j.error = live->shutdown_cancel ? "the server shut down while the job ran" : "";
-      j.progress_text = j.state;
+      j.state = live->shutdown_cancel ? JobState::kInterrupted : JobState::kCancelled;
+      j.error_code = live->shutdown_cancel ? StatusCode::kAborted : StatusCode::kCancelled;
+      j.error = live->shutdown_cancel ? "the server shut down while the job ran"
+                                      : "cancelled by a client";
+      j.progress_text = JobStateName(j.state);
     } else {
-      j.state = "failed";
-      j.error = st.ToString();
+      j.state = JobState::kFailed;
+      j.error_code = st.code();
+      j.error = st.message();
       j.progress_text = "failed";
     }
+    ended = j;
   }
-  store_->UpdateRun(RunOf(live->job, live->job.state));
+  store_->UpdateRun(RunOf(ended, ended.state));
   EmitJob(live, /*persist=*/true);
-  Retire(live->job.id);
+  Retire(ended.id);
 }
 
-void JobRunner::Retire(const std::string& id) {
+void JobRunnerImpl::Retire(int64_t id) {
   // Ended jobs keep their event log for watchers for a while; beyond the newest
   // kMaxEndedJobsKept, a watcher gets the stored final state only.
   constexpr size_t kMaxEndedJobsKept = 32;
@@ -307,8 +376,8 @@ void JobRunner::Retire(const std::string& id) {
   }
 }
 
-void JobRunner::Emit(const std::shared_ptr<Live>& live, JobEventRecord event) {
-  std::string id;
+void JobRunnerImpl::Emit(const std::shared_ptr<Live>& live, JobEventRecord event) {
+  int64_t id = 0;
   {
     std::lock_guard<std::mutex> lock(mu_);
     event.sequence = ++live->sequence;
@@ -323,28 +392,35 @@ void JobRunner::Emit(const std::shared_ptr<Live>& live, JobEventRecord event) {
   Notify(id);
 }
 
-void JobRunner::EmitJob(const std::shared_ptr<Live>& live, bool persist) {
-  JobEventRecord e;
-  e.has_job = true;
+void JobRunnerImpl::EmitJob(const std::shared_ptr<Live>& live, bool persist) {
+  // The event is numbered and logged first, so that the stored row carries its sequence number
+  // (GetJob's last_sequence after a restart is then the number a watcher receives).
   JobRecord snapshot;
   {
     std::lock_guard<std::mutex> lock(mu_);
-    snapshot = live->job;
+    JobEventRecord e;
+    e.has_job = true;
+    e.sequence = ++live->sequence;
+    e.job = live->job;
+    e.job.last_sequence = e.sequence;
+    if (JobStateEnded(e.job.state) && live->final_sequence == 0) live->final_sequence = e.sequence;
+    snapshot = e.job;
+    live->events.push_back(std::move(e));
+    while (live->events.size() > options_.max_events_per_job) live->events.pop_front();
   }
   if (persist) store_->PutJob(snapshot);
-  e.job = std::move(snapshot);
-  Emit(live, std::move(e));
+  Notify(snapshot.id);
 }
 
-void JobRunner::Notify(const std::string& id) {
+void JobRunnerImpl::Notify(int64_t id) {
   std::lock_guard<std::mutex> lock(sub_mu_);
   for (auto& [token, sub] : subscribers_) {
     if (sub.first == id) sub.second();
   }
 }
 
-Status JobRunner::EventsAfter(const std::string& id, int64_t after, size_t max,
-                              std::vector<JobEventRecord>* events, bool* ended) {
+Status JobRunnerImpl::EventsAfter(int64_t id, int64_t after, size_t max,
+                                  std::vector<JobEventRecord>* events, bool* ended) {
   events->clear();
   {
     std::lock_guard<std::mutex> lock(mu_);
@@ -366,11 +442,13 @@ Status JobRunner::EventsAfter(const std::string& id, int64_t after, size_t max,
   }
   StatusOr<JobRecord> stored = store_->GetJob(id);
   if (!stored.ok()) return stored.status();
-  // A job of an earlier process (or retired): its final state, numbered after whatever the
-  // watcher saw, so that a watcher reconnecting across a restart still gets it.
+  // A job of an earlier process (or retired): its final state, numbered as GetJob says
+  // (last_sequence); nothing for a watcher that has seen it.
+  *ended = true;
+  if (after >= std::max<int64_t>(stored->last_sequence, 1)) return Status::Ok();
   {
     JobEventRecord e;
-    e.sequence = std::max<int64_t>(after + 1, 1);
+    e.sequence = std::max<int64_t>(stored->last_sequence, 1);
     e.has_job = true;
     e.job = *stored;
     e.job.request.clear();
@@ -381,41 +459,41 @@ Status JobRunner::EventsAfter(const std::string& id, int64_t after, size_t max,
   return Status::Ok();
 }
 
-int64_t JobRunner::Subscribe(const std::string& id, std::function<void()> fn) {
+int64_t JobRunnerImpl::Subscribe(int64_t id, std::function<void()> fn) {
   std::lock_guard<std::mutex> lock(sub_mu_);
   const int64_t token = next_token_++;
   subscribers_[token] = {id, std::move(fn)};
   return token;
 }
 
-void JobRunner::Unsubscribe(int64_t token) {
+void JobRunnerImpl::Unsubscribe(int64_t token) {
   std::lock_guard<std::mutex> lock(sub_mu_);
   subscribers_.erase(token);
 }
 
-int JobRunner::Shutdown(double grace_s) {
+int JobRunnerImpl::Shutdown(double grace_s) {
   std::vector<std::shared_ptr<Live>> dropped;
   {
     std::lock_guard<std::mutex> lock(mu_);
     accepting_ = false;
     for (auto& l : queue_) {
-      l->job.state = "interrupted";
+      l->job.state = JobState::kInterrupted;
+      l->job.error_code = StatusCode::kAborted;
       l->job.error = "the server shut down before the job ran";
       l->job.finished_unix_s = UnixNow();
       dropped.push_back(l);
     }
     queue_.clear();
     for (auto& [id, l] : live_) {
-      if (l->job.state == "running") {
+      if (l->job.state == JobState::kRunning) {
         l->shutdown_cancel = true;
         l->cancel = true;
       }
     }
   }
   for (auto& l : dropped) {
-    store_->PutJob(l->job);
-    store_->UpdateRun(RunOf(l->job, "interrupted"));
-    EmitJob(l, false);
+    store_->UpdateRun(RunOf(l->job, JobState::kInterrupted));
+    EmitJob(l, /*persist=*/true);
   }
   int interrupted = static_cast<int>(dropped.size());
   std::vector<std::shared_ptr<Live>> stragglers;
@@ -424,9 +502,10 @@ int JobRunner::Shutdown(double grace_s) {
     idle_cv_.wait_for(lock, std::chrono::duration<double>(grace_s), [&] { return running_ == 0; });
     stopping_ = true;
     for (auto& [id, l] : live_) {
-      if (l->shutdown_cancel && l->job.state == "interrupted") ++interrupted;
-      if (l->job.state == "running") {
-        l->job.state = "interrupted";
+      if (l->shutdown_cancel && l->job.state == JobState::kInterrupted) ++interrupted;
+      if (l->job.state == JobState::kRunning) {
+        l->job.state = JobState::kInterrupted;
+        l->job.error_code = StatusCode::kAborted;
         l->job.error = "the server shut down while the job ran (grace period over)";
         l->job.finished_unix_s = UnixNow();
         stragglers.push_back(l);
@@ -435,9 +514,8 @@ int JobRunner::Shutdown(double grace_s) {
   }
   cv_.notify_all();
   for (auto& l : stragglers) {
-    store_->PutJob(l->job);
-    store_->UpdateRun(RunOf(l->job, "interrupted"));
-    EmitJob(l, false);
+    store_->UpdateRun(RunOf(l->job, JobState::kInterrupted));
+    EmitJob(l, /*persist=*/true);
   }
   interrupted += static_cast<int>(stragglers.size());
   if (stragglers.empty()) {
@@ -448,5 +526,27 @@ int JobRunner::Shutdown(double grace_s) {
   }
   return interrupted;
 }
+
+JobRunner::JobRunner(Store* store, const JobRunnerOptions& options)
+    : impl_(std::make_unique<JobRunnerImpl>(store, options)) {}
+JobRunner::~JobRunner() = default;
+Status JobRunner::Start() { return impl_->Start(); }
+StatusOr<JobRecord> JobRunner::Submit(const JobSubmission& submission, JobBody body) {
+  return impl_->Submit(submission, std::move(body));
+}
+StatusOr<JobRecord> JobRunner::Get(int64_t id) { return impl_->Get(id); }
+StatusOr<JobRecord> JobRunner::Cancel(int64_t id) { return impl_->Cancel(id); }
+Status JobRunner::EventsAfter(int64_t id, int64_t after_sequence, size_t max,
+                              std::vector<JobEventRecord>* events, bool* ended) {
+  return impl_->EventsAfter(id, after_sequence, max, events, ended);
+}
+int64_t JobRunner::Subscribe(int64_t id, std::function<void()> fn) {
+  return impl_->Subscribe(id, std::move(fn));
+}
+void JobRunner::Unsubscribe(int64_t token) { impl_->Unsubscribe(token); }
+int JobRunner::Shutdown(double grace_s) { return impl_->Shutdown(grace_s); }
+bool JobRunner::has_stragglers() const { return impl_->has_stragglers(); }
+int JobRunner::workers() const { return impl_->options().workers; }
+int JobRunner::queue_limit() const { return impl_->options().queue_limit; }
 
 }  // namespace driftlab

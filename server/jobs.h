@@ -8,29 +8,26 @@
 #define DRIFTLAB_SERVER_JOBS_H_
 
 #include <atomic>
-#include <condition_variable>
-#include <deque>
+#include <cstdint>
 #include <functional>
 #include <map>
 #include <memory>
-#include <mutex>
 #include <string>
-#include <thread>
 #include <vector>
 
+#include "base/status.h"
 #include "server/store.h"
-#include "sim/status.h"
 
 namespace driftlab {
 
 struct JobEventRecord {
   int64_t sequence = 0;
-  bool has_job = false;            // A state/progress snapshot ...
+  bool has_job = false;  // A state/progress snapshot ...
   JobRecord job;
   std::vector<MetricPoint> metrics;  // ... or a metric batch.
 };
 
-class JobRunner;
+class JobRunnerImpl;
 
 // What a running job body sees.
 class JobContext {
@@ -39,7 +36,7 @@ class JobContext {
   const std::atomic<bool>* cancel_flag() const { return cancel_; }
   bool cancelled() const { return cancel_->load(); }
   int64_t run_id() const { return run_id_; }
-  const std::string& job_id() const { return job_id_; }
+  int64_t job_id() const { return job_id_; }
   // Seconds since the job started.
   double elapsed_s() const;
   // Progress in [0, 1] with a line of text; emitted as a job event (stored at most once a second).
@@ -51,11 +48,11 @@ class JobContext {
   Store& store() { return *store_; }
 
  private:
-  friend class JobRunner;
-  JobRunner* runner_ = nullptr;
+  friend class JobRunnerImpl;
+  JobRunnerImpl* runner_ = nullptr;
   Store* store_ = nullptr;
   const std::atomic<bool>* cancel_ = nullptr;
-  std::string job_id_;
+  int64_t job_id_ = 0;
   int64_t run_id_ = 0;
   double start_ = 0.0;
 };
@@ -64,17 +61,18 @@ using JobBody = std::function<Status(JobContext&)>;
 
 struct JobRunnerOptions {
   int workers = 1;
-  int queue_limit = 16;                // Queued (not yet running) jobs; beyond: RESOURCE_EXHAUSTED.
-  size_t max_events_per_job = 100000;  // Older events are dropped (a watcher resumes at the oldest kept).
+  int queue_limit = 16;  // Queued (not yet running) jobs; beyond: RESOURCE_EXHAUSTED.
+  size_t max_events_per_job =
+      100000;  // Older events are dropped (a watcher resumes at the oldest kept).
 };
 
 // A new job's description.
 struct JobSubmission {
-  std::string kind;          // "plan", "train", "evaluate".
-  std::string request_id;    // Idempotency key; empty: none.
-  std::string request;       // Serialized request, compared on a repeated request id.
-  std::string experiment;    // Default "default".
-  std::string config_json;   // Stored with the run.
+  JobKind kind = JobKind::kUnspecified;
+  std::string request_id;   // Idempotency key; empty: none.
+  std::string request;      // Serialized request, compared on a repeated request id.
+  std::string experiment;   // The experiment's name.
+  std::string config_json;  // Stored with the run.
   std::map<std::string, std::string> params;
   uint64_t seed = 0;
   std::string code_version;
@@ -92,20 +90,21 @@ class JobRunner {
   // INVALID_ARGUMENT when it came with a different request. RESOURCE_EXHAUSTED when the queue is
   // full; UNAVAILABLE after Shutdown began.
   StatusOr<JobRecord> Submit(const JobSubmission& submission, JobBody body);
-  StatusOr<JobRecord> Get(const std::string& id);
+  StatusOr<JobRecord> Get(int64_t id);
   // A queued job is cancelled at once; a running one is asked to stop. FAILED_PRECONDITION for a
   // job that has ended.
-  StatusOr<JobRecord> Cancel(const std::string& id);
+  StatusOr<JobRecord> Cancel(int64_t id);
 
   // Events after `after_sequence` (at most `max`), and whether the job has ended (no more events
   // will come once these are read). A job of an earlier server process (or one retired from
-  // memory) yields its final state, numbered after_sequence + 1, every time: a watcher stops
-  // after an event that carries an ended state.
-  Status EventsAfter(const std::string& id, int64_t after_sequence, size_t max,
+  // memory) yields its final state, numbered as its stored last_sequence (or after_sequence + 1
+  // when that is larger), every time: a watcher stops after an event that carries an ended
+  // state.
+  Status EventsAfter(int64_t id, int64_t after_sequence, size_t max,
                      std::vector<JobEventRecord>* events, bool* ended);
   // Calls `fn` (on the thread that emits) whenever the job has a new event or ends; returns a
   // token for Unsubscribe. After Unsubscribe returns, `fn` is not running and is not called again.
-  int64_t Subscribe(const std::string& id, std::function<void()> fn);
+  int64_t Subscribe(int64_t id, std::function<void()> fn);
   void Unsubscribe(int64_t token);
 
   // Stops accepting jobs, cancels queued ones, asks running ones to stop, and waits up to
@@ -114,45 +113,16 @@ class JobRunner {
   int Shutdown(double grace_s);
   // Whether a job body was still running at the end of Shutdown's grace period. Its thread is
   // joined by the destructor; a process about to exit may skip that with _Exit.
-  bool has_stragglers() const { return stragglers_; }
+  bool has_stragglers() const;
 
-  int workers() const { return options_.workers; }
-  int queue_limit() const { return options_.queue_limit; }
+  int workers() const;
+  int queue_limit() const;
 
  private:
-  friend class JobContext;
-  struct Live;
-  void WorkerLoop();
-  void Run(const std::shared_ptr<Live>& live);
-  // Appends an event (under mu_) and notifies subscribers (outside mu_).
-  void Emit(const std::shared_ptr<Live>& live, JobEventRecord event);
-  void EmitJob(const std::shared_ptr<Live>& live, bool persist);
-  void Notify(const std::string& id);
-  void Retire(const std::string& id);
-  RunRecord RunOf(const JobRecord& job, const std::string& status) const;
-
-  Store* store_;
-  JobRunnerOptions options_;
-  std::mutex mu_;
-  std::condition_variable cv_, idle_cv_;
-  std::map<std::string, std::shared_ptr<Live>> live_;  // Jobs of this process.
-  std::deque<std::shared_ptr<Live>> queue_;
-  std::deque<std::string> ended_;  // Ended jobs still in live_, oldest first.
-  std::vector<std::thread> threads_;
-  int64_t next_number_ = 1;
-  int running_ = 0;
-  bool accepting_ = false, stopping_ = false;
-  std::atomic<bool> stragglers_{false};
-
-  std::mutex sub_mu_;
-  int64_t next_token_ = 1;
-  std::map<int64_t, std::pair<std::string, std::function<void()>>> subscribers_;
+  std::unique_ptr<JobRunnerImpl> impl_;
 };
 
 double UnixNow();
-
-// Whether a job state is final: succeeded, failed, cancelled or interrupted.
-bool JobStateEnded(const std::string& state);
 
 }  // namespace driftlab
 

@@ -27,17 +27,17 @@ class JobRunnerTest : public ::testing::Test {
   }
   static JobSubmission Sub(const std::string& request = "r", const std::string& request_id = "") {
     JobSubmission s;
-    s.kind = "plan";
+    s.kind = JobKind::kPlan;
     s.request = request;
     s.request_id = request_id;
     s.config_json = "{}";
     return s;
   }
   // Waits until the job has ended; returns its final state.
-  std::string WaitEnded(JobRunner& r, const std::string& id) {
+  std::string WaitEnded(JobRunner& r, int64_t id) {
     for (int i = 0; i < 500; ++i) {
-      const std::string st = r.Get(id)->state;
-      if (st != "queued" && st != "running") return st;
+      const JobState st = r.Get(id)->state;
+      if (JobStateEnded(st)) return JobStateName(st);
       std::this_thread::sleep_for(std::chrono::milliseconds(10));
     }
     return "timeout";
@@ -62,9 +62,10 @@ TEST_F(JobRunnerTest, EventsAreNumberedAndEndWithTheFinalState) {
   bool ended = false;
   ASSERT_TRUE(r.EventsAfter(job->id, 0, 1000, &events, &ended).ok());
   ASSERT_TRUE(ended);
-  for (size_t i = 0; i < events.size(); ++i) EXPECT_EQ(events[i].sequence, static_cast<int64_t>(i + 1));
+  for (size_t i = 0; i < events.size(); ++i)
+    EXPECT_EQ(events[i].sequence, static_cast<int64_t>(i + 1));
   EXPECT_TRUE(events.back().has_job);
-  EXPECT_EQ(events.back().job.state, "succeeded");
+  EXPECT_EQ(events.back().job.state, JobState::kSucceeded);
   EXPECT_TRUE(events.back().job.request.empty());  // Events do not carry the request.
   ASSERT_TRUE(r.EventsAfter(job->id, events.size() - 2, 1000, &events, &ended).ok());
   EXPECT_EQ(events.size(), 2u);
@@ -93,7 +94,8 @@ TEST_F(JobRunnerTest, IdempotentSubmitAndCancelOfAQueuedJob) {
   ASSERT_TRUE(b.ok());
   StatusOr<JobRecord> cancelled = r.Cancel(b->id);
   ASSERT_TRUE(cancelled.ok());
-  EXPECT_EQ(cancelled->state, "cancelled");
+  EXPECT_EQ(cancelled->state, JobState::kCancelled);
+  EXPECT_EQ(cancelled->error_code, StatusCode::kCancelled);
   EXPECT_EQ(r.Cancel(b->id).status().code(), StatusCode::kFailedPrecondition);
   release = true;
   EXPECT_EQ(WaitEnded(r, a->id), "succeeded");
@@ -114,8 +116,9 @@ TEST_F(JobRunnerTest, ABodyPastTheGracePeriodStaysInterrupted) {
             StatusCode::kUnavailable);
   r.reset();  // Joins the body, which then returns OK: the job must stay interrupted.
   ASSERT_TRUE(store_->Flush().ok());
-  EXPECT_EQ(store_->GetJob(job->id)->state, "interrupted");
-  EXPECT_EQ(store_->GetRun(job->run_id)->status, "interrupted");
+  EXPECT_EQ(store_->GetJob(job->id)->state, JobState::kInterrupted);
+  EXPECT_EQ(store_->GetJob(job->id)->error_code, StatusCode::kAborted);
+  EXPECT_EQ(store_->GetRun(job->run_id)->state, JobState::kInterrupted);
 }
 
 TEST_F(JobRunnerTest, RetiredJobsAnswerFromTheStore) {
@@ -123,18 +126,63 @@ TEST_F(JobRunnerTest, RetiredJobsAnswerFromTheStore) {
   o.queue_limit = 100;
   JobRunner r(store_.get(), o);
   ASSERT_TRUE(r.Start().ok());
-  std::vector<std::string> ids;
+  std::vector<int64_t> ids;
   for (int i = 0; i < 40; ++i) {
     ids.push_back(r.Submit(Sub(std::to_string(i)), [](JobContext&) { return Status::Ok(); })->id);
   }
-  for (const std::string& id : ids) ASSERT_EQ(WaitEnded(r, id), "succeeded");
+  for (int64_t id : ids) ASSERT_EQ(WaitEnded(r, id), "succeeded");
   // The oldest left memory; its watch still ends with its final state.
   std::vector<JobEventRecord> events;
   bool ended = false;
-  ASSERT_TRUE(r.EventsAfter(ids.front(), 3, 10, &events, &ended).ok());
+  ASSERT_TRUE(r.EventsAfter(ids.front(), 0, 10, &events, &ended).ok());
   ASSERT_EQ(events.size(), 1u);
-  EXPECT_EQ(events[0].sequence, 4);
-  EXPECT_EQ(events[0].job.state, "succeeded");
+  EXPECT_EQ(events[0].sequence, r.Get(ids.front())->last_sequence);
+  EXPECT_EQ(events[0].job.state, JobState::kSucceeded);
+  EXPECT_TRUE(ended);
+  // A watcher that has seen the final event gets nothing more.
+  ASSERT_TRUE(r.EventsAfter(ids.front(), events[0].sequence, 10, &events, &ended).ok());
+  EXPECT_TRUE(events.empty());
+  EXPECT_TRUE(ended);
+}
+
+// Regression: after a restart GetJob said last_sequence = 1 while the watch stream numbered the
+// final event after whatever the watcher had seen.
+TEST_F(JobRunnerTest, LastSequenceAgreesWithTheWatchStreamAfterARestart) {
+  int64_t id = 0, final_sequence = 0;
+  {
+    JobRunner r(store_.get(), {});
+    ASSERT_TRUE(r.Start().ok());
+    StatusOr<JobRecord> job = r.Submit(Sub(), [](JobContext& ctx) {
+      for (int i = 0; i < 3; ++i) ctx.Metrics({{"x", i, 1.0, 0.0}});
+      return Status::Ok();
+    });
+    ASSERT_TRUE(job.ok());
+    id = job->id;
+    ASSERT_EQ(WaitEnded(r, id), "succeeded");
+    std::vector<JobEventRecord> events;
+    bool ended = false;
+    ASSERT_TRUE(r.EventsAfter(id, 0, 1000, &events, &ended).ok());
+    final_sequence = events.back().sequence;
+    EXPECT_EQ(r.Get(id)->last_sequence, final_sequence);
+    r.Shutdown(1.0);
+  }
+  ASSERT_TRUE(store_->Flush().ok());
+  JobRunner again(store_.get(), {});
+  ASSERT_TRUE(again.Start().ok());
+  EXPECT_EQ(again.Get(id)->last_sequence, final_sequence);
+  std::vector<JobEventRecord> events;
+  bool ended = false;
+  ASSERT_TRUE(again.EventsAfter(id, 0, 10, &events, &ended).ok());
+  ASSERT_EQ(events.size(), 1u);
+  EXPECT_EQ(events[0].sequence, final_sequence);
+  EXPECT_EQ(events[0].job.last_sequence, final_sequence);
+  EXPECT_TRUE(ended);
+  // A watcher one event short gets exactly the final one; one that saw it gets nothing.
+  ASSERT_TRUE(again.EventsAfter(id, final_sequence - 1, 10, &events, &ended).ok());
+  ASSERT_EQ(events.size(), 1u);
+  EXPECT_EQ(events[0].sequence, final_sequence);
+  ASSERT_TRUE(again.EventsAfter(id, final_sequence, 10, &events, &ended).ok());
+  EXPECT_TRUE(events.empty());
   EXPECT_TRUE(ended);
 }
 

@@ -12,7 +12,8 @@ namespace {
 constexpr const char* kUsage =
     "usage: driftlabd <command> [args]\n"
     "commands:\n"
-    "  serve [--listen 127.0.0.1:50051] [--db var/driftlab.db]   the gRPC server (see serve --help)\n"
+    "  serve [--listen 127.0.0.1:50051] [--db var/driftlab.db]   the gRPC server (see serve "
+    "--help)\n"
     "  track info <file|name> [--json] [--step M]   length, closure, widths, curvature, smoothing\n"
     "  track list [--json]                          built-in track names\n"
     "  plan --track <file|name> [--ds M] [--out plan.csv] [--json]\n"
@@ -38,7 +39,8 @@ int main(int argc, char** argv) {
   if (cmd == "train") return driftlab::RunTrainCommand(args, std::cout, std::cerr);
   if (cmd == "evaluate") return driftlab::RunEvaluateCommand(args, std::cout, std::cerr);
   if (cmd == "version") {
-    std::cout << "driftlabd " << driftlab::kDriftlabVersion << " (" << driftlab::kDriftlabBuild << ")\n";
+    std::cout << "driftlabd " << driftlab::kDriftlabVersion << " (" << driftlab::kDriftlabBuild
+              << ")\n";
     return 0;
   }
   std::cerr << "driftlabd: unknown command '" << cmd << "'\n" << kUsage;

@@ -9,10 +9,10 @@
 #include <ostream>
 #include <thread>
 
+#include "base/angles.h"
 #include "planner/planner.h"
 #include "server/commands.h"
 #include "server/signals.h"
-#include "sim/angles.h"
 #include "sim/builtin_tracks.h"
 
 namespace driftlab {
@@ -111,9 +111,9 @@ int RunPlanCommand(const std::vector<std::string>& args, std::ostream& out, std:
   if (!quiet && !json && isatty(STDERR_FILENO)) {
     control.on_progress = [&err](const PlannerProgress& p) {
       err << "\rlevel " << p.level + 1 << "/" << p.levels << "  iteration " << std::setw(3)
-          << p.outer_iteration + 1 << "  lap " << std::fixed << std::setprecision(3)
-          << p.lap_time_s << " s  defect " << std::scientific << std::setprecision(1)
-          << p.max_scaled_defect << std::defaultfloat << "   " << std::flush;
+          << p.outer_iteration + 1 << "  lap " << std::fixed << std::setprecision(3) << p.lap_time_s
+          << " s  defect " << std::scientific << std::setprecision(1) << p.max_scaled_defect
+          << std::defaultfloat << "   " << std::flush;
     };
   }
   StatusOr<Plan> plan = PlanMinimumLapTime(*track, options, control);
@@ -144,8 +144,7 @@ int RunPlanCommand(const std::vector<std::string>& args, std::ostream& out, std:
         << "point mass, same path " << point_mass << " s (plan / point mass "
         << plan->lap_time_s / point_mass << ")\n"
         << "max sideslip          " << RadToDeg(max_beta) << " deg\n"
-        << "converged             " << (s.converged ? "yes" : "NO") << ": " << s.termination
-        << "\n"
+        << "converged             " << (s.converged ? "yes" : "NO") << ": " << s.termination << "\n"
         << "iterations            " << s.outer_iterations << " outer, " << s.inner_iterations
         << " inner\n"
         << "solve time            " << s.solve_time_s << " s\n"

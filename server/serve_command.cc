@@ -105,7 +105,8 @@ int RunServeCommand(const std::vector<std::string>& args, std::ostream& out, std
   while (!stop->load()) std::this_thread::sleep_for(std::chrono::milliseconds(50));
   err << "driftlabd: shutting down (grace " << grace_s << " s)" << std::endl;
   const int interrupted = (*server)->Shutdown(grace_s);
-  err << "driftlabd: stopped" << (interrupted ? ", " + std::to_string(interrupted) + " job(s) interrupted" : "")
+  err << "driftlabd: stopped"
+      << (interrupted ? ", " + std::to_string(interrupted) + " job(s) interrupted" : "")
       << std::endl;
   const Status flushed = (*store)->Flush();
   if (!flushed.ok()) err << "driftlabd serve: " << flushed.message() << "\n";

@@ -1,5 +1,6 @@
-// Server figures (docs/benchmarks.md): Step round trips over loopback gRPC from a C++ client, one
-// env per call and batched; metric rows into SQLite.
+// Server figures (docs/benchmarks.md): StepSession round trips over loopback gRPC from a C++
+// client, one env per call and batched, unary and over one StreamSession stream; metric rows into
+// SQLite.
 #include <benchmark/benchmark.h>
 #include <grpcpp/grpcpp.h>
 #include <unistd.h>
@@ -23,45 +24,80 @@ std::string BenchDb(const char* tag) {
   return (dir / "bench.db").string();
 }
 
-void BM_SimStep(benchmark::State& state) {
-  const int envs = static_cast<int>(state.range(0));
-  const int step_threads = static_cast<int>(state.range(1));
-  const std::string db = BenchDb("sim");
-  auto store = std::move(SqliteStore::Open(db)).value();
-  ServerOptions o;
-  o.listen = "127.0.0.1:0";
-  o.data_dir = std::filesystem::path(db).parent_path().string();
-  o.sessions.step_threads = step_threads;
-  auto server = std::move(DriftlabServer::Start(store.get(), o)).value();
-  auto channel = grpc::CreateChannel("127.0.0.1:" + std::to_string(server->port()),
-                                     grpc::InsecureChannelCredentials());
-  auto sim = pb::Sim::NewStub(channel);
+// A server on loopback over a fresh SQLite file, removed with it.
+class BenchServer {
+ public:
+  explicit BenchServer(const char* tag, int step_threads = -1) : db_(BenchDb(tag)) {
+    store_ = std::move(SqliteStore::Open(db_)).value();
+    ServerOptions o;
+    o.listen = "127.0.0.1:0";
+    o.data_dir = std::filesystem::path(db_).parent_path().string();
+    o.sessions.step_threads = step_threads;
+    server_ = std::move(DriftlabServer::Start(store_.get(), o)).value();
+  }
+  ~BenchServer() {
+    server_->Shutdown(1.0);
+    server_.reset();
+    store_.reset();
+    std::filesystem::remove_all(std::filesystem::path(db_).parent_path());
+  }
+  std::string target() const { return "127.0.0.1:" + std::to_string(server_->port()); }
+
+ private:
+  std::string db_;
+  std::unique_ptr<SqliteStore> store_;
+  std::unique_ptr<DriftlabServer> server_;
+};
+
+// Creates and resets an auto-resetting session of `envs` envs on senato; returns its name, or
+// empty after reporting the error on `state`.
+std::string OpenSession(pb::SessionService::Stub& sessions, int envs, benchmark::State& state) {
   pb::CreateSessionRequest c;
-  c.mutable_track()->set_name("senato");
-  c.set_num_envs(envs);
-  c.set_auto_reset(true);
-  pb::CreateSessionResponse sess;
-  {
-    grpc::ClientContext ctx;
-    if (!sim->CreateSession(&ctx, c, &sess).ok()) state.SkipWithError("CreateSession failed");
+  pb::SessionConfig* config = c.mutable_session()->mutable_config();
+  config->mutable_track()->set_track("tracks/senato");
+  config->set_num_envs(envs);
+  config->set_auto_reset(true);
+  pb::Session sess;
+  grpc::ClientContext ctx;
+  grpc::Status st = sessions.CreateSession(&ctx, c, &sess);
+  if (!st.ok()) {
+    state.SkipWithError(("CreateSession: " + st.error_message()).c_str());
+    return "";
   }
-  {
-    grpc::ClientContext ctx;
-    pb::ResetRequest r;
-    r.set_session_id(sess.session_id());
-    pb::ResetResponse rr;
-    sim->Reset(&ctx, r, &rr);
+  grpc::ClientContext rctx;
+  pb::ResetSessionRequest r;
+  r.set_session(sess.name());
+  pb::ResetSessionResponse rr;
+  st = sessions.ResetSession(&rctx, r, &rr);
+  if (!st.ok()) {
+    state.SkipWithError(("ResetSession: " + st.error_message()).c_str());
+    return "";
   }
-  pb::StepRequest step;
-  step.set_session_id(sess.session_id());
+  return sess.name();
+}
+
+pb::StepSessionRequest StepOf(const std::string& session, int envs) {
+  pb::StepSessionRequest step;
+  step.set_session(session);
   for (int i = 0; i < envs; ++i) {
     step.add_actions(0.02);
     step.add_actions(0.65);
   }
-  pb::StepResponse resp;
+  return step;
+}
+
+void BM_SimStep(benchmark::State& state) {
+  const int envs = static_cast<int>(state.range(0));
+  BenchServer server("sim", static_cast<int>(state.range(1)));
+  auto sessions = pb::SessionService::NewStub(
+      grpc::CreateChannel(server.target(), grpc::InsecureChannelCredentials()));
+  const std::string session = OpenSession(*sessions, envs, state);
+  if (session.empty()) return;
+  const pb::StepSessionRequest step = StepOf(session, envs);
+  pb::StepSessionResponse resp;
   for (auto _ : state) {
     grpc::ClientContext ctx;
-    grpc::Status st = sim->Step(&ctx, step, &resp);
+    grpc::Status st = sessions->StepSession(&ctx, step, &resp);
     if (!st.ok()) {
       state.SkipWithError(st.error_message().c_str());
       break;
@@ -69,10 +105,8 @@ void BM_SimStep(benchmark::State& state) {
     benchmark::DoNotOptimize(resp.rewards_size());
   }
   state.SetItemsProcessed(state.iterations() * envs);  // Env steps.
-  state.counters["calls_per_s"] = benchmark::Counter(static_cast<double>(state.iterations()),
-                                                     benchmark::Counter::kIsRate);
-  server->Shutdown(1.0);
-  std::filesystem::remove_all(std::filesystem::path(db).parent_path());
+  state.counters["calls_per_s"] =
+      benchmark::Counter(static_cast<double>(state.iterations()), benchmark::Counter::kIsRate);
 }
 // Args: envs per call, threads beside the handler that step a batch (0: the handler alone).
 BENCHMARK(BM_SimStep)
@@ -86,61 +120,88 @@ BENCHMARK(BM_SimStep)
     ->UseRealTime()
     ->Unit(benchmark::kMicrosecond);
 
-// Unary Step round trips with K client threads in flight at once, each on its own one-env
+// The same steps over one StreamSession stream, lock-step (Write, then Read its answer), as a
+// client stepping one env at a time does: no per-call set-up.
+void BM_SimStepStream(benchmark::State& state) {
+  const int envs = static_cast<int>(state.range(0));
+  BenchServer server("simstream", 0);
+  auto sessions = pb::SessionService::NewStub(
+      grpc::CreateChannel(server.target(), grpc::InsecureChannelCredentials()));
+  const std::string session = OpenSession(*sessions, envs, state);
+  if (session.empty()) return;
+  pb::SessionRequest req;
+  *req.mutable_step() = StepOf(session, envs);
+  pb::SessionResponse resp;
+  grpc::ClientContext ctx;
+  auto stream = sessions->StreamSession(&ctx);
+  for (auto _ : state) {
+    if (!stream->Write(req) || !stream->Read(&resp)) {
+      state.SkipWithError("the stream ended");
+      break;
+    }
+    if (resp.has_error()) {
+      state.SkipWithError(resp.error().message().c_str());
+      break;
+    }
+    benchmark::DoNotOptimize(resp.step().rewards_size());
+  }
+  stream->WritesDone();
+  while (stream->Read(&resp)) {
+  }
+  stream->Finish();
+  state.SetItemsProcessed(state.iterations() * envs);  // Env steps.
+  state.counters["calls_per_s"] =
+      benchmark::Counter(static_cast<double>(state.iterations()), benchmark::Counter::kIsRate);
+}
+BENCHMARK(BM_SimStepStream)
+    ->ArgNames({"envs"})
+    ->Arg(1)
+    ->Arg(16)
+    ->UseRealTime()
+    ->Unit(benchmark::kMicrosecond);
+
+// Unary StepSession round trips with K client threads in flight at once, each on its own one-env
 // session (one call per thread at a time): items = calls.
 void BM_SimStepConcurrentClients(benchmark::State& state) {
   const int clients = static_cast<int>(state.range(0));
-  const std::string db = BenchDb("simc");
-  auto store = std::move(SqliteStore::Open(db)).value();
-  ServerOptions o;
-  o.listen = "127.0.0.1:0";
-  o.data_dir = std::filesystem::path(db).parent_path().string();
-  auto server = std::move(DriftlabServer::Start(store.get(), o)).value();
-  const std::string target = "127.0.0.1:" + std::to_string(server->port());
+  BenchServer server("simc");
   struct Client {
-    std::unique_ptr<pb::Sim::Stub> sim;
-    pb::StepRequest step;
+    std::unique_ptr<pb::SessionService::Stub> sessions;
+    pb::StepSessionRequest step;
   };
   std::vector<Client> cs(clients);
   for (Client& c : cs) {
     // A channel per client thread, as separate client processes would have.
     grpc::ChannelArguments args;
     args.SetInt("grpc.channel_id", static_cast<int>(&c - cs.data()));
-    c.sim = pb::Sim::NewStub(grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args));
-    pb::CreateSessionRequest req;
-    req.mutable_track()->set_name("senato");
-    req.set_auto_reset(true);
-    pb::CreateSessionResponse sess;
-    grpc::ClientContext ctx;
-    c.sim->CreateSession(&ctx, req, &sess);
-    grpc::ClientContext rctx;
-    pb::ResetRequest r;
-    r.set_session_id(sess.session_id());
-    pb::ResetResponse rr;
-    c.sim->Reset(&rctx, r, &rr);
-    c.step.set_session_id(sess.session_id());
-    c.step.add_actions(0.02);
-    c.step.add_actions(0.65);
+    c.sessions = pb::SessionService::NewStub(
+        grpc::CreateCustomChannel(server.target(), grpc::InsecureChannelCredentials(), args));
+    const std::string session = OpenSession(*c.sessions, 1, state);
+    if (session.empty()) return;
+    c.step = StepOf(session, 1);
   }
   constexpr int kCallsPerThread = 500;
   for (auto _ : state) {
     std::vector<std::thread> threads;
     for (Client& c : cs) {
       threads.emplace_back([&c] {
-        pb::StepResponse resp;
+        pb::StepSessionResponse resp;
         for (int i = 0; i < kCallsPerThread; ++i) {
           grpc::ClientContext ctx;
-          c.sim->Step(&ctx, c.step, &resp);
+          c.sessions->StepSession(&ctx, c.step, &resp);
         }
       });
     }
     for (std::thread& t : threads) t.join();
   }
   state.SetItemsProcessed(state.iterations() * clients * kCallsPerThread);
-  server->Shutdown(1.0);
-  std::filesystem::remove_all(std::filesystem::path(db).parent_path());
 }
-BENCHMARK(BM_SimStepConcurrentClients)->Arg(1)->Arg(2)->Arg(4)->UseRealTime()->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_SimStepConcurrentClients)
+    ->Arg(1)
+    ->Arg(2)
+    ->Arg(4)
+    ->UseRealTime()
+    ->Unit(benchmark::kMillisecond);
 
 // Metric rows committed per second: batches of 1000 rows, each committed (Flush) inside the
 // timing.
@@ -149,8 +210,8 @@ void BM_StoreMetricRows(benchmark::State& state) {
   auto store = std::move(SqliteStore::Open(db)).value();
   RunRecord r;
   r.experiment = "bench";
-  r.kind = "train";
-  r.status = "running";
+  r.kind = JobKind::kTrain;
+  r.state = JobState::kRunning;
   r.config_json = "{}";
   const int64_t run = *store->CreateRun(r);
   const int batch = static_cast<int>(state.range(0));

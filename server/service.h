@@ -1,4 +1,5 @@
-// The gRPC server: the Jobs, Sim and Query services of proto/driftlab/v1, standard health and
+// The gRPC server: the services of proto/driftlab/v1 (JobService, RunService, PlanService,
+// LapService, SessionService, TrackService, InfoService), standard health and
 // reflection, over a Store, a JobRunner and a SessionManager. This header keeps gRPC and the
 // generated code out of its includers.
 #ifndef DRIFTLAB_SERVER_SERVICE_H_
@@ -7,10 +8,10 @@
 #include <memory>
 #include <string>
 
+#include "base/status.h"
 #include "server/jobs.h"
 #include "server/sessions.h"
 #include "server/store.h"
-#include "sim/status.h"
 
 namespace driftlab {
 
@@ -19,14 +20,17 @@ struct ServerOptions {
   std::string data_dir = "var";            // Checkpoints go to data_dir/runs/<run id>/.
   JobRunnerOptions jobs;
   SessionLimits sessions;
-  int max_message_bytes = 64 << 20;        // Traces of long laps fit.
-  int planner_threads = 1;                 // Default Ceres threads of a plan job.
+  int max_message_bytes = 64 << 20;  // Traces of long laps fit.
+  int planner_threads = 1;           // Default Ceres threads of a plan job.
+  // OK, or the first bad option (field() names it).
+  Status IsValid() const;
 };
 
 class DriftlabServer {
  public:
   // Starts listening and serving. `store` must outlive the server.
-  static StatusOr<std::unique_ptr<DriftlabServer>> Start(Store* store, const ServerOptions& options);
+  static StatusOr<std::unique_ptr<DriftlabServer>> Start(Store* store,
+                                                         const ServerOptions& options);
   ~DriftlabServer();
 
   int port() const;

@@ -1,8 +1,14 @@
 #include "server/sessions.h"
 
-#include <cmath>
-#include <sstream>
+#include <algorithm>
+#include <cstdio>
+#include <map>
+#include <mutex>
+#include <random>
 #include <thread>
+#include <utility>
+
+#include "base/parallel.h"
 
 namespace driftlab {
 
@@ -11,213 +17,138 @@ int StepThreads(const SessionLimits& l) {
   if (l.step_threads >= 0) return l.step_threads;
   return std::max(0, static_cast<int>(std::thread::hardware_concurrency()) - 1);
 }
-// Envs per chunk of a parallel batch: an env step is ~5 us, a hand-off ~1 us.
-constexpr size_t kEnvsPerChunk = 16;
+
+Status TooManySessions(size_t open) {
+  return Status::ResourceExhausted("the server has " + std::to_string(open) +
+                                   " open sessions, its limit; close one first");
+}
 }  // namespace
 
-SessionManager::SessionManager(const SessionLimits& limits)
-    : limits_(limits), pool_(StepThreads(limits)) {}
+struct SessionManager::Impl {
+  struct Session {
+    std::mutex mu;  // One call on the session at a time.
+    std::unique_ptr<VectorEnv> envs;
+    SessionInfo info;          // Its id, specs and description; last_used_s and steps are
+                               // guarded by Impl::mu.
+    double last_used_s = 0.0;  // Guarded by Impl::mu.
+    bool closed = false;       // Guarded by mu.
+  };
 
-struct SessionManager::Session {
-  std::mutex mu;
-  std::vector<std::unique_ptr<DriftEnv>> envs;
-  std::vector<uint8_t> ready;       // Reset and not ended.
-  std::vector<uint64_t> next_seed;  // Seed of each env's next reset.
-  std::vector<StepResult> results;  // Per env, reused across steps.
-  std::vector<std::vector<double>> reset_obs;
-  std::vector<uint8_t> reset;       // Per env: auto-reset in this step.
-  bool auto_reset = false;
-  double last_used_s = 0.0;
-  bool closed = false;
+  explicit Impl(const SessionLimits& l) : limits(l), pool(StepThreads(l)) {}
+
+  // The open session `id`, marked as used at now_s; NOT_FOUND when it is not open.
+  StatusOr<std::shared_ptr<Session>> Find(const std::string& id, double now_s) {
+    std::lock_guard<std::mutex> lock(mu);
+    auto it = sessions.find(id);
+    if (it == sessions.end()) {
+      return Status::NotFound(QuoteInput("sessions/" + id, 60) +
+                              " is not open (never created, deleted, or expired)");
+    }
+    it->second->last_used_s = now_s;
+    return it->second;
+  }
+
+  const SessionLimits limits;
+  ParallelFor pool;  // Shared by every session's steps.
+  mutable std::mutex mu;
+  std::map<std::string, std::shared_ptr<Session>> sessions;
+  std::mt19937_64 ids{std::random_device{}()};  // Session ids; guarded by mu.
 };
 
+SessionManager::SessionManager(const SessionLimits& limits)
+    : impl_(std::make_unique<Impl>(limits)) {}
+
+SessionManager::~SessionManager() = default;
+
+const SessionLimits& SessionManager::limits() const { return impl_->limits; }
+
 StatusOr<SessionInfo> SessionManager::Create(const SessionSpec& spec, double now_s) {
-  if (spec.num_envs < 1 || spec.num_envs > limits_.max_envs_per_session) {
-    return Status::InvalidArgument("num_envs = " + std::to_string(spec.num_envs) +
-                                   " is out of range [1, " +
-                                   std::to_string(limits_.max_envs_per_session) + "]");
+  Impl& m = *impl_;
+  if (spec.num_envs < 1 || spec.num_envs > m.limits.max_envs_per_session) {
+    return OutOfRange("SessionSpec", "num_envs", spec.num_envs,
+                      "[1, " + std::to_string(m.limits.max_envs_per_session) + "]");
   }
   {
-    std::lock_guard<std::mutex> lock(mu_);
-    if (static_cast<int>(sessions_.size()) >= limits_.max_sessions) {
-      return Status::ResourceExhausted("the server has " + std::to_string(sessions_.size()) +
-                                       " open sessions, its limit; close one first");
+    std::lock_guard<std::mutex> lock(m.mu);
+    if (static_cast<int>(m.sessions.size()) >= m.limits.max_sessions) {
+      return TooManySessions(m.sessions.size());
     }
   }
-  auto s = std::make_shared<Session>();
-  for (int i = 0; i < spec.num_envs; ++i) {
-    StatusOr<std::unique_ptr<DriftEnv>> env = DriftEnv::Create(spec.track, spec.reference, spec.env);
-    if (!env.ok()) return env.status();
-    s->envs.push_back(std::move(env).value());
-    s->next_seed.push_back(spec.seed + static_cast<uint64_t>(i));
-  }
-  s->ready.assign(spec.num_envs, 0);
-  s->auto_reset = spec.auto_reset;
-  s->last_used_s = now_s;
-  std::lock_guard<std::mutex> lock(mu_);
-  if (static_cast<int>(sessions_.size()) >= limits_.max_sessions) {
-    return Status::ResourceExhausted("the server has " + std::to_string(sessions_.size()) +
-                                     " open sessions, its limit; close one first");
-  }
+  // Build the envs outside the lock; the quota is checked again before the session opens.
+  VectorEnvConfig config;
+  config.track = spec.track;
+  config.reference = spec.reference;
+  config.env = spec.env;
+  config.num_envs = spec.num_envs;
+  config.seed = spec.seed;
+  config.auto_reset = spec.auto_reset;
+  StatusOr<std::unique_ptr<VectorEnv>> envs = VectorEnv::Create(config, &m.pool);
+  if (!envs.ok()) return envs.status();
+  auto s = std::make_shared<Impl::Session>();
+  s->envs = std::move(envs).value();
   SessionInfo info;
-  info.id = "sess-" + std::to_string(next_++);
-  info.observation_spec = s->envs[0]->observation_spec();
-  info.action_spec = s->envs[0]->action_spec();
-  info.control_period_s = s->envs[0]->config().control_dt_s;
-  s->last_used_s = now_s;
-  sessions_[info.id] = s;
-  return info;
-}
-
-StatusOr<std::shared_ptr<SessionManager::Session>> SessionManager::Find(const std::string& id,
-                                                                        double now_s) {
-  std::lock_guard<std::mutex> lock(mu_);
-  auto it = sessions_.find(id);
-  if (it == sessions_.end()) {
-    return Status::NotFound("session_id '" + id + "' is not open (never created, closed, or expired)");
+  info.observation_spec = s->envs->observation_spec();
+  info.action_spec = s->envs->action_spec();
+  info.control_period_s = s->envs->env_config().control_dt_s;
+  std::lock_guard<std::mutex> lock(m.mu);
+  if (static_cast<int>(m.sessions.size()) >= m.limits.max_sessions) {
+    return TooManySessions(m.sessions.size());
   }
-  it->second->last_used_s = now_s;
-  return it->second;
+  do {
+    char id[17];
+    std::snprintf(id, sizeof id, "%016llx", static_cast<unsigned long long>(m.ids()));
+    info.id = id;
+  } while (m.sessions.count(info.id) != 0);
+  info.num_envs = spec.num_envs;
+  info.reference_lap_time_s = spec.reference->total_time_s();
+  info.track_length_m = spec.track->length_m();
+  info.created_s = now_s;
+  info.description = spec.description;
+  s->info = info;
+  s->last_used_s = now_s;
+  m.sessions[info.id] = s;
+  info.last_used_s = now_s;
+  return info;
 }
 
 Status SessionManager::Reset(const std::string& id, const std::vector<int>& env_indices,
                              std::optional<uint64_t> seed, double now_s,
                              std::vector<double>* observations, int* obs_dim) {
-  StatusOr<std::shared_ptr<Session>> found = Find(id, now_s);
+  StatusOr<std::shared_ptr<Impl::Session>> found = impl_->Find(id, now_s);
   if (!found.ok()) return found.status();
-  Session& s = **found;
+  Impl::Session& s = **found;
   std::lock_guard<std::mutex> lock(s.mu);
-  if (s.closed) return Status::NotFound("session_id '" + id + "' is closed");
-  const int n = static_cast<int>(s.envs.size());
-  std::vector<int> list = env_indices;
-  if (list.empty()) {
-    for (int i = 0; i < n; ++i) list.push_back(i);
-  }
-  if (static_cast<int>(list.size()) > n) {
-    return Status::InvalidArgument("env_indices has " + std::to_string(list.size()) +
-                                   " entries; the session has " + std::to_string(n) + " envs");
-  }
-  std::vector<uint8_t> seen(n, 0);
-  for (size_t k = 0; k < list.size(); ++k) {
-    if (list[k] >= 0 && list[k] < n && seen[list[k]]++) {
-      return Status::InvalidArgument("env_indices[" + std::to_string(k) + "] = " +
-                                     std::to_string(list[k]) + " is listed twice");
-    }
-    if (list[k] < 0 || list[k] >= n) {
-      return Status::InvalidArgument("env_indices[" + std::to_string(k) + "] = " +
-                                     std::to_string(list[k]) + " is out of range [0, " +
-                                     std::to_string(n - 1) + "]");
-    }
-  }
-  *obs_dim = s.envs[0]->observation_spec().size();
-  observations->clear();
-  observations->reserve(list.size() * *obs_dim);
-  std::vector<double> obs;
-  for (size_t k = 0; k < list.size(); ++k) {
-    const int i = list[k];
-    if (seed) s.next_seed[i] = *seed + k;
-    s.envs[i]->Reset(s.next_seed[i], &obs);
-    // The next reset of this env without a seed continues its own sequence.
-    s.next_seed[i] += static_cast<uint64_t>(n);
-    s.ready[i] = 1;
-    observations->insert(observations->end(), obs.begin(), obs.end());
-  }
+  if (s.closed) return Status::NotFound("sessions/" + id + " is deleted");
+  if (Status st = s.envs->Reset(env_indices, seed, observations); !st.ok()) return st;
+  *obs_dim = s.envs->observation_spec().size();
   return Status::Ok();
 }
 
 Status SessionManager::Step(const std::string& id, const double* actions, size_t count,
                             double now_s, StepBatch* out) {
-  StatusOr<std::shared_ptr<Session>> found = Find(id, now_s);
+  StatusOr<std::shared_ptr<Impl::Session>> found = impl_->Find(id, now_s);
   if (!found.ok()) return found.status();
-  Session& s = **found;
+  Impl::Session& s = **found;
   std::lock_guard<std::mutex> lock(s.mu);
-  if (s.closed) return Status::NotFound("session_id '" + id + "' is closed");
-  const size_t n = s.envs.size();
-  const BoxSpec& spec = s.envs[0]->action_spec();
-  const size_t dim = static_cast<size_t>(spec.size());
-  if (count != n * dim) {
-    return Status::InvalidArgument("actions has " + std::to_string(count) + " values; this session needs " +
-                                   std::to_string(n * dim) + " (" + std::to_string(n) + " envs x " +
-                                   std::to_string(dim) + ")");
+  if (s.closed) return Status::NotFound("sessions/" + id + " is deleted");
+  Status st = s.envs->Step(actions, count, out);
+  if (st.ok()) {
+    std::lock_guard<std::mutex> lock_m(impl_->mu);
+    ++s.info.steps;
   }
-  for (size_t i = 0; i < count; ++i) {
-    const size_t e = i / dim, k = i % dim;
-    const double a = actions[i];
-    if (!(a >= spec.low[k] && a <= spec.high[k])) {
-      std::ostringstream os;
-      os << "actions[" << i << "] (env " << e << " " << spec.names[k] << ") = " << a
-         << " is outside [" << spec.low[k] << ", " << spec.high[k] << "]";
-      return Status::InvalidArgument(os.str());
-    }
-  }
-  for (size_t e = 0; e < n; ++e) {
-    if (!s.ready[e]) {
-      return Status::FailedPrecondition("env " + std::to_string(e) +
-                                        " has no running episode (never reset, or it ended); "
-                                        "call Reset");
-    }
-  }
-  const int obs_dim = s.envs[0]->observation_spec().size();
-  out->obs_dim = obs_dim;
-  out->observations.resize(n * obs_dim);
-  for (auto* v : {&out->rewards, &out->lap_time_s, &out->progress_m, &out->speed_mps,
-                  &out->sideslip_rad, &out->time_s}) {
-    v->resize(n);
-  }
-  out->terminated.resize(n);
-  out->truncated.resize(n);
-  out->end_reasons.resize(n);
-  out->final_observations.clear();
-  s.results.resize(n);
-  s.reset_obs.resize(n);
-  s.reset.assign(n, 0);
-  std::vector<uint8_t>& reset = s.reset;
-  // Each env writes only its own slots, so the batch steps in parallel and stays deterministic.
-  auto step_one = [&](size_t e) {
-    DriftEnv& env = *s.envs[e];
-    StepResult& r = s.results[e];
-    // Validated above (actions in range, episode running): Step cannot fail here.
-    (void)env.Step(actions + e * dim, static_cast<int>(dim), &r);
-    out->rewards[e] = r.reward;
-    out->terminated[e] = r.terminated;
-    out->truncated[e] = r.truncated;
-    out->end_reasons[e] = r.end_reason;
-    out->lap_time_s[e] = r.info.lap_time_s;
-    out->progress_m[e] = r.info.progress_m;
-    out->speed_mps[e] = r.info.speed_mps;
-    out->sideslip_rad[e] = r.info.sideslip_rad;
-    out->time_s[e] = r.info.time_s;
-    const std::vector<double>* next = &r.observation;
-    if (r.terminated || r.truncated) {
-      if (s.auto_reset) {
-        env.Reset(s.next_seed[e], &s.reset_obs[e]);
-        s.next_seed[e] += n;
-        next = &s.reset_obs[e];
-        reset[e] = 1;
-      } else {
-        s.ready[e] = 0;
-      }
-    }
-    std::copy(next->begin(), next->end(), out->observations.begin() + e * obs_dim);
-  };
-  pool_.Run(n, kEnvsPerChunk, step_one);
-  for (size_t e = 0; e < n; ++e) {
-    if (reset[e]) {
-      const std::vector<double>& last = s.results[e].observation;
-      out->final_observations.insert(out->final_observations.end(), last.begin(), last.end());
-    }
-  }
-  return Status::Ok();
+  return st;
 }
 
 Status SessionManager::Close(const std::string& id) {
-  std::shared_ptr<Session> s;
+  std::shared_ptr<Impl::Session> s;
   {
-    std::lock_guard<std::mutex> lock(mu_);
-    auto it = sessions_.find(id);
-    if (it == sessions_.end()) return Status::NotFound("session_id '" + id + "' is not open");
+    std::lock_guard<std::mutex> lock(impl_->mu);
+    auto it = impl_->sessions.find(id);
+    if (it == impl_->sessions.end()) {
+      return Status::NotFound(QuoteInput("sessions/" + id, 60) + " is not open");
+    }
     s = it->second;
-    sessions_.erase(it);
+    impl_->sessions.erase(it);
   }
   std::lock_guard<std::mutex> lock(s->mu);
   s->closed = true;
@@ -225,11 +156,12 @@ Status SessionManager::Close(const std::string& id) {
 }
 
 int SessionManager::ExpireIdle(double now_s) {
-  std::lock_guard<std::mutex> lock(mu_);
+  Impl& m = *impl_;
+  std::lock_guard<std::mutex> lock(m.mu);
   int n = 0;
-  for (auto it = sessions_.begin(); it != sessions_.end();) {
-    if (now_s - it->second->last_used_s > limits_.idle_timeout_s) {
-      it = sessions_.erase(it);
+  for (auto it = m.sessions.begin(); it != m.sessions.end();) {
+    if (now_s - it->second->last_used_s > m.limits.idle_timeout_s) {
+      it = m.sessions.erase(it);
       ++n;
     } else {
       ++it;
@@ -239,8 +171,30 @@ int SessionManager::ExpireIdle(double now_s) {
 }
 
 int SessionManager::open() const {
-  std::lock_guard<std::mutex> lock(mu_);
-  return static_cast<int>(sessions_.size());
+  std::lock_guard<std::mutex> lock(impl_->mu);
+  return static_cast<int>(impl_->sessions.size());
+}
+
+StatusOr<SessionInfo> SessionManager::Get(const std::string& id) const {
+  std::lock_guard<std::mutex> lock(impl_->mu);
+  auto it = impl_->sessions.find(id);
+  if (it == impl_->sessions.end()) {
+    return Status::NotFound(QuoteInput("sessions/" + id, 60) + " is not open");
+  }
+  SessionInfo info = it->second->info;
+  info.last_used_s = it->second->last_used_s;
+  return info;
+}
+
+std::vector<SessionInfo> SessionManager::List(const std::string& after_id, int limit) const {
+  std::lock_guard<std::mutex> lock(impl_->mu);
+  std::vector<SessionInfo> out;
+  for (auto it = impl_->sessions.upper_bound(after_id);
+       it != impl_->sessions.end() && static_cast<int>(out.size()) < limit; ++it) {
+    out.push_back(it->second->info);
+    out.back().last_used_s = it->second->last_used_s;
+  }
+  return out;
 }
 
 }  // namespace driftlab

@@ -1,20 +1,20 @@
 // Simulator sessions: sets of drift environments that a remote client resets and steps. Each
-// session holds num_envs envs on one track and reference, stepped together by one call. Idle
-// sessions expire; the number open is capped. Proto-free: the service converts.
+// session is a VectorEnv (sim/vector_env.h) of num_envs envs on one track and reference, stepped
+// together by one call; the manager owns the sessions' ids, caps how many are open, expires idle
+// ones and shares one step pool among them. Proto-free: the service converts.
 #ifndef DRIFTLAB_SERVER_SESSIONS_H_
 #define DRIFTLAB_SERVER_SESSIONS_H_
 
+#include <cstddef>
 #include <cstdint>
-#include <map>
 #include <memory>
-#include <mutex>
 #include <optional>
 #include <string>
 #include <vector>
 
-#include "server/parallel.h"
+#include "base/status.h"
 #include "sim/env.h"
-#include "sim/status.h"
+#include "sim/vector_env.h"
 
 namespace driftlab {
 
@@ -30,31 +30,32 @@ struct SessionSpec {
   std::shared_ptr<const Track> track;
   std::shared_ptr<const Reference> reference;
   EnvConfig env;
-  int num_envs = 1;
-  uint64_t seed = 1;
+  int num_envs = 1;   // In [1, SessionLimits::max_envs_per_session].
+  uint64_t seed = 1;  // Env i's first episode uses seed + i.
   bool auto_reset = false;
-};
-
-// One Step of every env of a session. Per-env arrays have num_envs entries; observations are
-// row-major [num_envs][obs_dim].
-struct StepBatch {
-  int obs_dim = 0;
-  std::vector<double> observations, rewards, lap_time_s, progress_m, speed_mps, sideslip_rad, time_s;
-  std::vector<uint8_t> terminated, truncated;
-  std::vector<EndReason> end_reasons;
-  std::vector<double> final_observations;  // With auto_reset: the last observation of each ended env.
+  std::string description;  // Opaque to the manager: returned with the session's info.
 };
 
 // What a client needs to know about a new session.
 struct SessionInfo {
-  std::string id;
+  std::string id;  // 16 hex digits, unguessable.
   BoxSpec observation_spec, action_spec;
   double control_period_s = 0.0;
+  int num_envs = 0;
+  double created_s = 0.0, last_used_s = 0.0;  // Seconds since the Unix epoch.
+  int64_t steps = 0;                          // Step calls so far.
+  double reference_lap_time_s = 0.0;          // The reference's total time.
+  double track_length_m = 0.0;
+  std::string description;  // SessionSpec::description.
 };
 
+// Thread-safe: calls on different sessions run concurrently; calls on one session take turns.
 class SessionManager {
  public:
   explicit SessionManager(const SessionLimits& limits);
+  ~SessionManager();
+  SessionManager(const SessionManager&) = delete;
+  SessionManager& operator=(const SessionManager&) = delete;
 
   // RESOURCE_EXHAUSTED when max_sessions are open; INVALID_ARGUMENT for num_envs out of range or
   // an env that cannot be built.
@@ -64,26 +65,24 @@ class SessionManager {
   Status Reset(const std::string& id, const std::vector<int>& env_indices,
                std::optional<uint64_t> seed, double now_s, std::vector<double>* observations,
                int* obs_dim);
-  // Steps every env with actions [num_envs][2]. Every action is validated before any env moves:
-  // INVALID_ARGUMENT naming actions[i] (env, element and range). FAILED_PRECONDITION for an env
-  // that was never reset or whose episode ended (without auto_reset).
+  // Steps every env with actions [num_envs][2] (VectorEnv::Step). Every action is validated before
+  // any env moves: INVALID_ARGUMENT naming actions[i] (env, element and range). FAILED_PRECONDITION
+  // for an env that was never reset or whose episode ended (without auto_reset).
   Status Step(const std::string& id, const double* actions, size_t count, double now_s,
               StepBatch* out);
   Status Close(const std::string& id);
+  // The open session `id` (NOT_FOUND otherwise), without marking it used.
+  StatusOr<SessionInfo> Get(const std::string& id) const;
+  // Open sessions with ids after `after_id` (empty: from the first), by id, at most `limit`.
+  std::vector<SessionInfo> List(const std::string& after_id, int limit) const;
   // Closes sessions idle for longer than the timeout; returns how many.
   int ExpireIdle(double now_s);
   int open() const;
-  const SessionLimits& limits() const { return limits_; }
+  const SessionLimits& limits() const;
 
  private:
-  struct Session;
-  StatusOr<std::shared_ptr<Session>> Find(const std::string& id, double now_s);
-
-  SessionLimits limits_;
-  ParallelFor pool_;
-  mutable std::mutex mu_;
-  std::map<std::string, std::shared_ptr<Session>> sessions_;
-  uint64_t next_ = 1;
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
 };
 
 }  // namespace driftlab

@@ -4,18 +4,18 @@
 
 #include <cmath>
 #include <condition_variable>
+#include <cstdlib>
+#include <ctime>
 #include <deque>
 #include <filesystem>
 #include <functional>
 #include <future>
+#include <iostream>
 #include <limits>
 #include <mutex>
 #include <sstream>
 #include <thread>
 #include <unordered_map>
-#include <iostream>
-#include <cstdlib>
-#include <ctime>
 
 namespace driftlab {
 namespace {
@@ -125,6 +125,31 @@ CREATE TABLE checkpoints(
 ) STRICT;
 CREATE INDEX checkpoints_run ON checkpoints(run_id, episode);
 )SQL",
+    // Version 2: error codes, typed job results, plan listing.
+    R"SQL(
+ALTER TABLE runs ADD COLUMN error_code INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE jobs ADD COLUMN error_code INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE jobs ADD COLUMN converged INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE jobs ADD COLUMN episodes_done INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE jobs ADD COLUMN env_steps INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE jobs ADD COLUMN checkpoint_episode INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE jobs ADD COLUMN first_lap_time_s REAL NOT NULL DEFAULT 0;
+ALTER TABLE jobs ADD COLUMN first_lap_episode INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE jobs ADD COLUMN best_lap_time_s REAL NOT NULL DEFAULT 0;
+ALTER TABLE jobs ADD COLUMN statistics BLOB NOT NULL DEFAULT x'';
+ALTER TABLE jobs ADD COLUMN last_sequence INTEGER NOT NULL DEFAULT 1;
+UPDATE runs SET error_code = 10 WHERE status = 'interrupted';
+UPDATE runs SET error_code = 1 WHERE status = 'cancelled';
+UPDATE runs SET error_code = 13 WHERE status = 'failed';
+UPDATE jobs SET error_code = 10 WHERE state = 'interrupted';
+UPDATE jobs SET error_code = 1 WHERE state = 'cancelled';
+UPDATE jobs SET error_code = 13 WHERE state = 'failed';
+ALTER TABLE laps ADD COLUMN yaw_error_avg_deg REAL NOT NULL DEFAULT 0;
+-- Version 1 stored the old API's request messages; they do not parse as the new ones.
+UPDATE jobs SET request = x'';
+CREATE INDEX plans_track ON plans(track, id);
+CREATE INDEX laps_order ON laps(completed, lap_time_s, id);
+)SQL",
 };
 constexpr int kNumMigrations = sizeof(kMigrations) / sizeof(kMigrations[0]);
 
@@ -155,8 +180,8 @@ class Conn {
     if (sqlite3_open_v2(path.c_str(), &db_,
                         SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_NOMUTEX,
                         nullptr) != SQLITE_OK) {
-      return Status::InvalidArgument(path + ": cannot open database: " +
-                                     (db_ ? sqlite3_errmsg(db_) : "out of memory"));
+      return Status::InvalidArgument(
+          path + ": cannot open database: " + (db_ ? sqlite3_errmsg(db_) : "out of memory"));
     }
     sqlite3_busy_timeout(db_, busy_ms);
     sqlite3_extended_result_codes(db_, 1);
@@ -182,7 +207,8 @@ class Conn {
     }
     sqlite3_stmt* stmt = nullptr;
     if (sqlite3_prepare_v3(db_, sql, -1, SQLITE_PREPARE_PERSISTENT, &stmt, nullptr) != SQLITE_OK) {
-      std::cerr << "driftlab store: cannot prepare [" << sql << "]: " << sqlite3_errmsg(db_) << "\n";
+      std::cerr << "driftlab store: cannot prepare [" << sql << "]: " << sqlite3_errmsg(db_)
+                << "\n";
       std::abort();
     }
     stmts_.emplace(sql, stmt);
@@ -200,10 +226,22 @@ class Conn {
 struct Binder {
   sqlite3_stmt* s;
   int i = 1;
-  Binder& operator()(int64_t v) { sqlite3_bind_int64(s, i++, v); return *this; }
-  Binder& operator()(int v) { sqlite3_bind_int64(s, i++, v); return *this; }
-  Binder& operator()(uint64_t v) { sqlite3_bind_int64(s, i++, static_cast<int64_t>(v)); return *this; }
-  Binder& operator()(bool v) { sqlite3_bind_int64(s, i++, v ? 1 : 0); return *this; }
+  Binder& operator()(int64_t v) {
+    sqlite3_bind_int64(s, i++, v);
+    return *this;
+  }
+  Binder& operator()(int v) {
+    sqlite3_bind_int64(s, i++, v);
+    return *this;
+  }
+  Binder& operator()(uint64_t v) {
+    sqlite3_bind_int64(s, i++, static_cast<int64_t>(v));
+    return *this;
+  }
+  Binder& operator()(bool v) {
+    sqlite3_bind_int64(s, i++, v ? 1 : 0);
+    return *this;
+  }
   Binder& operator()(double v) {
     if (std::isnan(v)) {
       sqlite3_bind_null(s, i++);
@@ -258,6 +296,44 @@ std::vector<int64_t> SplitIds(const std::string& s) {
     if (!part.empty()) ids.push_back(std::stoll(part));
   }
   return ids;
+}
+
+// Job ids are stored as text ("job-<n>") beside their number, as in schema version 1.
+std::string JobIdText(int64_t id) { return id == 0 ? "" : "job-" + std::to_string(id); }
+
+// Error codes are stored as gRPC's numbers (google.rpc.Code), so the column reads the same in
+// any client of the database.
+int64_t StoredCode(StatusCode c) {
+  switch (c) {
+    case StatusCode::kOk:
+      return 0;
+    case StatusCode::kCancelled:
+      return 1;
+    case StatusCode::kInvalidArgument:
+      return 3;
+    case StatusCode::kNotFound:
+      return 5;
+    case StatusCode::kResourceExhausted:
+      return 8;
+    case StatusCode::kFailedPrecondition:
+      return 9;
+    case StatusCode::kAborted:
+      return 10;
+    case StatusCode::kInternal:
+      return 13;
+    case StatusCode::kUnavailable:
+      return 14;
+  }
+  return 2;
+}
+StatusCode CodeOf(int64_t stored) {
+  for (StatusCode c :
+       {StatusCode::kOk, StatusCode::kCancelled, StatusCode::kInvalidArgument,
+        StatusCode::kNotFound, StatusCode::kResourceExhausted, StatusCode::kFailedPrecondition,
+        StatusCode::kAborted, StatusCode::kInternal, StatusCode::kUnavailable}) {
+    if (StoredCode(c) == stored) return c;
+  }
+  return StatusCode::kInternal;
 }
 
 int64_t JobNumber(const std::string& id) {
@@ -348,8 +424,9 @@ class SqliteStore::Impl {
 
   int64_t ExperimentId(Conn& c, const std::string& name, double now, Status* st) {
     {
-      Stmt s(c.Raw("INSERT INTO experiments(name, created_unix_s) VALUES(?, ?) "
-                   "ON CONFLICT(name) DO NOTHING"));
+      Stmt s(
+          c.Raw("INSERT INTO experiments(name, created_unix_s) VALUES(?, ?) "
+                "ON CONFLICT(name) DO NOTHING"));
       Binder{s}(name)(now);
       *st = StepDone(c, s, "insert experiment");
     }
@@ -404,7 +481,8 @@ StatusOr<std::unique_ptr<SqliteStore>> SqliteStore::Open(const std::string& path
   const int64_t objects = sqlite3_step(tables) == SQLITE_ROW ? Int(tables, 0) : 0;
   sqlite3_reset(tables);
   if (application_id != kApplicationId && (version != 0 || objects != 0)) {
-    return Status::FailedPrecondition(path + ": is a SQLite database of another application (not "
+    return Status::FailedPrecondition(path +
+                                      ": is a SQLite database of another application (not "
                                       "driftlab's); refusing to change it");
   }
   if (version > kNumMigrations) {
@@ -437,12 +515,13 @@ StatusOr<int64_t> SqliteStore::CreateRun(const RunRecord& run) {
     Status e;
     const int64_t exp = impl_->ExperimentId(c, run.experiment, run.created_unix_s, &e);
     if (!e.ok()) return e;
-    Stmt s(c.Raw(
-        "INSERT INTO runs(experiment_id, kind, status, config_json, seed, code_version, "
-        "created_unix_s, started_unix_s, finished_unix_s, error, job_id) "
-        "VALUES(?,?,?,?,?,?,?,?,?,?,?)"));
-    Binder{s}(exp)(run.kind)(run.status)(run.config_json)(run.seed)(run.code_version)(
-        run.created_unix_s)(run.started_unix_s)(run.finished_unix_s)(run.error)(run.job_id);
+    Stmt s(
+        c.Raw("INSERT INTO runs(experiment_id, kind, status, config_json, seed, code_version, "
+              "created_unix_s, started_unix_s, finished_unix_s, error, job_id, error_code) "
+              "VALUES(?,?,?,?,?,?,?,?,?,?,?,?)"));
+    Binder{s}(exp)(JobKindName(run.kind))(JobStateName(run.state))(run.config_json)(run.seed)(
+        run.code_version)(run.created_unix_s)(run.started_unix_s)(run.finished_unix_s)(run.error)(
+        JobIdText(run.job_id))(StoredCode(run.error_code));
     if (Status r = StepDone(c, s, "insert run"); !r.ok()) return r;
     id = sqlite3_last_insert_rowid(c.db());
     for (const auto& [k, v] : run.params) {
@@ -458,10 +537,11 @@ StatusOr<int64_t> SqliteStore::CreateRun(const RunRecord& run) {
 
 Status SqliteStore::UpdateRun(const RunRecord& run) {
   return impl_->Write([&](Conn& c) {
-    Stmt s(c.Raw(
-        "UPDATE runs SET status=?, started_unix_s=?, finished_unix_s=?, error=?, job_id=? "
-        "WHERE id=?"));
-    Binder{s}(run.status)(run.started_unix_s)(run.finished_unix_s)(run.error)(run.job_id)(run.id);
+    Stmt s(
+        c.Raw("UPDATE runs SET status=?, started_unix_s=?, finished_unix_s=?, error=?, job_id=?, "
+              "error_code=? WHERE id=?"));
+    Binder{s}(JobStateName(run.state))(run.started_unix_s)(run.finished_unix_s)(run.error)(
+        JobIdText(run.job_id))(StoredCode(run.error_code))(run.id);
     if (Status r = StepDone(c, s, "update run"); !r.ok()) return r;
     if (sqlite3_changes(c.db()) == 0) return Status::NotFound("run " + std::to_string(run.id));
     return Status::Ok();
@@ -471,15 +551,16 @@ Status SqliteStore::UpdateRun(const RunRecord& run) {
 namespace {
 constexpr const char* kRunColumns =
     "SELECT r.id, e.name, r.kind, r.status, r.config_json, r.seed, r.code_version, "
-    "r.created_unix_s, r.started_unix_s, r.finished_unix_s, r.error, r.job_id FROM runs r "
+    "r.created_unix_s, r.started_unix_s, r.finished_unix_s, r.error, r.job_id, r.error_code "
+    "FROM runs r "
     "JOIN experiments e ON e.id = r.experiment_id ";
 
 RunRecord ReadRun(sqlite3_stmt* s) {
   RunRecord r;
   r.id = Int(s, 0);
   r.experiment = Text(s, 1);
-  r.kind = Text(s, 2);
-  r.status = Text(s, 3);
+  r.kind = JobKindFromName(Text(s, 2));
+  r.state = JobStateFromName(Text(s, 3));
   r.config_json = Text(s, 4);
   r.seed = static_cast<uint64_t>(Int(s, 5));
   r.code_version = Text(s, 6);
@@ -487,7 +568,8 @@ RunRecord ReadRun(sqlite3_stmt* s) {
   r.started_unix_s = Real(s, 8);
   r.finished_unix_s = Real(s, 9);
   r.error = Text(s, 10);
-  r.job_id = Text(s, 11);
+  r.job_id = JobNumber(Text(s, 11));
+  r.error_code = CodeOf(Int(s, 12));
   return r;
 }
 
@@ -507,23 +589,23 @@ StatusOr<RunRecord> SqliteStore::GetRun(int64_t id) {
   static const std::string sql = std::string(kRunColumns) + "WHERE r.id = ?";
   Stmt s(c.Raw(sql.c_str()));
   Binder{s}(id);
-  if (sqlite3_step(s) != SQLITE_ROW) return Status::NotFound("run_id " + std::to_string(id) + " does not exist");
+  if (sqlite3_step(s) != SQLITE_ROW) {
+    return Status::NotFound("runs/" + std::to_string(id) + " does not exist");
+  }
   RunRecord r = ReadRun(s);
   sqlite3_reset(s);
   ReadRunDetails(c, &r);
   return r;
 }
 
-StatusOr<std::vector<RunRecord>> SqliteStore::ListRuns(const std::string& experiment,
-                                                       const std::string& kind, int limit,
-                                                       int offset) {
+StatusOr<std::vector<RunRecord>> SqliteStore::ListRuns(const RunFilter& f) {
   std::lock_guard<std::mutex> lock(impl_->read_mu);
   Conn& c = impl_->reader;
   static const std::string sql = std::string(kRunColumns) +
                                  "WHERE (?1 = '' OR e.name = ?1) AND (?2 = '' OR r.kind = ?2) "
-                                 "ORDER BY r.id DESC LIMIT ?3 OFFSET ?4";
+                                 "AND (?3 = 0 OR r.id < ?3) ORDER BY r.id DESC LIMIT ?4";
   Stmt s(c.Raw(sql.c_str()));
-  Binder{s}(experiment)(kind)(limit)(offset);
+  Binder{s}(f.experiment)(JobKindName(f.kind))(f.before_id)(f.limit);
   std::vector<RunRecord> runs;
   while (sqlite3_step(s) == SQLITE_ROW) runs.push_back(ReadRun(s));
   sqlite3_reset(s);
@@ -531,12 +613,14 @@ StatusOr<std::vector<RunRecord>> SqliteStore::ListRuns(const std::string& experi
   return runs;
 }
 
-StatusOr<std::vector<ExperimentRecord>> SqliteStore::ListExperiments() {
+StatusOr<std::vector<ExperimentRecord>> SqliteStore::ListExperiments(int limit,
+                                                                     const std::string& after) {
   std::lock_guard<std::mutex> lock(impl_->read_mu);
   Conn& c = impl_->reader;
   Stmt s(c.Raw(
       "SELECT e.name, e.created_unix_s, (SELECT COUNT(*) FROM runs r WHERE r.experiment_id = e.id) "
-      "FROM experiments e ORDER BY e.name"));
+      "FROM experiments e WHERE e.name > ?1 ORDER BY e.name LIMIT ?2"));
+  Binder{s}(after)(limit);
   std::vector<ExperimentRecord> out;
   while (sqlite3_step(s) == SQLITE_ROW) out.push_back({Text(s, 0), Real(s, 1), Int(s, 2)});
   return out;
@@ -545,8 +629,7 @@ StatusOr<std::vector<ExperimentRecord>> SqliteStore::ListExperiments() {
 void SqliteStore::AppendMetrics(int64_t run_id, std::vector<MetricPoint> points) {
   if (points.empty()) return;
   impl_->Enqueue(Impl::Op{[run_id, points = std::move(points)](Conn& c) {
-    Stmt s(c.Raw(
-        "INSERT INTO metrics(run_id, key, step, value, wall_time_s) VALUES(?,?,?,?,?)"));
+    Stmt s(c.Raw("INSERT INTO metrics(run_id, key, step, value, wall_time_s) VALUES(?,?,?,?,?)"));
     std::unordered_map<std::string, const MetricPoint*> latest;
     for (const MetricPoint& p : points) {
       sqlite3_reset(s);
@@ -555,9 +638,9 @@ void SqliteStore::AppendMetrics(int64_t run_id, std::vector<MetricPoint> points)
       const MetricPoint*& l = latest[p.key];
       if (!l || p.step >= l->step) l = &p;
     }
-    Stmt u(c.Raw(
-        "INSERT INTO latest_metrics(run_id, key, step, value) VALUES(?1,?2,?3,?4) "
-        "ON CONFLICT(run_id, key) DO UPDATE SET step = ?3, value = ?4 WHERE ?3 >= step"));
+    Stmt u(
+        c.Raw("INSERT INTO latest_metrics(run_id, key, step, value) VALUES(?1,?2,?3,?4) "
+              "ON CONFLICT(run_id, key) DO UPDATE SET step = ?3, value = ?4 WHERE ?3 >= step"));
     for (const auto& [key, p] : latest) {
       sqlite3_reset(u);
       Binder{u}(run_id)(key)(p->step)(p->value);
@@ -570,9 +653,9 @@ void SqliteStore::AppendMetrics(int64_t run_id, std::vector<MetricPoint> points)
 StatusOr<std::vector<MetricPoint>> SqliteStore::GetMetrics(int64_t run_id, const std::string& key) {
   std::lock_guard<std::mutex> lock(impl_->read_mu);
   Conn& c = impl_->reader;
-  Stmt s(c.Raw(
-      "SELECT step, value, wall_time_s FROM metrics WHERE run_id = ? AND key = ? "
-      "ORDER BY step, rowid"));
+  Stmt s(
+      c.Raw("SELECT step, value, wall_time_s FROM metrics WHERE run_id = ? AND key = ? "
+            "ORDER BY step, rowid"));
   Binder{s}(run_id)(key);
   std::vector<MetricPoint> out;
   while (sqlite3_step(s) == SQLITE_ROW) out.push_back({key, Int(s, 0), Real(s, 1), Real(s, 2)});
@@ -580,35 +663,52 @@ StatusOr<std::vector<MetricPoint>> SqliteStore::GetMetrics(int64_t run_id, const
 }
 
 Status SqliteStore::PutJob(const JobRecord& j) {
+  const std::string statistics = j.statistics.empty() ? "" : EncodeTraceBlob(j.statistics);
   return impl_->Write([&](Conn& c) {
     // The request, its id and the creation time are written once; later writes update the rest.
     Stmt s(c.Raw(
         "INSERT INTO jobs(id, number, kind, state, request_id, request, experiment, "
         "run_id, progress, progress_text, created_unix_s, started_unix_s, finished_unix_s, error, "
-        "plan_id, lap_ids, has_checkpoint, lap_time_s) VALUES(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?) "
+        "plan_id, lap_ids, has_checkpoint, lap_time_s, error_code, converged, episodes_done, "
+        "env_steps, checkpoint_episode, first_lap_time_s, first_lap_episode, best_lap_time_s, "
+        "statistics, last_sequence) "
+        "VALUES(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?) "
         "ON CONFLICT(id) DO UPDATE SET state=excluded.state, progress=excluded.progress, "
         "progress_text=excluded.progress_text, started_unix_s=excluded.started_unix_s, "
         "finished_unix_s=excluded.finished_unix_s, error=excluded.error, plan_id=excluded.plan_id, "
         "lap_ids=excluded.lap_ids, has_checkpoint=excluded.has_checkpoint, "
-        "lap_time_s=excluded.lap_time_s"));
+        "lap_time_s=excluded.lap_time_s, error_code=excluded.error_code, "
+        "converged=excluded.converged, episodes_done=excluded.episodes_done, "
+        "env_steps=excluded.env_steps, checkpoint_episode=excluded.checkpoint_episode, "
+        "first_lap_time_s=excluded.first_lap_time_s, first_lap_episode=excluded.first_lap_episode, "
+        "best_lap_time_s=excluded.best_lap_time_s, statistics=excluded.statistics, "
+        "last_sequence=excluded.last_sequence "
+        // Rows are written outside the runner's lock: an older snapshot never overwrites a newer.
+        "WHERE excluded.last_sequence >= jobs.last_sequence"));
     Binder b{s};
-    b(j.id)(JobNumber(j.id))(j.kind)(j.state)(j.request_id).Blob(j.request)(j.experiment)(j.run_id)(
-        j.progress)(j.progress_text)(j.created_unix_s)(j.started_unix_s)(j.finished_unix_s)(j.error)(
-        j.plan_id)(JoinIds(j.lap_ids))(j.has_checkpoint)(j.lap_time_s);
+    b(JobIdText(j.id))(j.id)(JobKindName(j.kind))(JobStateName(j.state))(j.request_id)
+        .Blob(j.request)(j.experiment)(j.run_id)(j.progress)(j.progress_text)(j.created_unix_s)(
+            j.started_unix_s)(j.finished_unix_s)(j.error)(j.plan_id)(JoinIds(j.lap_ids))(
+            j.has_checkpoint)(j.lap_time_s)(StoredCode(j.error_code))(j.converged)(j.episodes_done)(
+            j.env_steps)(j.checkpoint_episode)(j.first_lap_time_s)(j.first_lap_episode)(
+            j.best_lap_time_s)
+        .Blob(statistics)(j.last_sequence);
     return StepDone(c, s, "write job");
   });
 }
 
 namespace {
 constexpr const char* kJobColumns =
-    "SELECT id, kind, state, request_id, request, experiment, run_id, progress, progress_text, "
-    "created_unix_s, started_unix_s, finished_unix_s, error, plan_id, lap_ids, has_checkpoint, "
-    "lap_time_s FROM jobs ";
+    "SELECT number, kind, state, request_id, request, experiment, run_id, progress, "
+    "progress_text, created_unix_s, started_unix_s, finished_unix_s, error, plan_id, lap_ids, "
+    "has_checkpoint, lap_time_s, error_code, converged, episodes_done, env_steps, "
+    "checkpoint_episode, first_lap_time_s, first_lap_episode, best_lap_time_s, statistics, "
+    "last_sequence FROM jobs ";
 JobRecord ReadJob(sqlite3_stmt* s) {
   JobRecord j;
-  j.id = Text(s, 0);
-  j.kind = Text(s, 1);
-  j.state = Text(s, 2);
+  j.id = Int(s, 0);
+  j.kind = JobKindFromName(Text(s, 1));
+  j.state = JobStateFromName(Text(s, 2));
   j.request_id = Text(s, 3);
   j.request = BlobOf(s, 4);
   j.experiment = Text(s, 5);
@@ -623,22 +723,39 @@ JobRecord ReadJob(sqlite3_stmt* s) {
   j.lap_ids = SplitIds(Text(s, 14));
   j.has_checkpoint = Int(s, 15) != 0;
   j.lap_time_s = Real(s, 16);
+  j.error_code = CodeOf(Int(s, 17));
+  j.converged = Int(s, 18) != 0;
+  j.episodes_done = Int(s, 19);
+  j.env_steps = Int(s, 20);
+  j.checkpoint_episode = Int(s, 21);
+  j.first_lap_time_s = Real(s, 22);
+  j.first_lap_episode = Int(s, 23);
+  j.best_lap_time_s = Real(s, 24);
+  const std::string stats = BlobOf(s, 25);
+  if (!stats.empty()) {
+    StatusOr<TraceTable> t = DecodeTraceBlob(stats);
+    if (t.ok()) j.statistics = std::move(t).value();
+  }
+  j.last_sequence = Int(s, 26);
   return j;
 }
 }  // namespace
 
-StatusOr<JobRecord> SqliteStore::GetJob(const std::string& id) {
+StatusOr<JobRecord> SqliteStore::GetJob(int64_t id) {
   std::lock_guard<std::mutex> lock(impl_->read_mu);
-  static const std::string sql = std::string(kJobColumns) + "WHERE id = ?";
+  static const std::string sql = std::string(kJobColumns) + "WHERE number = ?";
   Stmt s(impl_->reader.Raw(sql.c_str()));
   Binder{s}(id);
-  if (sqlite3_step(s) != SQLITE_ROW) return Status::NotFound("job_id '" + id + "' does not exist");
+  if (sqlite3_step(s) != SQLITE_ROW) {
+    return Status::NotFound("jobs/" + std::to_string(id) + " does not exist");
+  }
   return ReadJob(s);
 }
 
 StatusOr<std::optional<JobRecord>> SqliteStore::FindJobByRequestId(const std::string& request_id) {
   std::lock_guard<std::mutex> lock(impl_->read_mu);
-  static const std::string sql = std::string(kJobColumns) + "WHERE request_id = ? AND request_id <> ''";
+  static const std::string sql =
+      std::string(kJobColumns) + "WHERE request_id = ? AND request_id <> ''";
   Stmt s(impl_->reader.Raw(sql.c_str()));
   Binder{s}(request_id);
   if (sqlite3_step(s) != SQLITE_ROW) return std::optional<JobRecord>();
@@ -649,9 +766,10 @@ StatusOr<std::vector<JobRecord>> SqliteStore::ListJobs(const JobFilter& f) {
   std::lock_guard<std::mutex> lock(impl_->read_mu);
   static const std::string sql = std::string(kJobColumns) +
                                  "WHERE (?1 = '' OR kind = ?1) AND (?2 = '' OR state = ?2) AND "
-                                 "(?3 = '' OR experiment = ?3) ORDER BY number DESC LIMIT ?4 OFFSET ?5";
+                                 "(?3 = '' OR experiment = ?3) AND (?4 = 0 OR number < ?4) "
+                                 "ORDER BY number DESC LIMIT ?5";
   Stmt s(impl_->reader.Raw(sql.c_str()));
-  Binder{s}(f.kind)(f.state)(f.experiment)(f.limit)(f.offset);
+  Binder{s}(JobKindName(f.kind))(JobStateName(f.state))(f.experiment)(f.before_id)(f.limit);
   std::vector<JobRecord> out;
   while (sqlite3_step(s) == SQLITE_ROW) out.push_back(ReadJob(s));
   return out;
@@ -661,14 +779,20 @@ StatusOr<int> SqliteStore::MarkUnfinishedJobsInterrupted(double now) {
   int n = 0;
   Status st = impl_->Write([&](Conn& c) {
     const char* msg = "the server stopped while the job ran";
-    Stmt r(c.Raw(
-        "UPDATE runs SET status='interrupted', finished_unix_s=?, error=? WHERE status IN "
-        "('queued','running')"));
+    Stmt r(
+        c.Raw("UPDATE runs SET status='interrupted', error_code=10, finished_unix_s=?, error=? "
+              "WHERE status IN "
+              "('queued','running')"));
     Binder{r}(now)(msg);
     if (Status e = StepDone(c, r, "mark runs"); !e.ok()) return e;
-    Stmt s(c.Raw(
-        "UPDATE jobs SET state='interrupted', finished_unix_s=?, error=? WHERE state IN "
-        "('queued','running')"));
+    Stmt s(
+        c.Raw("UPDATE jobs SET state='interrupted', error_code=10, "
+              // The crashed process may have numbered events past its last stored row (metric
+              // events are not stored with a number; rows are written at least once a second): the
+              // interrupted state is numbered past any of them, so watchers that saw them get it.
+              "last_sequence=last_sequence+1000000, "
+              "finished_unix_s=?, error=? WHERE state IN "
+              "('queued','running')"));
     Binder{s}(now)(msg);
     if (Status e = StepDone(c, s, "mark jobs"); !e.ok()) return e;
     n = sqlite3_changes(c.db());
@@ -692,8 +816,8 @@ StatusOr<int64_t> SqliteStore::PutPlan(const PlanRecord& p) {
     Stmt s(c.Raw(
         "INSERT INTO plans(run_id, track, closed, lap_time_s, converged, summary_json, nodes, "
         "created_unix_s) VALUES(?,?,?,?,?,?,?,?)"));
-    Binder{s}(p.run_id)(p.track)(p.closed)(p.lap_time_s)(p.converged)(p.summary_json).Blob(blob)(
-        p.created_unix_s);
+    Binder{s}(p.run_id)(p.track)(p.closed)(p.lap_time_s)(p.converged)(p.summary_json)
+        .Blob(blob)(p.created_unix_s);
     if (Status r = StepDone(c, s, "insert plan"); !r.ok()) return r;
     id = sqlite3_last_insert_rowid(c.db());
     return Status::Ok();
@@ -708,7 +832,9 @@ StatusOr<PlanRecord> SqliteStore::GetPlan(int64_t id) {
       "SELECT id, run_id, track, closed, lap_time_s, converged, summary_json, nodes, "
       "created_unix_s FROM plans WHERE id = ?"));
   Binder{s}(id);
-  if (sqlite3_step(s) != SQLITE_ROW) return Status::NotFound("plan_id " + std::to_string(id) + " does not exist");
+  if (sqlite3_step(s) != SQLITE_ROW) {
+    return Status::NotFound("plans/" + std::to_string(id) + " does not exist");
+  }
   PlanRecord p;
   p.id = Int(s, 0);
   p.run_id = Int(s, 1);
@@ -718,23 +844,53 @@ StatusOr<PlanRecord> SqliteStore::GetPlan(int64_t id) {
   p.converged = Int(s, 5) != 0;
   p.summary_json = Text(s, 6);
   StatusOr<TraceTable> nodes = DecodeTraceBlob(BlobOf(s, 7));
-  if (!nodes.ok()) return Status::Internal("plan " + std::to_string(id) + ": " + nodes.status().message());
+  if (!nodes.ok())
+    return Status::Internal("plan " + std::to_string(id) + ": " + nodes.status().message());
   p.nodes = std::move(nodes).value();
+  // Plans stored before the trace columns were unified named the offset lateral_m.
+  for (std::string& column : p.nodes.columns) {
+    if (column == "lateral_m") column = "offset_m";
+  }
   p.created_unix_s = Real(s, 8);
   return p;
+}
+
+StatusOr<std::vector<PlanRecord>> SqliteStore::ListPlans(const PlanFilter& f) {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  Stmt s(impl_->reader.Raw(
+      "SELECT id, run_id, track, closed, lap_time_s, converged, summary_json, created_unix_s "
+      "FROM plans WHERE (?1 = '' OR track = ?1) AND (?2 = 0 OR id < ?2) ORDER BY id DESC "
+      "LIMIT ?3"));
+  Binder{s}(f.track)(f.before_id)(f.limit);
+  std::vector<PlanRecord> out;
+  while (sqlite3_step(s) == SQLITE_ROW) {
+    PlanRecord p;
+    p.id = Int(s, 0);
+    p.run_id = Int(s, 1);
+    p.track = Text(s, 2);
+    p.closed = Int(s, 3) != 0;
+    p.lap_time_s = Real(s, 4);
+    p.converged = Int(s, 5) != 0;
+    p.summary_json = Text(s, 6);
+    p.created_unix_s = Real(s, 7);
+    out.push_back(std::move(p));
+  }
+  return out;
 }
 
 StatusOr<int64_t> SqliteStore::PutLap(const LapRecord& l) {
   int64_t id = 0;
   const std::string blob = EncodeTraceBlob(l.trace);
   Status st = impl_->Write([&](Conn& c) {
-    Stmt s(c.Raw(
-        "INSERT INTO laps(run_id, track, method, completed, end_reason, lap_time_s, "
-        "sideslip_max_deg, speed_max_mps, speed_avg_mps, yaw_error_max_deg, offset_max_m, "
-        "offset_avg_m, created_unix_s, trace) VALUES(?,?,?,?,?,?,?,?,?,?,?,?,?,?)"));
+    Stmt s(
+        c.Raw("INSERT INTO laps(run_id, track, method, completed, end_reason, lap_time_s, "
+              "sideslip_max_deg, speed_max_mps, speed_avg_mps, yaw_error_max_deg, offset_max_m, "
+              "offset_avg_m, created_unix_s, trace, yaw_error_avg_deg) "
+              "VALUES(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)"));
     Binder{s}(l.run_id)(l.track)(l.method)(l.completed)(l.end_reason)(l.lap_time_s)(
         l.sideslip_max_deg)(l.speed_max_mps)(l.speed_avg_mps)(l.yaw_error_max_deg)(l.offset_max_m)(
-        l.offset_avg_m)(l.created_unix_s).Blob(blob);
+        l.offset_avg_m)(l.created_unix_s)
+        .Blob(blob)(l.yaw_error_avg_deg);
     if (Status r = StepDone(c, s, "insert lap"); !r.ok()) return r;
     id = sqlite3_last_insert_rowid(c.db());
     return Status::Ok();
@@ -747,7 +903,7 @@ namespace {
 constexpr const char* kLapColumns =
     "SELECT id, run_id, track, method, completed, end_reason, lap_time_s, sideslip_max_deg, "
     "speed_max_mps, speed_avg_mps, yaw_error_max_deg, offset_max_m, offset_avg_m, "
-    "created_unix_s FROM laps ";
+    "created_unix_s, yaw_error_avg_deg FROM laps ";
 LapRecord ReadLap(sqlite3_stmt* s) {
   LapRecord l;
   l.id = Int(s, 0);
@@ -764,6 +920,7 @@ LapRecord ReadLap(sqlite3_stmt* s) {
   l.offset_max_m = Real(s, 11);
   l.offset_avg_m = Real(s, 12);
   l.created_unix_s = Real(s, 13);
+  l.yaw_error_avg_deg = Real(s, 14);
   return l;
 }
 }  // namespace
@@ -775,10 +932,13 @@ StatusOr<LapRecord> SqliteStore::GetLap(int64_t id) {
       "WHERE id = ?";
   Stmt s(impl_->reader.Raw(sql.c_str()));
   Binder{s}(id);
-  if (sqlite3_step(s) != SQLITE_ROW) return Status::NotFound("lap_id " + std::to_string(id) + " does not exist");
+  if (sqlite3_step(s) != SQLITE_ROW) {
+    return Status::NotFound("laps/" + std::to_string(id) + " does not exist");
+  }
   LapRecord l = ReadLap(s);
-  StatusOr<TraceTable> trace = DecodeTraceBlob(BlobOf(s, 14));
-  if (!trace.ok()) return Status::Internal("lap " + std::to_string(id) + ": " + trace.status().message());
+  StatusOr<TraceTable> trace = DecodeTraceBlob(BlobOf(s, 15));
+  if (!trace.ok())
+    return Status::Internal("lap " + std::to_string(id) + ": " + trace.status().message());
   l.trace = std::move(trace).value();
   return l;
 }
@@ -788,11 +948,18 @@ StatusOr<std::vector<LapRecord>> SqliteStore::ListLaps(const LapFilter& f) {
   static const std::string sql =
       std::string(kLapColumns) +
       "WHERE (?1 = '' OR track = ?1) AND (?2 = '' OR method = ?2) AND (?3 = 0 OR run_id = ?3) "
-      "AND (?4 = 0 OR (completed = 1 AND lap_time_s <= ?4)) AND (?5 = 0 OR completed = 1) "
+      "AND (?4 = 0 OR (completed = 1 AND lap_time_s <= ?5)) AND (?6 = 0 OR completed = 1) "
+      // Keyset: rows after (?8 completed, ?9 lap time, ?10 id) in the list order.
+      "AND (?7 = 0 OR completed < ?8 OR (completed = ?8 AND ("
+      "  (?8 = 1 AND (lap_time_s > ?9 OR (lap_time_s = ?9 AND id < ?10))) OR "
+      "  (?8 = 0 AND id < ?10)))) "
       "ORDER BY completed DESC, CASE WHEN completed = 1 THEN lap_time_s END ASC, id DESC "
-      "LIMIT ?6 OFFSET ?7";
+      "LIMIT ?11";
   Stmt s(impl_->reader.Raw(sql.c_str()));
-  Binder{s}(f.track)(f.method)(f.run_id)(f.max_lap_time_s)(f.completed_only)(f.limit)(f.offset);
+  const LapFilter::After after = f.after.value_or(LapFilter::After{});
+  Binder{s}(f.track)(f.method)(f.run_id)(f.max_lap_time_s.has_value())(
+      f.max_lap_time_s.value_or(0.0))(f.completed_only)(f.after.has_value())(after.completed)(
+      after.lap_time_s)(after.id)(f.limit);
   std::vector<LapRecord> out;
   while (sqlite3_step(s) == SQLITE_ROW) out.push_back(ReadLap(s));
   return out;
@@ -801,22 +968,22 @@ StatusOr<std::vector<LapRecord>> SqliteStore::ListLaps(const LapFilter& f) {
 Status SqliteStore::PutCheckpoint(int64_t run_id, int episode, const std::string& path) {
   const double now = static_cast<double>(time(nullptr));
   return impl_->Write([=](Conn& c) {
-    Stmt s(c.Raw(
-        "INSERT INTO checkpoints(run_id, episode, path, created_unix_s) VALUES(?,?,?,?)"));
+    Stmt s(c.Raw("INSERT INTO checkpoints(run_id, episode, path, created_unix_s) VALUES(?,?,?,?)"));
     Binder{s}(run_id)(episode)(path)(now);
     return StepDone(c, s, "insert checkpoint");
   });
 }
 
-StatusOr<std::string> SqliteStore::LatestCheckpoint(int64_t run_id) {
+StatusOr<CheckpointRecord> SqliteStore::LatestCheckpoint(int64_t run_id) {
   std::lock_guard<std::mutex> lock(impl_->read_mu);
   Stmt s(impl_->reader.Raw(
-      "SELECT path FROM checkpoints WHERE run_id = ? ORDER BY episode DESC, rowid DESC LIMIT 1"));
+      "SELECT path, episode FROM checkpoints WHERE run_id = ? ORDER BY episode DESC, rowid DESC "
+      "LIMIT 1"));
   Binder{s}(run_id);
   if (sqlite3_step(s) != SQLITE_ROW) {
-    return Status::NotFound("run " + std::to_string(run_id) + " has no checkpoint");
+    return Status::NotFound("runs/" + std::to_string(run_id) + " has no checkpoint");
   }
-  return Text(s, 0);
+  return CheckpointRecord{Text(s, 0), Int(s, 1)};
 }
 
 Status SqliteStore::Flush() {
@@ -836,6 +1003,60 @@ StatusOr<std::string> SqliteStore::IntegrityCheck() {
   std::string out;
   while (sqlite3_step(s) == SQLITE_ROW) out += (out.empty() ? "" : "\n") + Text(s, 0);
   return out;
+}
+
+const char* JobKindName(JobKind kind) {
+  switch (kind) {
+    case JobKind::kPlan:
+      return "plan";
+    case JobKind::kTrain:
+      return "train";
+    case JobKind::kEvaluate:
+      return "evaluate";
+    case JobKind::kUnspecified:
+      break;
+  }
+  return "";
+}
+
+const char* JobStateName(JobState state) {
+  switch (state) {
+    case JobState::kQueued:
+      return "queued";
+    case JobState::kRunning:
+      return "running";
+    case JobState::kSucceeded:
+      return "succeeded";
+    case JobState::kFailed:
+      return "failed";
+    case JobState::kCancelled:
+      return "cancelled";
+    case JobState::kInterrupted:
+      return "interrupted";
+    case JobState::kUnspecified:
+      break;
+  }
+  return "";
+}
+
+JobKind JobKindFromName(const std::string& name) {
+  for (JobKind k : {JobKind::kPlan, JobKind::kTrain, JobKind::kEvaluate}) {
+    if (name == JobKindName(k)) return k;
+  }
+  return JobKind::kUnspecified;
+}
+
+JobState JobStateFromName(const std::string& name) {
+  for (JobState s : {JobState::kQueued, JobState::kRunning, JobState::kSucceeded, JobState::kFailed,
+                     JobState::kCancelled, JobState::kInterrupted}) {
+    if (name == JobStateName(s)) return s;
+  }
+  return JobState::kUnspecified;
+}
+
+bool JobStateEnded(JobState s) {
+  return s == JobState::kSucceeded || s == JobState::kFailed || s == JobState::kCancelled ||
+         s == JobState::kInterrupted;
 }
 
 }  // namespace driftlab

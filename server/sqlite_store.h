@@ -34,25 +34,25 @@ class SqliteStore : public Store {
   StatusOr<int64_t> CreateRun(const RunRecord& run) override;
   Status UpdateRun(const RunRecord& run) override;
   StatusOr<RunRecord> GetRun(int64_t id) override;
-  StatusOr<std::vector<RunRecord>> ListRuns(const std::string& experiment,
-                                            const std::string& kind, int limit,
-                                            int offset) override;
-  StatusOr<std::vector<ExperimentRecord>> ListExperiments() override;
+  StatusOr<std::vector<RunRecord>> ListRuns(const RunFilter& filter) override;
+  StatusOr<std::vector<ExperimentRecord>> ListExperiments(int limit,
+                                                          const std::string& after_name) override;
   void AppendMetrics(int64_t run_id, std::vector<MetricPoint> points) override;
   StatusOr<std::vector<MetricPoint>> GetMetrics(int64_t run_id, const std::string& key) override;
   Status PutJob(const JobRecord& job) override;
-  StatusOr<JobRecord> GetJob(const std::string& id) override;
+  StatusOr<JobRecord> GetJob(int64_t id) override;
   StatusOr<std::optional<JobRecord>> FindJobByRequestId(const std::string& request_id) override;
   StatusOr<std::vector<JobRecord>> ListJobs(const JobFilter& filter) override;
   StatusOr<int> MarkUnfinishedJobsInterrupted(double now_unix_s) override;
   StatusOr<int64_t> MaxJobNumber() override;
   StatusOr<int64_t> PutPlan(const PlanRecord& plan) override;
   StatusOr<PlanRecord> GetPlan(int64_t id) override;
+  StatusOr<std::vector<PlanRecord>> ListPlans(const PlanFilter& filter) override;
   StatusOr<int64_t> PutLap(const LapRecord& lap) override;
   StatusOr<LapRecord> GetLap(int64_t id) override;
   StatusOr<std::vector<LapRecord>> ListLaps(const LapFilter& filter) override;
   Status PutCheckpoint(int64_t run_id, int episode, const std::string& path) override;
-  StatusOr<std::string> LatestCheckpoint(int64_t run_id) override;
+  StatusOr<CheckpointRecord> LatestCheckpoint(int64_t run_id) override;
   Status Flush() override;
   StatusOr<std::string> IntegrityCheck() override;
   std::string location() const override;

@@ -13,50 +13,72 @@
 #include <string>
 #include <vector>
 
+#include "base/metric.h"
+#include "base/status.h"
 #include "server/trace_blob.h"
-#include "sim/status.h"
 
 namespace driftlab {
+
+// What a job does; stored by name ("plan", "train", "evaluate").
+enum class JobKind { kUnspecified = 0, kPlan, kTrain, kEvaluate };
+// Where a job is in its life; stored by name ("queued", ..., "interrupted").
+enum class JobState {
+  kUnspecified = 0,
+  kQueued,
+  kRunning,
+  kSucceeded,
+  kFailed,
+  kCancelled,
+  kInterrupted,  // The server stopped while it ran.
+};
+const char* JobKindName(JobKind kind);               // "plan"; "" for kUnspecified.
+const char* JobStateName(JobState state);            // "queued"; "" for kUnspecified.
+JobKind JobKindFromName(const std::string& name);    // kUnspecified when unknown.
+JobState JobStateFromName(const std::string& name);  // kUnspecified when unknown.
+// Whether a state is final: succeeded, failed, cancelled or interrupted.
+bool JobStateEnded(JobState state);
 
 struct RunRecord {
   int64_t id = 0;
   std::string experiment;
-  std::string kind;        // "plan", "train", "evaluate".
-  std::string status;      // "queued", "running", "succeeded", "failed", "cancelled", "interrupted".
-  std::string config_json;
+  JobKind kind = JobKind::kUnspecified;
+  JobState state = JobState::kQueued;
+  std::string config_json;  // The job's spec, as the service writes it (JSON).
   uint64_t seed = 0;
   std::string code_version;
   double created_unix_s = 0, started_unix_s = 0, finished_unix_s = 0;
+  StatusCode error_code = StatusCode::kOk;
   std::string error;
-  std::string job_id;
+  int64_t job_id = 0;
   std::map<std::string, std::string> params;
   std::map<std::string, double> latest_metrics;
 };
 
-struct MetricPoint {
-  std::string key;
-  int64_t step = 0;
-  double value = 0.0;      // NaN survives the round trip.
-  double wall_time_s = 0.0;
-};
-
 struct JobRecord {
-  std::string id;
-  std::string kind;        // As RunRecord::kind.
-  std::string state;       // "queued", "running", "succeeded", "failed", "cancelled", "interrupted".
+  int64_t id = 0;  // The job's number: jobs/<id>.
+  JobKind kind = JobKind::kUnspecified;
+  JobState state = JobState::kQueued;
   std::string request_id;
-  std::string request;     // The serialized request (opaque bytes).
+  std::string request;  // The serialized request (opaque bytes), compared on a repeated id.
   std::string experiment;
   int64_t run_id = 0;
   double progress = 0.0;
   std::string progress_text;
   double created_unix_s = 0, started_unix_s = 0, finished_unix_s = 0;
-  std::string error;
-  int64_t plan_id = 0;
-  std::vector<int64_t> lap_ids;
-  bool has_checkpoint = false;
-  double lap_time_s = 0.0;
-  int64_t last_sequence = 0;  // The runner's latest event number (not stored).
+  StatusCode error_code = StatusCode::kOk;  // Set with `error` when it failed, was cancelled
+  std::string error;                        // or interrupted.
+  // Results, as far as the job has produced them:
+  int64_t plan_id = 0;           // Plan jobs.
+  std::vector<int64_t> lap_ids;  // Plan (the plan's lap) and evaluate jobs.
+  double lap_time_s = 0.0;       // Plan: planned; evaluate: best completed lap.
+  bool converged = false;        // Plan jobs.
+  bool has_checkpoint = false;   // Train jobs.
+  int64_t episodes_done = 0, env_steps = 0, checkpoint_episode = 0;  // Train jobs.
+  double first_lap_time_s = 0.0;  // Train: the first evaluation lap (0: none yet) ...
+  int64_t first_lap_episode = 0;  // ... after this many episodes.
+  double best_lap_time_s = 0.0;   // Train: the best evaluation lap (0: none yet).
+  TraceTable statistics;          // Evaluate: the paper's columns, one row (may be empty).
+  int64_t last_sequence = 0;      // The runner's latest event number (not stored).
 };
 
 struct PlanRecord {
@@ -66,8 +88,8 @@ struct PlanRecord {
   bool closed = true;
   double lap_time_s = 0.0;
   bool converged = false;
-  std::string summary_json;
-  TraceTable nodes;
+  std::string summary_json;  // The planner's summary (PlanSummaryJson).
+  TraceTable nodes;          // Empty in list results.
   double created_unix_s = 0;
 };
 
@@ -76,33 +98,61 @@ struct LapRecord {
   int64_t run_id = 0;
   std::string track, method;
   bool completed = false;
-  std::string end_reason;
+  std::string end_reason;  // "goal", "collision", ..., "not_converged" (a plan's lap).
   double lap_time_s = 0.0;
   double sideslip_max_deg = 0, speed_max_mps = 0, speed_avg_mps = 0, yaw_error_max_deg = 0;
   double offset_max_m = 0, offset_avg_m = 0;
+  double yaw_error_avg_deg = 0;
   double created_unix_s = 0;
-  TraceTable trace;        // Empty in list results.
+  TraceTable trace;  // Empty in list results.
 };
 
+// Lists page by keyset (the sort key of the last row returned), stable under inserts.
 struct LapFilter {
   std::string track, method;
   int64_t run_id = 0;
-  double max_lap_time_s = 0.0;  // 0: none; otherwise completed laps at most this long.
+  std::optional<double> max_lap_time_s;  // Only completed laps at most this long.
   bool completed_only = false;
   int limit = 100;
-  int offset = 0;
+  // Rows after this one in the list order (fastest completed first, then newest first).
+  struct After {
+    bool completed = false;
+    double lap_time_s = 0.0;
+    int64_t id = 0;
+  };
+  std::optional<After> after;
 };
 
 struct JobFilter {
-  std::string kind, state, experiment;  // Empty: any.
+  JobKind kind = JobKind::kUnspecified;     // Unspecified: any.
+  JobState state = JobState::kUnspecified;  // Unspecified: any.
+  std::string experiment;                   // Empty: any.
   int limit = 50;
-  int offset = 0;
+  int64_t before_id = 0;  // Newest first: ids below this one; 0: from the newest.
+};
+
+struct RunFilter {
+  std::string experiment;                // Empty: any.
+  JobKind kind = JobKind::kUnspecified;  // Unspecified: any.
+  int limit = 50;
+  int64_t before_id = 0;  // As JobFilter.
+};
+
+struct PlanFilter {
+  std::string track;  // Empty: any.
+  int limit = 50;
+  int64_t before_id = 0;  // As JobFilter.
 };
 
 struct ExperimentRecord {
   std::string name;
   double created_unix_s = 0;
   int64_t run_count = 0;
+};
+
+struct CheckpointRecord {
+  std::string path;
+  int64_t episode = 0;
 };
 
 class Store {
@@ -113,35 +163,36 @@ class Store {
   virtual StatusOr<int64_t> CreateRun(const RunRecord& run) = 0;
   virtual Status UpdateRun(const RunRecord& run) = 0;  // Status, times, error, job id.
   virtual StatusOr<RunRecord> GetRun(int64_t id) = 0;  // NOT_FOUND naming the id.
-  virtual StatusOr<std::vector<RunRecord>> ListRuns(const std::string& experiment,
-                                                    const std::string& kind, int limit,
-                                                    int offset) = 0;
-  virtual StatusOr<std::vector<ExperimentRecord>> ListExperiments() = 0;
+  virtual StatusOr<std::vector<RunRecord>> ListRuns(const RunFilter& filter) = 0;
+  // By name, after `after_name` (empty: from the first).
+  virtual StatusOr<std::vector<ExperimentRecord>> ListExperiments(
+      int limit, const std::string& after_name) = 0;
 
   // Batched: durable after Flush (or the flush interval).
   virtual void AppendMetrics(int64_t run_id, std::vector<MetricPoint> points) = 0;
   virtual StatusOr<std::vector<MetricPoint>> GetMetrics(int64_t run_id, const std::string& key) = 0;
 
   virtual Status PutJob(const JobRecord& job) = 0;  // Insert or replace.
-  virtual StatusOr<JobRecord> GetJob(const std::string& id) = 0;
+  virtual StatusOr<JobRecord> GetJob(int64_t id) = 0;
   virtual StatusOr<std::optional<JobRecord>> FindJobByRequestId(const std::string& request_id) = 0;
   virtual StatusOr<std::vector<JobRecord>> ListJobs(const JobFilter& filter) = 0;
   // Marks every queued or running job (and its run) interrupted; returns how many. For start-up
   // after a crash.
   virtual StatusOr<int> MarkUnfinishedJobsInterrupted(double now_unix_s) = 0;
-  // The largest numeric suffix of a job id ("job-<n>"), for continuing the numbering.
+  // The largest job id, for continuing the numbering.
   virtual StatusOr<int64_t> MaxJobNumber() = 0;
 
   virtual StatusOr<int64_t> PutPlan(const PlanRecord& plan) = 0;
   virtual StatusOr<PlanRecord> GetPlan(int64_t id) = 0;
+  virtual StatusOr<std::vector<PlanRecord>> ListPlans(const PlanFilter& filter) = 0;
 
   virtual StatusOr<int64_t> PutLap(const LapRecord& lap) = 0;
   virtual StatusOr<LapRecord> GetLap(int64_t id) = 0;
   virtual StatusOr<std::vector<LapRecord>> ListLaps(const LapFilter& filter) = 0;
 
   virtual Status PutCheckpoint(int64_t run_id, int episode, const std::string& path) = 0;
-  // The latest checkpoint path of a run; NOT_FOUND when it has none.
-  virtual StatusOr<std::string> LatestCheckpoint(int64_t run_id) = 0;
+  // The latest checkpoint of a run; NOT_FOUND when it has none.
+  virtual StatusOr<CheckpointRecord> LatestCheckpoint(int64_t run_id) = 0;
 
   // Makes every earlier write durable.
   virtual Status Flush() = 0;

@@ -1,5 +1,3 @@
-#include "server/sqlite_store.h"
-
 #include <gtest/gtest.h>
 #include <sqlite3.h>
 #include <unistd.h>
@@ -9,6 +7,7 @@
 #include <limits>
 #include <thread>
 
+#include "server/sqlite_store.h"
 #include "server/trace_blob.h"
 
 namespace driftlab {
@@ -29,11 +28,11 @@ class StoreTest : public ::testing::Test {
     EXPECT_TRUE(s.ok()) << s.status().ToString();
     return s.ok() ? std::move(s).value() : nullptr;
   }
-  int64_t NewRun(Store& s, const std::string& experiment = "e1", const std::string& kind = "train") {
+  int64_t NewRun(Store& s, const std::string& experiment = "e1", JobKind kind = JobKind::kTrain) {
     RunRecord r;
     r.experiment = experiment;
     r.kind = kind;
-    r.status = "queued";
+    r.state = JobState::kQueued;
     r.config_json = "{}";
     r.seed = 7;
     r.code_version = "test";
@@ -66,7 +65,8 @@ TEST(TraceBlobTest, CorruptBlobsAreRejectedWithAReason) {
   TraceTable t;
   ASSERT_TRUE(t.AddColumn("x", {1, 2, 3}).ok());
   const std::string blob = EncodeTraceBlob(t);
-  EXPECT_NE(DecodeTraceBlob("nonsense").status().message().find("no DLTR header"), std::string::npos);
+  EXPECT_NE(DecodeTraceBlob("nonsense").status().message().find("no DLTR header"),
+            std::string::npos);
   EXPECT_NE(DecodeTraceBlob(blob.substr(0, blob.size() - 1)).status().message().find("value bytes"),
             std::string::npos);
   std::string v2 = blob;
@@ -85,7 +85,8 @@ TEST_F(StoreTest, CreatesTheSchemaWithWalAndStrictTables) {
     sqlite3_stmt* st = nullptr;
     sqlite3_prepare_v2(db, sql, -1, &st, nullptr);
     std::string out;
-    if (sqlite3_step(st) == SQLITE_ROW) out = reinterpret_cast<const char*>(sqlite3_column_text(st, 0));
+    if (sqlite3_step(st) == SQLITE_ROW)
+      out = reinterpret_cast<const char*>(sqlite3_column_text(st, 0));
     sqlite3_finalize(st);
     return out;
   };
@@ -93,8 +94,9 @@ TEST_F(StoreTest, CreatesTheSchemaWithWalAndStrictTables) {
   EXPECT_EQ(scalar("PRAGMA user_version"), std::to_string(SqliteStore::SchemaVersion()));
   // STRICT: a text in a REAL column is refused.
   char* msg = nullptr;
-  EXPECT_NE(sqlite3_exec(db, "INSERT INTO metrics VALUES(1, 'k', 0, 'abc', 0)", nullptr, nullptr, &msg),
-            SQLITE_OK);
+  EXPECT_NE(
+      sqlite3_exec(db, "INSERT INTO metrics VALUES(1, 'k', 0, 'abc', 0)", nullptr, nullptr, &msg),
+      SQLITE_OK);
   sqlite3_free(msg);
   sqlite3_close(db);
 }
@@ -141,7 +143,7 @@ TEST_F(StoreTest, RefusesANewerSchemaAndAForeignFile) {
 
 TEST_F(StoreTest, RunsWithParamsAndLatestMetrics) {
   auto s = Open();
-  const int64_t a = NewRun(*s, "e1"), b = NewRun(*s, "e2", "plan");
+  const int64_t a = NewRun(*s, "e1"), b = NewRun(*s, "e2", JobKind::kPlan);
   ASSERT_GT(b, a);
   s->AppendMetrics(a, {{"return", 0, 1.0, 0.1}, {"return", 1, 2.0, 0.2}, {"loss", 5, 0.5, 0.3}});
   s->AppendMetrics(a, {{"return", 2, 3.0, 0.4}});
@@ -152,16 +154,24 @@ TEST_F(StoreTest, RunsWithParamsAndLatestMetrics) {
   EXPECT_EQ(r->params.at("preset"), "mlt-tgrl");
   EXPECT_EQ(r->latest_metrics.at("return"), 3.0);
   EXPECT_EQ(r->latest_metrics.at("loss"), 0.5);
-  EXPECT_EQ(s->ListRuns("e1", "", 10, 0)->size(), 1u);
-  EXPECT_EQ(s->ListRuns("", "plan", 10, 0)->front().id, b);
-  EXPECT_EQ(s->ListRuns("", "", 10, 0)->front().id, b);  // Newest first.
-  EXPECT_EQ(s->ListExperiments()->size(), 2u);
+  RunFilter rf;
+  rf.experiment = "e1";
+  EXPECT_EQ(s->ListRuns(rf)->size(), 1u);
+  rf = RunFilter();
+  rf.kind = JobKind::kPlan;
+  EXPECT_EQ(s->ListRuns(rf)->front().id, b);
+  rf = RunFilter();
+  EXPECT_EQ(s->ListRuns(rf)->front().id, b);  // Newest first.
+  rf.before_id = b;                           // Keyset: the next page starts below b.
+  EXPECT_EQ(s->ListRuns(rf)->front().id, a);
+  EXPECT_EQ(s->ListExperiments(10, "")->size(), 2u);
+  EXPECT_EQ(s->ListExperiments(10, "e1")->front().name, "e2");
   EXPECT_EQ(s->GetRun(999).status().code(), StatusCode::kNotFound);
   RunRecord upd = *r;
-  upd.status = "succeeded";
+  upd.state = JobState::kSucceeded;
   upd.finished_unix_s = 200;
   ASSERT_TRUE(s->UpdateRun(upd).ok());
-  EXPECT_EQ(s->GetRun(a)->status, "succeeded");
+  EXPECT_EQ(s->GetRun(a)->state, JobState::kSucceeded);
 }
 
 TEST_F(StoreTest, NanMetricsSurviveTheRoundTrip) {
@@ -191,9 +201,9 @@ TEST_F(StoreTest, JobsByIdRequestIdAndFilterAndInterruption) {
   const int64_t run = NewRun(*s);
   for (int i = 1; i <= 3; ++i) {
     JobRecord j;
-    j.id = "job-" + std::to_string(i);
-    j.kind = i == 2 ? "plan" : "train";
-    j.state = i == 3 ? "succeeded" : "running";
+    j.id = i;
+    j.kind = i == 2 ? JobKind::kPlan : JobKind::kTrain;
+    j.state = i == 3 ? JobState::kSucceeded : JobState::kRunning;
     j.request_id = i == 1 ? "req-a" : "";
     j.request = std::string("\x00\x01\x02", 3);
     j.experiment = "e1";
@@ -201,27 +211,31 @@ TEST_F(StoreTest, JobsByIdRequestIdAndFilterAndInterruption) {
     j.lap_ids = {4, 5};
     ASSERT_TRUE(s->PutJob(j).ok());
   }
-  EXPECT_EQ(s->GetJob("job-1")->request, std::string("\x00\x01\x02", 3));
+  EXPECT_EQ(s->GetJob(1)->request, std::string("\x00\x01\x02", 3));
   // Later writes of a job (progress, state) keep its request.
-  JobRecord update = *s->GetJob("job-1");
+  JobRecord update = *s->GetJob(1);
   update.request.clear();
   update.progress = 0.5;
   ASSERT_TRUE(s->PutJob(update).ok());
-  EXPECT_EQ(s->GetJob("job-1")->request, std::string("\x00\x01\x02", 3));
-  EXPECT_EQ(s->GetJob("job-1")->progress, 0.5);
-  EXPECT_EQ(s->GetJob("job-1")->lap_ids, (std::vector<int64_t>{4, 5}));
-  EXPECT_EQ((*s->FindJobByRequestId("req-a"))->id, "job-1");
+  EXPECT_EQ(s->GetJob(1)->request, std::string("\x00\x01\x02", 3));
+  EXPECT_EQ(s->GetJob(1)->progress, 0.5);
+  EXPECT_EQ(s->GetJob(1)->lap_ids, (std::vector<int64_t>{4, 5}));
+  EXPECT_EQ((*s->FindJobByRequestId("req-a"))->id, 1);
   EXPECT_FALSE(s->FindJobByRequestId("")->has_value());
   EXPECT_EQ(*s->MaxJobNumber(), 3);
   JobFilter f;
-  f.kind = "train";
+  f.kind = JobKind::kTrain;
   EXPECT_EQ(s->ListJobs(f)->size(), 2u);
-  EXPECT_EQ(s->ListJobs(f)->front().id, "job-3");
+  EXPECT_EQ(s->ListJobs(f)->front().id, 3);
+  f.before_id = 3;
+  EXPECT_EQ(s->ListJobs(f)->front().id, 1);
   EXPECT_EQ(*s->MarkUnfinishedJobsInterrupted(300), 2);
-  EXPECT_EQ(s->GetJob("job-1")->state, "interrupted");
-  EXPECT_EQ(s->GetJob("job-3")->state, "succeeded");
-  EXPECT_EQ(s->GetRun(run)->status, "interrupted");
-  EXPECT_EQ(s->GetJob("job-9").status().code(), StatusCode::kNotFound);
+  EXPECT_EQ(s->GetJob(1)->state, JobState::kInterrupted);
+  EXPECT_EQ(s->GetJob(1)->error_code, StatusCode::kAborted);
+  EXPECT_EQ(s->GetJob(3)->state, JobState::kSucceeded);
+  EXPECT_EQ(s->GetRun(run)->state, JobState::kInterrupted);
+  EXPECT_EQ(s->GetRun(run)->error_code, StatusCode::kAborted);
+  EXPECT_EQ(s->GetJob(9).status().code(), StatusCode::kNotFound);
 }
 
 TEST_F(StoreTest, PlansLapsAndCheckpoints) {
@@ -237,6 +251,14 @@ TEST_F(StoreTest, PlansLapsAndCheckpoints) {
   const int64_t plan_id = *s->PutPlan(p);
   EXPECT_EQ(s->GetPlan(plan_id)->nodes.Column("x_m"), (std::vector<double>{1, 2, 3}));
   EXPECT_EQ(s->GetPlan(plan_id + 1).status().code(), StatusCode::kNotFound);
+  PlanFilter pf;
+  pf.track = s->GetPlan(plan_id)->track;
+  StatusOr<std::vector<PlanRecord>> plans = s->ListPlans(pf);
+  ASSERT_EQ(plans->size(), 1u);
+  EXPECT_EQ(plans->front().id, plan_id);
+  EXPECT_TRUE(plans->front().nodes.empty());  // Lists carry no nodes.
+  pf.before_id = plan_id;
+  EXPECT_TRUE(s->ListPlans(pf)->empty());
   for (double t : {33.0, 0.0, 31.0, 35.0}) {
     LapRecord l;
     l.run_id = run;
@@ -258,14 +280,37 @@ TEST_F(StoreTest, PlansLapsAndCheckpoints) {
   EXPECT_TRUE((*laps)[0].trace.empty());  // Lists carry no traces.
   f.max_lap_time_s = 32;
   EXPECT_EQ(s->ListLaps(f)->size(), 1u);
+  // Keyset paging walks the same order one row at a time, also across an insert before the
+  // cursor (a faster lap) that an offset would have shifted.
+  f = LapFilter();
+  f.track = "senato";
+  f.limit = 1;
+  std::vector<double> seen;
+  for (int page = 0; page < 3; ++page) {
+    StatusOr<std::vector<LapRecord>> one = s->ListLaps(f);
+    ASSERT_EQ(one->size(), 1u);
+    seen.push_back(one->front().lap_time_s);
+    f.after = LapFilter::After{one->front().completed, one->front().lap_time_s, one->front().id};
+    if (page == 0) {
+      LapRecord faster;
+      faster.run_id = run;
+      faster.track = "senato";
+      faster.completed = true;
+      faster.end_reason = "goal";
+      faster.lap_time_s = 30.0;
+      ASSERT_TRUE(s->PutLap(faster).ok());
+    }
+  }
+  EXPECT_EQ(seen, (std::vector<double>{31.0, 33.0, 0.0}));
   f = LapFilter();
   f.completed_only = true;
-  EXPECT_EQ(s->ListLaps(f)->size(), 3u);
+  EXPECT_EQ(s->ListLaps(f)->size(), 4u);  // With the one inserted while paging.
   EXPECT_EQ(s->GetLap((*laps)[0].id)->trace.Column("speed_mps").size(), 1000u);
   EXPECT_EQ(s->LatestCheckpoint(run).status().code(), StatusCode::kNotFound);
   ASSERT_TRUE(s->PutCheckpoint(run, 50, "/a").ok());
   ASSERT_TRUE(s->PutCheckpoint(run, 100, "/b").ok());
-  EXPECT_EQ(*s->LatestCheckpoint(run), "/b");
+  EXPECT_EQ(s->LatestCheckpoint(run)->path, "/b");
+  EXPECT_EQ(s->LatestCheckpoint(run)->episode, 100);
 }
 
 TEST_F(StoreTest, ConcurrentWritersAndReadersAllLand) {

@@ -16,7 +16,8 @@ void PutU32(std::string* out, uint32_t v) {
 bool GetU32(const std::string& in, size_t* at, uint32_t* v) {
   if (*at + 4 > in.size()) return false;
   *v = 0;
-  for (int i = 0; i < 4; ++i) *v |= static_cast<uint32_t>(static_cast<uint8_t>(in[*at + i])) << (8 * i);
+  for (int i = 0; i < 4; ++i)
+    *v |= static_cast<uint32_t>(static_cast<uint8_t>(in[*at + i])) << (8 * i);
   *at += 4;
   return true;
 }
@@ -73,7 +74,8 @@ StatusOr<TraceTable> DecodeTraceBlob(const std::string& in) {
   GetU32(in, &at, &version);
   GetU32(in, &at, &cols);
   GetU32(in, &at, &rows);
-  if (version != kVersion) return bad("version " + std::to_string(version) + " (this build reads 1)");
+  if (version != kVersion)
+    return bad("version " + std::to_string(version) + " (this build reads 1)");
   TraceTable t;
   t.rows = static_cast<int>(rows);
   for (uint32_t c = 0; c < cols; ++c) {

@@ -2,9 +2,9 @@
 #include <ostream>
 #include <sstream>
 
+#include "base/json.h"
 #include "server/commands.h"
 #include "sim/builtin_tracks.h"
-#include "sim/json.h"
 
 namespace driftlab {
 namespace {
@@ -75,8 +75,7 @@ int RunTrackCommand(const std::vector<std::string>& args, std::ostream& out, std
     os << std::setprecision(10);
     os << "{\"name\":" << JsonString(t.name()) << ",\"source\":" << JsonString(t.source())
        << ",\"length_m\":" << t.length_m() << ",\"closed\":" << (t.closed() ? "true" : "false")
-       << ",\"input_points\":" << d.input_points
-       << ",\"nodes\":" << t.centreline().num_nodes()
+       << ",\"input_points\":" << d.input_points << ",\"nodes\":" << t.centreline().num_nodes()
        << ",\"node_spacing_m\":" << t.centreline().node_spacing_m()
        << ",\"min_total_width_m\":" << t.MinTotalWidth()
        << ",\"max_total_width_m\":" << t.MaxTotalWidth()

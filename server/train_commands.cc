@@ -1,26 +1,31 @@
 // `driftlabd train` and `driftlabd evaluate`. The server binary is where the planner and the
 // trainer meet: plans are computed (or read) here and handed to the trainer as references.
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <atomic>
+#include <chrono>
 #include <cmath>
 #include <csignal>
 #include <cstdlib>
+#include <cstring>
+#include <filesystem>
 #include <fstream>
 #include <iomanip>
 #include <memory>
 #include <ostream>
-#include <filesystem>
-#include <sys/stat.h>
+#include <sstream>
 
+#include "base/angles.h"
+#include "base/json.h"
 #include "planner/planner.h"
 #include "server/commands.h"
 #include "server/signals.h"
 #include "server/workflows.h"
-#include "sim/angles.h"
 #include "sim/builtin_tracks.h"
-#include "sim/json.h"
+#include "trainer/checkpoint.h"
 #include "trainer/evaluation.h"
+#include "trainer/train_metrics.h"
 #include "trainer/trainer.h"
 
 namespace driftlab {
@@ -31,7 +36,8 @@ constexpr const char* kTrainUsage =
     "       [--plan plan.csv] [--episodes N] [--stages M,P] [--seed S] [--out DIR] [--resume]\n"
     "       [--quiet] [--until-lap]\n"
     "       [--checkpoint-every N]\n"
-    "writes DIR/metrics.jsonl (episode, update and stage records), DIR/checkpoint/ (agent,\n"
+    "writes DIR/metrics.jsonl (episode, update, stage and evaluation records), DIR/checkpoint/ "
+    "(agent,\n"
     "replay buffer, counters: everything --resume needs to continue the same run; replaced\n"
     "atomically every N episodes, default 50, and at the end), DIR/summary.json (with the\n"
     "plan's lap time and the first deterministic evaluation lap, run every 10 circuit episodes)\n"
@@ -56,11 +62,26 @@ StatusOr<TrainingTask> MakeNamedTask(const std::string& name, bool use_plan, con
   return MakeTask(std::make_shared<Track>(std::move(track).value()), use_plan, note);
 }
 
-// Metrics as JSON lines, plus a one-line progress display on a terminal.
-class JsonLinesSink : public MetricsSink {
+// Metrics as JSON lines (one line per callback: its kind, step and wall time, then each metric
+// by the stable names of TrainMetrics, the same as the server's train jobs), plus a one-line
+// progress display on a terminal, and checkpoints every `every` episodes.
+class JsonLinesSink {
  public:
   JsonLinesSink(std::ostream* file, std::ostream& err, bool progress)
-      : file_(file), err_(err), progress_(progress) {}
+      : file_(file),
+        err_(err),
+        progress_(progress),
+        start_(std::chrono::steady_clock::now()),
+        metrics_([this](const char* kind, std::vector<MetricPoint> points) { Write(kind, points); },
+                 [this] { return Elapsed(); }) {
+    metrics_.after_episode = [this](const EpisodeMetrics& m) { AfterEpisode(m); };
+    metrics_.after_evaluation = [this](const EvaluationMetrics& m) {
+      if (progress_ && m.end_reason == "goal") {
+        err_ << "\nevaluation lap after episode " << m.episode << ": " << m.lap_time_s << " s\n";
+      }
+    };
+  }
+  MetricsSink* sink() { return &metrics_; }
   // Checkpoints every `every` episodes into `dir` (an episode boundary: safe to save).
   void CheckpointEvery(const Trainer* trainer, std::string dir, int every) {
     trainer_ = trainer;
@@ -69,18 +90,28 @@ class JsonLinesSink : public MetricsSink {
   }
   Status checkpoint_status() const { return checkpoint_status_; }
 
-  void OnEpisode(const EpisodeMetrics& m) override {
+ private:
+  double Elapsed() const {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
+  }
+  void Write(const char* kind, const std::vector<MetricPoint>& points) {
+    if (!file_ || points.empty()) return;
+    *file_ << std::setprecision(8) << "{\"type\":\"" << kind << "\",\"step\":" << points[0].step
+           << ",\"wall_time_s\":" << points[0].wall_time_s;
+    for (const MetricPoint& p : points)
+      *file_ << "," << JsonString(p.key) << ":" << JsonNumber(p.value);
+    *file_ << "}\n";
+    if (std::strcmp(kind, "update") != 0) file_->flush();
+  }
+  static std::string JsonNumber(double v) {
+    if (!std::isfinite(v)) return "null";
+    std::ostringstream os;
+    os << std::setprecision(10) << v;
+    return os.str();
+  }
+  void AfterEpisode(const EpisodeMetrics& m) {
     if (trainer_ && every_ > 0 && (m.episode + 1) % every_ == 0 && checkpoint_status_.ok()) {
       checkpoint_status_ = SaveCheckpointAtomically(*trainer_, dir_);
-    }
-    if (file_) {
-      *file_ << std::setprecision(8) << "{\"type\":\"episode\",\"episode\":" << m.episode
-             << ",\"stage\":" << m.stage << ",\"track\":" << JsonString(m.track)
-             << ",\"return\":" << m.episode_return << ",\"length\":" << m.length
-             << ",\"end_reason\":\"" << m.end_reason << "\",\"lap_time_s\":" << m.lap_time_s
-             << ",\"progress_m\":" << m.progress_m << ",\"env_steps\":" << m.env_steps
-             << ",\"updates\":" << m.updates << ",\"wall_time_s\":" << m.wall_time_s << "}\n";
-      file_->flush();
     }
     if (progress_) {
       err_ << "\repisode " << m.episode + 1 << "  stage " << m.stage << " (" << m.track
@@ -89,35 +120,12 @@ class JsonLinesSink : public MetricsSink {
            << m.wall_time_s << " s      " << std::defaultfloat << std::flush;
     }
   }
-  void OnUpdate(const UpdateMetrics& u) override {
-    if (!file_) return;
-    const SacUpdateInfo& i = u.info;
-    *file_ << std::setprecision(8) << "{\"type\":\"update\",\"update\":" << u.update
-           << ",\"critic_loss\":" << i.critic_loss << ",\"actor_loss\":" << i.actor_loss
-           << ",\"alpha\":" << i.alpha << ",\"entropy\":" << i.entropy
-           << ",\"q_mean\":" << i.q_mean << "}\n";
-  }
-  void OnEvaluation(const EvaluationMetrics& m) override {
-    if (file_) {
-      *file_ << std::setprecision(8) << "{\"type\":\"evaluation\",\"episode\":" << m.episode
-             << ",\"return\":" << m.episode_return << ",\"length\":" << m.length
-             << ",\"end_reason\":\"" << m.end_reason << "\",\"lap_time_s\":" << m.lap_time_s
-             << ",\"progress_m\":" << m.progress_m << ",\"env_steps\":" << m.env_steps
-             << ",\"wall_time_s\":" << m.wall_time_s << "}\n";
-      file_->flush();
-    }
-    if (progress_ && m.end_reason == "goal") {
-      err_ << "\nevaluation lap after episode " << m.episode << ": " << m.lap_time_s << " s\n";
-    }
-  }
-  void OnStageChange(int episode, int stage) override {
-    if (file_) *file_ << "{\"type\":\"stage\",\"episode\":" << episode << ",\"stage\":" << stage << "}\n";
-  }
 
- private:
   std::ostream* file_;
   std::ostream& err_;
   bool progress_;
+  std::chrono::steady_clock::time_point start_;
+  TrainMetrics metrics_;
   const Trainer* trainer_ = nullptr;
   std::string dir_;
   int every_ = 0;
@@ -242,7 +250,7 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
   const Curriculum& curriculum = *built;
   const bool progress = !quiet && isatty(STDERR_FILENO);
   JsonLinesSink sink(metrics.is_open() ? &metrics : nullptr, err, progress);
-  StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(curriculum, config, &sink);
+  StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(curriculum, config, sink.sink());
   if (!trainer.ok()) return fail(trainer.status());
   if (!out_dir.empty()) sink.CheckpointEvery(trainer->get(), out_dir, checkpoint_every);
   if (resume) {
@@ -258,12 +266,14 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
   if (!out_dir.empty()) {
     if (Status s = SaveCheckpointAtomically(**trainer, out_dir); !s.ok()) return fail(s);
     std::ofstream summary(out_dir + "/summary.json");
-    summary << "{\"preset\":\"" << TrainingPresetName(*preset) << "\",\"track\":"
-            << JsonString(track_name) << ",\"episodes_done\":" << (*trainer)->episodes_done()
+    summary << "{\"preset\":\"" << TrainingPresetName(*preset)
+            << "\",\"track\":" << JsonString(track_name)
+            << ",\"episodes_done\":" << (*trainer)->episodes_done()
             << ",\"env_steps\":" << (*trainer)->env_steps()
             << ",\"critic_updates\":" << (*trainer)->agent().critic_updates()
-            << ",\"seed\":" << config.seed << ",\"cancelled\":"
-            << (run.code() == StatusCode::kCancelled ? "true" : "false") << std::setprecision(8)
+            << ",\"seed\":" << config.seed
+            << ",\"cancelled\":" << (run.code() == StatusCode::kCancelled ? "true" : "false")
+            << std::setprecision(8)
             << ",\"plan_lap_time_s\":" << curriculum.circuit.reference->total_time_s();
     const EvaluationMetrics& lap = (*trainer)->first_lap();
     if (lap.episode >= 0) {
@@ -285,8 +295,7 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
   return 0;
 }
 
-int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out,
-                       std::ostream& err) {
+int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err) {
   std::string policy, track_name, plan_path, preset_name;
   bool classical = false, centreline = false, json = false;
   int laps = 10;
@@ -325,8 +334,7 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out,
       out << kEvaluateUsage;
       return 0;
     } else {
-      err << "driftlabd evaluate: unknown or incomplete argument '" << a << "'\n"
-          << kEvaluateUsage;
+      err << "driftlabd evaluate: unknown or incomplete argument '" << a << "'\n" << kEvaluateUsage;
       return 2;
     }
   }
@@ -379,13 +387,15 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out,
     out << std::setprecision(8) << "{\"track\":" << JsonString(track->name())
         << ",\"controller\":" << JsonString(classical ? "classical" : policy)
         << ",\"laps\":" << s.laps << ",\"completed\":" << s.completed
-        << ",\"completion_rate\":" << s.completion_rate << ",\"lap_time_min_s\":" << s.lap_time_min_s
-        << ",\"lap_time_avg_s\":" << s.lap_time_avg_s << ",\"sideslip_max_deg\":" << s.sideslip_max_deg
+        << ",\"completion_rate\":" << s.completion_rate
+        << ",\"lap_time_min_s\":" << s.lap_time_min_s << ",\"lap_time_avg_s\":" << s.lap_time_avg_s
+        << ",\"sideslip_max_deg\":" << s.sideslip_max_deg
         << ",\"sideslip_avg_of_lap_max_deg\":" << s.sideslip_avg_of_lap_max_deg
         << ",\"speed_max_mps\":" << s.speed_max_mps << ",\"speed_avg_mps\":" << s.speed_avg_mps
         << ",\"yaw_error_max_deg\":" << s.yaw_error_max_deg
-        << ",\"yaw_error_avg_deg\":" << s.yaw_error_avg_deg << ",\"offset_max_m\":" << s.offset_max_m
-        << ",\"offset_avg_m\":" << s.offset_avg_m << ",\"end_reasons\":{";
+        << ",\"yaw_error_avg_deg\":" << s.yaw_error_avg_deg
+        << ",\"offset_max_m\":" << s.offset_max_m << ",\"offset_avg_m\":" << s.offset_avg_m
+        << ",\"end_reasons\":{";
     bool first = true;
     for (const auto& [reason, count] : s.end_reasons) {
       out << (first ? "" : ",") << JsonString(reason) << ":" << count;
@@ -394,8 +404,7 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out,
     out << "}}\n";
   } else {
     out << std::fixed << std::setprecision(2);
-    out << "track " << track->name() << ", " << s.laps << " laps, " << s.completed
-        << " completed\n"
+    out << "track " << track->name() << ", " << s.laps << " laps, " << s.completed << " completed\n"
         << "lap time (s)          min " << s.lap_time_min_s << "  avg " << s.lap_time_avg_s << "\n"
         << "sideslip (deg)        max " << s.sideslip_max_deg << "  avg of lap max "
         << s.sideslip_avg_of_lap_max_deg << "\n"
@@ -404,7 +413,8 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out,
         << "\n"
         << "L.O. to CL (m)        max " << std::showpos << s.offset_max_m << "  avg "
         << s.offset_avg_m << std::noshowpos << "\n";
-    for (const auto& [reason, count] : s.end_reasons) out << "end: " << reason << " " << count << "\n";
+    for (const auto& [reason, count] : s.end_reasons)
+      out << "end: " << reason << " " << count << "\n";
   }
   return 0;
 }

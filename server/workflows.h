@@ -1,6 +1,7 @@
 // Where the planner and the trainer meet: the steps that the one-shot commands (driftlabd plan,
 // train, evaluate) and the server's jobs share. Plans become references here, as data; the
-// trainer never links the planner.
+// trainer never links the planner. Trainer-only steps (evaluation laps, checkpoints) live in
+// trainer/evaluation.h and trainer/checkpoint.h.
 #ifndef DRIFTLAB_SERVER_WORKFLOWS_H_
 #define DRIFTLAB_SERVER_WORKFLOWS_H_
 
@@ -10,10 +11,9 @@
 #include <string>
 #include <vector>
 
+#include "base/status.h"
 #include "planner/planner.h"
 #include "sim/env.h"
-#include "sim/status.h"
-#include "trainer/evaluation.h"
 #include "trainer/trainer.h"
 
 namespace driftlab {
@@ -48,30 +48,6 @@ StatusOr<TrainingTask> MakeTask(std::shared_ptr<const Track> track, bool use_pla
 // the curriculum, each with the preset's kind of reference.
 StatusOr<Curriculum> BuildCurriculum(TrainingPreset preset, const TrainingTask& circuit,
                                      const NoteFn& note, const std::atomic<bool>* cancel = nullptr);
-
-// Writes the trainer's checkpoint to DIR/checkpoint atomically (via DIR/checkpoint.tmp and a
-// rename), so that a kill at any moment leaves a whole checkpoint.
-Status SaveCheckpointAtomically(const Trainer& trainer, const std::string& dir);
-
-// The env configuration for evaluating a controller: a policy runs in its preset's env; the
-// classical controller gets the full throttle range and no action smoothing.
-StatusOr<EnvConfig> EvaluationEnvConfig(const std::string& preset_name, bool classical);
-
-// Resolves a policy given as a run directory, its checkpoint directory or the .pt file to the
-// .pt path, and reads the run's preset from its trainer.txt (empty when unknown).
-struct PolicyLocation {
-  std::string checkpoint_pt;
-  std::string preset;
-};
-PolicyLocation LocatePolicy(const std::string& policy);
-
-// Runs K episodes deterministically (seeds seed, seed + 1, ...) with the policy at `policy_pt`
-// or, when it is empty, the classical controller; returns every lap's per-step trace. Checks
-// that the policy fits the env's observation size. Stops early with CANCELLED when `cancel` is
-// set between laps.
-StatusOr<std::vector<LapTrace>> RunEvaluationLaps(DriftEnv& env, const std::string& policy_pt,
-                                                  int laps, uint64_t seed,
-                                                  const std::atomic<bool>* cancel = nullptr);
 
 }  // namespace driftlab
 

@@ -4,7 +4,6 @@ driftlab_embed_tracks(OUT "${CMAKE_CURRENT_BINARY_DIR}/builtin_track_data.cc"
                       DIR "${CMAKE_SOURCE_DIR}/data/tracks")
 
 add_library(driftlab_sim STATIC
-  status.cc
   geometry.cc
   path.cc
   track.cc
@@ -14,14 +13,16 @@ add_library(driftlab_sim STATIC
   reference.cc
   reward.cc
   env.cc
+  vector_env.cc
   "${CMAKE_CURRENT_BINARY_DIR}/builtin_track_data.cc"
 )
 target_include_directories(driftlab_sim PUBLIC "${CMAKE_SOURCE_DIR}")
-target_link_libraries(driftlab_sim PUBLIC Eigen3::Eigen)
+target_link_libraries(driftlab_sim PUBLIC driftlab_base Eigen3::Eigen)
 
 driftlab_add_test(NAME sim_track_test SOURCES track_test.cc path_test.cc LIBS driftlab_sim)
 driftlab_add_test(NAME sim_vehicle_test SOURCES vehicle_test.cc LIBS driftlab_sim)
 driftlab_add_test(NAME sim_plant_test SOURCES plant_test.cc LIBS driftlab_sim)
 driftlab_add_test(NAME sim_env_test SOURCES env_test.cc LIBS driftlab_sim)
+driftlab_add_test(NAME sim_vector_env_test SOURCES vector_env_test.cc LIBS driftlab_sim)
 
 driftlab_add_bench(SOURCES sim_bench.cc LIBS driftlab_sim)

@@ -7,7 +7,7 @@
 #include <map>
 #include <sstream>
 
-#include "sim/angles.h"
+#include "base/angles.h"
 #include "sim/builtin_track_data.h"
 
 namespace driftlab {
@@ -178,14 +178,14 @@ StatusOr<Track> Generate(const std::string& base, const std::string& spec,
 std::vector<BuiltinTrackInfo> ListBuiltinTracks() {
   std::vector<BuiltinTrackInfo> out;
   for (int i = 0; i < internal::kNumEmbeddedTrackFiles; ++i) {
-    out.push_back({internal::kEmbeddedTrackFiles[i].name, "file",
-                   internal::kEmbeddedTrackFiles[i].path});
+    out.push_back(
+        {internal::kEmbeddedTrackFiles[i].name, "file", internal::kEmbeddedTrackFiles[i].path});
   }
   std::sort(out.begin(), out.end(),
             [](const BuiltinTrackInfo& a, const BuiltinTrackInfo& b) { return a.name < b.name; });
   out.push_back({"straight", "generated", "length=200 width=5"});
-  out.push_back({"hairpin", "generated",
-                 "radius=20 angle=180 width=5 approach=60 exit=60 dir=left"});
+  out.push_back(
+      {"hairpin", "generated", "radius=20 angle=180 width=5 approach=60 exit=60 dir=left"});
   for (int i = 0; i < 5; ++i) {
     std::ostringstream os;
     os << "graded hairpin " << i + 1 << "/5: radius=" << kGradedHairpins[i].radius_m
@@ -200,7 +200,8 @@ StatusOr<std::string> BuiltinTrackCsv(const std::string& name) {
   std::string key = Lower(name);
   if (auto it = Aliases().find(key); it != Aliases().end()) key = it->second;
   for (int i = 0; i < internal::kNumEmbeddedTrackFiles; ++i) {
-    if (key == internal::kEmbeddedTrackFiles[i].name) return std::string(internal::kEmbeddedTrackFiles[i].csv);
+    if (key == internal::kEmbeddedTrackFiles[i].name)
+      return std::string(internal::kEmbeddedTrackFiles[i].csv);
   }
   return Status::NotFound("no shipped track file named '" + name + "'");
 }
@@ -227,7 +228,8 @@ StatusOr<Track> LoadBuiltinTrack(const std::string& spec_in, const TrackOptions&
     const auto& f = internal::kEmbeddedTrackFiles[i];
     if (base == f.name) {
       if (!given.empty()) {
-        return Status::InvalidArgument("track '" + spec_in + "': a shipped track takes no parameters");
+        return Status::InvalidArgument("track '" + spec_in +
+                                       "': a shipped track takes no parameters");
       }
       return Track::FromCsvText(f.csv, std::string("builtin:") + f.path, f.name, options);
     }

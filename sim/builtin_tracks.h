@@ -3,10 +3,12 @@
 //
 // Generated tracks take parameters in the name: "hairpin:radius=15,angle=180,width=5".
 //   straight        length=200 (m), width=5 (free width each side, m)
-//   hairpin         radius=20 (m), angle=180 (deg, turn angle, 10..180), width=5, approach=60 (m straight
+//   hairpin         radius=20 (m), angle=180 (deg, turn angle, 10..180), width=5, approach=60 (m
+//   straight
 //                   before), exit=60 (m straight after), dir=left|right
-//   hairpin-1..5    graded hairpins, easy to hard (radius/angle 40/60, 30/90, 22/120, 16/150, 12/180)
-//   hairpin-chain   count=4 hairpins alternating left and right, radius=16, angle=180, width=5,
+//   hairpin-1..5    graded hairpins, easy to hard (radius/angle 40/60, 30/90, 22/120, 16/150,
+//   12/180) hairpin-chain   count=4 hairpins alternating left and right, radius=16, angle=180,
+//   width=5,
 //                   gap=40 (m straight between)
 // Aliases: lkarting -> senato, willow_springs -> willow_springs_big_willow.
 #ifndef DRIFTLAB_SIM_BUILTIN_TRACKS_H_
@@ -15,7 +17,7 @@
 #include <string>
 #include <vector>
 
-#include "sim/status.h"
+#include "base/status.h"
 #include "sim/track.h"
 
 namespace driftlab {

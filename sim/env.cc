@@ -4,17 +4,11 @@
 #include <cmath>
 #include <sstream>
 
-#include "sim/angles.h"
-#include "sim/random.h"
+#include "base/angles.h"
+#include "base/random.h"
 
 namespace driftlab {
 namespace {
-
-std::string Num(double v) {
-  std::ostringstream os;
-  os << v;
-  return os.str();
-}
 
 constexpr double kRateBound = 100.0;
 
@@ -24,8 +18,7 @@ Status EnvConfig::IsValid() const {
   if (Status s = plant.IsValid(); !s.ok()) return s;
   if (Status s = reward.IsValid(); !s.ok()) return s;
   auto bad = [](const char* f, double v, const char* range) {
-    return Status::InvalidArgument(std::string("EnvConfig.") + f + " = " + Num(v) +
-                                   " is out of range " + range);
+    return OutOfRange("EnvConfig", f, v, range);
   };
   if (!(control_dt_s >= 0.001 && control_dt_s <= 1.0)) {
     return bad("control_dt_s", control_dt_s, "[0.001, 1] s");
@@ -47,7 +40,8 @@ Status EnvConfig::IsValid() const {
     return bad("u_turn_heading_error_rad", u_turn_heading_error_rad, "(0, inf)");
   }
   if (goal_laps < 1) return bad("goal_laps", goal_laps, "[1, inf)");
-  if (!(max_start_speed_mps > 0)) return bad("max_start_speed_mps", max_start_speed_mps, "(0, inf)");
+  if (!(max_start_speed_mps > 0))
+    return bad("max_start_speed_mps", max_start_speed_mps, "(0, inf)");
   const ActionSmoothingConfig& a = smoothing;
   for (double l : {a.steer_lambda_min, a.steer_lambda_max, a.throttle_lambda}) {
     if (!(l >= 0 && l < 1)) return bad("smoothing lambda", l, "[0, 1)");
@@ -68,7 +62,8 @@ DriftEnv::DriftEnv(std::shared_ptr<const Track> track, std::shared_ptr<const Ref
 StatusOr<std::unique_ptr<DriftEnv>> DriftEnv::Create(std::shared_ptr<const Track> track,
                                                      std::shared_ptr<const Reference> reference,
                                                      const EnvConfig& config) {
-  if (!track || !reference) return Status::InvalidArgument("DriftEnv needs a track and a reference");
+  if (!track || !reference)
+    return Status::InvalidArgument("DriftEnv needs a track and a reference");
   if (Status s = config.IsValid(); !s.ok()) return s;
   // The reference must run on the track.
   const Path& rp = reference->path();
@@ -78,8 +73,8 @@ StatusOr<std::unique_ptr<DriftEnv>> DriftEnv::Create(std::shared_ptr<const Track
     hint = f.s_m;
     if (f.l_m > track->WidthLeft(f.s_m) + 0.5 || -f.l_m > track->WidthRight(f.s_m) + 0.5) {
       return Status::InvalidArgument("reference '" + reference->name() + "' leaves track '" +
-                                     track->name() + "' at s = " + Num(f.s_m) + " m (offset " +
-                                     Num(f.l_m) + " m)");
+                                     track->name() + "' at s = " + FormatNumber(f.s_m) +
+                                     " m (offset " + FormatNumber(f.l_m) + " m)");
     }
   }
   std::unique_ptr<DriftEnv> env(new DriftEnv(std::move(track), std::move(reference), config));
@@ -226,9 +221,10 @@ void DriftEnv::Reset(uint64_t seed, std::vector<double>* observation, StepInfo* 
     goal_progress_ = track_->length_m() - track_s_;
     reference_time_ = ref.total_time_s() - r.time_s;
   }
-  max_steps_ = config_.max_steps > 0
-                   ? config_.max_steps
-                   : static_cast<int>(std::ceil((3.0 * reference_time_ + 10.0) / config_.control_dt_s));
+  max_steps_ =
+      config_.max_steps > 0
+          ? config_.max_steps
+          : static_cast<int>(std::ceil((3.0 * reference_time_ + 10.0) / config_.control_dt_s));
   steps_ = 0;
   started_ = true;
   done_ = false;
@@ -247,7 +243,8 @@ void DriftEnv::Reset(uint64_t seed, std::vector<double>* observation, StepInfo* 
 
 Status DriftEnv::Step(const double* action, int size, StepResult* out) {
   if (!started_) return Status::FailedPrecondition("step before reset: call Reset first");
-  if (done_) return Status::FailedPrecondition("the episode has ended: call Reset to start another");
+  if (done_)
+    return Status::FailedPrecondition("the episode has ended: call Reset to start another");
   if (size != action_spec_.size()) {
     return Status::InvalidArgument("action has " + std::to_string(size) + " elements; expected " +
                                    std::to_string(action_spec_.size()) + " (steer, throttle)");
@@ -256,8 +253,8 @@ Status DriftEnv::Step(const double* action, int size, StepResult* out) {
     const double lo = action_spec_.low[i], hi = action_spec_.high[i];
     if (!std::isfinite(action[i]) || action[i] < lo - 1e-9 || action[i] > hi + 1e-9) {
       return Status::InvalidArgument("action[" + std::to_string(i) + "] (" + action_spec_.names[i] +
-                                     ") = " + Num(action[i]) + " is outside [" + Num(lo) + ", " +
-                                     Num(hi) + "]");
+                                     ") = " + FormatNumber(action[i]) + " is outside [" +
+                                     FormatNumber(lo) + ", " + FormatNumber(hi) + "]");
     }
   }
   const double dt = config_.control_dt_s;
@@ -268,8 +265,10 @@ Status DriftEnv::Step(const double* action, int size, StepResult* out) {
   double steer = std::clamp(action[0], action_spec_.low[0], action_spec_.high[0]);
   double throttle = std::clamp(action[1], action_spec_.low[1], action_spec_.high[1]);
   if (aas.enabled) {
-    const double f = std::clamp((x.speed_mps() - aas.v_min_mps) / (aas.v_max_mps - aas.v_min_mps), 0.0, 1.0);
-    const double lambda_steer = aas.steer_lambda_min + (aas.steer_lambda_max - aas.steer_lambda_min) * f;
+    const double f =
+        std::clamp((x.speed_mps() - aas.v_min_mps) / (aas.v_max_mps - aas.v_min_mps), 0.0, 1.0);
+    const double lambda_steer =
+        aas.steer_lambda_min + (aas.steer_lambda_max - aas.steer_lambda_min) * f;
     steer = lambda_steer * action_[0] + (1 - lambda_steer) * steer;
     throttle = aas.throttle_lambda * action_[1] + (1 - aas.throttle_lambda) * throttle;
   }

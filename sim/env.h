@@ -16,10 +16,10 @@
 #include <string>
 #include <vector>
 
+#include "base/status.h"
 #include "sim/plant.h"
 #include "sim/reference.h"
 #include "sim/reward.h"
-#include "sim/status.h"
 #include "sim/track.h"
 
 namespace driftlab {
@@ -80,15 +80,15 @@ struct StepInfo {
   double speed_mps = 0.0;
   double sideslip_rad = 0.0;
   double yaw_rate_radps = 0.0;
-  double lateral_error_m = 0.0;      // e_y to the reference path.
-  double heading_error_rad = 0.0;    // e_psi, wrapped.
-  double sideslip_error_rad = 0.0;   // e_beta.
-  double speed_error_mps = 0.0;      // e_v.
-  double steer_rad = 0.0;            // Front wheel angle applied (after the actuator).
-  double steer_action = 0.0;         // Smoothed normalised action sent to the plant.
+  double lateral_error_m = 0.0;     // e_y to the reference path.
+  double heading_error_rad = 0.0;   // e_psi, wrapped.
+  double sideslip_error_rad = 0.0;  // e_beta.
+  double speed_error_mps = 0.0;     // e_v.
+  double steer_rad = 0.0;           // Front wheel angle applied (after the actuator).
+  double steer_action = 0.0;        // Smoothed normalised action sent to the plant.
   double throttle_action = 0.0;
   double x_m = 0.0, y_m = 0.0, yaw_rad = 0.0;
-  double lap_time_s = 0.0;           // Time at the goal line (interpolated), on kGoal.
+  double lap_time_s = 0.0;  // Time at the goal line (interpolated), on kGoal.
   RewardTerms reward;
 };
 
@@ -146,12 +146,13 @@ class DriftEnv {
   // Episode state.
   bool started_ = false, done_ = false;
   int steps_ = 0;
-  double track_s_ = 0.0, track_l_ = 0.0, progress_ = 0.0, distance_prev_ = 0.0, goal_progress_ = 0.0, reference_time_ = 0.0;
+  double track_s_ = 0.0, track_l_ = 0.0, progress_ = 0.0, distance_prev_ = 0.0,
+         goal_progress_ = 0.0, reference_time_ = 0.0;
   double ref_sigma_ = 0.0, start_sigma_ = 0.0;
   double prev_e_[4] = {0, 0, 0, 0};  // e_y, e_psi, e_beta, e_v of the last step.
   double rate_e_[4] = {0, 0, 0, 0};
   double heading_error_unwrapped_ = 0.0;
-  double action_[2] = {0.0, 0.6};    // Last smoothed action.
+  double action_[2] = {0.0, 0.6};  // Last smoothed action.
   double lap_time_ = 0.0;
 };
 

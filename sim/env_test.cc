@@ -1,13 +1,13 @@
 #include "sim/env.h"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <memory>
 
-#include <gtest/gtest.h>
-
-#include "sim/angles.h"
+#include "base/angles.h"
+#include "base/random.h"
 #include "sim/builtin_tracks.h"
-#include "sim/random.h"
 
 namespace driftlab {
 namespace {

@@ -67,7 +67,8 @@ std::optional<std::pair<const Segment*, const Segment*>> FirstCrossing(
 std::vector<Segment> Segments(const std::vector<Eigen::Vector2d>& pts, bool closed, int poly) {
   const int n = static_cast<int>(pts.size());
   std::vector<Segment> segs;
-  for (int i = 0; i < (closed ? n : n - 1); ++i) segs.push_back({pts[i], pts[(i + 1) % n], poly, i});
+  for (int i = 0; i < (closed ? n : n - 1); ++i)
+    segs.push_back({pts[i], pts[(i + 1) % n], poly, i});
   return segs;
 }
 
@@ -94,9 +95,8 @@ std::optional<std::pair<int, int>> FindPolylineCrossing(const std::vector<Eigen:
                                                         bool closed) {
   const int n = static_cast<int>(pts.size());
   const auto segs = Segments(pts, closed, 0);
-  auto hit = FirstCrossing(segs, [&](const Segment& s, const Segment& t) {
-    return Adjacent(s, t, n, closed);
-  });
+  auto hit = FirstCrossing(
+      segs, [&](const Segment& s, const Segment& t) { return Adjacent(s, t, n, closed); });
   if (!hit) return std::nullopt;
   return std::make_pair(std::min(hit->first->index, hit->second->index),
                         std::max(hit->first->index, hit->second->index));
@@ -109,9 +109,8 @@ std::optional<std::pair<int, int>> FindBoundaryCrossing(const std::vector<Eigen:
   std::vector<Segment> segs = Segments(left, closed, 0);
   const std::vector<Segment> r = Segments(right, closed, 1);
   segs.insert(segs.end(), r.begin(), r.end());
-  auto hit = FirstCrossing(segs, [&](const Segment& s, const Segment& t) {
-    return Adjacent(s, t, n, closed);
-  });
+  auto hit = FirstCrossing(
+      segs, [&](const Segment& s, const Segment& t) { return Adjacent(s, t, n, closed); });
   if (!hit) return std::nullopt;
   return std::make_pair(std::min(hit->first->index, hit->second->index),
                         std::max(hit->first->index, hit->second->index));

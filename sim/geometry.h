@@ -3,11 +3,10 @@
 #ifndef DRIFTLAB_SIM_GEOMETRY_H_
 #define DRIFTLAB_SIM_GEOMETRY_H_
 
+#include <Eigen/Core>
 #include <optional>
 #include <utility>
 #include <vector>
-
-#include <Eigen/Core>
 
 namespace driftlab {
 

@@ -4,7 +4,7 @@
 #include <cmath>
 #include <sstream>
 
-#include "sim/angles.h"
+#include "base/angles.h"
 
 namespace driftlab {
 namespace {
@@ -63,8 +63,8 @@ std::vector<double> SplineMoments(const std::vector<double>& v, double h, bool c
 }
 
 // Five-point Gauss-Legendre nodes and weights on [-1, 1].
-constexpr double kGaussX[5] = {-0.9061798459386640, -0.5384693101056831, 0.0,
-                               0.5384693101056831, 0.9061798459386640};
+constexpr double kGaussX[5] = {-0.9061798459386640, -0.5384693101056831, 0.0, 0.5384693101056831,
+                               0.9061798459386640};
 constexpr double kGaussW[5] = {0.2369268850561891, 0.4786286704993665, 0.5688888888888889,
                                0.4786286704993665, 0.2369268850561891};
 
@@ -96,7 +96,8 @@ void Path::EvalInterval(int i, double t, Eigen::Vector2d* p, Eigen::Vector2d* dp
   const double cx_i = node_x_[i] / h - mx_[i] * h / 6, cx_j = node_x_[j] / h - mx_[j] * h / 6;
   const double cy_i = node_y_[i] / h - my_[i] * h / 6, cy_j = node_y_[j] / h - my_[j] * h / 6;
   const double u3 = u * u * u / (6 * h), t3 = t * t * t / (6 * h);
-  *p = {mx_[i] * u3 + mx_[j] * t3 + cx_i * u + cx_j * t, my_[i] * u3 + my_[j] * t3 + cy_i * u + cy_j * t};
+  *p = {mx_[i] * u3 + mx_[j] * t3 + cx_i * u + cx_j * t,
+        my_[i] * u3 + my_[j] * t3 + cy_i * u + cy_j * t};
   const double u2 = u * u / (2 * h), t2 = t * t / (2 * h);
   *dp = {-mx_[i] * u2 + mx_[j] * t2 - cx_i + cx_j, -my_[i] * u2 + my_[j] * t2 - cy_i + cy_j};
   *ddp = {(mx_[i] * u + mx_[j] * t) / h, (my_[i] * u + my_[j] * t) / h};

@@ -6,12 +6,11 @@
 #ifndef DRIFTLAB_SIM_PATH_H_
 #define DRIFTLAB_SIM_PATH_H_
 
+#include <Eigen/Core>
 #include <limits>
 #include <vector>
 
-#include <Eigen/Core>
-
-#include "sim/status.h"
+#include "base/status.h"
 
 namespace driftlab {
 

@@ -1,10 +1,10 @@
 #include "sim/path.h"
 
-#include <cmath>
-
 #include <gtest/gtest.h>
 
-#include "sim/angles.h"
+#include <cmath>
+
+#include "base/angles.h"
 
 namespace driftlab {
 namespace {

@@ -4,7 +4,7 @@
 #include <cmath>
 #include <sstream>
 
-#include "sim/random.h"
+#include "base/random.h"
 
 namespace driftlab {
 namespace {
@@ -112,7 +112,7 @@ void Plant::Substep(const PlantCommand& cmd, double h) {
     const double step = rate * h;
     // Never overshoot the command within one substep.
     x.steer_rad = std::abs(step) >= std::abs(cmd.steer_rad - x.steer_rad) ? cmd.steer_rad
-                                                                           : x.steer_rad + step;
+                                                                          : x.steer_rad + step;
   } else {
     x.steer_rad = cmd.steer_rad;
   }
@@ -129,7 +129,8 @@ void Plant::Substep(const PlantCommand& cmd, double h) {
   const double front_lat = x.vy_mps + a * x.yaw_rate_radps;
   const double wheel_long = x.vx_mps * std::cos(delta) + front_lat * std::sin(delta);
   const double wheel_lat = -x.vx_mps * std::sin(delta) + front_lat * std::cos(delta);
-  const double alpha_f = std::atan(wheel_lat / std::max(std::abs(wheel_long), p.min_slip_speed_mps));
+  const double alpha_f =
+      std::atan(wheel_lat / std::max(std::abs(wheel_long), p.min_slip_speed_mps));
   const double slip_den = std::max(std::abs(x.vx_mps), p.min_slip_speed_mps);
   const double alpha_r = std::atan((x.vy_mps - b * x.yaw_rate_radps) / slip_den);
   auto rear_slip = [&](double omega) {
@@ -142,13 +143,16 @@ void Plant::Substep(const PlantCommand& cmd, double h) {
   // Rear wheel: I_w omega_dot = T - r_e F_xr, implicit in the tyre force's dependence on omega.
   const double omega = x.wheel_speed_radps;
   double torque = std::min(p.max_drive_torque_nm, p.max_power_w / std::max(omega, 1.0));
-  torque *= std::clamp((p.max_wheel_speed_radps - omega) / (0.05 * p.max_wheel_speed_radps), 0.0, 1.0);
+  torque *=
+      std::clamp((p.max_wheel_speed_radps - omega) / (0.05 * p.max_wheel_speed_radps), 0.0, 1.0);
   torque *= std::pow(cmd.throttle, p.throttle_exponent);
   torque -= (1.0 - cmd.throttle) * p.engine_brake_nmps * omega;
   const double d_omega = 1e-3;
   const double dfx_domega =
       (model::CombinedSlipForce(v.tyre, mu_, fz_rear, alpha_r, rear_slip(omega + d_omega))
-           .longitudinal_n - rear.longitudinal_n) / d_omega;
+           .longitudinal_n -
+       rear.longitudinal_n) /
+      d_omega;
   const double stiff = v.wheel_radius_m * std::max(dfx_domega, 0.0) / p.wheel_inertia_kgm2;
   const double omega_dot =
       (torque - v.wheel_radius_m * rear.longitudinal_n) / p.wheel_inertia_kgm2 / (1.0 + h * stiff);
@@ -158,8 +162,8 @@ void Plant::Substep(const PlantCommand& cmd, double h) {
   const double speed = std::hypot(x.vx_mps, x.vy_mps);
   const double drag = 0.5 * p.air_density_kgpm3 * p.drag_area_m2 * speed;
   const double rolling = p.rolling_resistance * mass_kg_ * g * std::tanh(x.vx_mps / 0.5);
-  const double fx = rear.longitudinal_n - front.lateral_n * std::sin(delta) -
-                    drag * x.vx_mps - rolling;
+  const double fx =
+      rear.longitudinal_n - front.lateral_n * std::sin(delta) - drag * x.vx_mps - rolling;
   const double fy = front.lateral_n * std::cos(delta) + rear.lateral_n - drag * x.vy_mps;
   const double mz = a * front.lateral_n * std::cos(delta) - b * rear.lateral_n;
 

@@ -1,8 +1,8 @@
 #include "sim/plant.h"
 
-#include <cmath>
-
 #include <gtest/gtest.h>
+
+#include <cmath>
 
 namespace driftlab {
 namespace {
@@ -81,9 +81,9 @@ TEST(PlantTest, SubstepConvergesAtFirstOrder) {
 }
 
 TEST(PlantTest, CoastDownMatchesClosedForm) {
-  // Throttle 0 and no engine braking, straight: v_dot = -(k v^2 + c) with k = rho CdA / (2 m), c = c_rr g (the rolling
-  // resistance's tanh is 1 at these speeds), whose solution is
-  // v(t) = sqrt(c/k) tan(atan(v0 sqrt(k/c)) - sqrt(k c) t).
+  // Throttle 0 and no engine braking, straight: v_dot = -(k v^2 + c) with k = rho CdA / (2 m), c =
+  // c_rr g (the rolling resistance's tanh is 1 at these speeds), whose solution is v(t) = sqrt(c/k)
+  // tan(atan(v0 sqrt(k/c)) - sqrt(k c) t).
   PlantParams p;
   p.substep_s = 0.0005;
   p.engine_brake_nmps = 0.0;  // Declutched.
@@ -93,7 +93,8 @@ TEST(PlantTest, CoastDownMatchesClosedForm) {
   const double kk = p.air_density_kgpm3 * p.drag_area_m2 / (2 * p.vehicle.mass_kg);
   const double c = p.rolling_resistance * p.vehicle.gravity_mps2;
   const double t = plant.state().time_s;
-  const double v = std::sqrt(c / kk) * std::tan(std::atan(30.0 * std::sqrt(kk / c)) - std::sqrt(kk * c) * t);
+  const double v =
+      std::sqrt(c / kk) * std::tan(std::atan(30.0 * std::sqrt(kk / c)) - std::sqrt(kk * c) * t);
   // The free-rolling rear wheel's inertia adds a little effective mass: within 0.3 %.
   EXPECT_NEAR(plant.state().vx_mps, v, 0.003 * v);
   EXPECT_NEAR(t, 2.0, 1e-9);
@@ -143,8 +144,8 @@ TEST(PlantTest, LoadTransferRatioFollowsLateralAcceleration) {
   Plant plant(p);
   plant.Reset(Rolling(15.0), 0);
   for (int k = 0; k < 20; ++k) plant.Step({0.1, 0.4}, 0.05);
-  const double expected = 2 * plant.state().ay_mps2 * p.cg_height_m /
-                          (p.vehicle.gravity_mps2 * p.axle_track_m);
+  const double expected =
+      2 * plant.state().ay_mps2 * p.cg_height_m / (p.vehicle.gravity_mps2 * p.axle_track_m);
   EXPECT_DOUBLE_EQ(plant.load_transfer_ratio(), expected);
   EXPECT_GT(plant.state().ay_mps2, 1.0);  // Turning left.
 }
@@ -176,8 +177,8 @@ TEST(PlantTest, SteadySpeedAtConstantThrottleMatchesThePowertrainBalance) {
   const double tau = 0.6, re = p.vehicle.wheel_radius_m;
   auto net = [&](double v) {
     const double omega = v / re;
-    const double drive = std::pow(tau, p.throttle_exponent) *
-                         std::min(p.max_drive_torque_nm, p.max_power_w / omega);
+    const double drive =
+        std::pow(tau, p.throttle_exponent) * std::min(p.max_drive_torque_nm, p.max_power_w / omega);
     const double brake = (1 - tau) * p.engine_brake_nmps * omega;
     const double resist = 0.5 * p.air_density_kgpm3 * p.drag_area_m2 * v * v +
                           p.rolling_resistance * p.vehicle.mass_kg * p.vehicle.gravity_mps2;

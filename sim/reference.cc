@@ -6,7 +6,7 @@
 #include <fstream>
 #include <sstream>
 
-#include "sim/angles.h"
+#include "base/angles.h"
 
 namespace driftlab {
 
@@ -53,8 +53,8 @@ StatusOr<Reference> Reference::FromPoints(const std::vector<ReferencePoint>& pts
   double chord = 0.0;
   for (int i = 0; i < m; ++i) {
     const ReferencePoint& p = pts[i];
-    for (double v : {p.x_m, p.y_m, p.yaw_rad, p.speed_mps, p.sideslip_rad, p.yaw_rate_radps,
-                     p.time_s}) {
+    for (double v :
+         {p.x_m, p.y_m, p.yaw_rad, p.speed_mps, p.sideslip_rad, p.yaw_rate_radps, p.time_s}) {
       if (!std::isfinite(v)) {
         return Status::InvalidArgument("reference '" + name + "' point " + std::to_string(i) +
                                        " has a non-finite value");
@@ -62,7 +62,8 @@ StatusOr<Reference> Reference::FromPoints(const std::vector<ReferencePoint>& pts
     }
     if (!(p.speed_mps > 0)) {
       return Status::InvalidArgument("reference '" + name + "' point " + std::to_string(i) +
-                                     " has speed " + std::to_string(p.speed_mps) + " m/s; must be > 0");
+                                     " has speed " + std::to_string(p.speed_mps) +
+                                     " m/s; must be > 0");
     }
     if (i > 0 && !(p.time_s > pts[i - 1].time_s)) {
       return Status::InvalidArgument("reference '" + name + "' time is not increasing at point " +
@@ -78,7 +79,8 @@ StatusOr<Reference> Reference::FromPoints(const std::vector<ReferencePoint>& pts
   }
   std::vector<double> src;
   StatusOr<Path> path = Path::FromPoints(xy, closed, chord / (m - 1), &src);
-  if (!path.ok()) return Status::InvalidArgument("reference '" + name + "': " + path.status().message());
+  if (!path.ok())
+    return Status::InvalidArgument("reference '" + name + "': " + path.status().message());
 
   Reference ref;
   ref.name_ = name;
@@ -92,15 +94,16 @@ StatusOr<Reference> Reference::FromPoints(const std::vector<ReferencePoint>& pts
   for (int i = 0; i < m; ++i) time[i] = pts[i].time_s - pts[0].time_s;
   time[m] = ref.total_time_s_;
   const int nn = ref.path_.num_nodes();
-  for (std::vector<double>* v : {&ref.yaw_, &ref.speed_, &ref.sideslip_, &ref.yaw_rate_, &ref.time_}) {
+  for (std::vector<double>* v :
+       {&ref.yaw_, &ref.speed_, &ref.sideslip_, &ref.yaw_rate_, &ref.time_}) {
     v->resize(nn);
   }
   for (int k = 0; k < nn; ++k) {
     const double u = std::clamp(src[k], 0.0, static_cast<double>(closed ? m : m - 1));
     int a = std::min(static_cast<int>(std::floor(u)), closed ? m - 1 : m - 2);
     const double f = u - a;
-    const int b = a + 1;                  // Index into yaw/time (m = closing node).
-    const int bp = closed ? b % m : b;    // Index into pts.
+    const int b = a + 1;                // Index into yaw/time (m = closing node).
+    const int bp = closed ? b % m : b;  // Index into pts.
     auto lerp = [&](double x0, double x1) { return (1 - f) * x0 + f * x1; };
     ref.yaw_[k] = lerp(yaw[a], yaw[b]);
     ref.time_[k] = lerp(time[a], time[b]);
@@ -116,7 +119,8 @@ StatusOr<Reference> Reference::Centreline(const Track& track, const SpeedProfile
   const int n = c.num_nodes();
   std::vector<double> kappa(n);
   for (int i = 0; i < n; ++i) kappa[i] = c.Curvature(c.node_s(i));
-  const std::vector<double> v = QuasiSteadySpeedProfile(kappa, c.node_spacing_m(), c.closed(), options);
+  const std::vector<double> v =
+      QuasiSteadySpeedProfile(kappa, c.node_spacing_m(), c.closed(), options);
   std::vector<ReferencePoint> pts(n);
   double t = 0.0;
   for (int i = 0; i < n; ++i) {
@@ -167,8 +171,9 @@ StatusOr<Reference> Reference::LoadPlanCsv(const std::string& path) {
       v.push_back(d);
     }
     if (v.size() != 12) {
-      return Status::InvalidArgument(path + ":" + std::to_string(line_no) + ": expected 12 fields " +
-                                     "(a driftlab plan CSV), found " + std::to_string(v.size()));
+      return Status::InvalidArgument(path + ":" + std::to_string(line_no) +
+                                     ": expected 12 fields " + "(a driftlab plan CSV), found " +
+                                     std::to_string(v.size()));
     }
     pts.push_back({v[1], v[2], v[3], v[4], v[5], v[6], v[11]});
   }
@@ -191,7 +196,8 @@ ReferenceSample Reference::At(double sigma) const {
   auto lerp = [&](const std::vector<double>& v) { return (1 - f) * v[i] + f * v[j]; };
   ReferenceSample s;
   s.position_m = path_.Position(sigma);
-  s.yaw_rad = (1 - f) * yaw_[i] + f * (wrap ? yaw_[n - 1] + WrapAngle(yaw_[0] - yaw_[n - 1]) : yaw_[j]);
+  s.yaw_rad =
+      (1 - f) * yaw_[i] + f * (wrap ? yaw_[n - 1] + WrapAngle(yaw_[0] - yaw_[n - 1]) : yaw_[j]);
   s.time_s = (1 - f) * time_[i] + f * (wrap ? total_time_s_ : time_[j]);
   s.speed_mps = lerp(speed_);
   s.sideslip_rad = lerp(sideslip_);

@@ -7,8 +7,8 @@
 #include <string>
 #include <vector>
 
+#include "base/status.h"
 #include "sim/path.h"
-#include "sim/status.h"
 #include "sim/track.h"
 
 namespace driftlab {
@@ -17,11 +17,11 @@ namespace driftlab {
 struct ReferencePoint {
   double x_m = 0.0;
   double y_m = 0.0;
-  double yaw_rad = 0.0;          // Body heading psi (not the course angle psi + beta).
+  double yaw_rad = 0.0;  // Body heading psi (not the course angle psi + beta).
   double speed_mps = 0.0;
-  double sideslip_rad = 0.0;     // beta.
+  double sideslip_rad = 0.0;  // beta.
   double yaw_rate_radps = 0.0;
-  double time_s = 0.0;           // Time since the first node; increasing.
+  double time_s = 0.0;  // Time since the first node; increasing.
 };
 
 // The reference state at a point of the reference path.
@@ -32,12 +32,12 @@ struct ReferenceSample {
 
 // Options of the quasi-steady-state speed profile (friction circle, forward and backward passes).
 struct SpeedProfileOptions {
-  double mu = 0.6;                 // Friction coefficient.
+  double mu = 0.6;  // Friction coefficient.
   double gravity_mps2 = 9.81;
-  double max_speed_mps = 30.0;     // Speed cap (the planner's bound).
-  double max_accel_mps2 = 2.9;     // Drive limit: rear-axle grip mu g a / (a + b).
-  double max_decel_mps2 = 2.9;     // Braking limit: the car brakes with its rear wheel only.
-  double min_speed_mps = 3.0;      // Floor, so that time stays finite.
+  double max_speed_mps = 30.0;  // Speed cap (the planner's bound).
+  double max_accel_mps2 = 2.9;  // Drive limit: rear-axle grip mu g a / (a + b).
+  double max_decel_mps2 = 2.9;  // Braking limit: the car brakes with its rear wheel only.
+  double min_speed_mps = 3.0;   // Floor, so that time stays finite.
 };
 
 // Quasi-steady-state speed profile along a path with curvature `curvature_1pm` at nodes spaced
@@ -58,7 +58,7 @@ class Reference {
   // The track centreline with a quasi-steady speed profile, zero sideslip, yaw along the tangent.
   static StatusOr<Reference> Centreline(const Track& track, const SpeedProfileOptions& options);
   // Reads a plan CSV as written by `driftlabd plan --out` (columns s_m, x_m, y_m, yaw_rad,
-  // speed_mps, sideslip_rad, yaw_rate_radps, lateral_m, heading_error_rad, steer_rad,
+  // speed_mps, sideslip_rad, yaw_rate_radps, offset_m, heading_error_rad, steer_rad,
   // slip_ratio, time_s; a '# driftlab plan: track T, closed|open, lap time X s' header).
   // Errors name the file and line.
   static StatusOr<Reference> LoadPlanCsv(const std::string& path);

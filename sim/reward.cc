@@ -3,18 +3,24 @@
 #include <cmath>
 #include <sstream>
 
-#include "sim/angles.h"
+#include "base/angles.h"
 
 namespace driftlab {
 
 const char* EndReasonName(EndReason reason) {
   switch (reason) {
-    case EndReason::kNone: return "none";
-    case EndReason::kCollision: return "collision";
-    case EndReason::kRollover: return "rollover";
-    case EndReason::kUTurn: return "u_turn";
-    case EndReason::kGoal: return "goal";
-    case EndReason::kMaxSteps: return "max_steps";
+    case EndReason::kNone:
+      return "none";
+    case EndReason::kCollision:
+      return "collision";
+    case EndReason::kRollover:
+      return "rollover";
+    case EndReason::kUTurn:
+      return "u_turn";
+    case EndReason::kGoal:
+      return "goal";
+    case EndReason::kMaxSteps:
+      return "max_steps";
   }
   return "unknown";
 }

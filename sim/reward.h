@@ -7,18 +7,18 @@
 
 #include <string>
 
-#include "sim/status.h"
+#include "base/status.h"
 
 namespace driftlab {
 
 // Why an episode ended.
 enum class EndReason {
-  kNone = 0,    // Still running.
-  kCollision,   // A vehicle corner left the track.
-  kRollover,    // Lateral load transfer beyond the rollover proxy.
-  kUTurn,       // Heading error reached the U-turn threshold (180 deg).
-  kGoal,        // Reached the end of the track (a full lap on a closed track).
-  kMaxSteps,    // Truncated: the step limit, not a terminal state.
+  kNone = 0,   // Still running.
+  kCollision,  // A vehicle corner left the track.
+  kRollover,   // Lateral load transfer beyond the rollover proxy.
+  kUTurn,      // Heading error reached the U-turn threshold (180 deg).
+  kGoal,       // Reached the end of the track (a full lap on a closed track).
+  kMaxSteps,   // Truncated: the step limit, not a terminal state.
 };
 
 // "collision", "rollover", "u_turn", "goal", "max_steps" or "none".

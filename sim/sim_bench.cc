@@ -1,16 +1,16 @@
 // Benchmarks of the simulator: build/bin/driftlab_bench --benchmark_filter=BM_Frenet etc.
+#include <benchmark/benchmark.h>
+
 #include <algorithm>
 #include <cmath>
 #include <memory>
 #include <vector>
 
-#include <benchmark/benchmark.h>
-
+#include "base/random.h"
+#include "base/status.h"
 #include "sim/builtin_tracks.h"
 #include "sim/env.h"
 #include "sim/plant.h"
-#include "sim/random.h"
-#include "sim/status.h"
 
 namespace driftlab {
 namespace {

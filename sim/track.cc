@@ -1,5 +1,7 @@
 #include "sim/track.h"
 
+#include <Eigen/Sparse>
+#include <Eigen/SparseCholesky>
 #include <algorithm>
 #include <cerrno>
 #include <cmath>
@@ -8,10 +10,7 @@
 #include <sstream>
 #include <unordered_map>
 
-#include <Eigen/Sparse>
-#include <Eigen/SparseCholesky>
-
-#include "sim/angles.h"
+#include "base/angles.h"
 #include "sim/geometry.h"
 
 namespace driftlab {
@@ -26,13 +25,6 @@ constexpr int kMinPoints = 4;
 constexpr double kMaxCoordinateM = 1e6;
 constexpr double kMaxWidthM = 1000.0;
 constexpr double kMaxLengthM = 200e3;
-
-std::string Fmt(double v) {
-  std::ostringstream os;
-  os.precision(6);
-  os << v;
-  return os.str();
-}
 
 std::string Trim(const std::string& s) {
   const auto b = s.find_first_not_of(" \t\r\n");
@@ -101,8 +93,7 @@ StatusOr<std::vector<TrackPoint>> ParseCsv(const std::string& text, const std::s
     for (int k = 0; k < 2; ++k) {
       if (std::abs(v[k]) > kMaxCoordinateM) {
         return Status::InvalidArgument(where + "field " + std::to_string(k + 1) + " (" +
-                                       kColumnNames[k] + ") = " + fields[k] +
-                                       " is beyond +-1e6 m");
+                                       kColumnNames[k] + ") = " + fields[k] + " is beyond +-1e6 m");
       }
     }
     for (int k = 2; k < 4; ++k) {
@@ -159,11 +150,295 @@ class Smoother {
   Eigen::SparseMatrix<double> dtd_;
 };
 
+// Where a message about input point `p` starts: "source:line: ", or "source: " for a generated
+// point.
+std::string Where(const std::string& source, const TrackPoint& p) {
+  return p.line > 0 ? source + ":" + std::to_string(p.line) + ": " : source + ": ";
+}
+
+// The input polyline, validated.
+struct Polyline {
+  std::vector<Eigen::Vector2d> xy;  // The input points, m.
+  std::vector<double> seg_len;      // From point i to i + 1 (the last to the first when closed), m.
+};
+
+// Validates the input: enough points, finite coordinates and widths within range, no repeated
+// consecutive points, no self-crossing centreline.
+StatusOr<Polyline> ValidatePoints(const std::vector<TrackPoint>& pts, bool closed,
+                                  const std::string& source) {
+  const int m = static_cast<int>(pts.size());
+  if (m < kMinPoints) {
+    return Status::InvalidArgument(source + ": " + std::to_string(m) +
+                                   " points; a track needs at least " + std::to_string(kMinPoints));
+  }
+  Polyline poly;
+  std::vector<Eigen::Vector2d>& xy = poly.xy;
+  xy.resize(m);
+  for (int i = 0; i < m; ++i) {
+    const TrackPoint& p = pts[i];
+    if (!std::isfinite(p.x_m) || !std::isfinite(p.y_m) || !std::isfinite(p.width_left_m) ||
+        !std::isfinite(p.width_right_m)) {
+      return Status::InvalidArgument(Where(source, p) + "non-finite coordinate or width");
+    }
+    if (!(p.width_left_m > 0) || !(p.width_right_m > 0)) {
+      return Status::InvalidArgument(Where(source, p) + "widths must be > 0 m");
+    }
+    if (std::abs(p.x_m) > kMaxCoordinateM || std::abs(p.y_m) > kMaxCoordinateM ||
+        p.width_left_m > kMaxWidthM || p.width_right_m > kMaxWidthM) {
+      return Status::InvalidArgument(Where(source, p) +
+                                     "coordinates beyond +-1e6 m or widths over 1000 m");
+    }
+    xy[i] = {p.x_m, p.y_m};
+  }
+  // Repeated consecutive points.
+  const int segs = closed ? m : m - 1;
+  poly.seg_len.resize(segs);
+  for (int i = 0; i < segs; ++i) {
+    const int j = (i + 1) % m;
+    poly.seg_len[i] = (xy[j] - xy[i]).norm();
+    if (poly.seg_len[i] < kRepeatDistanceM) {
+      return Status::InvalidArgument(Where(source, pts[j]) + "repeats the point of " +
+                                     LineRef(pts[i]) + " (x=" + FormatNumber(pts[i].x_m) +
+                                     ", y=" + FormatNumber(pts[i].y_m) + ")");
+    }
+  }
+  // A self-crossing centreline.
+  if (auto cross = FindPolylineCrossing(xy, closed)) {
+    auto seg = [&](int i) {
+      const TrackPoint &a = pts[i], &b = pts[(i + 1) % m];
+      if (a.line > 0 && b.line > 0) {
+        return "between lines " + std::to_string(a.line) + " and " + std::to_string(b.line);
+      }
+      return "from point " + std::to_string(i) + " to " + std::to_string((i + 1) % m);
+    };
+    return Status::InvalidArgument(Where(source, pts[cross->first]) + "the centreline segment " +
+                                   seg(cross->first) + " crosses the segment " +
+                                   seg(cross->second) + " (self-crossing centreline)");
+  }
+  return poly;
+}
+
+// The polyline resampled at uniform arc length.
+struct Resampled {
+  int n = 0;                                    // Nodes.
+  double spacing_m = 0.0;                       // Arc length between nodes.
+  Eigen::VectorXd x, y;                         // Node positions, m.
+  std::vector<double> width_left, width_right;  // Free widths at the nodes, m.
+  std::vector<int> src_point;                   // Index of the input point nearest each node.
+  std::vector<Eigen::Vector2d> normal;          // Unit left normals of the resampled polyline.
+};
+
+// Resamples linearly at the spacing nearest step_m that divides the length (at least 8
+// intervals), carrying widths and source points along; refuses tracks longer than 200 km or
+// shorter than 10 step_m.
+StatusOr<Resampled> Resample(const std::vector<TrackPoint>& pts, const Polyline& poly, bool closed,
+                             const std::string& source, double step_m) {
+  const int m = static_cast<int>(pts.size());
+  const std::vector<Eigen::Vector2d>& xy = poly.xy;
+  const std::vector<double>& seg_len = poly.seg_len;
+  const int segs = static_cast<int>(seg_len.size());
+  std::vector<double> cum(segs + 1, 0.0);
+  for (int i = 0; i < segs; ++i) cum[i + 1] = cum[i] + seg_len[i];
+  const double total = cum[segs];
+  if (total > kMaxLengthM) {
+    return Status::InvalidArgument(source + ": the track is " + FormatNumber(total) +
+                                   " m long; at most 200 km is supported");
+  }
+  if (total < 10.0 * step_m) {
+    return Status::InvalidArgument(
+        source + ": the track is " + FormatNumber(total) +
+        " m long; it needs at least 10 x step_m = " + FormatNumber(10.0 * step_m) + " m");
+  }
+  const int n_int = std::max(8, static_cast<int>(std::lround(total / step_m)));
+  const int n = closed ? n_int : n_int + 1;
+  Resampled r;
+  r.n = n;
+  r.spacing_m = total / n_int;
+  r.x.resize(n);
+  r.y.resize(n);
+  r.width_left.resize(n);
+  r.width_right.resize(n);
+  r.src_point.resize(n);
+  r.normal.resize(n);
+  int seg = 0;
+  for (int k = 0; k < n; ++k) {
+    const double s = k * r.spacing_m;
+    while (seg < segs - 1 && cum[seg + 1] < s) ++seg;
+    const int j = (seg + 1) % m;
+    const double f = std::clamp((s - cum[seg]) / seg_len[seg], 0.0, 1.0);
+    const Eigen::Vector2d p = (1 - f) * xy[seg] + f * xy[j];
+    r.x[k] = p.x();
+    r.y[k] = p.y();
+    r.width_left[k] = (1 - f) * pts[seg].width_left_m + f * pts[j].width_left_m;
+    r.width_right[k] = (1 - f) * pts[seg].width_right_m + f * pts[j].width_right_m;
+    r.src_point[k] = f < 0.5 ? seg : j;
+  }
+  for (int k = 0; k < n; ++k) {
+    const int a = closed ? (k + n - 1) % n : std::max(k - 1, 0);
+    const int b = closed ? (k + 1) % n : std::min(k + 1, n - 1);
+    const Eigen::Vector2d t = Eigen::Vector2d(r.x[b] - r.x[a], r.y[b] - r.y[a]).normalized();
+    r.normal[k] = {-t.y(), t.x()};
+  }
+  return r;
+}
+
+// The smoothed centreline and what the smoothing did.
+struct Smoothed {
+  Eigen::VectorXd x, y;       // Node positions, m.
+  double shift_m = 0.0;       // Largest displacement of a node, m.
+  double wavelength_m = 0.0;  // The wavelength the smoother used, m.
+};
+
+// Bounded smoothing: the requested wavelength (from the options and the median input spacing
+// `seg_len`), weakened (bisection on log lambda) until the centreline moves at most
+// max_smoothing_shift_m.
+StatusOr<Smoothed> SmoothBounded(const Resampled& r, const std::vector<double>& seg_len,
+                                 bool closed, const std::string& source,
+                                 const TrackOptions& options) {
+  const int n = r.n;
+  const Eigen::VectorXd &rx = r.x, &ry = r.y;
+  const int segs = static_cast<int>(seg_len.size());
+  std::vector<double> sorted_len = seg_len;
+  std::nth_element(sorted_len.begin(), sorted_len.begin() + segs / 2, sorted_len.end());
+  const double median_spacing = sorted_len[segs / 2];
+  double wavelength =
+      std::max(options.smoothing_length_m, options.smoothing_spacing_factor * median_spacing);
+  auto lambda_of = [&](double wl_m) { return std::pow(wl_m / (2 * kPi * r.spacing_m), 6.0); };
+  Smoother smoother(n, closed);
+  Smoothed q;
+  q.x = rx;
+  q.y = ry;
+  double shift = 0.0;
+  auto max_shift = [&](const Eigen::VectorXd& ax, const Eigen::VectorXd& ay) {
+    double worst = 0.0;
+    for (int k = 0; k < n; ++k) worst = std::max(worst, std::hypot(ax[k] - rx[k], ay[k] - ry[k]));
+    return worst;
+  };
+  if (wavelength > 0.0) {
+    Eigen::VectorXd tx, ty;
+    if (!smoother.Smooth(lambda_of(wavelength), rx, ry, &tx, &ty)) {
+      return Status::Internal(source + ": smoothing factorisation failed");
+    }
+    shift = max_shift(tx, ty);
+    if (shift <= options.max_smoothing_shift_m) {
+      q.x = tx;
+      q.y = ty;
+    } else {
+      double lo = 0.0, hi = wavelength;  // Wavelengths: lo satisfies the bound, hi does not.
+      for (int it = 0; it < 30 && hi - lo > 1e-3 * hi; ++it) {
+        const double mid = 0.5 * (lo + hi);
+        if (!smoother.Smooth(lambda_of(mid), rx, ry, &tx, &ty)) {
+          return Status::Internal(source + ": smoothing factorisation failed");
+        }
+        if (max_shift(tx, ty) <= options.max_smoothing_shift_m) {
+          lo = mid;
+          q.x = tx;
+          q.y = ty;
+        } else {
+          hi = mid;
+        }
+      }
+      wavelength = lo;
+      if (lo == 0.0) {
+        q.x = rx;
+        q.y = ry;
+      }
+      shift = max_shift(q.x, q.y);
+    }
+  } else {
+    wavelength = 0.0;
+  }
+  q.shift_m = shift;
+  q.wavelength_m = wavelength;
+  return q;
+}
+
+// Keeps the boundaries where they were: moves the smoothing's lateral shift of each node from
+// one side's width to the other's. Returns the smoothed nodes as points.
+std::vector<Eigen::Vector2d> CorrectWidthsForShift(const Smoothed& q, Resampled* r) {
+  std::vector<Eigen::Vector2d> smoothed(r->n);
+  for (int k = 0; k < r->n; ++k) {
+    smoothed[k] = {q.x[k], q.y[k]};
+    const double lateral = (smoothed[k] - Eigen::Vector2d(r->x[k], r->y[k])).dot(r->normal[k]);
+    r->width_left[k] -= lateral;
+    r->width_right[k] += lateral;
+  }
+  return smoothed;
+}
+
+// Free widths at the nodes of the final spline, and the input point nearest each node.
+struct NodeWidths {
+  std::vector<double> left, right;  // m.
+  std::vector<int> point;           // Index into the input points.
+};
+
+// Interpolates the resampled widths at each of the spline's `nn` nodes, whose fractional index
+// into the resampled nodes is `src`.
+NodeWidths WidthsAtNodes(const Resampled& r, const std::vector<double>& src, int nn, bool closed) {
+  const int n = r.n;
+  NodeWidths w;
+  w.left.resize(nn);
+  w.right.resize(nn);
+  w.point.resize(nn);
+  for (int i = 0; i < nn; ++i) {
+    const double u = src[i];
+    int a = static_cast<int>(std::floor(u));
+    const double f = u - a;
+    a = std::clamp(a, 0, n - 1);
+    const int b = closed ? (a + 1) % n : std::min(a + 1, n - 1);
+    w.left[i] = (1 - f) * r.width_left[a] + f * r.width_left[b];
+    w.right[i] = (1 - f) * r.width_right[a] + f * r.width_right[b];
+    w.point[i] = r.src_point[f < 0.5 ? a : b];
+  }
+  return w;
+}
+
+// Final checks: widths still positive after the shift correction, no boundary folding over on
+// the inside of a corner, and no boundaries crossing each other (or themselves) anywhere.
+Status CheckBoundaries(const Path& path, const NodeWidths& w, const std::vector<TrackPoint>& pts,
+                       bool closed, const std::string& source) {
+  const int nn = path.num_nodes();
+  auto near = [&](int node) {
+    const TrackPoint& p = pts[w.point[node]];
+    std::string at = " (s = " + FormatNumber(path.node_s(node)) + " m";
+    if (p.line > 0) at += ", near line " + std::to_string(p.line);
+    return at + ")";
+  };
+  for (int i = 0; i < nn; ++i) {
+    const double kappa = path.Curvature(path.node_s(i));
+    if (!(w.left[i] > 0.0) || !(w.right[i] > 0.0)) {
+      return Status::InvalidArgument(source + ": after smoothing the centreline leaves the track" +
+                                     near(i) + ": widths left " + FormatNumber(w.left[i]) +
+                                     " m, right " + FormatNumber(w.right[i]) + " m");
+    }
+    if (kappa * w.left[i] >= 1.0 || -kappa * w.right[i] >= 1.0) {
+      const bool left = kappa > 0;
+      return Status::InvalidArgument(
+          source + ": after smoothing the " + (left ? "left" : "right") + " boundary folds over" +
+          near(i) + ": corner radius " + FormatNumber(1.0 / std::abs(kappa)) +
+          " m is smaller than the " + (left ? "left" : "right") + " width " +
+          FormatNumber(left ? w.left[i] : w.right[i]) +
+          " m; round the corner in the file, or smooth more (TrackOptions.smoothing_length_m, "
+          "max_smoothing_shift_m)");
+    }
+  }
+  std::vector<Eigen::Vector2d> left(nn), right(nn);
+  for (int i = 0; i < nn; ++i) {
+    left[i] = path.FromFrenet(path.node_s(i), w.left[i]);
+    right[i] = path.FromFrenet(path.node_s(i), -w.right[i]);
+  }
+  if (auto cross = FindBoundaryCrossing(left, right, closed)) {
+    return Status::InvalidArgument(source + ": after smoothing the track boundaries cross" +
+                                   near(cross->first) + " and" + near(cross->second));
+  }
+  return Status::Ok();
+}
+
 }  // namespace
 
 Status TrackOptions::IsValid() const {
   auto bad = [](const char* field, double v, const char* range) {
-    return Status::InvalidArgument(std::string("TrackOptions.") + field + " = " + Fmt(v) +
+    return Status::InvalidArgument(std::string("TrackOptions.") + field + " = " + FormatNumber(v) +
                                    " is out of range " + range);
   };
   if (!(step_m >= 0.05 && step_m <= 50.0)) return bad("step_m", step_m, "[0.05, 50] m");
@@ -199,8 +474,7 @@ StatusOr<Track> Track::FromCsvText(const std::string& text, const std::string& s
   std::vector<TrackPoint>& pts = *points;
   if (static_cast<int>(pts.size()) < kMinPoints) {
     return Status::InvalidArgument(source + ": " + std::to_string(pts.size()) +
-                                   " points; a track needs at least " +
-                                   std::to_string(kMinPoints));
+                                   " points; a track needs at least " + std::to_string(kMinPoints));
   }
   // A last point that repeats the first marks a closed track explicitly.
   bool explicit_close = false;
@@ -211,14 +485,20 @@ StatusOr<Track> Track::FromCsvText(const std::string& text, const std::string& s
   }
   double longest = 0.0;
   for (size_t i = 1; i < pts.size(); ++i) {
-    longest = std::max(longest, std::hypot(pts[i].x_m - pts[i - 1].x_m, pts[i].y_m - pts[i - 1].y_m));
+    longest =
+        std::max(longest, std::hypot(pts[i].x_m - pts[i - 1].x_m, pts[i].y_m - pts[i - 1].y_m));
   }
   const double gap = std::hypot(pts.back().x_m - pts.front().x_m, pts.back().y_m - pts.front().y_m);
   bool closed;
   switch (options.closure) {
-    case TrackOptions::Closure::kClosed: closed = true; break;
-    case TrackOptions::Closure::kOpen: closed = false; break;
-    default: closed = explicit_close || gap <= 2.0 * longest;
+    case TrackOptions::Closure::kClosed:
+      closed = true;
+      break;
+    case TrackOptions::Closure::kOpen:
+      closed = false;
+      break;
+    default:
+      closed = explicit_close || gap <= 2.0 * longest;
   }
   return FromPoints(pts, closed, source, name, options);
 }
@@ -227,217 +507,28 @@ StatusOr<Track> Track::FromPoints(const std::vector<TrackPoint>& pts, bool close
                                   const std::string& source, const std::string& name,
                                   const TrackOptions& options) {
   if (Status s = options.IsValid(); !s.ok()) return s;
-  const int m = static_cast<int>(pts.size());
-  if (m < kMinPoints) {
-    return Status::InvalidArgument(source + ": " + std::to_string(m) +
-                                   " points; a track needs at least " + std::to_string(kMinPoints));
-  }
-  auto where = [&](const TrackPoint& p) {
-    return p.line > 0 ? source + ":" + std::to_string(p.line) + ": " : source + ": ";
-  };
-  std::vector<Eigen::Vector2d> xy(m);
-  for (int i = 0; i < m; ++i) {
-    const TrackPoint& p = pts[i];
-    if (!std::isfinite(p.x_m) || !std::isfinite(p.y_m) || !std::isfinite(p.width_left_m) ||
-        !std::isfinite(p.width_right_m)) {
-      return Status::InvalidArgument(where(p) + "non-finite coordinate or width");
-    }
-    if (!(p.width_left_m > 0) || !(p.width_right_m > 0)) {
-      return Status::InvalidArgument(where(p) + "widths must be > 0 m");
-    }
-    if (std::abs(p.x_m) > kMaxCoordinateM || std::abs(p.y_m) > kMaxCoordinateM ||
-        p.width_left_m > kMaxWidthM || p.width_right_m > kMaxWidthM) {
-      return Status::InvalidArgument(where(p) + "coordinates beyond +-1e6 m or widths over 1000 m");
-    }
-    xy[i] = {p.x_m, p.y_m};
-  }
-  // Repeated consecutive points.
-  const int segs = closed ? m : m - 1;
-  std::vector<double> seg_len(segs);
-  for (int i = 0; i < segs; ++i) {
-    const int j = (i + 1) % m;
-    seg_len[i] = (xy[j] - xy[i]).norm();
-    if (seg_len[i] < kRepeatDistanceM) {
-      return Status::InvalidArgument(where(pts[j]) + "repeats the point of " + LineRef(pts[i]) +
-                                     " (x=" + Fmt(pts[i].x_m) + ", y=" + Fmt(pts[i].y_m) + ")");
-    }
-  }
-  // A self-crossing centreline.
-  if (auto cross = FindPolylineCrossing(xy, closed)) {
-    auto seg = [&](int i) {
-      const TrackPoint &a = pts[i], &b = pts[(i + 1) % m];
-      if (a.line > 0 && b.line > 0) {
-        return "between lines " + std::to_string(a.line) + " and " + std::to_string(b.line);
-      }
-      return "from point " + std::to_string(i) + " to " + std::to_string((i + 1) % m);
-    };
-    return Status::InvalidArgument(where(pts[cross->first]) + "the centreline segment " +
-                                   seg(cross->first) + " crosses the segment " +
-                                   seg(cross->second) + " (self-crossing centreline)");
-  }
-
-  // Linear resample at uniform arc length; widths and source lines carried along.
-  std::vector<double> cum(segs + 1, 0.0);
-  for (int i = 0; i < segs; ++i) cum[i + 1] = cum[i] + seg_len[i];
-  const double total = cum[segs];
-  if (total > kMaxLengthM) {
-    return Status::InvalidArgument(source + ": the track is " + Fmt(total) +
-                                   " m long; at most 200 km is supported");
-  }
-  if (total < 10.0 * options.step_m) {
-    return Status::InvalidArgument(source + ": the track is " + Fmt(total) +
-                                   " m long; it needs at least 10 x step_m = " +
-                                   Fmt(10.0 * options.step_m) + " m");
-  }
-  const int n_int = std::max(8, static_cast<int>(std::lround(total / options.step_m)));
-  const int n = closed ? n_int : n_int + 1;
-  const double h = total / n_int;
-  Eigen::VectorXd rx(n), ry(n);
-  std::vector<double> wl(n), wr(n);
-  std::vector<int> src_point(n);
-  std::vector<Eigen::Vector2d> normal(n);
-  {
-    int seg = 0;
-    for (int k = 0; k < n; ++k) {
-      const double s = k * h;
-      while (seg < segs - 1 && cum[seg + 1] < s) ++seg;
-      const int j = (seg + 1) % m;
-      const double f = std::clamp((s - cum[seg]) / seg_len[seg], 0.0, 1.0);
-      const Eigen::Vector2d p = (1 - f) * xy[seg] + f * xy[j];
-      rx[k] = p.x();
-      ry[k] = p.y();
-      wl[k] = (1 - f) * pts[seg].width_left_m + f * pts[j].width_left_m;
-      wr[k] = (1 - f) * pts[seg].width_right_m + f * pts[j].width_right_m;
-      src_point[k] = f < 0.5 ? seg : j;
-    }
-    for (int k = 0; k < n; ++k) {
-      const int a = closed ? (k + n - 1) % n : std::max(k - 1, 0);
-      const int b = closed ? (k + 1) % n : std::min(k + 1, n - 1);
-      const Eigen::Vector2d t = Eigen::Vector2d(rx[b] - rx[a], ry[b] - ry[a]).normalized();
-      normal[k] = {-t.y(), t.x()};
-    }
-  }
-
-  // Bounded smoothing: the requested wavelength, weakened (bisection on log lambda) until the
-  // centreline moves at most max_smoothing_shift_m.
-  std::vector<double> sorted_len = seg_len;
-  std::nth_element(sorted_len.begin(), sorted_len.begin() + segs / 2, sorted_len.end());
-  const double median_spacing = sorted_len[segs / 2];
-  double wavelength =
-      std::max(options.smoothing_length_m, options.smoothing_spacing_factor * median_spacing);
-  auto lambda_of = [&](double wl_m) { return std::pow(wl_m / (2 * kPi * h), 6.0); };
-  Smoother smoother(n, closed);
-  Eigen::VectorXd qx = rx, qy = ry;
-  double shift = 0.0;
-  auto max_shift = [&](const Eigen::VectorXd& ax, const Eigen::VectorXd& ay) {
-    double worst = 0.0;
-    for (int k = 0; k < n; ++k) worst = std::max(worst, std::hypot(ax[k] - rx[k], ay[k] - ry[k]));
-    return worst;
-  };
-  if (wavelength > 0.0) {
-    Eigen::VectorXd tx, ty;
-    if (!smoother.Smooth(lambda_of(wavelength), rx, ry, &tx, &ty)) {
-      return Status::Internal(source + ": smoothing factorisation failed");
-    }
-    shift = max_shift(tx, ty);
-    if (shift <= options.max_smoothing_shift_m) {
-      qx = tx;
-      qy = ty;
-    } else {
-      double lo = 0.0, hi = wavelength;  // Wavelengths: lo satisfies the bound, hi does not.
-      for (int it = 0; it < 30 && hi - lo > 1e-3 * hi; ++it) {
-        const double mid = 0.5 * (lo + hi);
-        if (!smoother.Smooth(lambda_of(mid), rx, ry, &tx, &ty)) {
-          return Status::Internal(source + ": smoothing factorisation failed");
-        }
-        if (max_shift(tx, ty) <= options.max_smoothing_shift_m) {
-          lo = mid;
-          qx = tx;
-          qy = ty;
-        } else {
-          hi = mid;
-        }
-      }
-      wavelength = lo;
-      if (lo == 0.0) {
-        qx = rx;
-        qy = ry;
-      }
-      shift = max_shift(qx, qy);
-    }
-  } else {
-    wavelength = 0.0;
-  }
-  // Keep the boundaries where they were: the lateral shift moves width from one side to the other.
-  std::vector<Eigen::Vector2d> smoothed(n);
-  for (int k = 0; k < n; ++k) {
-    smoothed[k] = {qx[k], qy[k]};
-    const double lateral = (smoothed[k] - Eigen::Vector2d(rx[k], ry[k])).dot(normal[k]);
-    wl[k] -= lateral;
-    wr[k] += lateral;
-  }
-
+  StatusOr<Polyline> poly = ValidatePoints(pts, closed, source);
+  if (!poly.ok()) return poly.status();
+  StatusOr<Resampled> resampled = Resample(pts, *poly, closed, source, options.step_m);
+  if (!resampled.ok()) return resampled.status();
+  StatusOr<Smoothed> smoothed = SmoothBounded(*resampled, poly->seg_len, closed, source, options);
+  if (!smoothed.ok()) return smoothed.status();
+  const std::vector<Eigen::Vector2d> centre = CorrectWidthsForShift(*smoothed, &*resampled);
   std::vector<double> src;
-  StatusOr<Path> path = Path::FromPoints(smoothed, closed, options.step_m, &src);
+  StatusOr<Path> path = Path::FromPoints(centre, closed, options.step_m, &src);
   if (!path.ok()) return Status::InvalidArgument(source + ": " + path.status().message());
+  NodeWidths widths = WidthsAtNodes(*resampled, src, path->num_nodes(), closed);
+  if (Status s = CheckBoundaries(*path, widths, pts, closed, source); !s.ok()) return s;
 
   Track track;
   track.name_ = name;
   track.source_ = source;
   track.path_ = std::move(*path);
-  const int nn = track.path_.num_nodes();
-  track.width_left_.resize(nn);
-  track.width_right_.resize(nn);
-  std::vector<int> node_line(nn);
-  for (int i = 0; i < nn; ++i) {
-    const double u = src[i];
-    int a = static_cast<int>(std::floor(u));
-    const double f = u - a;
-    a = std::clamp(a, 0, n - 1);
-    const int b = closed ? (a + 1) % n : std::min(a + 1, n - 1);
-    track.width_left_[i] = (1 - f) * wl[a] + f * wl[b];
-    track.width_right_[i] = (1 - f) * wr[a] + f * wr[b];
-    node_line[i] = src_point[f < 0.5 ? a : b];
-  }
-  auto near = [&](int node) {
-    const TrackPoint& p = pts[node_line[node]];
-    std::string at = " (s = " + Fmt(track.path_.node_s(node)) + " m";
-    if (p.line > 0) at += ", near line " + std::to_string(p.line);
-    return at + ")";
-  };
-  // Widths after the shift correction, and boundaries folding over on the inside of corners.
-  for (int i = 0; i < nn; ++i) {
-    const double kappa = track.path_.Curvature(track.path_.node_s(i));
-    if (!(track.width_left_[i] > 0.0) || !(track.width_right_[i] > 0.0)) {
-      return Status::InvalidArgument(source + ": after smoothing the centreline leaves the track" +
-                                     near(i) + ": widths left " + Fmt(track.width_left_[i]) +
-                                     " m, right " + Fmt(track.width_right_[i]) + " m");
-    }
-    if (kappa * track.width_left_[i] >= 1.0 || -kappa * track.width_right_[i] >= 1.0) {
-      const bool left = kappa > 0;
-      return Status::InvalidArgument(
-          source + ": after smoothing the " + (left ? "left" : "right") +
-          " boundary folds over" + near(i) + ": corner radius " + Fmt(1.0 / std::abs(kappa)) +
-          " m is smaller than the " + (left ? "left" : "right") + " width " +
-          Fmt(left ? track.width_left_[i] : track.width_right_[i]) +
-          " m; round the corner in the file, or smooth more (TrackOptions.smoothing_length_m, "
-          "max_smoothing_shift_m)");
-    }
-  }
-  // Boundaries crossing each other (or themselves) anywhere on the track.
-  std::vector<Eigen::Vector2d> left(nn), right(nn);
-  for (int i = 0; i < nn; ++i) {
-    left[i] = track.path_.FromFrenet(track.path_.node_s(i), track.width_left_[i]);
-    right[i] = track.path_.FromFrenet(track.path_.node_s(i), -track.width_right_[i]);
-  }
-  if (auto cross = FindBoundaryCrossing(left, right, closed)) {
-    return Status::InvalidArgument(source + ": after smoothing the track boundaries cross" +
-                                   near(cross->first) + " and" + near(cross->second));
-  }
-
-  track.diag_.input_points = m;
-  track.diag_.max_smoothing_shift_m = shift;
-  track.diag_.smoothing_length_m = wavelength;
+  track.width_left_ = std::move(widths.left);
+  track.width_right_ = std::move(widths.right);
+  track.diag_.input_points = static_cast<int>(pts.size());
+  track.diag_.max_smoothing_shift_m = smoothed->shift_m;
+  track.diag_.smoothing_length_m = smoothed->wavelength_m;
   track.diag_.max_arc_length_error = track.path_.MaxArcLengthError();
   return track;
 }

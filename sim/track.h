@@ -8,13 +8,12 @@
 #ifndef DRIFTLAB_SIM_TRACK_H_
 #define DRIFTLAB_SIM_TRACK_H_
 
+#include <Eigen/Core>
 #include <string>
 #include <vector>
 
-#include <Eigen/Core>
-
+#include "base/status.h"
 #include "sim/path.h"
-#include "sim/status.h"
 
 namespace driftlab {
 
@@ -50,9 +49,9 @@ struct TrackPoint {
 // What the pipeline did, for `driftlabd track info` and tests.
 struct TrackDiagnostics {
   int input_points = 0;
-  double max_smoothing_shift_m = 0.0;   // Largest centreline displacement by smoothing.
-  double smoothing_length_m = 0.0;      // Wavelength the smoother actually used.
-  double max_arc_length_error = 0.0;    // max ||dp/ds| - 1| of the final spline.
+  double max_smoothing_shift_m = 0.0;  // Largest centreline displacement by smoothing.
+  double smoothing_length_m = 0.0;     // Wavelength the smoother actually used.
+  double max_arc_length_error = 0.0;   // max ||dp/ds| - 1| of the final spline.
 };
 
 // Frenet pose of a vehicle relative to the track.

@@ -1,12 +1,12 @@
 #include "sim/track.h"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <fstream>
 #include <sstream>
 
-#include <gtest/gtest.h>
-
-#include "sim/angles.h"
+#include "base/angles.h"
 #include "sim/builtin_tracks.h"
 
 namespace driftlab {
@@ -74,8 +74,7 @@ TEST(TrackLoaderTest, RepeatedPoint) {
 
 TEST(TrackLoaderTest, SelfCrossingCentreline) {
   // A figure of eight drawn as a polyline: segment 1-2 crosses segment 3-4.
-  ExpectLoadError("eight.csv",
-                  "0,0,1,1\n100,100,1,1\n100,0,1,1\n0,100,1,1\n-50,50,1,1\n",
+  ExpectLoadError("eight.csv", "0,0,1,1\n100,100,1,1\n100,0,1,1\n0,100,1,1\n-50,50,1,1\n",
                   {"self-crossing", "between lines 1 and 2", "between lines 3 and 4"});
 }
 
@@ -175,7 +174,8 @@ TEST(TrackTest, WidthsAreCorrectedForTheSmoothingShift) {
   // The outer boundary point is where the file put it: the raw corner plus 6 m along the
   // outward bisector (the raw polyline's normal at the corner).
   const Eigen::Vector2d outer = t->centreline().FromFrenet(s_corner, -t->WidthRight(s_corner));
-  const Eigen::Vector2d expected = Eigen::Vector2d(100, 0) + 6 * Eigen::Vector2d(1, -1).normalized();
+  const Eigen::Vector2d expected =
+      Eigen::Vector2d(100, 0) + 6 * Eigen::Vector2d(1, -1).normalized();
   EXPECT_LT((outer - expected).norm(), 0.2) << outer.transpose();
 }
 

@@ -61,16 +61,18 @@ PlanningState PlanningModelDerivative(const VehicleParams& p, const PlanningStat
 namespace {
 
 PlanningState Axpy(const PlanningState& x, double a, const PlanningState& d) {
-  return {x.x_m + a * d.x_m,           x.y_m + a * d.y_m,
-          x.yaw_rad + a * d.yaw_rad,   x.speed_mps + a * d.speed_mps,
-          x.sideslip_rad + a * d.sideslip_rad, x.yaw_rate_radps + a * d.yaw_rate_radps};
+  return {x.x_m + a * d.x_m,
+          x.y_m + a * d.y_m,
+          x.yaw_rad + a * d.yaw_rad,
+          x.speed_mps + a * d.speed_mps,
+          x.sideslip_rad + a * d.sideslip_rad,
+          x.yaw_rate_radps + a * d.yaw_rate_radps};
 }
 
 }  // namespace
 
 PlanningState StepPlanningModel(const VehicleParams& p, const PlanningState& x,
-                                const PlanningControls& u0, const PlanningControls& u1,
-                                double dt) {
+                                const PlanningControls& u0, const PlanningControls& u1, double dt) {
   const PlanningControls um{0.5 * (u0.steer_rad + u1.steer_rad),
                             0.5 * (u0.slip_ratio + u1.slip_ratio)};
   const PlanningState k1 = PlanningModelDerivative(p, x, u0);

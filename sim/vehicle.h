@@ -13,7 +13,7 @@
 
 #include <cmath>
 
-#include "sim/status.h"
+#include "base/status.h"
 
 namespace driftlab {
 
@@ -28,13 +28,13 @@ struct TyreParams {
 
 // Paper Table 1, plus what the paper leaves out (width, gravity, tyre shape).
 struct VehicleParams {
-  double mass_kg = 1300.0;            // m.
-  double cg_to_front_m = 1.4;         // a: centre of gravity to front axle.
-  double cg_to_rear_m = 1.4;          // b: centre of gravity to rear axle.
-  double yaw_inertia_kgm2 = 1750.0;   // I_z.
-  double wheel_radius_m = 0.32;       // r_e.
-  double width_m = 1.8;               // W: body width (not in the paper).
-  double mu = 0.6;                    // Road friction coefficient = Magic Formula D.
+  double mass_kg = 1300.0;           // m.
+  double cg_to_front_m = 1.4;        // a: centre of gravity to front axle.
+  double cg_to_rear_m = 1.4;         // b: centre of gravity to rear axle.
+  double yaw_inertia_kgm2 = 1750.0;  // I_z.
+  double wheel_radius_m = 0.32;      // r_e.
+  double width_m = 1.8;              // W: body width (not in the paper).
+  double mu = 0.6;                   // Road friction coefficient = Magic Formula D.
   double gravity_mps2 = 9.81;
   TyreParams tyre;
 
@@ -49,8 +49,8 @@ struct VehicleParams {
 
 // Controls of the planning model.
 struct PlanningControls {
-  double steer_rad = 0.0;    // delta_f, front wheel angle.
-  double slip_ratio = 0.0;   // lambda_r, rear wheel slip ratio (drive-positive).
+  double steer_rad = 0.0;   // delta_f, front wheel angle.
+  double slip_ratio = 0.0;  // lambda_r, rear wheel slip ratio (drive-positive).
 };
 
 namespace model {
@@ -79,8 +79,8 @@ struct TyreForce {
 // `alpha` (rad) and slip ratio `lambda` (> -1). s_x = lambda / (1 + lambda),
 // s_y = tan(alpha) / (1 + lambda); F_X = mu(s) F_z s_x / s, F_Y = -mu(s) F_z s_y / s.
 template <typename T>
-TyreForce<T> CombinedSlipForce(const TyreParams& p, double peak_mu, const T& load_n,
-                               const T& alpha, const T& lambda) {
+TyreForce<T> CombinedSlipForce(const TyreParams& p, double peak_mu, const T& load_n, const T& alpha,
+                               const T& lambda) {
   using std::sqrt;
   using std::tan;
   const T denom = T(1.0) + lambda;
@@ -110,8 +110,7 @@ AxleForces<T> SingleTrackForces(const VehicleParams& p, const T& v, const T& bet
   const T vx = v * cos(beta), vy = v * sin(beta);
   const T alpha_f = atan((vy + p.cg_to_front_m * r) / vx) - delta;
   const T alpha_r = atan((vy - p.cg_to_rear_m * r) / vx);
-  const TyreForce<T> front =
-      CombinedSlipForce(p.tyre, p.mu, T(p.front_load_n()), alpha_f, T(0.0));
+  const TyreForce<T> front = CombinedSlipForce(p.tyre, p.mu, T(p.front_load_n()), alpha_f, T(0.0));
   const TyreForce<T> rear = CombinedSlipForce(p.tyre, p.mu, T(p.rear_load_n()), alpha_r, lambda_r);
   return {front.lateral_n, rear.longitudinal_n, rear.lateral_n};
 }
@@ -132,11 +131,15 @@ BodyRates<T> SingleTrackDynamics(const VehicleParams& p, const T& v, const T& be
   using std::sin;
   const AxleForces<T> f = SingleTrackForces(p, v, beta, r, delta, lambda_r);
   const T dv = (-f.front_lateral_n * sin(delta - beta) + f.rear_long_n * cos(beta) +
-                f.rear_lateral_n * sin(beta)) / p.mass_kg;
+                f.rear_lateral_n * sin(beta)) /
+               p.mass_kg;
   const T dbeta = (f.front_lateral_n * cos(delta - beta) - f.rear_long_n * sin(beta) +
-                   f.rear_lateral_n * cos(beta)) / (p.mass_kg * v) - r;
-  const T dr = (p.cg_to_front_m * f.front_lateral_n * cos(delta) -
-                p.cg_to_rear_m * f.rear_lateral_n) / p.yaw_inertia_kgm2;
+                   f.rear_lateral_n * cos(beta)) /
+                      (p.mass_kg * v) -
+                  r;
+  const T dr =
+      (p.cg_to_front_m * f.front_lateral_n * cos(delta) - p.cg_to_rear_m * f.rear_lateral_n) /
+      p.yaw_inertia_kgm2;
   return {dv, dbeta, dr};
 }
 
@@ -148,8 +151,8 @@ struct FrenetRates {
 };
 
 template <typename T>
-FrenetRates<T> FrenetKinematics(const T& v, const T& beta, const T& r, const T& l,
-                                const T& dpsi, const T& kappa) {
+FrenetRates<T> FrenetKinematics(const T& v, const T& beta, const T& r, const T& l, const T& dpsi,
+                                const T& kappa) {
   using std::cos;
   using std::sin;
   const T ds = v * cos(dpsi + beta) / (T(1.0) - l * kappa);
@@ -180,10 +183,10 @@ SpatialRates<T> SpatialDynamics(const VehicleParams& p, const T& v, const T& bet
 struct PlanningState {
   double x_m = 0.0;
   double y_m = 0.0;
-  double yaw_rad = 0.0;          // psi, heading of the body.
-  double speed_mps = 0.0;        // v, magnitude of the CG velocity.
-  double sideslip_rad = 0.0;     // beta.
-  double yaw_rate_radps = 0.0;   // r.
+  double yaw_rad = 0.0;         // psi, heading of the body.
+  double speed_mps = 0.0;       // v, magnitude of the CG velocity.
+  double sideslip_rad = 0.0;    // beta.
+  double yaw_rate_radps = 0.0;  // r.
 };
 
 // Time derivative of the planning model in world coordinates: x_dot = v cos(psi + beta),

@@ -1,14 +1,14 @@
 #include "sim/vehicle.h"
 
+#include <gtest/gtest.h>
+
+#include <Eigen/Core>
 #include <cmath>
 #include <functional>
 #include <random>
 
-#include <Eigen/Core>
-#include <gtest/gtest.h>
-
-#include "sim/angles.h"
-#include "sim/bisect.h"
+#include "base/angles.h"
+#include "base/bisect.h"
 
 namespace driftlab {
 namespace {
@@ -168,7 +168,8 @@ TEST(VehicleModelTest, SpatialFormIsTimeFormDividedBySDot) {
 // Bisection for f(x) = 0 on [lo, hi]; a missing sign change fails the test.
 double Bisect(const std::function<double(double)>& f, double lo, double hi) {
   double root = 0.0;
-  EXPECT_TRUE(driftlab::Bisect(f, lo, hi, &root)) << "no sign change on [" << lo << ", " << hi << "]";
+  EXPECT_TRUE(driftlab::Bisect(f, lo, hi, &root))
+      << "no sign change on [" << lo << ", " << hi << "]";
   return root;
 }
 
@@ -200,7 +201,9 @@ Equilibrium SolveSteadyCornering(double v, double radius) {
     e.steer = Bisect(
         [&](double delta) {
           return CombinedSlipForce(p.tyre, p.mu, p.front_load_n(), alpha_geom - delta, 0.0)
-                         .lateral_n * std::cos(delta) - b / (a + b) * m * r * vx;
+                         .lateral_n *
+                     std::cos(delta) -
+                 b / (a + b) * m * r * vx;
         },
         alpha_geom - 0.1, alpha_geom + 0.1);
     const double fyf =

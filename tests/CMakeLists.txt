@@ -10,3 +10,6 @@ driftlab_add_test(NAME server_e2e_test SOURCES server_e2e_test.cc
                   LIBS driftlab_service driftlab_proto driftlab_trainer)
 driftlab_prefer_system_blas(server_e2e_test)
 add_dependencies(server_e2e_test driftlabd)
+
+# The project's C++ follows .clang-format (scripts/check_format.sh --fix formats it).
+add_test(NAME format_check COMMAND "${CMAKE_SOURCE_DIR}/scripts/check_format.sh")

@@ -1,11 +1,11 @@
 // End to end: the driftlabd binary's one-shot track commands, their output and exit codes.
+#include <gtest/gtest.h>
+
 #include <array>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
 #include <string>
-
-#include <gtest/gtest.h>
 
 #include "trainer/sac.h"
 
@@ -119,12 +119,14 @@ TEST(DriftlabdCliTest, PlanBadInputAndUsage) {
 
 TEST(DriftlabdCliTest, TrainWritesMetricsAndACheckpointThatEvaluateReads) {
   const std::string dir = ::testing::TempDir() + "/cli_train";
-  CommandResult r = Driftlabd("train --preset cl-rl --track senato --episodes 3 --quiet --out " + dir);
+  CommandResult r =
+      Driftlabd("train --preset cl-rl --track senato --episodes 3 --quiet --out " + dir);
   ASSERT_EQ(r.exit_code, 0) << r.output;
   std::ifstream metrics(dir + "/metrics.jsonl");
   std::string line;
   int episodes = 0;
-  while (std::getline(metrics, line)) episodes += line.find("\"type\":\"episode\"") != std::string::npos;
+  while (std::getline(metrics, line))
+    episodes += line.find("\"type\":\"episode\"") != std::string::npos;
   EXPECT_EQ(episodes, 3);
   // --resume continues the same run to 5 episodes, appending to the metrics.
   r = Driftlabd("train --preset cl-rl --track senato --episodes 5 --quiet --resume --out " + dir);

@@ -2,11 +2,11 @@
 // geometry (sim/track.h). The same drive is integrated twice — in world coordinates and then
 // projected onto the track, and directly in Frenet coordinates with the track's curvature — and
 // the two must agree. This is the check that the planner's spatial model is right on real tracks.
-#include <cmath>
-
 #include <gtest/gtest.h>
 
-#include "sim/angles.h"
+#include <cmath>
+
+#include "base/angles.h"
 #include "sim/builtin_tracks.h"
 #include "sim/vehicle.h"
 
@@ -26,7 +26,7 @@ FrenetState Derivative(const VehicleParams& p, const Track& track, const FrenetS
 }
 
 FrenetState Axpy(const FrenetState& x, double a, const FrenetState& d) {
-  return {x.s + a * d.s, x.l + a * d.l, x.dpsi + a * d.dpsi,
+  return {x.s + a * d.s, x.l + a * d.l,       x.dpsi + a * d.dpsi,
           x.v + a * d.v, x.beta + a * d.beta, x.r + a * d.r};
 }
 
@@ -50,7 +50,8 @@ TEST(FrenetKinematicsTest, FrenetIntegrationMatchesWorldIntegrationProjected) {
     double hint = fr.s, worst_l = 0, worst_s = 0, worst_psi = 0;
     for (int k = 0; k < 1000; ++k) {  // 2 s of a gentle steering weave.
       const PlanningControls u0{0.02 * std::sin(2.0 * k * dt) + c.Curvature(hint) * 2.8, 0.01};
-      const PlanningControls u1{0.02 * std::sin(2.0 * (k + 1) * dt) + c.Curvature(hint) * 2.8, 0.01};
+      const PlanningControls u1{0.02 * std::sin(2.0 * (k + 1) * dt) + c.Curvature(hint) * 2.8,
+                                0.01};
       w = StepPlanningModel(p, w, u0, u1, dt);
       // RK4 in Frenet coordinates with the same controls.
       const PlanningControls um{0.5 * (u0.steer_rad + u1.steer_rad), 0.01};

@@ -1,9 +1,9 @@
 // Cross-component: a plan written by the planner is read back by the simulator as a reference
 // (the data hand-over between planner and trainer), with its states and lap time intact.
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <fstream>
-
-#include <gtest/gtest.h>
 
 #include "planner/planner.h"
 #include "sim/builtin_tracks.h"
@@ -44,7 +44,8 @@ TEST(PlanReferenceTest, BadPlanFilesAreNamed) {
   ASSERT_FALSE(ref.ok());
   EXPECT_NE(ref.status().message().find(path + ":2: expected 12 fields"), std::string::npos)
       << ref.status().message();
-  std::ofstream(path) << "# driftlab plan: track x, closed, lap time 10 s\n0,0,abc,0,0,0,0,0,0,0,0,0\n";
+  std::ofstream(path)
+      << "# driftlab plan: track x, closed, lap time 10 s\n0,0,abc,0,0,0,0,0,0,0,0,0\n";
   EXPECT_NE(Reference::LoadPlanCsv(path).status().message().find(":2: field 3 is not a number"),
             std::string::npos);
   std::ofstream(path) << "0,0,5,5\n";  // A track file, not a plan.

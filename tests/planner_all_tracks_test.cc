@@ -1,11 +1,11 @@
 // Every shipped track converges from the default planner options (1 m grid, mesh continuation).
 // The slowest test of the suite (~3.5 min of CPU); tracks are planned two at a time.
+#include <gtest/gtest.h>
+
 #include <atomic>
 #include <mutex>
 #include <thread>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "planner/planner.h"
 #include "sim/builtin_tracks.h"

@@ -1,19 +1,28 @@
-// The gRPC service end to end: a real server on loopback over a real SQLite file, driven by the
-// generated C++ client. The crash test runs build/bin/driftlabd as a child process.
-#include <gtest/gtest.h>
+// The v1 gRPC API end to end: a real server on loopback over a real SQLite file, driven by the
+// generated C++ client. The crash and shutdown tests run build/bin/driftlabd as a child process.
+#include <google/protobuf/wrappers.pb.h>
 #include <grpcpp/grpcpp.h>
+#include <grpcpp/impl/codegen/client_unary_call.h>
+#include <gtest/gtest.h>
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <functional>
+#include <set>
 #include <thread>
+#include <utility>
+#include <vector>
 
 #include "driftlab/v1/driftlab.grpc.pb.h"
+#include "google/rpc/error_details.pb.h"
+#include "google/rpc/status.pb.h"
 #include "server/service.h"
 #include "server/sqlite_store.h"
 #include "sim/builtin_tracks.h"
@@ -26,6 +35,15 @@ namespace {
 
 namespace pb = ::driftlab::v1;
 using Clock = std::chrono::steady_clock;
+using JobStub = pb::JobService::Stub;
+using RunStub = pb::RunService::Stub;
+using PlanStub = pb::PlanService::Stub;
+using LapStub = pb::LapService::Stub;
+using SessionStub = pb::SessionService::Stub;
+using TrackStub = pb::TrackService::Stub;
+using InfoStub = pb::InfoService::Stub;
+constexpr auto kInvalid = grpc::StatusCode::INVALID_ARGUMENT;
+constexpr auto kNotFound = grpc::StatusCode::NOT_FOUND;
 
 std::filesystem::path TempDir(const std::string& tag) {
   auto dir = std::filesystem::temp_directory_path() /
@@ -40,32 +58,184 @@ struct Stubs {
     grpc::ChannelArguments args;
     args.SetMaxReceiveMessageSize(64 << 20);
     channel = grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args);
-    jobs = pb::Jobs::NewStub(channel);
-    sim = pb::Sim::NewStub(channel);
-    query = pb::Query::NewStub(channel);
+    jobs = pb::JobService::NewStub(channel);
+    runs = pb::RunService::NewStub(channel);
+    plans = pb::PlanService::NewStub(channel);
+    laps = pb::LapService::NewStub(channel);
+    sessions = pb::SessionService::NewStub(channel);
+    tracks = pb::TrackService::NewStub(channel);
+    info = pb::InfoService::NewStub(channel);
   }
   std::shared_ptr<grpc::Channel> channel;
-  std::unique_ptr<pb::Jobs::Stub> jobs;
-  std::unique_ptr<pb::Sim::Stub> sim;
-  std::unique_ptr<pb::Query::Stub> query;
+  std::unique_ptr<JobStub> jobs;
+  std::unique_ptr<RunStub> runs;
+  std::unique_ptr<PlanStub> plans;
+  std::unique_ptr<LapStub> laps;
+  std::unique_ptr<SessionStub> sessions;
+  std::unique_ptr<TrackStub> tracks;
+  std::unique_ptr<InfoStub> info;
 };
 
-// Reads a WatchJob stream to its end.
-std::vector<pb::JobEvent> WatchAll(Stubs& s, const std::string& job, int64_t after = 0,
-                                   grpc::Status* status = nullptr) {
+// One unary call with a fresh context and a deadline.
+template <typename Stub, typename Req, typename Resp>
+grpc::Status Call(Stub& stub, grpc::Status (Stub::*method)(grpc::ClientContext*, const Req&, Resp*),
+                  const Req& req, Resp* resp) {
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(120));
+  return (stub.*method)(&ctx, req, resp);
+}
+
+// A call to make later, its response thrown away (for tables of cases).
+template <typename Stub, typename Req, typename Resp>
+std::function<grpc::Status()> Bind(
+    Stub* stub, grpc::Status (Stub::*method)(grpc::ClientContext*, const Req&, Resp*), Req req) {
+  return [stub, method, req] {
+    Resp resp;
+    return Call(*stub, method, req, &resp);
+  };
+}
+
+// The resource id of a name: 3 for "jobs/3".
+int64_t NameId(const std::string& name) {
+  const auto slash = name.rfind('/');
+  return slash == std::string::npos ? -1 : std::atoll(name.c_str() + slash + 1);
+}
+
+// The field violations of a status: the google.rpc.BadRequest in its binary details.
+std::vector<std::pair<std::string, std::string>> FieldViolations(const grpc::Status& st) {
+  std::vector<std::pair<std::string, std::string>> out;
+  google::rpc::Status details;
+  if (st.error_details().empty() || !details.ParseFromString(st.error_details())) return out;
+  for (const google::protobuf::Any& any : details.details()) {
+    google::rpc::BadRequest bad;
+    if (!any.UnpackTo(&bad)) continue;
+    for (const auto& v : bad.field_violations()) out.emplace_back(v.field(), v.description());
+  }
+  return out;
+}
+
+// Checks an INVALID_ARGUMENT status against the contract: its details hold a BadRequest whose
+// first violation is `field`, the details' status repeats code and message, and the message is
+// "<field>: <description>". `field` may list alternatives separated by '|'.
+void ExpectBadField(const grpc::Status& st, const std::string& field, const std::string& what) {
+  ASSERT_EQ(st.error_code(), kInvalid) << what << ": " << st.error_message();
+  google::rpc::Status details;
+  ASSERT_TRUE(details.ParseFromString(st.error_details()))
+      << what << ": no google.rpc.Status in grpc-status-details-bin";
+  EXPECT_EQ(details.code(), static_cast<int>(kInvalid)) << what;
+  EXPECT_EQ(details.message(), st.error_message()) << what;
+  const auto violations = FieldViolations(st);
+  ASSERT_FALSE(violations.empty())
+      << what << ": no BadRequest field violation; message " << st.error_message();
+  std::vector<std::string> allowed;
+  for (size_t at = 0, bar; at <= field.size(); at = bar + 1) {
+    bar = field.find('|', at);
+    if (bar == std::string::npos) bar = field.size();
+    allowed.push_back(field.substr(at, bar - at));
+  }
+  const std::string& got = violations.front().first;
+  const bool allowed_field = std::find(allowed.begin(), allowed.end(), got) != allowed.end();
+  EXPECT_TRUE(allowed_field) << what << ": field \"" << got << "\", want \"" << field
+                             << "\"; message " << st.error_message();
+  // The message names the field first: "<field>: <description>" (the contract), or the
+  // description itself when that already starts with the field ("<field> = 7 is out of range").
+  const std::string& description = violations.front().second;
+  EXPECT_FALSE(description.empty()) << what;
+  EXPECT_EQ(st.error_message().rfind(got, 0), 0u) << what << ": " << st.error_message();
+  EXPECT_TRUE(st.error_message() == got + ": " + description || st.error_message() == description)
+      << what << ": message \"" << st.error_message() << "\", description \"" << description
+      << "\"";
+}
+
+pb::CreateJobRequest PlanJob(const std::string& track, double ds_m) {
+  pb::CreateJobRequest r;
+  pb::PlanJobSpec* p = r.mutable_job()->mutable_spec()->mutable_plan();
+  p->mutable_track()->set_track(track);
+  p->set_ds_m(ds_m);
+  return r;
+}
+
+pb::CreateJobRequest TrainJob(pb::Preset preset, const std::string& track) {
+  pb::CreateJobRequest r;
+  pb::TrainJobSpec* t = r.mutable_job()->mutable_spec()->mutable_train();
+  t->set_preset(preset);
+  t->mutable_track()->set_track(track);
+  return r;
+}
+
+pb::CreateSessionRequest SessionOn(const std::string& track) {
+  pb::CreateSessionRequest r;
+  r.mutable_session()->mutable_config()->mutable_track()->set_track(track);
+  return r;
+}
+
+// Reads a WatchJob stream to its end.
+std::vector<pb::JobEvent> WatchAll(Stubs& s, const std::string& job, int64_t after = 0) {
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(300));
   pb::WatchJobRequest req;
-  req.set_job_id(job);
+  req.set_name(job);
   req.set_after_sequence(after);
   auto reader = s.jobs->WatchJob(&ctx, req);
   std::vector<pb::JobEvent> events;
   pb::JobEvent e;
   while (reader->Read(&e)) events.push_back(e);
   grpc::Status st = reader->Finish();
-  if (status) *status = st;
   EXPECT_TRUE(st.ok()) << st.error_message();
   return events;
+}
+
+// Creates a job and watches it to its end; returns the final job (from the last event).
+pb::Job RunToEnd(Stubs& s, const pb::CreateJobRequest& req) {
+  pb::Job job;
+  grpc::Status st = Call(*s.jobs, &JobStub::CreateJob, req, &job);
+  EXPECT_TRUE(st.ok()) << st.error_message();
+  if (!st.ok()) return job;
+  std::vector<pb::JobEvent> events = WatchAll(s, job.name());
+  EXPECT_FALSE(events.empty());
+  if (events.empty() || !events.back().has_job()) return job;
+  return events.back().job();
+}
+
+pb::Run GetRun(Stubs& s, const std::string& name) {
+  pb::GetRunRequest r;
+  r.set_name(name);
+  pb::Run run;
+  grpc::Status st = Call(*s.runs, &RunStub::GetRun, r, &run);
+  EXPECT_TRUE(st.ok()) << name << ": " << st.error_message();
+  return run;
+}
+
+// Follows next_page_token from a first request to the end; returns the item names in order and
+// sets *pages. Fails the test on an error or more than 100 pages.
+template <typename Stub, typename Req, typename Resp>
+std::vector<std::string> ListAll(
+    Stub& stub, grpc::Status (Stub::*method)(grpc::ClientContext*, const Req&, Resp*), Req req,
+    const std::function<std::vector<std::string>(const Resp&)>& names, int* pages = nullptr) {
+  std::vector<std::string> out;
+  int n = 0;
+  for (; n < 100; ++n) {
+    Resp resp;
+    grpc::Status st = Call(stub, method, req, &resp);
+    EXPECT_TRUE(st.ok()) << req.GetDescriptor()->name() << ": " << st.error_message();
+    if (!st.ok()) break;
+    for (std::string& name : names(resp)) out.push_back(std::move(name));
+    if (resp.next_page_token().empty()) {
+      ++n;
+      break;
+    }
+    req.set_page_token(resp.next_page_token());
+  }
+  EXPECT_LT(n, 100);
+  if (pages) *pages = n;
+  return out;
+}
+
+template <typename Item>
+std::vector<std::string> NamesOf(const google::protobuf::RepeatedPtrField<Item>& items) {
+  std::vector<std::string> out;
+  for (const Item& i : items) out.push_back(i.name());
+  return out;
 }
 
 class ServerTest : public ::testing::Test {
@@ -97,177 +267,244 @@ class ServerTest : public ::testing::Test {
 
 TEST_F(ServerTest, PlanJobEndToEnd) {
   StartServer();
-  pb::PlanRequest req;
-  req.set_request_id("plan-senato-1");
-  req.set_experiment("e2e");
-  req.mutable_track()->set_name("senato");
-  req.set_ds_m(2.0);
+  pb::CreateJobRequest req = PlanJob("tracks/senato", 2.0);
+  req.mutable_job()->set_request_id("plan-senato-1");
+  req.mutable_job()->set_experiment("experiments/e2e");
   pb::Job job;
   {
-    grpc::ClientContext ctx;
-    ASSERT_TRUE(stubs_->jobs->SubmitPlan(&ctx, req, &job).ok());
+    grpc::Status st = Call(*stubs_->jobs, &JobStub::CreateJob, req, &job);
+    ASSERT_TRUE(st.ok()) << st.error_message();
   }
+  EXPECT_EQ(job.name().rfind("jobs/", 0), 0u) << job.name();
   EXPECT_EQ(job.kind(), pb::JOB_KIND_PLAN);
+  EXPECT_EQ(job.experiment(), "experiments/e2e");
   EXPECT_TRUE(job.state() == pb::JOB_STATE_QUEUED || job.state() == pb::JOB_STATE_RUNNING);
+  EXPECT_TRUE(job.has_create_time());
+  EXPECT_EQ(job.spec().plan().track().track(), "tracks/senato");  // CreateJob returns the spec.
+  EXPECT_EQ(job.run().rfind("runs/", 0), 0u) << job.run();
 
-  // Submitting again with the same request id returns the same job; a different request with it
-  // is refused.
+  // Creating again with the same request id returns the same job; a different spec with it is
+  // refused.
   {
-    grpc::ClientContext ctx;
     pb::Job again;
-    ASSERT_TRUE(stubs_->jobs->SubmitPlan(&ctx, req, &again).ok());
-    EXPECT_EQ(again.id(), job.id());
-    pb::PlanRequest other = req;
-    other.set_ds_m(1.0);
-    grpc::ClientContext ctx2;
-    grpc::Status st = stubs_->jobs->SubmitPlan(&ctx2, other, &again);
-    EXPECT_EQ(st.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
-    EXPECT_NE(st.error_message().find("request_id"), std::string::npos);
+    ASSERT_TRUE(Call(*stubs_->jobs, &JobStub::CreateJob, req, &again).ok());
+    EXPECT_EQ(again.name(), job.name());
+    pb::CreateJobRequest other = req;
+    other.mutable_job()->mutable_spec()->mutable_plan()->set_ds_m(1.0);
+    ExpectBadField(Call(*stubs_->jobs, &JobStub::CreateJob, other, &again), "job.request_id",
+                   "reused request id");
   }
 
-  std::vector<pb::JobEvent> events = WatchAll(*stubs_, job.id());
+  std::vector<pb::JobEvent> events = WatchAll(*stubs_, job.name());
   ASSERT_FALSE(events.empty());
-  for (size_t i = 0; i < events.size(); ++i) EXPECT_EQ(events[i].sequence(), static_cast<int64_t>(i + 1));
+  for (size_t i = 0; i < events.size(); ++i) {
+    EXPECT_EQ(events[i].sequence(), static_cast<int64_t>(i + 1));
+  }
   int metric_events = 0;
   for (const auto& e : events) metric_events += e.has_metrics();
   EXPECT_GT(metric_events, 0);  // Solver progress streamed.
   ASSERT_TRUE(events.back().has_job());
   const pb::Job& done = events.back().job();
-  ASSERT_EQ(done.state(), pb::JOB_STATE_SUCCEEDED) << done.error();
-  EXPECT_GT(done.plan_id(), 0);
-  ASSERT_EQ(done.lap_ids_size(), 1);
-  EXPECT_NEAR(done.lap_time_s(), 30.1, 1.0);
+  ASSERT_EQ(done.state(), pb::JOB_STATE_SUCCEEDED) << done.error().message();
+  EXPECT_FALSE(done.has_spec());  // Events carry jobs without spec.
+  EXPECT_TRUE(done.has_start_time());
+  EXPECT_TRUE(done.has_end_time());
+  ASSERT_TRUE(done.has_plan_result());
+  const pb::PlanJobResult& result = done.plan_result();
+  EXPECT_EQ(result.plan().rfind("plans/", 0), 0u) << result.plan();
+  EXPECT_EQ(result.lap().rfind("laps/", 0), 0u) << result.lap();
+  EXPECT_NEAR(result.lap_time_s(), 30.1, 1.0);
+  EXPECT_TRUE(result.converged());
 
-  // The plan of senato is refused as the reference of another track, at submit.
+  // GetJob: the spec again, and the sequence number of the last event the watch delivered.
   {
-    pb::TrainRequest t;
-    t.set_preset("mlt-tgrl");
-    t.mutable_track()->set_name("vendrell");
-    t.set_reference_plan_id(done.plan_id());
-    grpc::ClientContext ctx;
+    pb::GetJobRequest g;
+    g.set_name(job.name());
     pb::Job j;
-    grpc::Status st = stubs_->jobs->SubmitTrain(&ctx, t, &j);
-    EXPECT_EQ(st.error_code(), grpc::StatusCode::INVALID_ARGUMENT) << st.error_message();
-    EXPECT_NE(st.error_message().find("reference_plan_id"), std::string::npos) << st.error_message();
+    ASSERT_TRUE(Call(*stubs_->jobs, &JobStub::GetJob, g, &j).ok());
+    EXPECT_EQ(j.state(), pb::JOB_STATE_SUCCEEDED);
+    EXPECT_EQ(j.spec().plan().ds_m(), 2.0);
+    EXPECT_EQ(j.last_sequence(), events.back().sequence());
+    EXPECT_EQ(j.plan_result().plan(), result.plan());
+    // Watching after the last event ends at once with nothing.
+    EXPECT_TRUE(WatchAll(*stubs_, job.name(), j.last_sequence()).empty());
+  }
+
+  // The plan of senato is refused as the reference of another track, at create.
+  {
+    pb::CreateJobRequest t = TrainJob(pb::PRESET_MLT_TGRL, "tracks/vendrell");
+    t.mutable_job()->mutable_spec()->mutable_train()->set_reference_plan(result.plan());
+    pb::Job j;
+    ExpectBadField(Call(*stubs_->jobs, &JobStub::CreateJob, t, &j), "job.spec.train.reference_plan",
+                   "plan of another track");
   }
 
   // Resuming from a sequence number gives exactly the later events.
-  std::vector<pb::JobEvent> tail = WatchAll(*stubs_, job.id(), events.size() - 2);
+  std::vector<pb::JobEvent> tail = WatchAll(*stubs_, job.name(), events.size() - 2);
   ASSERT_EQ(tail.size(), 2u);
   EXPECT_EQ(tail[0].sequence(), static_cast<int64_t>(events.size() - 1));
 
-  // The plan is stored: its time column ends at the lap time, and it is a lap in ListLaps.
+  // The plan is stored: its time column ends at the lap time; its summary has the settings used.
   pb::Plan plan;
   {
-    grpc::ClientContext ctx;
     pb::GetPlanRequest g;
-    g.set_plan_id(done.plan_id());
-    ASSERT_TRUE(stubs_->query->GetPlan(&ctx, g, &plan).ok());
+    g.set_name(result.plan());
+    ASSERT_TRUE(Call(*stubs_->plans, &PlanStub::GetPlan, g, &plan).ok());
   }
+  EXPECT_EQ(plan.name(), result.plan());
+  EXPECT_EQ(plan.run(), done.run());
   EXPECT_EQ(plan.track(), "senato");
   EXPECT_TRUE(plan.converged());
+  EXPECT_TRUE(plan.closed());
+  EXPECT_DOUBLE_EQ(plan.lap_time_s(), result.lap_time_s());
+  EXPECT_EQ(plan.summary().ds_m(), 2.0);
+  EXPECT_DOUBLE_EQ(plan.summary().boundary_margin_m(), 0.05);  // The documented default.
+  EXPECT_DOUBLE_EQ(plan.summary().mu(), 0.6);
+  EXPECT_GT(plan.summary().nodes(), 100);
+  EXPECT_GT(plan.summary().outer_iterations(), 0);
+  EXPECT_FALSE(plan.summary().termination().empty());
   const pb::Trace& nodes = plan.nodes();
-  int time_col = -1;
+  int time_col = -1, offset_col = -1;
   for (int c = 0; c < nodes.columns_size(); ++c) {
     if (nodes.columns(c) == "time_s") time_col = c;
+    if (nodes.columns(c) == "offset_m") offset_col = c;
   }
   ASSERT_GE(time_col, 0);
+  EXPECT_GE(offset_col, 0);  // One name per quantity: offset_m, as in laps.
   ASSERT_GT(nodes.rows(), 100);
+  ASSERT_EQ(nodes.values_size(), nodes.rows() * nodes.columns_size());
   // Closed track: the last node is one interval short of the lap; the lap time exceeds it.
   const double last_t = nodes.values(time_col * nodes.rows() + nodes.rows() - 1);
   EXPECT_GT(plan.lap_time_s(), last_t);
   EXPECT_LT(plan.lap_time_s() - last_t, 1.0);
   {
-    grpc::ClientContext ctx;
     pb::ListLapsRequest l;
-    l.set_track("senato");
+    l.set_run(done.run());
     l.set_method("mlt-plan");
     pb::ListLapsResponse laps;
-    ASSERT_TRUE(stubs_->query->ListLaps(&ctx, l, &laps).ok());
+    ASSERT_TRUE(Call(*stubs_->laps, &LapStub::ListLaps, l, &laps).ok());
     ASSERT_EQ(laps.laps_size(), 1);
-    EXPECT_EQ(laps.laps(0).id(), done.lap_ids(0));
+    EXPECT_EQ(laps.laps(0).name(), result.lap());
+    EXPECT_EQ(laps.laps(0).track(), "senato");
     EXPECT_DOUBLE_EQ(laps.laps(0).lap_time_s(), plan.lap_time_s());
+    EXPECT_TRUE(laps.laps(0).completed());
+    EXPECT_EQ(laps.laps(0).end_reason(), pb::END_REASON_GOAL);
     EXPECT_FALSE(laps.laps(0).has_trace());
+    EXPECT_EQ(laps.laps(0).statistics().laps(), 1);
   }
   {
-    grpc::ClientContext ctx;
-    pb::GetRunRequest r;
-    r.set_run_id(done.run_id());
-    pb::Run run;
-    ASSERT_TRUE(stubs_->query->GetRun(&ctx, r, &run).ok());
-    EXPECT_EQ(run.experiment(), "e2e");
-    EXPECT_EQ(run.status(), "succeeded");
-    EXPECT_EQ(run.params().at("track"), "senato");
+    pb::ListPlansRequest l;
+    pb::ListPlansResponse plans;
+    ASSERT_TRUE(Call(*stubs_->plans, &PlanStub::ListPlans, l, &plans).ok());
+    ASSERT_EQ(plans.plans_size(), 1);
+    EXPECT_EQ(plans.plans(0).name(), result.plan());
+    EXPECT_FALSE(plans.plans(0).has_nodes());
+  }
+  {
+    pb::Run run = GetRun(*stubs_, done.run());
+    EXPECT_EQ(run.name(), done.run());
+    EXPECT_EQ(run.experiment(), "experiments/e2e");
+    EXPECT_EQ(run.kind(), pb::JOB_KIND_PLAN);
+    EXPECT_EQ(run.state(), pb::JOB_STATE_SUCCEEDED);
+    EXPECT_EQ(run.job(), job.name());
+    EXPECT_EQ(run.spec().plan().track().track(), "tracks/senato");
+    ASSERT_TRUE(run.params().count("track"));
+    EXPECT_NE(run.params().at("track").find("senato"), std::string::npos);
+    ASSERT_TRUE(run.latest_metrics().count("final_lap_time_s"));
     EXPECT_DOUBLE_EQ(run.latest_metrics().at("final_lap_time_s"), plan.lap_time_s());
-    EXPECT_NE(run.config_json().find("senato"), std::string::npos);
+    EXPECT_TRUE(run.latest_metrics().count("converged"));
+    EXPECT_TRUE(run.latest_metrics().count("solve_time_s"));
+  }
+  {
+    pb::ListExperimentsResponse ex;
+    ASSERT_TRUE(
+        Call(*stubs_->runs, &RunStub::ListExperiments, pb::ListExperimentsRequest(), &ex).ok());
+    ASSERT_EQ(ex.experiments_size(), 1);
+    EXPECT_EQ(ex.experiments(0).name(), "experiments/e2e");
+    EXPECT_EQ(ex.experiments(0).run_count(), 1);
   }
 }
 
 TEST_F(ServerTest, TrainJobStreamsMetricsIsCancelledAndItsPolicyEvaluates) {
   StartServer();
-  pb::TrainRequest req;
-  req.set_preset("cl-rl");  // Centreline reference: no planning before the first episode.
-  req.mutable_track()->set_name("hairpin-1");
-  req.set_episodes(100000);
-  req.set_checkpoint_every(2);
+  pb::CreateJobRequest req = TrainJob(pb::PRESET_CL_RL, "tracks/hairpin-1");  // No plan needed.
+  req.mutable_job()->mutable_spec()->mutable_train()->set_episodes(100000);
+  req.mutable_job()->mutable_spec()->mutable_train()->set_checkpoint_every(2);
   pb::Job job;
   {
-    grpc::ClientContext ctx;
-    grpc::Status st = stubs_->jobs->SubmitTrain(&ctx, req, &job);
+    grpc::Status st = Call(*stubs_->jobs, &JobStub::CreateJob, req, &job);
     ASSERT_TRUE(st.ok()) << st.error_message();
   }
+  EXPECT_EQ(job.kind(), pb::JOB_KIND_TRAIN);
   // Watch until a few episodes have been streamed, then cancel.
   int episodes_seen = 0;
   int64_t last_seq = 0;
+  bool saw_partial_result = false;
   {
     grpc::ClientContext ctx;
     pb::WatchJobRequest w;
-    w.set_job_id(job.id());
+    w.set_name(job.name());
     auto reader = stubs_->jobs->WatchJob(&ctx, w);
     pb::JobEvent e;
     while (episodes_seen < 4 && reader->Read(&e)) {
+      EXPECT_EQ(e.sequence(), last_seq + 1);
       last_seq = e.sequence();
       for (const auto& m : e.metrics().metrics()) episodes_seen += m.key() == "episode_return";
+      if (e.has_job() && e.job().has_train_result()) saw_partial_result = true;
     }
     ctx.TryCancel();
     reader->Finish();
   }
   ASSERT_GE(episodes_seen, 4);
   {
-    grpc::ClientContext ctx;
     pb::CancelJobRequest c;
-    c.set_job_id(job.id());
+    c.set_name(job.name());
     pb::Job j;
-    ASSERT_TRUE(stubs_->jobs->CancelJob(&ctx, c, &j).ok());
+    grpc::Status st = Call(*stubs_->jobs, &JobStub::CancelJob, c, &j);
+    ASSERT_TRUE(st.ok()) << st.error_message();
   }
   // A reconnecting watcher resumes after the last event it saw, through to the end.
-  std::vector<pb::JobEvent> rest = WatchAll(*stubs_, job.id(), last_seq);
+  std::vector<pb::JobEvent> rest = WatchAll(*stubs_, job.name(), last_seq);
   ASSERT_FALSE(rest.empty());
   EXPECT_EQ(rest.front().sequence(), last_seq + 1);
+  ASSERT_TRUE(rest.back().has_job());
+  for (const pb::JobEvent& e : rest)
+    saw_partial_result |= e.has_job() && e.job().has_train_result();
+  EXPECT_TRUE(saw_partial_result);  // Train results arrive while it runs.
   const pb::Job& end = rest.back().job();
   EXPECT_EQ(end.state(), pb::JOB_STATE_CANCELLED);
-  EXPECT_TRUE(end.has_checkpoint());
+  ASSERT_TRUE(end.has_error());
+  EXPECT_EQ(end.error().code(), static_cast<int>(grpc::StatusCode::CANCELLED));
+  // The checkpoint is on the run whatever the job's end.
+  const pb::Run run = GetRun(*stubs_, end.run());
+  EXPECT_EQ(run.state(), pb::JOB_STATE_CANCELLED);
+  EXPECT_TRUE(run.has_checkpoint());
+  EXPECT_GE(run.checkpoint_episode(), 2);
+  EXPECT_EQ(run.seed(), 1u);  // The default.
+  EXPECT_EQ(run.error().code(), static_cast<int>(grpc::StatusCode::CANCELLED));
+  EXPECT_EQ(run.spec().train().preset(), pb::PRESET_CL_RL);
+  EXPECT_TRUE(run.latest_metrics().count("episode_return"));
   // Every streamed episode is stored.
   pb::GetMetricHistoryResponse hist;
   {
-    grpc::ClientContext ctx;
     pb::GetMetricHistoryRequest h;
-    h.set_run_id(end.run_id());
+    h.set_run(end.run());
     h.set_key("episode_return");
-    ASSERT_TRUE(stubs_->query->GetMetricHistory(&ctx, h, &hist).ok());
+    ASSERT_TRUE(Call(*stubs_->runs, &RunStub::GetMetricHistory, h, &hist).ok());
   }
   EXPECT_GE(hist.total_points(), episodes_seen);
   EXPECT_EQ(hist.steps_size(), hist.total_points());
+  EXPECT_EQ(hist.wall_time_s_size(), hist.total_points());
   {
     // Downsampled on the server: bucket means.
-    grpc::ClientContext ctx;
     pb::GetMetricHistoryRequest h;
-    h.set_run_id(end.run_id());
+    h.set_run(end.run());
     h.set_key("episode_return");
     h.set_max_points(2);
     pb::GetMetricHistoryResponse small;
-    ASSERT_TRUE(stubs_->query->GetMetricHistory(&ctx, h, &small).ok());
+    ASSERT_TRUE(Call(*stubs_->runs, &RunStub::GetMetricHistory, h, &small).ok());
     ASSERT_EQ(small.values_size(), 2);
+    EXPECT_EQ(small.total_points(), hist.total_points());
     const int n = hist.values_size(), half = n / 2;
     double first = 0;
     for (int i = 0; i < half; ++i) first += hist.values(i);
@@ -275,84 +512,95 @@ TEST_F(ServerTest, TrainJobStreamsMetricsIsCancelledAndItsPolicyEvaluates) {
     EXPECT_EQ(small.steps(1), hist.steps(n - 1));
   }
   {
-    grpc::ClientContext ctx;
     pb::GetJobRequest g;
-    g.set_job_id(job.id());
+    g.set_name(job.name());
     pb::Job j;
-    ASSERT_TRUE(stubs_->jobs->GetJob(&ctx, g, &j).ok());
+    ASSERT_TRUE(Call(*stubs_->jobs, &JobStub::GetJob, g, &j).ok());
     EXPECT_EQ(j.state(), pb::JOB_STATE_CANCELLED);
-    grpc::ClientContext ctx2;
+    EXPECT_EQ(j.last_sequence(), rest.back().sequence());
     pb::CancelJobRequest c;
-    c.set_job_id(job.id());
-    EXPECT_EQ(stubs_->jobs->CancelJob(&ctx2, c, &j).error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+    c.set_name(job.name());
+    EXPECT_EQ(Call(*stubs_->jobs, &JobStub::CancelJob, c, &j).error_code(),
+              grpc::StatusCode::FAILED_PRECONDITION);
   }
 
   // Evaluate the cancelled run's checkpoint for two laps: laps stored with their traces.
-  pb::EvaluateRequest ev;
-  ev.set_policy_run_id(end.run_id());
-  ev.mutable_track()->set_name("hairpin-1");
-  ev.set_centreline(true);
-  ev.set_laps(2);
-  pb::Job ej;
-  {
-    grpc::ClientContext ctx;
-    grpc::Status st = stubs_->jobs->SubmitEvaluate(&ctx, ev, &ej);
-    ASSERT_TRUE(st.ok()) << st.error_message();
-  }
-  std::vector<pb::JobEvent> evs = WatchAll(*stubs_, ej.id());
-  const pb::Job& edone = evs.back().job();
-  ASSERT_EQ(edone.state(), pb::JOB_STATE_SUCCEEDED) << edone.error();
-  ASSERT_EQ(edone.lap_ids_size(), 2);
-  grpc::ClientContext ctx;
+  pb::CreateJobRequest ev;
+  pb::EvaluateJobSpec* e = ev.mutable_job()->mutable_spec()->mutable_evaluate();
+  e->set_policy_run(end.run());
+  e->mutable_track()->set_track("tracks/hairpin-1");
+  e->set_centreline(true);
+  e->set_laps(2);
+  const pb::Job edone = RunToEnd(*stubs_, ev);
+  ASSERT_EQ(edone.state(), pb::JOB_STATE_SUCCEEDED) << edone.error().message();
+  EXPECT_EQ(edone.kind(), pb::JOB_KIND_EVALUATE);
+  ASSERT_TRUE(edone.has_evaluate_result());
+  ASSERT_EQ(edone.evaluate_result().laps_size(), 2);
+  EXPECT_EQ(edone.evaluate_result().statistics().laps(), 2);
+  const pb::Run erun = GetRun(*stubs_, edone.run());
+  EXPECT_TRUE(erun.latest_metrics().count("completion_rate"));
+  EXPECT_TRUE(erun.latest_metrics().count("offset_max_m"));
   pb::GetLapRequest gl;
-  gl.set_lap_id(edone.lap_ids(0));
+  gl.set_name(edone.evaluate_result().laps(0));
   pb::Lap lap;
-  ASSERT_TRUE(stubs_->query->GetLap(&ctx, gl, &lap).ok());
+  ASSERT_TRUE(Call(*stubs_->laps, &LapStub::GetLap, gl, &lap).ok());
+  EXPECT_EQ(lap.name(), edone.evaluate_result().laps(0));
+  EXPECT_EQ(lap.run(), edone.run());
   EXPECT_EQ(lap.method(), "cl-rl");
+  EXPECT_NE(lap.end_reason(), pb::END_REASON_UNSPECIFIED);  // Every stored lap has ended.
+  EXPECT_EQ(lap.statistics().laps(), 1);
   EXPECT_GT(lap.trace().rows(), 1);
   EXPECT_EQ(lap.trace().values_size(), lap.trace().rows() * lap.trace().columns_size());
+  bool has_offset = false;
+  for (const std::string& c : lap.trace().columns()) has_offset |= c == "offset_m";
+  EXPECT_TRUE(has_offset);
 }
 
 // Remote steps equal a local env's steps bit for bit (same seed, same actions).
 TEST_F(ServerTest, SessionStepsMatchALocalEnvAndBatchesWork) {
   StartServer();
-  pb::CreateSessionRequest c;
-  c.mutable_track()->set_name("senato");
-  c.set_seed(11);
-  c.set_num_envs(4);
-  pb::CreateSessionResponse sess;
+  pb::CreateSessionRequest c = SessionOn("tracks/senato");
+  c.mutable_session()->mutable_config()->set_seed(11);
+  c.mutable_session()->mutable_config()->set_num_envs(4);
+  pb::Session sess;
   {
-    grpc::ClientContext ctx;
-    grpc::Status st = stubs_->sim->CreateSession(&ctx, c, &sess);
+    grpc::Status st = Call(*stubs_->sessions, &SessionStub::CreateSession, c, &sess);
     ASSERT_TRUE(st.ok()) << st.error_message();
   }
+  EXPECT_EQ(sess.name().rfind("sessions/", 0), 0u) << sess.name();
+  EXPECT_EQ(sess.num_envs(), 4);
+  EXPECT_GT(sess.control_period_s(), 0);
+  EXPECT_GT(sess.track_length_m(), 100);
+  EXPECT_TRUE(sess.has_create_time());
+  EXPECT_TRUE(sess.has_expire_time());
   ASSERT_EQ(sess.observation_spec().low_size(), 38);
   ASSERT_EQ(sess.action_spec().names_size(), 2);
   // The preset's training env (TrainingEnvConfig: throttle from 0.3, docs/trainer.md).
   EXPECT_DOUBLE_EQ(sess.action_spec().low(1), TrainingEnvConfig().throttle_min);
   {
     // Step before Reset.
-    grpc::ClientContext ctx;
-    pb::StepRequest s;
-    s.set_session_id(sess.session_id());
+    pb::StepSessionRequest s;
+    s.set_session(sess.name());
     for (int i = 0; i < 4; ++i) {
       s.add_actions(0.0);
       s.add_actions(0.7);
     }
-    pb::StepResponse r;
-    EXPECT_EQ(stubs_->sim->Step(&ctx, s, &r).error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+    pb::StepSessionResponse r;
+    EXPECT_EQ(Call(*stubs_->sessions, &SessionStub::StepSession, s, &r).error_code(),
+              grpc::StatusCode::FAILED_PRECONDITION);
   }
-  pb::ResetResponse reset;
+  pb::ResetSessionResponse reset;
   {
-    grpc::ClientContext ctx;
-    pb::ResetRequest r;
-    r.set_session_id(sess.session_id());
-    ASSERT_TRUE(stubs_->sim->Reset(&ctx, r, &reset).ok());
+    pb::ResetSessionRequest r;
+    r.set_session(sess.name());
+    ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::ResetSession, r, &reset).ok());
   }
+  ASSERT_EQ(reset.obs_dim(), 38);
   ASSERT_EQ(reset.observations_size(), 4 * 38);
 
   // The same env locally: env 2 resets with seed 11 + 2.
   StatusOr<Track> track = LoadBuiltinTrack("senato");
+  ASSERT_TRUE(track.ok());
   auto tr = std::make_shared<Track>(std::move(track).value());
   auto ref = std::make_shared<Reference>(*Reference::Centreline(*tr, SpeedProfileOptions()));
   EnvConfig local_config = TrainerConfig::ForPreset(TrainingPreset::kMltTgrl).env;
@@ -362,52 +610,191 @@ TEST_F(ServerTest, SessionStepsMatchALocalEnvAndBatchesWork) {
   std::vector<double> obs;
   (*local)->Reset(13, &obs);
   for (int k = 0; k < 38; ++k) ASSERT_EQ(obs[k], reset.observations(2 * 38 + k));
+  int steps = 0;
   for (int step = 0; step < 40; ++step) {
     const double steer = 0.1 * std::sin(0.2 * step), throttle = 0.65;
-    pb::StepRequest s;
-    s.set_session_id(sess.session_id());
+    pb::StepSessionRequest s;
+    s.set_session(sess.name());
     for (int i = 0; i < 4; ++i) {
       s.add_actions(steer);
       s.add_actions(throttle);
     }
-    grpc::ClientContext ctx;
-    pb::StepResponse r;
-    grpc::Status st = stubs_->sim->Step(&ctx, s, &r);
+    pb::StepSessionResponse r;
+    grpc::Status st = Call(*stubs_->sessions, &SessionStub::StepSession, s, &r);
     ASSERT_TRUE(st.ok()) << st.error_message();
+    ++steps;
     const double a[2] = {steer, throttle};
     StepResult lr;
     ASSERT_TRUE((*local)->Step(a, 2, &lr).ok());
+    ASSERT_EQ(r.obs_dim(), 38);
     ASSERT_EQ(r.rewards_size(), 4);
+    ASSERT_EQ(r.end_reasons_size(), 4);
     EXPECT_EQ(r.rewards(2), lr.reward);
     for (int k = 0; k < 38; ++k) ASSERT_EQ(r.observations(2 * 38 + k), lr.observation[k]) << step;
     if (lr.terminated) break;
   }
+  {
+    pb::GetSessionRequest g;
+    g.set_name(sess.name());
+    pb::Session got;
+    ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::GetSession, g, &got).ok());
+    EXPECT_EQ(got.name(), sess.name());
+    EXPECT_EQ(got.steps(), steps);
+    EXPECT_EQ(got.num_envs(), 4);
+    EXPECT_EQ(got.config().seed(), 11u);
+    EXPECT_EQ(got.config().track().track(), "tracks/senato");
+  }
   // Bad actions name the element; nothing moves.
   {
-    pb::StepRequest s;
-    s.set_session_id(sess.session_id());
+    pb::StepSessionRequest s;
+    s.set_session(sess.name());
     for (int i = 0; i < 4; ++i) {
       s.add_actions(0.0);
       s.add_actions(i == 3 ? 1.5 : 0.7);
     }
-    grpc::ClientContext ctx;
-    pb::StepResponse r;
-    grpc::Status st = stubs_->sim->Step(&ctx, s, &r);
-    EXPECT_EQ(st.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
-    EXPECT_NE(st.error_message().find("actions[7] (env 3"), std::string::npos) << st.error_message();
+    pb::StepSessionResponse r;
+    grpc::Status st = Call(*stubs_->sessions, &SessionStub::StepSession, s, &r);
+    ExpectBadField(st, "actions[7]", "out-of-range action");
+    EXPECT_NE(st.error_message().find("env 3"), std::string::npos) << st.error_message();
   }
   {
-    grpc::ClientContext ctx;
-    pb::CloseSessionRequest cl;
-    cl.set_session_id(sess.session_id());
-    pb::CloseSessionResponse r;
-    ASSERT_TRUE(stubs_->sim->CloseSession(&ctx, cl, &r).ok());
-    grpc::ClientContext ctx2;
-    pb::StepRequest s;
-    s.set_session_id(sess.session_id());
-    pb::StepResponse sr;
-    EXPECT_EQ(stubs_->sim->Step(&ctx2, s, &sr).error_code(), grpc::StatusCode::NOT_FOUND);
+    pb::ListSessionsResponse list;
+    ASSERT_TRUE(
+        Call(*stubs_->sessions, &SessionStub::ListSessions, pb::ListSessionsRequest(), &list).ok());
+    ASSERT_EQ(list.sessions_size(), 1);
+    EXPECT_EQ(list.sessions(0).name(), sess.name());
   }
+  {
+    pb::DeleteSessionRequest d;
+    d.set_name(sess.name());
+    pb::DeleteSessionResponse r;
+    ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::DeleteSession, d, &r).ok());
+    EXPECT_EQ(Call(*stubs_->sessions, &SessionStub::DeleteSession, d, &r).error_code(), kNotFound);
+    pb::StepSessionRequest s;
+    s.set_session(sess.name());
+    pb::StepSessionResponse sr;
+    EXPECT_EQ(Call(*stubs_->sessions, &SessionStub::StepSession, s, &sr).error_code(), kNotFound);
+    pb::GetSessionRequest g;
+    g.set_name(sess.name());
+    pb::Session got;
+    EXPECT_EQ(Call(*stubs_->sessions, &SessionStub::GetSession, g, &got).error_code(), kNotFound);
+    pb::ListSessionsResponse list;
+    ASSERT_TRUE(
+        Call(*stubs_->sessions, &SessionStub::ListSessions, pb::ListSessionsRequest(), &list).ok());
+    EXPECT_EQ(list.sessions_size(), 0);
+  }
+}
+
+// StreamSession: the same resets and steps over one stream give bit-identical answers to the unary
+// calls on a twin session; a bad request is answered in-band and the stream goes on.
+TEST_F(ServerTest, StreamSessionMatchesUnaryCallsAndErrorsAreInBand) {
+  StartServer();
+  pb::CreateSessionRequest c = SessionOn("tracks/senato");
+  c.mutable_session()->mutable_config()->set_seed(5);
+  c.mutable_session()->mutable_config()->set_num_envs(3);
+  c.mutable_session()->mutable_config()->set_auto_reset(true);
+  pb::Session unary, streamed;
+  ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::CreateSession, c, &unary).ok());
+  ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::CreateSession, c, &streamed).ok());
+  ASSERT_NE(unary.name(), streamed.name());
+
+  // The script: a reset, steps, a partial reset with a seed, a bad step (an action out of range),
+  // a request for an unknown session, more steps.
+  std::vector<pb::SessionRequest> script;
+  {
+    pb::SessionRequest r;
+    r.mutable_reset();
+    script.push_back(r);
+  }
+  auto step = [&](int k, double throttle) {
+    pb::SessionRequest r;
+    for (int i = 0; i < 3; ++i) {
+      r.mutable_step()->add_actions(0.2 * std::sin(0.1 * k + i));
+      r.mutable_step()->add_actions(throttle);
+    }
+    return r;
+  };
+  for (int k = 0; k < 30; ++k) script.push_back(step(k, 0.8));
+  {
+    pb::SessionRequest r;
+    r.mutable_reset()->add_env_indices(1);
+    r.mutable_reset()->set_seed(0);
+    script.push_back(r);
+  }
+  const size_t bad_step = script.size();
+  script.push_back(step(0, 7.0));
+  const size_t unknown = script.size();
+  {
+    pb::SessionRequest r;
+    r.mutable_step()->set_session("sessions/0123456789abcdef");
+    script.push_back(r);
+  }
+  for (int k = 30; k < 60; ++k) script.push_back(step(k, 0.8));
+
+  // Unary calls on one session.
+  std::vector<pb::SessionResponse> want;
+  for (size_t i = 0; i < script.size(); ++i) {
+    pb::SessionRequest r = script[i];
+    pb::SessionResponse out;
+    grpc::Status st;
+    if (r.has_reset()) {
+      r.mutable_reset()->set_session(unary.name());
+      st = Call(*stubs_->sessions, &SessionStub::ResetSession, r.reset(), out.mutable_reset());
+    } else {
+      if (i != unknown) r.mutable_step()->set_session(unary.name());
+      st = Call(*stubs_->sessions, &SessionStub::StepSession, r.step(), out.mutable_step());
+    }
+    if (!st.ok()) {
+      out.mutable_error()->set_code(st.error_code());
+      out.mutable_error()->set_message(st.error_message());
+    }
+    want.push_back(out);
+  }
+  ASSERT_EQ(want[bad_step].error().code(), static_cast<int>(kInvalid));
+  ASSERT_EQ(want[unknown].error().code(), static_cast<int>(kNotFound));
+
+  // The same over one stream on the twin, lock-step.
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(120));
+  auto stream = stubs_->sessions->StreamSession(&ctx);
+  for (size_t i = 0; i < script.size(); ++i) {
+    pb::SessionRequest r = script[i];
+    if (r.has_reset()) r.mutable_reset()->set_session(streamed.name());
+    if (r.has_step() && i != unknown) r.mutable_step()->set_session(streamed.name());
+    ASSERT_TRUE(stream->Write(r)) << i;
+    pb::SessionResponse got;
+    ASSERT_TRUE(stream->Read(&got)) << "the stream ended at request " << i;
+    if (want[i].has_error()) {
+      ASSERT_TRUE(got.has_error()) << i << ": " << got.ShortDebugString();
+      EXPECT_EQ(got.error().code(), want[i].error().code()) << i << ": " << got.error().message();
+      if (i == bad_step) {
+        EXPECT_NE(got.error().message().find("actions[1]"), std::string::npos)
+            << got.error().message();
+        EXPECT_EQ(got.error().message(), want[i].error().message());
+      }
+      continue;
+    }
+    ASSERT_EQ(got.response_case(), want[i].response_case()) << i << ": " << got.error().message();
+    // Bit-identical: the same bytes on the wire.
+    ASSERT_EQ(got.SerializeAsString(), want[i].SerializeAsString())
+        << "request " << i << "\nstream: " << got.ShortDebugString().substr(0, 500)
+        << "\nunary:  " << want[i].ShortDebugString().substr(0, 500);
+  }
+  ASSERT_TRUE(stream->WritesDone());
+  pb::SessionResponse extra;
+  EXPECT_FALSE(stream->Read(&extra));
+  grpc::Status st = stream->Finish();
+  EXPECT_TRUE(st.ok()) << st.error_message();
+
+  // Both sessions counted their steps alike.
+  pb::GetSessionRequest g;
+  pb::Session a, b;
+  g.set_name(unary.name());
+  ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::GetSession, g, &a).ok());
+  g.set_name(streamed.name());
+  ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::GetSession, g, &b).ok());
+  EXPECT_EQ(a.steps(), b.steps());
+  EXPECT_GE(b.steps(), 60);
 }
 
 TEST_F(ServerTest, ThirtyTwoConcurrentSessionsAndTheQuota) {
@@ -416,30 +803,26 @@ TEST_F(ServerTest, ThirtyTwoConcurrentSessionsAndTheQuota) {
   StartServer(o);
   std::atomic<int> ok{0};
   std::vector<std::thread> threads;
-  std::vector<std::string> ids(32);
+  std::vector<std::string> names(32);
   for (int t = 0; t < 32; ++t) {
     threads.emplace_back([&, t] {
-      pb::CreateSessionRequest c;
-      c.mutable_track()->set_name("straight");
-      c.set_seed(t);
-      c.set_auto_reset(true);
-      pb::CreateSessionResponse sess;
-      grpc::ClientContext ctx;
-      if (!stubs_->sim->CreateSession(&ctx, c, &sess).ok()) return;
-      ids[t] = sess.session_id();
-      grpc::ClientContext rc;
-      pb::ResetRequest r;
-      r.set_session_id(sess.session_id());
-      pb::ResetResponse rr;
-      if (!stubs_->sim->Reset(&rc, r, &rr).ok()) return;
+      pb::CreateSessionRequest c = SessionOn("tracks/straight");
+      c.mutable_session()->mutable_config()->set_seed(t);
+      c.mutable_session()->mutable_config()->set_auto_reset(true);
+      pb::Session sess;
+      if (!Call(*stubs_->sessions, &SessionStub::CreateSession, c, &sess).ok()) return;
+      names[t] = sess.name();
+      pb::ResetSessionRequest r;
+      r.set_session(sess.name());
+      pb::ResetSessionResponse rr;
+      if (!Call(*stubs_->sessions, &SessionStub::ResetSession, r, &rr).ok()) return;
       for (int i = 0; i < 200; ++i) {
-        pb::StepRequest s;
-        s.set_session_id(sess.session_id());
+        pb::StepSessionRequest s;
+        s.set_session(sess.name());
         s.add_actions(0.0);
         s.add_actions(1.0);
-        grpc::ClientContext sc;
-        pb::StepResponse sr;
-        if (!stubs_->sim->Step(&sc, s, &sr).ok()) return;
+        pb::StepSessionResponse sr;
+        if (!Call(*stubs_->sessions, &SessionStub::StepSession, s, &sr).ok()) return;
       }
       ++ok;
     });
@@ -447,39 +830,52 @@ TEST_F(ServerTest, ThirtyTwoConcurrentSessionsAndTheQuota) {
   for (auto& th : threads) th.join();
   EXPECT_EQ(ok.load(), 32);
   {
-    pb::CreateSessionRequest c;
-    c.mutable_track()->set_name("straight");
-    grpc::ClientContext ctx;
-    pb::CreateSessionResponse sess;
-    grpc::Status st = stubs_->sim->CreateSession(&ctx, c, &sess);
+    pb::Session sess;
+    grpc::Status st =
+        Call(*stubs_->sessions, &SessionStub::CreateSession, SessionOn("tracks/straight"), &sess);
     EXPECT_EQ(st.error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED) << st.error_message();
   }
   pb::ServerInfo info;
-  grpc::ClientContext ctx;
-  ASSERT_TRUE(stubs_->query->GetServerInfo(&ctx, pb::GetServerInfoRequest(), &info).ok());
+  ASSERT_TRUE(
+      Call(*stubs_->info, &InfoStub::GetServerInfo, pb::GetServerInfoRequest(), &info).ok());
   EXPECT_EQ(info.open_sessions(), 32);
+  EXPECT_EQ(info.max_sessions(), 32);
   EXPECT_FALSE(info.version().empty());
+  EXPECT_TRUE(info.has_start_time());
+  // ListSessions pages through all 32, each once.
+  pb::ListSessionsRequest l;
+  l.set_page_size(10);
+  int pages = 0;
+  std::vector<std::string> listed =
+      ListAll<SessionStub, pb::ListSessionsRequest, pb::ListSessionsResponse>(
+          *stubs_->sessions, &SessionStub::ListSessions, l,
+          [](const pb::ListSessionsResponse& r) { return NamesOf(r.sessions()); }, &pages);
+  EXPECT_EQ(pages, 4);
+  EXPECT_EQ(std::set<std::string>(listed.begin(), listed.end()),
+            std::set<std::string>(names.begin(), names.end()));
+  EXPECT_EQ(listed.size(), 32u);
 }
 
 TEST_F(ServerTest, IdleSessionsExpire) {
   ServerOptions o;
   o.sessions.idle_timeout_s = 0.2;
   StartServer(o);
-  pb::CreateSessionRequest c;
-  c.mutable_track()->set_name("straight");
-  pb::CreateSessionResponse sess;
-  {
-    grpc::ClientContext ctx;
-    ASSERT_TRUE(stubs_->sim->CreateSession(&ctx, c, &sess).ok());
-  }
+  pb::Session sess;
+  ASSERT_TRUE(
+      Call(*stubs_->sessions, &SessionStub::CreateSession, SessionOn("tracks/straight"), &sess)
+          .ok());
+  EXPECT_DOUBLE_EQ(sess.idle_timeout_s(), 0.2);
   std::this_thread::sleep_for(std::chrono::milliseconds(800));
-  grpc::ClientContext ctx;
-  pb::ResetRequest r;
-  r.set_session_id(sess.session_id());
-  pb::ResetResponse rr;
-  grpc::Status st = stubs_->sim->Reset(&ctx, r, &rr);
-  EXPECT_EQ(st.error_code(), grpc::StatusCode::NOT_FOUND);
-  EXPECT_NE(st.error_message().find("expired"), std::string::npos);
+  pb::ResetSessionRequest r;
+  r.set_session(sess.name());
+  pb::ResetSessionResponse rr;
+  grpc::Status st = Call(*stubs_->sessions, &SessionStub::ResetSession, r, &rr);
+  EXPECT_EQ(st.error_code(), kNotFound);
+  EXPECT_NE(st.error_message().find("expired"), std::string::npos) << st.error_message();
+  pb::ListSessionsResponse list;
+  ASSERT_TRUE(
+      Call(*stubs_->sessions, &SessionStub::ListSessions, pb::ListSessionsRequest(), &list).ok());
+  EXPECT_EQ(list.sessions_size(), 0);
 }
 
 TEST_F(ServerTest, AnIdleWorkerTakesAJobEvenWithQueueLimitZero) {
@@ -487,14 +883,7 @@ TEST_F(ServerTest, AnIdleWorkerTakesAJobEvenWithQueueLimitZero) {
   o.jobs.workers = 1;
   o.jobs.queue_limit = 0;
   StartServer(o);
-  pb::PlanRequest p;
-  p.mutable_track()->set_name("straight");
-  p.set_ds_m(2.0);
-  grpc::ClientContext ctx;
-  pb::Job j;
-  grpc::Status st = stubs_->jobs->SubmitPlan(&ctx, p, &j);
-  ASSERT_TRUE(st.ok()) << st.error_message();
-  EXPECT_EQ(WatchAll(*stubs_, j.id()).back().job().state(), pb::JOB_STATE_SUCCEEDED);
+  EXPECT_EQ(RunToEnd(*stubs_, PlanJob("tracks/straight", 2.0)).state(), pb::JOB_STATE_SUCCEEDED);
 }
 
 TEST_F(ServerTest, AFullQueueIsResourceExhausted) {
@@ -502,127 +891,669 @@ TEST_F(ServerTest, AFullQueueIsResourceExhausted) {
   o.jobs.workers = 1;
   o.jobs.queue_limit = 1;
   StartServer(o);
-  pb::TrainRequest req;
-  req.set_preset("cl-rl");
-  req.mutable_track()->set_name("straight");
-  req.set_episodes(100000);
-  std::vector<std::string> ids;
+  pb::CreateJobRequest req = TrainJob(pb::PRESET_CL_RL, "tracks/straight");
+  req.mutable_job()->mutable_spec()->mutable_train()->set_episodes(100000);
+  std::vector<std::string> names;
   grpc::Status last;
   for (int i = 0; i < 4; ++i) {
-    grpc::ClientContext ctx;
     pb::Job j;
-    last = stubs_->jobs->SubmitTrain(&ctx, req, &j);
-    if (last.ok()) ids.push_back(j.id());
+    last = Call(*stubs_->jobs, &JobStub::CreateJob, req, &j);
     if (!last.ok()) break;
+    names.push_back(j.name());
     std::this_thread::sleep_for(std::chrono::milliseconds(300));  // Let the worker take the first.
   }
   EXPECT_EQ(last.error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED);
-  EXPECT_NE(last.error_message().find("queue is full"), std::string::npos);
-  for (const std::string& id : ids) {
-    grpc::ClientContext ctx;
+  EXPECT_NE(last.error_message().find("queue is full"), std::string::npos) << last.error_message();
+  EXPECT_EQ(names.size(), 2u);  // One running, one queued.
+  for (const std::string& name : names) {
     pb::CancelJobRequest c;
-    c.set_job_id(id);
+    c.set_name(name);
     pb::Job j;
-    stubs_->jobs->CancelJob(&ctx, c, &j);
+    EXPECT_TRUE(Call(*stubs_->jobs, &JobStub::CancelJob, c, &j).ok());
   }
 }
 
-// Every RPC refuses a bad request with its code and a message naming the field.
+// Every RPC refuses a bad request with its code and a message naming the field; INVALID_ARGUMENT
+// carries the field's path in a google.rpc.BadRequest.
 TEST_F(ServerTest, BadRequestsGetTheirStatusAndNameTheField) {
   StartServer();
+  Stubs& s = *stubs_;
+  // Sessions for the reset and step cases.
+  pb::Session two, one;
+  {
+    pb::CreateSessionRequest c = SessionOn("tracks/straight");
+    c.mutable_session()->mutable_config()->set_num_envs(2);
+    ASSERT_TRUE(Call(*s.sessions, &SessionStub::CreateSession, c, &two).ok());
+    ASSERT_TRUE(
+        Call(*s.sessions, &SessionStub::CreateSession, SessionOn("tracks/straight"), &one).ok());
+    pb::ResetSessionRequest r;
+    r.set_session(one.name());
+    pb::ResetSessionResponse rr;
+    ASSERT_TRUE(Call(*s.sessions, &SessionStub::ResetSession, r, &rr).ok());
+  }
+  using Edit = std::function<void(pb::CreateJobRequest*)>;
+  auto plan = [](const Edit& edit) {
+    pb::CreateJobRequest r = PlanJob("tracks/senato", 2.0);
+    edit(&r);
+    return r;
+  };
+  auto train = [](const Edit& edit) {
+    pb::CreateJobRequest r = TrainJob(pb::PRESET_MLT_TGRL, "tracks/senato");
+    edit(&r);
+    return r;
+  };
+  auto evaluate = [](const Edit& edit) {
+    pb::CreateJobRequest r;
+    pb::EvaluateJobSpec* e = r.mutable_job()->mutable_spec()->mutable_evaluate();
+    e->set_classical(true);
+    e->mutable_track()->set_track("tracks/senato");
+    e->set_centreline(true);
+    edit(&r);
+    return r;
+  };
+  using SEdit = std::function<void(pb::SessionConfig*)>;
+  auto session = [](const SEdit& edit) {
+    pb::CreateSessionRequest r = SessionOn("tracks/straight");
+    edit(r.mutable_session()->mutable_config());
+    return r;
+  };
+  auto P = [](pb::CreateJobRequest* r) { return r->mutable_job()->mutable_spec()->mutable_plan(); };
+  auto T = [](pb::CreateJobRequest* r) {
+    return r->mutable_job()->mutable_spec()->mutable_train();
+  };
+  auto E = [](pb::CreateJobRequest* r) {
+    return r->mutable_job()->mutable_spec()->mutable_evaluate();
+  };
+  auto create = [&](pb::CreateJobRequest r) { return Bind(s.jobs.get(), &JobStub::CreateJob, r); };
+  auto create_session = [&](pb::CreateSessionRequest r) {
+    return Bind(s.sessions.get(), &SessionStub::CreateSession, r);
+  };
+  auto reset = [&](const std::string& name, std::vector<int> envs) {
+    pb::ResetSessionRequest r;
+    r.set_session(name);
+    for (int e : envs) r.add_env_indices(e);
+    return Bind(s.sessions.get(), &SessionStub::ResetSession, r);
+  };
+  auto step = [&](const std::string& name, std::vector<double> actions) {
+    pb::StepSessionRequest r;
+    r.set_session(name);
+    for (double a : actions) r.add_actions(a);
+    return Bind(s.sessions.get(), &SessionStub::StepSession, r);
+  };
+  auto named = [](auto req, const std::string& name) {
+    req.set_name(name);
+    return req;
+  };
+  auto token = [](auto req) {
+    req.set_page_token("zz");
+    return req;
+  };
+  auto watch = [&](const std::string& name, int64_t after) {
+    return std::function<grpc::Status()>([&s, name, after] {
+      grpc::ClientContext c;
+      c.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+      pb::WatchJobRequest r;
+      r.set_name(name);
+      r.set_after_sequence(after);
+      auto reader = s.jobs->WatchJob(&c, r);
+      pb::JobEvent e;
+      while (reader->Read(&e)) {
+      }
+      return reader->Finish();
+    });
+  };
+  pb::ListLapsRequest bad_laps;
+  bad_laps.set_max_lap_time_s(-1);
+  pb::ListLapsRequest bare_run_laps;
+  bare_run_laps.set_run("5");
+  pb::ListRunsRequest bad_kind_runs;
+  bad_kind_runs.set_kind(static_cast<pb::JobKind>(17));
+  pb::ListRunsRequest bare_experiment_runs;
+  bare_experiment_runs.set_experiment("e2e");
+  pb::ListJobsRequest bad_kind_jobs;
+  bad_kind_jobs.set_kind(static_cast<pb::JobKind>(17));
+  pb::ListJobsRequest bad_state_jobs;
+  bad_state_jobs.set_state(static_cast<pb::JobState>(42));
+  pb::ListJobsRequest negative_page_jobs;
+  negative_page_jobs.set_page_size(-1);
+  pb::ListJobsRequest bare_experiment_jobs;
+  bare_experiment_jobs.set_experiment("e2e");
+  pb::GetMetricHistoryRequest no_key;
+  no_key.set_run("runs/1");
+  pb::GetMetricHistoryRequest bare_run_history;
+  bare_run_history.set_run("1");
+  bare_run_history.set_key("episode_return");
+  pb::GetMetricHistoryRequest negative_points;
+  negative_points.set_run("runs/1");
+  negative_points.set_key("episode_return");
+  negative_points.set_max_points(-1);
+  pb::ListTracksRequest negative_page_tracks;
+  negative_page_tracks.set_page_size(-5);
+  pb::StepSessionRequest huge_step;
+  huge_step.set_session(std::string(70 << 20, 'x'));
+
   struct Case {
     std::string name;
     std::function<grpc::Status()> call;
     grpc::StatusCode code;
-    std::string needle;
+    std::string field;   // INVALID_ARGUMENT: the first violation's path ('|': alternatives).
+    std::string needle;  // In the message.
   };
-  auto& s = *stubs_;
-  std::vector<Case> cases = {
-      {"plan without track", [&] { grpc::ClientContext c; pb::Job j; return s.jobs->SubmitPlan(&c, pb::PlanRequest(), &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "track"},
-      {"plan unknown track", [&] { grpc::ClientContext c; pb::Job j; pb::PlanRequest r; r.mutable_track()->set_name("nowhere"); return s.jobs->SubmitPlan(&c, r, &j); },
-       grpc::StatusCode::NOT_FOUND, "track.name"},
-      {"plan malformed csv", [&] { grpc::ClientContext c; pb::Job j; pb::PlanRequest r; r.mutable_track()->set_csv("x_m,y_m\n1,2,abc\n"); return s.jobs->SubmitPlan(&c, r, &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "track.csv"},
-      {"plan NaN mu", [&] { grpc::ClientContext c; pb::Job j; pb::PlanRequest r; r.mutable_track()->set_name("senato"); r.set_mu(std::nan("")); return s.jobs->SubmitPlan(&c, r, &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "mu = nan"},
-      {"plan negative ds", [&] { grpc::ClientContext c; pb::Job j; pb::PlanRequest r; r.mutable_track()->set_name("senato"); r.set_ds_m(-1); return s.jobs->SubmitPlan(&c, r, &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "ds_m"},
-      {"train unknown preset", [&] { grpc::ClientContext c; pb::Job j; pb::TrainRequest r; r.set_preset("magic"); r.mutable_track()->set_name("senato"); return s.jobs->SubmitTrain(&c, r, &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "preset"},
-      {"train unknown plan", [&] { grpc::ClientContext c; pb::Job j; pb::TrainRequest r; r.set_preset("mlt-tgrl"); r.mutable_track()->set_name("senato"); r.set_reference_plan_id(999); return s.jobs->SubmitTrain(&c, r, &j); },
-       grpc::StatusCode::NOT_FOUND, "reference_plan_id"},
-      {"train bad stages", [&] { grpc::ClientContext c; pb::Job j; pb::TrainRequest r; r.set_preset("mlt-tgrl"); r.mutable_track()->set_name("senato"); r.set_stage2_episode(50); r.set_stage3_episode(10); return s.jobs->SubmitTrain(&c, r, &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "stage3_episode"},
-      {"evaluate no policy", [&] { grpc::ClientContext c; pb::Job j; pb::EvaluateRequest r; r.mutable_track()->set_name("senato"); return s.jobs->SubmitEvaluate(&c, r, &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "policy"},
-      {"evaluate unknown run", [&] { grpc::ClientContext c; pb::Job j; pb::EvaluateRequest r; r.mutable_track()->set_name("senato"); r.set_policy_run_id(42); return s.jobs->SubmitEvaluate(&c, r, &j); },
-       grpc::StatusCode::NOT_FOUND, "policy_run_id"},
-      {"get unknown job", [&] { grpc::ClientContext c; pb::Job j; pb::GetJobRequest r; r.set_job_id("job-77"); return s.jobs->GetJob(&c, r, &j); },
-       grpc::StatusCode::NOT_FOUND, "job_id"},
-      {"get empty job", [&] { grpc::ClientContext c; pb::Job j; return s.jobs->GetJob(&c, pb::GetJobRequest(), &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "job_id"},
-      {"cancel unknown job", [&] { grpc::ClientContext c; pb::Job j; pb::CancelJobRequest r; r.set_job_id("job-77"); return s.jobs->CancelJob(&c, r, &j); },
-       grpc::StatusCode::NOT_FOUND, "job_id"},
-      {"list jobs bad page", [&] { grpc::ClientContext c; pb::ListJobsResponse j; pb::ListJobsRequest r; r.set_page_token("zz"); return s.jobs->ListJobs(&c, r, &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "page_token"},
-      {"list jobs big page", [&] { grpc::ClientContext c; pb::ListJobsResponse j; pb::ListJobsRequest r; r.set_page_size(5000); return s.jobs->ListJobs(&c, r, &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "page_size"},
-      {"watch unknown job", [&] {
-         grpc::ClientContext c; pb::WatchJobRequest r; r.set_job_id("job-77");
-         auto reader = s.jobs->WatchJob(&c, r); pb::JobEvent e; while (reader->Read(&e)) {} return reader->Finish(); },
-       grpc::StatusCode::NOT_FOUND, "job_id"},
-      {"session unknown track", [&] { grpc::ClientContext c; pb::CreateSessionResponse j; pb::CreateSessionRequest r; r.mutable_track()->set_name("nowhere"); return s.sim->CreateSession(&c, r, &j); },
-       grpc::StatusCode::NOT_FOUND, "track.name"},
-      {"session too many envs", [&] { grpc::ClientContext c; pb::CreateSessionResponse j; pb::CreateSessionRequest r; r.mutable_track()->set_name("straight"); r.set_num_envs(100000); return s.sim->CreateSession(&c, r, &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "num_envs"},
-      {"session unknown preset", [&] { grpc::ClientContext c; pb::CreateSessionResponse j; pb::CreateSessionRequest r; r.mutable_track()->set_name("straight"); r.set_preset("x"); return s.sim->CreateSession(&c, r, &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "preset"},
-      {"reset unknown session", [&] { grpc::ClientContext c; pb::ResetResponse j; pb::ResetRequest r; r.set_session_id("sess-99"); return s.sim->Reset(&c, r, &j); },
-       grpc::StatusCode::NOT_FOUND, "session_id"},
-      {"step unknown session", [&] { grpc::ClientContext c; pb::StepResponse j; pb::StepRequest r; r.set_session_id("nope"); return s.sim->Step(&c, r, &j); },
-       grpc::StatusCode::NOT_FOUND, "session_id"},
-      {"close unknown session", [&] { grpc::ClientContext c; pb::CloseSessionResponse j; pb::CloseSessionRequest r; r.set_session_id("nope"); return s.sim->CloseSession(&c, r, &j); },
-       grpc::StatusCode::NOT_FOUND, "session_id"},
-      {"unknown run", [&] { grpc::ClientContext c; pb::Run j; pb::GetRunRequest r; r.set_run_id(5); return s.query->GetRun(&c, r, &j); },
-       grpc::StatusCode::NOT_FOUND, "run_id"},
-      {"history without key", [&] { grpc::ClientContext c; pb::GetMetricHistoryResponse j; pb::GetMetricHistoryRequest r; r.set_run_id(1); return s.query->GetMetricHistory(&c, r, &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "key"},
-      {"unknown lap", [&] { grpc::ClientContext c; pb::Lap j; pb::GetLapRequest r; r.set_lap_id(3); return s.query->GetLap(&c, r, &j); },
-       grpc::StatusCode::NOT_FOUND, "lap_id"},
-      {"laps bad limit", [&] { grpc::ClientContext c; pb::ListLapsResponse j; pb::ListLapsRequest r; r.set_max_lap_time_s(-1); return s.query->ListLaps(&c, r, &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "max_lap_time_s"},
-      {"unknown plan", [&] { grpc::ClientContext c; pb::Plan j; pb::GetPlanRequest r; r.set_plan_id(3); return s.query->GetPlan(&c, r, &j); },
-       grpc::StatusCode::NOT_FOUND, "plan_id"},
-      {"reset duplicate env", [&] {
-         grpc::ClientContext c0; pb::CreateSessionRequest cr; cr.mutable_track()->set_name("straight"); cr.set_num_envs(2);
-         pb::CreateSessionResponse sess; s.sim->CreateSession(&c0, cr, &sess);
-         grpc::ClientContext c; pb::ResetResponse j; pb::ResetRequest r; r.set_session_id(sess.session_id());
-         r.add_env_indices(1); r.add_env_indices(1); return s.sim->Reset(&c, r, &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "listed twice"},
-      {"reset too many envs", [&] {
-         grpc::ClientContext c0; pb::CreateSessionRequest cr; cr.mutable_track()->set_name("straight");
-         pb::CreateSessionResponse sess; s.sim->CreateSession(&c0, cr, &sess);
-         grpc::ClientContext c; pb::ResetResponse j; pb::ResetRequest r; r.set_session_id(sess.session_id());
-         for (int i = 0; i < 1000; ++i) r.add_env_indices(0);
-         return s.sim->Reset(&c, r, &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "env_indices has 1000 entries"},
-      {"runs bad kind", [&] { grpc::ClientContext c; pb::ListRunsResponse j; pb::ListRunsRequest r; r.set_kind(static_cast<pb::JobKind>(17)); return s.query->ListRuns(&c, r, &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "kind"},
-      {"oversized csv", [&] { grpc::ClientContext c; pb::Job j; pb::PlanRequest r; r.mutable_track()->set_csv(std::string(9 << 20, '1')); return s.jobs->SubmitPlan(&c, r, &j); },
-       grpc::StatusCode::INVALID_ARGUMENT, "track.csv"},
-      {"oversized message", [&] { grpc::ClientContext c; pb::StepResponse j; pb::StepRequest r; r.set_session_id(std::string(70 << 20, 'x')); return s.sim->Step(&c, r, &j); },
-       grpc::StatusCode::RESOURCE_EXHAUSTED, ""},
+  const std::vector<Case> cases = {
+      // JobService.CreateJob
+      {"job without spec", create(pb::CreateJobRequest()), kInvalid, "job.spec", ""},
+      {"plan without track", create(plan([&](auto* r) { P(r)->clear_track(); })), kInvalid,
+       "job.spec.plan.track", ""},
+      {"plan unknown track",
+       create(plan([&](auto* r) { P(r)->mutable_track()->set_track("tracks/nowhere"); })),
+       kNotFound, "", "tracks/nowhere"},
+      {"plan bare track name",
+       create(plan([&](auto* r) { P(r)->mutable_track()->set_track("senato"); })), kInvalid,
+       "job.spec.plan.track.track", "senato"},
+      {"plan malformed csv",
+       create(plan([&](auto* r) { P(r)->mutable_track()->set_csv("x_m,y_m\n1,2,abc\n"); })),
+       kInvalid, "job.spec.plan.track.csv", ""},
+      {"plan oversized csv",
+       create(plan([&](auto* r) { P(r)->mutable_track()->set_csv(std::string(9 << 20, '1')); })),
+       kInvalid, "job.spec.plan.track.csv", ""},
+      {"plan NaN mu", create(plan([&](auto* r) { P(r)->set_mu(std::nan("")); })), kInvalid,
+       "job.spec.plan.mu", "nan"},
+      {"plan negative ds", create(plan([&](auto* r) { P(r)->set_ds_m(-1); })), kInvalid,
+       "job.spec.plan.ds_m", "-1"},
+      {"plan zero ds", create(plan([&](auto* r) { P(r)->set_ds_m(0); })), kInvalid,
+       "job.spec.plan.ds_m", ""},
+      {"plan margin too large", create(plan([&](auto* r) { P(r)->set_boundary_margin_m(6); })),
+       kInvalid, "job.spec.plan.boundary_margin_m", ""},
+      {"plan zero outer iterations",
+       create(plan([&](auto* r) { P(r)->set_max_outer_iterations(0); })), kInvalid,
+       "job.spec.plan.max_outer_iterations", ""},
+      {"plan too many threads", create(plan([&](auto* r) { P(r)->set_threads(65); })), kInvalid,
+       "job.spec.plan.threads", "65"},
+      {"bare experiment", create(plan([&](auto* r) { r->mutable_job()->set_experiment("e2e"); })),
+       kInvalid, "job.experiment", ""},
+      {"train without preset",
+       create(train([&](auto* r) { T(r)->set_preset(pb::PRESET_UNSPECIFIED); })), kInvalid,
+       "job.spec.train.preset", ""},
+      {"train unknown preset",
+       create(train([&](auto* r) { T(r)->set_preset(static_cast<pb::Preset>(17)); })), kInvalid,
+       "job.spec.train.preset", ""},
+      {"train unknown plan", create(train([&](auto* r) { T(r)->set_reference_plan("plans/999"); })),
+       kNotFound, "", "plans/999"},
+      {"train bare plan", create(train([&](auto* r) { T(r)->set_reference_plan("999"); })),
+       kInvalid, "job.spec.train.reference_plan", ""},
+      {"train bad stages", create(train([&](auto* r) {
+         T(r)->set_stage2_episode(50);
+         T(r)->set_stage3_episode(10);
+       })),
+       kInvalid, "job.spec.train.stage3_episode", ""},
+      {"train negative episodes", create(train([&](auto* r) { T(r)->set_episodes(-1); })), kInvalid,
+       "job.spec.train.episodes", "-1"},
+      {"train zero checkpoint interval",
+       create(train([&](auto* r) { T(r)->set_checkpoint_every(0); })), kInvalid,
+       "job.spec.train.checkpoint_every", ""},
+      {"evaluate no controller", create(evaluate([&](auto* r) { E(r)->clear_controller(); })),
+       kInvalid,
+       "job.spec.evaluate.policy_run|job.spec.evaluate.controller|job.spec.evaluate.classical", ""},
+      {"evaluate classical false", create(evaluate([&](auto* r) { E(r)->set_classical(false); })),
+       kInvalid, "job.spec.evaluate.classical", ""},
+      {"evaluate unknown run", create(evaluate([&](auto* r) { E(r)->set_policy_run("runs/42"); })),
+       kNotFound, "", "runs/42"},
+      {"evaluate bare run", create(evaluate([&](auto* r) { E(r)->set_policy_run("42"); })),
+       kInvalid, "job.spec.evaluate.policy_run", ""},
+      {"evaluate zero laps", create(evaluate([&](auto* r) { E(r)->set_laps(0); })), kInvalid,
+       "job.spec.evaluate.laps", ""},
+      {"evaluate unknown plan", create(evaluate([&](auto* r) {
+         E(r)->set_centreline(false);
+         E(r)->set_reference_plan("plans/5");
+       })),
+       kNotFound, "", "plans/5"},
+      // JobService, the rest
+      {"get unknown job",
+       Bind(s.jobs.get(), &JobStub::GetJob, named(pb::GetJobRequest(), "jobs/77")), kNotFound, "",
+       "jobs/77"},
+      {"get bare job", Bind(s.jobs.get(), &JobStub::GetJob, named(pb::GetJobRequest(), "77")),
+       kInvalid, "name", ""},
+      {"get old-style job",
+       Bind(s.jobs.get(), &JobStub::GetJob, named(pb::GetJobRequest(), "job-77")), kInvalid, "name",
+       ""},
+      {"get empty job", Bind(s.jobs.get(), &JobStub::GetJob, pb::GetJobRequest()), kInvalid, "name",
+       ""},
+      {"cancel unknown job",
+       Bind(s.jobs.get(), &JobStub::CancelJob, named(pb::CancelJobRequest(), "jobs/77")), kNotFound,
+       "", "jobs/77"},
+      {"cancel bare job",
+       Bind(s.jobs.get(), &JobStub::CancelJob, named(pb::CancelJobRequest(), "77")), kInvalid,
+       "name", ""},
+      {"list jobs bad token", Bind(s.jobs.get(), &JobStub::ListJobs, token(pb::ListJobsRequest())),
+       kInvalid, "page_token", ""},
+      {"list jobs negative page", Bind(s.jobs.get(), &JobStub::ListJobs, negative_page_jobs),
+       kInvalid, "page_size", "-1"},
+      {"list jobs bad kind", Bind(s.jobs.get(), &JobStub::ListJobs, bad_kind_jobs), kInvalid,
+       "kind", ""},
+      {"list jobs bad state", Bind(s.jobs.get(), &JobStub::ListJobs, bad_state_jobs), kInvalid,
+       "state", ""},
+      {"list jobs bare experiment", Bind(s.jobs.get(), &JobStub::ListJobs, bare_experiment_jobs),
+       kInvalid, "experiment", ""},
+      {"watch unknown job", watch("jobs/77", 0), kNotFound, "", "jobs/77"},
+      {"watch bare job", watch("77", 0), kInvalid, "name", ""},
+      // SessionService
+      {"session without config",
+       Bind(s.sessions.get(), &SessionStub::CreateSession, pb::CreateSessionRequest()), kInvalid,
+       "session.config|session.config.track|session", ""},
+      {"session unknown track",
+       create_session(session([](auto* c) { c->mutable_track()->set_track("tracks/nowhere"); })),
+       kNotFound, "", "tracks/nowhere"},
+      {"session bare track",
+       create_session(session([](auto* c) { c->mutable_track()->set_track("straight"); })),
+       kInvalid, "session.config.track.track", ""},
+      {"session too many envs", create_session(session([](auto* c) { c->set_num_envs(100000); })),
+       kInvalid, "session.config.num_envs", "100000"},
+      {"session zero envs", create_session(session([](auto* c) { c->set_num_envs(0); })), kInvalid,
+       "session.config.num_envs", ""},
+      {"session unknown preset",
+       create_session(session([](auto* c) { c->set_preset(static_cast<pb::Preset>(17)); })),
+       kInvalid, "session.config.preset", ""},
+      {"session zero max steps", create_session(session([](auto* c) { c->set_max_steps(0); })),
+       kInvalid, "session.config.max_steps", ""},
+      {"session unknown plan",
+       create_session(session([](auto* c) { c->set_reference_plan("plans/9"); })), kNotFound, "",
+       "plans/9"},
+      {"get unknown session",
+       Bind(s.sessions.get(), &SessionStub::GetSession,
+            named(pb::GetSessionRequest(), "sessions/00ff")),
+       kNotFound, "", "sessions/00ff"},
+      {"get bare session",
+       Bind(s.sessions.get(), &SessionStub::GetSession, named(pb::GetSessionRequest(), "00ff")),
+       kInvalid, "name", ""},
+      {"delete unknown session",
+       Bind(s.sessions.get(), &SessionStub::DeleteSession,
+            named(pb::DeleteSessionRequest(), "sessions/00ff")),
+       kNotFound, "", "sessions/00ff"},
+      {"list sessions bad token",
+       Bind(s.sessions.get(), &SessionStub::ListSessions, token(pb::ListSessionsRequest())),
+       kInvalid, "page_token", ""},
+      {"reset unknown session", reset("sessions/00ff", {}), kNotFound, "", "sessions/00ff"},
+      {"reset bare session", reset("00ff", {}), kInvalid, "session", ""},
+      {"reset duplicate env", reset(two.name(), {1, 1}), kInvalid, "env_indices[1]|env_indices",
+       "twice"},
+      {"reset env out of range", reset(two.name(), {0, 2}), kInvalid, "env_indices[1]", ""},
+      {"reset too many envs", reset(one.name(), std::vector<int>(1000, 0)), kInvalid, "env_indices",
+       "1000"},
+      {"step unknown session", step("sessions/00ff", {0, 0.5}), kNotFound, "", "sessions/00ff"},
+      {"step wrong action count", step(one.name(), {0, 0.5, 0}), kInvalid, "actions", "3"},
+      {"step NaN action", step(one.name(), {std::nan(""), 0.5}), kInvalid, "actions[0]", "nan"},
+      {"step oversized message", Bind(s.sessions.get(), &SessionStub::StepSession, huge_step),
+       grpc::StatusCode::RESOURCE_EXHAUSTED, "", ""},
+      // RunService
+      {"unknown run", Bind(s.runs.get(), &RunStub::GetRun, named(pb::GetRunRequest(), "runs/5")),
+       kNotFound, "", "runs/5"},
+      {"bare run", Bind(s.runs.get(), &RunStub::GetRun, named(pb::GetRunRequest(), "5")), kInvalid,
+       "name", ""},
+      {"history without key", Bind(s.runs.get(), &RunStub::GetMetricHistory, no_key), kInvalid,
+       "key", ""},
+      {"history bare run", Bind(s.runs.get(), &RunStub::GetMetricHistory, bare_run_history),
+       kInvalid, "run", ""},
+      {"history negative points", Bind(s.runs.get(), &RunStub::GetMetricHistory, negative_points),
+       kInvalid, "max_points", ""},
+      {"runs bad kind", Bind(s.runs.get(), &RunStub::ListRuns, bad_kind_runs), kInvalid, "kind",
+       ""},
+      {"runs bare experiment", Bind(s.runs.get(), &RunStub::ListRuns, bare_experiment_runs),
+       kInvalid, "experiment", ""},
+      {"runs bad token", Bind(s.runs.get(), &RunStub::ListRuns, token(pb::ListRunsRequest())),
+       kInvalid, "page_token", ""},
+      {"experiments bad token",
+       Bind(s.runs.get(), &RunStub::ListExperiments, token(pb::ListExperimentsRequest())), kInvalid,
+       "page_token", ""},
+      // LapService
+      {"unknown lap", Bind(s.laps.get(), &LapStub::GetLap, named(pb::GetLapRequest(), "laps/3")),
+       kNotFound, "", "laps/3"},
+      {"bare lap", Bind(s.laps.get(), &LapStub::GetLap, named(pb::GetLapRequest(), "3")), kInvalid,
+       "name", ""},
+      {"laps negative limit", Bind(s.laps.get(), &LapStub::ListLaps, bad_laps), kInvalid,
+       "max_lap_time_s", ""},
+      {"laps bare run", Bind(s.laps.get(), &LapStub::ListLaps, bare_run_laps), kInvalid, "run", ""},
+      {"laps bad token", Bind(s.laps.get(), &LapStub::ListLaps, token(pb::ListLapsRequest())),
+       kInvalid, "page_token", ""},
+      // PlanService
+      {"unknown plan",
+       Bind(s.plans.get(), &PlanStub::GetPlan, named(pb::GetPlanRequest(), "plans/3")), kNotFound,
+       "", "plans/3"},
+      {"bare plan", Bind(s.plans.get(), &PlanStub::GetPlan, named(pb::GetPlanRequest(), "3")),
+       kInvalid, "name", ""},
+      {"plans bad token", Bind(s.plans.get(), &PlanStub::ListPlans, token(pb::ListPlansRequest())),
+       kInvalid, "page_token", ""},
+      // TrackService
+      {"unknown track",
+       Bind(s.tracks.get(), &TrackStub::GetTrack, named(pb::GetTrackRequest(), "tracks/nowhere")),
+       kNotFound, "", "nowhere"},
+      {"bare track",
+       Bind(s.tracks.get(), &TrackStub::GetTrack, named(pb::GetTrackRequest(), "senato")), kInvalid,
+       "name", ""},
+      {"tracks bad token",
+       Bind(s.tracks.get(), &TrackStub::ListTracks, token(pb::ListTracksRequest())), kInvalid,
+       "page_token", ""},
+      {"tracks negative page", Bind(s.tracks.get(), &TrackStub::ListTracks, negative_page_tracks),
+       kInvalid, "page_size", ""},
+  };
+  for (const Case& c : cases) {
+    SCOPED_TRACE(c.name);
+    grpc::Status st = c.call();
+    EXPECT_EQ(st.error_code(), c.code) << c.name << ": " << st.error_message();
+    EXPECT_NE(st.error_message().find(c.needle), std::string::npos)
+        << c.name << ": " << st.error_message();
+    EXPECT_LT(st.error_message().size(), 400u)
+        << c.name << ": " << st.error_message().substr(0, 400);
+    if (c.code == kInvalid && st.error_code() == kInvalid) ExpectBadField(st, c.field, c.name);
+  }
+  // Nothing was created by the refused requests, and the server is still serving.
+  pb::ListJobsResponse jobs;
+  ASSERT_TRUE(Call(*s.jobs, &JobStub::ListJobs, pb::ListJobsRequest(), &jobs).ok());
+  EXPECT_EQ(jobs.jobs_size(), 0);
+  pb::ServerInfo info;
+  ASSERT_TRUE(Call(*s.info, &InfoStub::GetServerInfo, pb::GetServerInfoRequest(), &info).ok());
+  EXPECT_EQ(info.open_sessions(), 2);
+}
+
+// Regression: an out-of-range integer was printed through a double ("1e+07").
+TEST_F(ServerTest, OutOfRangeIntegersArePrintedAsIntegers) {
+  StartServer();
+  struct Case {
+    std::function<grpc::Status()> call;
+    std::string field, value;
+  };
+  pb::CreateJobRequest episodes = TrainJob(pb::PRESET_CL_RL, "tracks/straight");
+  episodes.mutable_job()->mutable_spec()->mutable_train()->set_episodes(10000001);
+  pb::CreateJobRequest checkpoint = TrainJob(pb::PRESET_CL_RL, "tracks/straight");
+  checkpoint.mutable_job()->mutable_spec()->mutable_train()->set_checkpoint_every(20000000);
+  pb::CreateJobRequest laps;
+  laps.mutable_job()->mutable_spec()->mutable_evaluate()->set_classical(true);
+  laps.mutable_job()->mutable_spec()->mutable_evaluate()->mutable_track()->set_track(
+      "tracks/straight");
+  laps.mutable_job()->mutable_spec()->mutable_evaluate()->set_centreline(true);
+  laps.mutable_job()->mutable_spec()->mutable_evaluate()->set_laps(1000000);
+  pb::CreateSessionRequest envs = SessionOn("tracks/straight");
+  envs.mutable_session()->mutable_config()->set_num_envs(2000000);
+  const std::vector<Case> cases = {
+      {Bind(stubs_->jobs.get(), &JobStub::CreateJob, episodes), "job.spec.train.episodes",
+       "10000001"},
+      {Bind(stubs_->jobs.get(), &JobStub::CreateJob, checkpoint), "job.spec.train.checkpoint_every",
+       "20000000"},
+      {Bind(stubs_->jobs.get(), &JobStub::CreateJob, laps), "job.spec.evaluate.laps", "1000000"},
+      {Bind(stubs_->sessions.get(), &SessionStub::CreateSession, envs), "session.config.num_envs",
+       "2000000"},
   };
   for (const Case& c : cases) {
     grpc::Status st = c.call();
-    EXPECT_EQ(st.error_code(), c.code) << c.name << ": " << st.error_message();
-    EXPECT_NE(st.error_message().find(c.needle), std::string::npos) << c.name << ": " << st.error_message();
+    ExpectBadField(st, c.field, c.field);
+    EXPECT_NE(st.error_message().find(c.value), std::string::npos) << st.error_message();
+    EXPECT_EQ(st.error_message().find("e+"), std::string::npos) << st.error_message();
   }
-  // The server is still serving after all of them.
+}
+
+// Regression: a long bogus input was echoed whole into the status message.
+TEST_F(ServerTest, ALongBogusNameGivesAShortMessage) {
+  StartServer();
+  const std::string junk(10 * 1024, 'q');
+  pb::CreateJobRequest track = PlanJob("tracks/" + junk, 2.0);
+  pb::CreateJobRequest plan = TrainJob(pb::PRESET_MLT_TGRL, "tracks/senato");
+  plan.mutable_job()->mutable_spec()->mutable_train()->set_reference_plan("plans/" + junk);
+  pb::CreateJobRequest csv_name = PlanJob("tracks/senato", 2.0);
+  csv_name.mutable_job()->mutable_spec()->mutable_plan()->mutable_track()->set_csv(
+      "x_m,y_m\n1,2,abc\n");
+  csv_name.mutable_job()->mutable_spec()->mutable_plan()->mutable_track()->set_csv_name(junk);
+  pb::GetJobRequest job;
+  job.set_name("jobs/" + junk);
+  pb::GetTrackRequest get_track;
+  get_track.set_name("tracks/" + junk);
+  pb::GetSessionRequest session;
+  session.set_name("sessions/" + junk);
+  pb::GetRunRequest run;
+  run.set_name(junk);
+  const std::vector<std::pair<std::string, std::function<grpc::Status()>>> cases = {
+      {"track", Bind(stubs_->jobs.get(), &JobStub::CreateJob, track)},
+      {"reference plan", Bind(stubs_->jobs.get(), &JobStub::CreateJob, plan)},
+      {"csv name", Bind(stubs_->jobs.get(), &JobStub::CreateJob, csv_name)},
+      {"job", Bind(stubs_->jobs.get(), &JobStub::GetJob, job)},
+      {"get track", Bind(stubs_->tracks.get(), &TrackStub::GetTrack, get_track)},
+      {"session", Bind(stubs_->sessions.get(), &SessionStub::GetSession, session)},
+      {"run", Bind(stubs_->runs.get(), &RunStub::GetRun, run)},
+  };
+  for (const auto& [what, call] : cases) {
+    grpc::Status st = call();
+    EXPECT_FALSE(st.ok()) << what;
+    EXPECT_LT(st.error_message().size(), 300u)
+        << what << ": " << st.error_message().size() << " bytes";
+    for (const auto& [field, description] : FieldViolations(st)) {
+      EXPECT_LT(field.size() + description.size(), 300u) << what;
+    }
+  }
+}
+
+// Regression: an explicit zero in an `optional` field was taken for "unset" (the default).
+TEST_F(ServerTest, APlanWithZeroBoundaryMarginGetsAZeroMargin) {
+  StartServer();
+  pb::CreateJobRequest req = PlanJob("tracks/straight", 2.0);
+  req.mutable_job()->mutable_spec()->mutable_plan()->set_boundary_margin_m(0.0);
+  const pb::Job done = RunToEnd(*stubs_, req);
+  ASSERT_EQ(done.state(), pb::JOB_STATE_SUCCEEDED) << done.error().message();
+  pb::GetPlanRequest g;
+  g.set_name(done.plan_result().plan());
+  pb::Plan plan;
+  ASSERT_TRUE(Call(*stubs_->plans, &PlanStub::GetPlan, g, &plan).ok());
+  EXPECT_EQ(plan.summary().boundary_margin_m(), 0.0);
+  const pb::Run run = GetRun(*stubs_, done.run());
+  ASSERT_TRUE(run.params().count("boundary_margin_m")) << run.ShortDebugString().substr(0, 1000);
+  EXPECT_EQ(std::stod(run.params().at("boundary_margin_m")), 0.0)
+      << run.params().at("boundary_margin_m");
+  EXPECT_TRUE(run.spec().plan().has_boundary_margin_m());
+  EXPECT_EQ(run.spec().plan().boundary_margin_m(), 0.0);
+}
+
+TEST_F(ServerTest, SeedZeroIsHonouredAndZeroEpisodesTrainsNone) {
+  StartServer();
+  pb::CreateJobRequest req = TrainJob(pb::PRESET_CL_RL, "tracks/straight");
+  req.mutable_job()->mutable_spec()->mutable_train()->set_seed(0);
+  req.mutable_job()->mutable_spec()->mutable_train()->set_episodes(0);
+  const pb::Job done = RunToEnd(*stubs_, req);
+  ASSERT_EQ(done.state(), pb::JOB_STATE_SUCCEEDED) << done.error().message();
+  EXPECT_EQ(done.train_result().episodes_done(), 0);
+  const pb::Run run = GetRun(*stubs_, done.run());
+  EXPECT_EQ(run.seed(), 0u);
+  ASSERT_TRUE(run.params().count("episodes")) << run.ShortDebugString().substr(0, 1000);
+  EXPECT_EQ(run.params().at("episodes"), "0");
+  EXPECT_FALSE(run.latest_metrics().count("episode_return"));
+  pb::GetMetricHistoryRequest h;
+  h.set_run(done.run());
+  h.set_key("episode_return");
+  pb::GetMetricHistoryResponse hist;
+  grpc::Status st = Call(*stubs_->runs, &RunStub::GetMetricHistory, h, &hist);
+  if (st.ok()) {
+    EXPECT_EQ(hist.total_points(), 0);
+  }
+
+  // An evaluate job with seed 0 too.
+  pb::CreateJobRequest ev;
+  pb::EvaluateJobSpec* e = ev.mutable_job()->mutable_spec()->mutable_evaluate();
+  e->set_classical(true);
+  e->mutable_track()->set_track("tracks/straight");
+  e->set_centreline(true);
+  e->set_laps(1);
+  e->set_seed(0);
+  const pb::Job edone = RunToEnd(*stubs_, ev);
+  ASSERT_EQ(edone.state(), pb::JOB_STATE_SUCCEEDED) << edone.error().message();
+  EXPECT_EQ(GetRun(*stubs_, edone.run()).seed(), 0u);
+  EXPECT_EQ(edone.evaluate_result().laps_size(), 1);
+}
+
+// Page tokens continue where the page ended (not at an offset) and are bound to their filter.
+TEST_F(ServerTest, PageTokensAreStableUnderInsertsAndBoundToTheirFilter) {
+  StartServer();
+  std::vector<std::string> created;
+  auto create = [&] {
+    pb::Job j;
+    grpc::Status st = Call(*stubs_->jobs, &JobStub::CreateJob, PlanJob("tracks/straight", 2.0), &j);
+    EXPECT_TRUE(st.ok()) << st.error_message();
+    created.push_back(j.name());
+  };
+  for (int i = 0; i < 3; ++i) create();
+  pb::ListJobsRequest l;
+  l.set_page_size(2);
+  pb::ListJobsResponse page1;
+  ASSERT_TRUE(Call(*stubs_->jobs, &JobStub::ListJobs, l, &page1).ok());
+  ASSERT_EQ(page1.jobs_size(), 2);
+  EXPECT_EQ(page1.jobs(0).name(), created[2]);  // Newest first.
+  EXPECT_EQ(page1.jobs(1).name(), created[1]);
+  EXPECT_FALSE(page1.jobs(0).has_spec());
+  ASSERT_FALSE(page1.next_page_token().empty());
+  create();  // An insert between the pages.
+  l.set_page_token(page1.next_page_token());
+  pb::ListJobsResponse page2;
+  ASSERT_TRUE(Call(*stubs_->jobs, &JobStub::ListJobs, l, &page2).ok());
+  ASSERT_EQ(page2.jobs_size(), 1) << "a duplicate or a gap: " << page2.ShortDebugString();
+  EXPECT_EQ(page2.jobs(0).name(), created[0]);
+  EXPECT_TRUE(page2.next_page_token().empty());
+
+  // The token with another filter.
+  pb::ListJobsRequest other = l;
+  other.set_kind(pb::JOB_KIND_PLAN);
+  pb::ListJobsResponse r;
+  ExpectBadField(Call(*stubs_->jobs, &JobStub::ListJobs, other, &r), "page_token",
+                 "token with a kind");
+  other = l;
+  other.set_experiment("experiments/default");
+  ExpectBadField(Call(*stubs_->jobs, &JobStub::ListJobs, other, &r), "page_token",
+                 "token with an experiment");
+  // A page size beyond 1000 is capped, not refused.
+  pb::ListJobsRequest big;
+  big.set_page_size(5000);
+  grpc::Status st = Call(*stubs_->jobs, &JobStub::ListJobs, big, &r);
+  ASSERT_TRUE(st.ok()) << st.error_message();
+  EXPECT_EQ(r.jobs_size(), 4);
+}
+
+// Every List method pages: page size 1 walks the same items in the same order as one big page.
+TEST_F(ServerTest, EveryListMethodPages) {
+  StartServer();
+  for (const char* experiment : {"experiments/a", "experiments/b", "experiments/c"}) {
+    pb::CreateJobRequest req = PlanJob("tracks/straight", 2.0);
+    req.mutable_job()->set_experiment(experiment);
+    ASSERT_EQ(RunToEnd(*stubs_, req).state(), pb::JOB_STATE_SUCCEEDED);
+  }
+  for (int i = 0; i < 3; ++i) {
+    pb::Session sess;
+    ASSERT_TRUE(
+        Call(*stubs_->sessions, &SessionStub::CreateSession, SessionOn("tracks/straight"), &sess)
+            .ok());
+  }
+  auto check = [](const std::string& what, int min_items, auto list) {
+    SCOPED_TRACE(what);
+    int pages_small = 0, pages_big = 0;
+    const std::vector<std::string> small = list(1, &pages_small);
+    const std::vector<std::string> big = list(1000, &pages_big);
+    EXPECT_GE(static_cast<int>(big.size()), min_items);
+    EXPECT_EQ(pages_big, 1);
+    EXPECT_EQ(small, big);
+    EXPECT_EQ(pages_small, static_cast<int>(big.size()));
+    EXPECT_EQ(std::set<std::string>(big.begin(), big.end()).size(), big.size());  // No duplicates.
+  };
+  Stubs& s = *stubs_;
+  check("ListExperiments", 3, [&](int size, int* pages) {
+    pb::ListExperimentsRequest r;
+    r.set_page_size(size);
+    return ListAll<RunStub, pb::ListExperimentsRequest, pb::ListExperimentsResponse>(
+        *s.runs, &RunStub::ListExperiments, r,
+        [](const pb::ListExperimentsResponse& x) { return NamesOf(x.experiments()); }, pages);
+  });
+  check("ListRuns", 3, [&](int size, int* pages) {
+    pb::ListRunsRequest r;
+    r.set_page_size(size);
+    return ListAll<RunStub, pb::ListRunsRequest, pb::ListRunsResponse>(
+        *s.runs, &RunStub::ListRuns, r,
+        [](const pb::ListRunsResponse& x) { return NamesOf(x.runs()); }, pages);
+  });
+  check("ListJobs", 3, [&](int size, int* pages) {
+    pb::ListJobsRequest r;
+    r.set_page_size(size);
+    return ListAll<JobStub, pb::ListJobsRequest, pb::ListJobsResponse>(
+        *s.jobs, &JobStub::ListJobs, r,
+        [](const pb::ListJobsResponse& x) { return NamesOf(x.jobs()); }, pages);
+  });
+  check("ListLaps", 3, [&](int size, int* pages) {  // Equal lap times: the order needs a tie-break.
+    pb::ListLapsRequest r;
+    r.set_page_size(size);
+    return ListAll<LapStub, pb::ListLapsRequest, pb::ListLapsResponse>(
+        *s.laps, &LapStub::ListLaps, r,
+        [](const pb::ListLapsResponse& x) { return NamesOf(x.laps()); }, pages);
+  });
+  check("ListPlans", 3, [&](int size, int* pages) {
+    pb::ListPlansRequest r;
+    r.set_page_size(size);
+    return ListAll<PlanStub, pb::ListPlansRequest, pb::ListPlansResponse>(
+        *s.plans, &PlanStub::ListPlans, r,
+        [](const pb::ListPlansResponse& x) { return NamesOf(x.plans()); }, pages);
+  });
+  check("ListTracks", 3, [&](int size, int* pages) {
+    pb::ListTracksRequest r;
+    r.set_page_size(size);
+    return ListAll<TrackStub, pb::ListTracksRequest, pb::ListTracksResponse>(
+        *s.tracks, &TrackStub::ListTracks, r,
+        [](const pb::ListTracksResponse& x) { return NamesOf(x.tracks()); }, pages);
+  });
+  check("ListSessions", 3, [&](int size, int* pages) {
+    pb::ListSessionsRequest r;
+    r.set_page_size(size);
+    return ListAll<SessionStub, pb::ListSessionsRequest, pb::ListSessionsResponse>(
+        *s.sessions, &SessionStub::ListSessions, r,
+        [](const pb::ListSessionsResponse& x) { return NamesOf(x.sessions()); }, pages);
+  });
+  // A filtered walk: one experiment's runs.
+  pb::ListRunsRequest r;
+  r.set_experiment("experiments/b");
+  pb::ListRunsResponse runs;
+  ASSERT_TRUE(Call(*s.runs, &RunStub::ListRuns, r, &runs).ok());
+  ASSERT_EQ(runs.runs_size(), 1);
+  EXPECT_EQ(runs.runs(0).experiment(), "experiments/b");
+  // Tracks are by name, with their resource names.
+  pb::GetTrackRequest g;
+  g.set_name("tracks/senato");
+  pb::Track senato;
+  ASSERT_TRUE(Call(*s.tracks, &TrackStub::GetTrack, g, &senato).ok());
+  EXPECT_EQ(senato.name(), "tracks/senato");
+  EXPECT_TRUE(senato.closed());
+  EXPECT_GT(senato.length_m(), 100);
+}
+
+// grpc.health.v1.Health/Check. No C++ stub of health.proto ships with Debian's gRPC, so the call
+// goes through wire-compatible well-known types: HealthCheckRequest{string service = 1} is a
+// StringValue and HealthCheckResponse{ServingStatus status = 1} an Int32Value.
+grpc::Status HealthCheck(const std::shared_ptr<grpc::Channel>& channel, const std::string& service,
+                         int* serving_status) {
+  static const grpc::internal::RpcMethod kCheck("/grpc.health.v1.Health/Check",
+                                                grpc::internal::RpcMethod::NORMAL_RPC);
   grpc::ClientContext ctx;
-  pb::ServerInfo info;
-  EXPECT_TRUE(s.query->GetServerInfo(&ctx, pb::GetServerInfoRequest(), &info).ok());
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(30));
+  google::protobuf::StringValue req;
+  req.set_value(service);
+  google::protobuf::Int32Value resp;
+  grpc::Status st = grpc::internal::BlockingUnaryCall(channel.get(), kCheck, &ctx, req, &resp);
+  *serving_status = resp.value();
+  return st;
+}
+
+TEST_F(ServerTest, HealthIsServingPerServiceName) {
+  StartServer();
+  constexpr int kServing = 1;
+  for (const char* service :
+       {"", "driftlab.v1.JobService", "driftlab.v1.RunService", "driftlab.v1.PlanService",
+        "driftlab.v1.LapService", "driftlab.v1.SessionService", "driftlab.v1.TrackService",
+        "driftlab.v1.InfoService"}) {
+    int status = -1;
+    grpc::Status st = HealthCheck(stubs_->channel, service, &status);
+    ASSERT_TRUE(st.ok()) << "'" << service << "': " << st.error_message();
+    EXPECT_EQ(status, kServing) << "'" << service << "'";
+  }
+  int status = -1;
+  EXPECT_EQ(HealthCheck(stubs_->channel, "driftlab.v1.Jobs", &status).error_code(), kNotFound);
 }
 
 // ----- the server binary: graceful shutdown and kill -9 --------------------------------------
@@ -633,17 +1564,18 @@ struct Child {
 };
 
 // Starts driftlabd serve on a free port and waits for its "serving on" line.
-Child StartDaemon(const std::filesystem::path& db, const std::filesystem::path& log) {
+Child StartDaemon(const std::filesystem::path& dir, const std::string& log_name) {
+  const std::filesystem::path db = dir / "d.db", data = dir / "data", log = dir / log_name;
   Child c;
   c.pid = fork();
   if (c.pid == 0) {
     FILE* f = freopen(log.c_str(), "w", stderr);
     (void)f;
     execl(DRIFTLAB_BIN_DIR "/driftlabd", "driftlabd", "serve", "--listen", "127.0.0.1:0", "--db",
-          db.c_str(), "--grace", "20", static_cast<char*>(nullptr));
+          db.c_str(), "--data-dir", data.c_str(), "--grace", "20", static_cast<char*>(nullptr));
     _exit(127);
   }
-  for (int i = 0; i < 300 && c.port == 0; ++i) {
+  for (int i = 0; i < 600 && c.port == 0; ++i) {
     std::this_thread::sleep_for(std::chrono::milliseconds(50));
     std::ifstream in(log);
     std::string line;
@@ -655,34 +1587,54 @@ Child StartDaemon(const std::filesystem::path& db, const std::filesystem::path& 
   return c;
 }
 
-int64_t EpisodesStored(Stubs& s, int64_t run) {
-  grpc::ClientContext ctx;
+int64_t EpisodesStored(Stubs& s, const std::string& run) {
   pb::GetMetricHistoryRequest h;
-  h.set_run_id(run);
+  h.set_run(run);
   h.set_key("episode_return");
   pb::GetMetricHistoryResponse r;
-  if (!s.query->GetMetricHistory(&ctx, h, &r).ok()) return -1;
+  if (!Call(*s.runs, &RunStub::GetMetricHistory, h, &r).ok()) return -1;
   return r.total_points();
+}
+
+pb::Job GetJob(Stubs& s, const std::string& name) {
+  pb::GetJobRequest g;
+  g.set_name(name);
+  pb::Job j;
+  grpc::Status st = Call(*s.jobs, &JobStub::GetJob, g, &j);
+  EXPECT_TRUE(st.ok()) << st.error_message();
+  return j;
 }
 
 TEST(ServerProcessTest, KillNineLosesNothingCommittedAndRestartMarksTheJobInterrupted) {
   const auto dir = TempDir("kill9");
-  const auto db = dir / "d.db";
-  Child a = StartDaemon(db, dir / "a.log");
+  Child a = StartDaemon(dir, "a.log");
   ASSERT_GT(a.port, 0) << "driftlabd did not start";
-  int64_t run = 0, before = 0;
-  std::string job_id;
+  std::string run, job_name;
+  int64_t before = 0, seen_sequence = 0;
   {
     Stubs s("127.0.0.1:" + std::to_string(a.port));
-    pb::TrainRequest req;
-    req.set_preset("cl-rl");
-    req.mutable_track()->set_name("straight");
-    req.set_episodes(100000);
+    pb::CreateJobRequest req = TrainJob(pb::PRESET_CL_RL, "tracks/straight");
+    req.mutable_job()->mutable_spec()->mutable_train()->set_episodes(100000);
     pb::Job job;
-    grpc::ClientContext ctx;
-    ASSERT_TRUE(s.jobs->SubmitTrain(&ctx, req, &job).ok());
-    run = job.run_id();
-    job_id = job.id();
+    ASSERT_TRUE(Call(*s.jobs, &JobStub::CreateJob, req, &job).ok());
+    run = job.run();
+    job_name = job.name();
+    // A watcher sees a few episodes.
+    {
+      grpc::ClientContext ctx;
+      ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(120));
+      pb::WatchJobRequest w;
+      w.set_name(job_name);
+      auto reader = s.jobs->WatchJob(&ctx, w);
+      pb::JobEvent e;
+      int episodes = 0;
+      while (episodes < 5 && reader->Read(&e)) {
+        seen_sequence = e.sequence();
+        for (const auto& m : e.metrics().metrics()) episodes += m.key() == "episode_return";
+      }
+      ctx.TryCancel();
+      reader->Finish();
+    }
     const auto until = Clock::now() + std::chrono::seconds(60);
     while (EpisodesStored(s, run) < 5 && Clock::now() < until) {
       std::this_thread::sleep_for(std::chrono::milliseconds(100));
@@ -694,77 +1646,129 @@ TEST(ServerProcessTest, KillNineLosesNothingCommittedAndRestartMarksTheJobInterr
   int status = 0;
   waitpid(a.pid, &status, 0);
 
-  Child b = StartDaemon(db, dir / "b.log");
+  Child b = StartDaemon(dir, "b.log");
   ASSERT_GT(b.port, 0);
   {
     Stubs s("127.0.0.1:" + std::to_string(b.port));
     EXPECT_GE(EpisodesStored(s, run), before);
-    grpc::ClientContext ctx;
-    pb::GetJobRequest g;
-    g.set_job_id(job_id);
-    pb::Job j;
-    ASSERT_TRUE(s.jobs->GetJob(&ctx, g, &j).ok());
+    const pb::Job j = GetJob(s, job_name);
     EXPECT_EQ(j.state(), pb::JOB_STATE_INTERRUPTED);
-    // A watcher of the interrupted job gets its final state and the end of the stream.
-    std::vector<pb::JobEvent> ev = WatchAll(s, job_id);
+    ASSERT_TRUE(j.has_error());
+    EXPECT_EQ(j.error().code(), static_cast<int>(grpc::StatusCode::ABORTED));
+    // The final state is a new event, after every event delivered before the crash.
+    EXPECT_GT(j.last_sequence(), seen_sequence);
+    // A watcher of the interrupted job gets its final state as event last_sequence and the end.
+    std::vector<pb::JobEvent> ev = WatchAll(s, job_name);
     ASSERT_EQ(ev.size(), 1u);
+    EXPECT_EQ(ev[0].sequence(), j.last_sequence());
     EXPECT_EQ(ev[0].job().state(), pb::JOB_STATE_INTERRUPTED);
     // So does one reconnecting with the sequence number it had reached before the crash.
-    ev = WatchAll(s, job_id, 57);
+    ev = WatchAll(s, job_name, seen_sequence);
     ASSERT_EQ(ev.size(), 1u);
-    EXPECT_EQ(ev[0].sequence(), 58);
+    EXPECT_EQ(ev[0].sequence(), j.last_sequence());
     EXPECT_EQ(ev[0].job().state(), pb::JOB_STATE_INTERRUPTED);
+    // One that had the final state already gets nothing more.
+    ev = WatchAll(s, job_name, j.last_sequence());
+    EXPECT_TRUE(ev.empty()) << "after_sequence " << j.last_sequence() << ": " << ev.size()
+                            << " events, the first " << ev[0].ShortDebugString().substr(0, 200);
+    const pb::Run r = GetRun(s, run);
+    EXPECT_EQ(r.state(), pb::JOB_STATE_INTERRUPTED);
+    EXPECT_EQ(r.error().code(), static_cast<int>(grpc::StatusCode::ABORTED));
     // New jobs continue the numbering.
-    pb::PlanRequest p;
-    p.mutable_track()->set_name("straight");
-    grpc::ClientContext ctx2;
     pb::Job pj;
-    ASSERT_TRUE(s.jobs->SubmitPlan(&ctx2, p, &pj).ok());
-    EXPECT_NE(pj.id(), job_id);
+    ASSERT_TRUE(Call(*s.jobs, &JobStub::CreateJob, PlanJob("tracks/straight", 2.0), &pj).ok());
+    EXPECT_GT(NameId(pj.name()), NameId(job_name)) << pj.name();
+    EXPECT_GT(NameId(pj.run()), NameId(run)) << pj.run();
   }
   // SIGTERM: a clean exit 0.
   kill(b.pid, SIGTERM);
   waitpid(b.pid, &status, 0);
   EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << status;
-  StatusOr<std::unique_ptr<SqliteStore>> store = SqliteStore::Open(db.string());
+  StatusOr<std::unique_ptr<SqliteStore>> store = SqliteStore::Open((dir / "d.db").string());
   ASSERT_TRUE(store.ok());
   EXPECT_EQ(*(*store)->IntegrityCheck(), "ok");
-  EXPECT_EQ((*store)->GetRun(run)->status, "interrupted");
   std::filesystem::remove_all(dir);
 }
 
 TEST(ServerProcessTest, SigtermCheckpointsARunningTrainJobAndExitsZero) {
   const auto dir = TempDir("sigterm");
-  const auto db = dir / "d.db";
-  Child a = StartDaemon(db, dir / "a.log");
+  Child a = StartDaemon(dir, "a.log");
   ASSERT_GT(a.port, 0);
-  int64_t run = 0;
+  std::string run, job_name;
+  std::atomic<int64_t> watched_sequence{0};
+  std::atomic<bool> watched_final{false};
+  std::thread watcher;
   {
     Stubs s("127.0.0.1:" + std::to_string(a.port));
-    pb::TrainRequest req;
-    req.set_preset("cl-rl");
-    req.mutable_track()->set_name("straight");
-    req.set_episodes(100000);
-    req.set_checkpoint_every(100000);
+    pb::CreateJobRequest req = TrainJob(pb::PRESET_CL_RL, "tracks/straight");
+    req.mutable_job()->mutable_spec()->mutable_train()->set_episodes(100000);
+    req.mutable_job()->mutable_spec()->mutable_train()->set_checkpoint_every(100000);
     pb::Job job;
-    grpc::ClientContext ctx;
-    ASSERT_TRUE(s.jobs->SubmitTrain(&ctx, req, &job).ok());
-    run = job.run_id();
+    ASSERT_TRUE(Call(*s.jobs, &JobStub::CreateJob, req, &job).ok());
+    run = job.run();
+    job_name = job.name();
+    // A watcher to the end of the stream, through the shutdown.
+    watcher = std::thread([&, port = a.port] {
+      Stubs w("127.0.0.1:" + std::to_string(port));
+      grpc::ClientContext ctx;
+      ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(180));
+      pb::WatchJobRequest r;
+      r.set_name(job_name);
+      auto reader = w.jobs->WatchJob(&ctx, r);
+      pb::JobEvent e;
+      while (reader->Read(&e)) {
+        watched_sequence = e.sequence();
+        watched_final = e.has_job() && e.job().state() == pb::JOB_STATE_INTERRUPTED;
+      }
+      reader->Finish();
+    });
     const auto until = Clock::now() + std::chrono::seconds(60);
     while (EpisodesStored(s, run) < 3 && Clock::now() < until) {
       std::this_thread::sleep_for(std::chrono::milliseconds(100));
     }
+    ASSERT_GE(EpisodesStored(s, run), 3);
   }
   kill(a.pid, SIGTERM);
   int status = 0;
   waitpid(a.pid, &status, 0);
+  watcher.join();
   EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << status;
-  StatusOr<std::unique_ptr<SqliteStore>> store = SqliteStore::Open(db.string());
-  ASSERT_TRUE(store.ok());
-  EXPECT_EQ((*store)->GetRun(run)->status, "interrupted");
-  StatusOr<std::string> ckpt = (*store)->LatestCheckpoint(run);
-  ASSERT_TRUE(ckpt.ok()) << ckpt.status().ToString();
-  EXPECT_TRUE(std::filesystem::exists(std::filesystem::path(*ckpt) / "checkpoint.pt"));
+  {
+    StatusOr<std::unique_ptr<SqliteStore>> store = SqliteStore::Open((dir / "d.db").string());
+    ASSERT_TRUE(store.ok());
+    EXPECT_EQ(*(*store)->IntegrityCheck(), "ok");
+    StatusOr<CheckpointRecord> ckpt = (*store)->LatestCheckpoint(NameId(run));
+    ASSERT_TRUE(ckpt.ok()) << ckpt.status().ToString();
+    EXPECT_GE(ckpt->episode, 3);
+    EXPECT_TRUE(std::filesystem::exists(std::filesystem::path(ckpt->path) / "checkpoint.pt"))
+        << ckpt->path;
+  }
+  // After a restart the run shows its checkpoint, and the job's last sequence is the last event a
+  // watch delivers.
+  Child b = StartDaemon(dir, "b.log");
+  ASSERT_GT(b.port, 0);
+  {
+    Stubs s("127.0.0.1:" + std::to_string(b.port));
+    const pb::Run r = GetRun(s, run);
+    EXPECT_EQ(r.state(), pb::JOB_STATE_INTERRUPTED);
+    EXPECT_TRUE(r.has_checkpoint());
+    EXPECT_GE(r.checkpoint_episode(), 3);
+    const pb::Job j = GetJob(s, job_name);
+    EXPECT_EQ(j.state(), pb::JOB_STATE_INTERRUPTED);
+    EXPECT_EQ(j.error().code(), static_cast<int>(grpc::StatusCode::ABORTED));
+    std::vector<pb::JobEvent> ev = WatchAll(s, job_name);
+    ASSERT_FALSE(ev.empty());
+    EXPECT_EQ(ev.back().sequence(), j.last_sequence());
+    EXPECT_EQ(ev.back().job().state(), pb::JOB_STATE_INTERRUPTED);
+    EXPECT_GE(j.last_sequence(), watched_sequence.load());
+    // The watcher that saw the final state before the shutdown saw the last event.
+    if (watched_final) {
+      EXPECT_EQ(j.last_sequence(), watched_sequence.load());
+    }
+  }
+  kill(b.pid, SIGTERM);
+  waitpid(b.pid, &status, 0);
+  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << status;
   std::filesystem::remove_all(dir);
 }
 

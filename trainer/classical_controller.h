@@ -7,19 +7,19 @@
 
 #include <limits>
 
+#include "base/status.h"
 #include "sim/env.h"
-#include "sim/status.h"
 
 namespace driftlab {
 
 struct ClassicalControllerConfig {
-  double lookahead_min_m = 5.0;        // Pure-pursuit look-ahead: max(min, time * speed).
+  double lookahead_min_m = 5.0;  // Pure-pursuit look-ahead: max(min, time * speed).
   double lookahead_time_s = 0.55;
-  double yaw_rate_damping_s = 0.05;    // Steer correction per rad/s of yaw-rate error.
-  double speed_scale = 1.0;            // Multiplies the reference speed.
-  double speed_preview_s = 1.2;        // The target is the slowest reference speed this far ahead.
-  double speed_gain = 0.25;            // Throttle per m/s of speed error.
-  double slip_limit_rad = 0.12;        // Throttle fades out as |beta| grows to this.
+  double yaw_rate_damping_s = 0.05;  // Steer correction per rad/s of yaw-rate error.
+  double speed_scale = 1.0;          // Multiplies the reference speed.
+  double speed_preview_s = 1.2;      // The target is the slowest reference speed this far ahead.
+  double speed_gain = 0.25;          // Throttle per m/s of speed error.
+  double slip_limit_rad = 0.12;      // Throttle fades out as |beta| grows to this.
   Status IsValid() const;
 };
 

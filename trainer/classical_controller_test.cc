@@ -1,8 +1,8 @@
 #include "trainer/classical_controller.h"
 
-#include <memory>
-
 #include <gtest/gtest.h>
+
+#include <memory>
 
 #include "sim/builtin_tracks.h"
 #include "trainer/evaluation.h"

@@ -2,8 +2,13 @@
 
 #include <algorithm>
 #include <cmath>
+#include <memory>
+#include <utility>
 
-#include "sim/angles.h"
+#include "base/angles.h"
+#include "trainer/classical_controller.h"
+#include "trainer/sac.h"
+#include "trainer/trainer.h"
 
 namespace driftlab {
 
@@ -16,7 +21,8 @@ EvaluationSummary SummariseLaps(const std::vector<LapTrace>& laps) {
   for (const LapTrace& lap : laps) {
     ++s.end_reasons[EndReasonName(lap.end_reason)];
     if (lap.end_reason == EndReason::kGoal) {
-      s.lap_time_min_s = s.completed == 0 ? lap.lap_time_s : std::min(s.lap_time_min_s, lap.lap_time_s);
+      s.lap_time_min_s =
+          s.completed == 0 ? lap.lap_time_s : std::min(s.lap_time_min_s, lap.lap_time_s);
       lap_sum += lap.lap_time_s;
       ++s.completed;
     }
@@ -54,6 +60,68 @@ EvaluationSummary SummariseLaps(const std::vector<LapTrace>& laps) {
     s.offset_avg_m = offset_int / total_time;
   }
   return s;
+}
+
+StatusOr<EnvConfig> EvaluationEnvConfig(const std::string& preset_name, bool classical) {
+  // A policy is evaluated in the env it was trained in (TrainingEnvConfig, docs/trainer.md).
+  EnvConfig env_config = classical ? EnvConfig() : TrainingEnvConfig();
+  if (!preset_name.empty()) {
+    StatusOr<TrainingPreset> p = ParseTrainingPreset(preset_name);
+    if (!p.ok()) return p.status();
+    env_config = TrainerConfig::ForPreset(*p).env;
+  }
+  env_config.random_start = false;  // Evaluation laps start at the start line.
+  if (classical) {
+    env_config.throttle_min = 0.0;
+    env_config.smoothing.enabled = false;
+  }
+  return env_config;
+}
+
+StatusOr<std::vector<LapTrace>> RunEvaluationLaps(DriftEnv& env, const std::string& policy_pt,
+                                                  int laps, uint64_t seed,
+                                                  const std::atomic<bool>* cancel) {
+  const bool classical = policy_pt.empty();
+  std::unique_ptr<SacAgent> agent;
+  if (!classical) {
+    const BoxSpec& spec = env.action_spec();
+    StatusOr<std::unique_ptr<SacAgent>> a =
+        SacAgent::FromCheckpoint(policy_pt, spec.low, spec.high);
+    if (!a.ok()) return a.status();
+    agent = std::move(a).value();
+    if (agent->obs_dim() != env.observation_spec().size()) {
+      return Status::InvalidArgument(
+          policy_pt + ": the policy takes " + std::to_string(agent->obs_dim()) +
+          " observations; this environment gives " + std::to_string(env.observation_spec().size()));
+    }
+  }
+  ClassicalController controller;
+  std::vector<LapTrace> traces;
+  for (int lap = 0; lap < laps; ++lap) {
+    if (cancel && cancel->load()) return Status::Cancelled("evaluation cancelled");
+    LapTrace trace;
+    std::vector<double> obs;
+    StepInfo first;
+    env.Reset(seed + lap, &obs, &first);
+    controller.Reset();
+    trace.steps.push_back(first);
+    StepResult r;
+    while (!env.episode_done()) {
+      double action[2];
+      if (classical) {
+        controller.Act(env, action);
+      } else {
+        agent->Act(obs, /*deterministic=*/true, action);
+      }
+      if (Status s = env.Step(action, 2, &r); !s.ok()) return s;
+      obs = r.observation;
+      trace.steps.push_back(r.info);
+    }
+    trace.end_reason = r.end_reason;
+    trace.lap_time_s = r.info.lap_time_s;
+    traces.push_back(std::move(trace));
+  }
+  return traces;
 }
 
 }  // namespace driftlab

@@ -2,7 +2,12 @@
 
 #include <gtest/gtest.h>
 
-#include "sim/angles.h"
+#include <atomic>
+#include <memory>
+
+#include "base/angles.h"
+#include "sim/builtin_tracks.h"
+#include "trainer/trainer.h"
 
 namespace driftlab {
 namespace {
@@ -58,6 +63,38 @@ TEST(EvaluationTest, NoCompletedLapsGiveZeroLapTimes) {
   EXPECT_EQ(s.lap_time_avg_s, 0.0);
   EXPECT_EQ(s.end_reasons.at("u_turn"), 1);
   EXPECT_NEAR(s.speed_avg_mps, 9.0, 1e-12);
+}
+
+TEST(EvaluationEnvConfigTest, ClassicalGetsTheFullThrottleRangeAndNoSmoothing) {
+  const EnvConfig classical = EvaluationEnvConfig("", /*classical=*/true).value();
+  EXPECT_EQ(classical.throttle_min, 0.0);
+  EXPECT_FALSE(classical.smoothing.enabled);
+  EXPECT_FALSE(classical.random_start);
+  const EnvConfig policy = EvaluationEnvConfig("", /*classical=*/false).value();
+  EXPECT_EQ(policy.throttle_min, TrainingEnvConfig().throttle_min);
+  EXPECT_FALSE(policy.random_start);  // Laps start at the start line.
+  EXPECT_TRUE(EvaluationEnvConfig("cl-rl", false).ok());
+  EXPECT_EQ(EvaluationEnvConfig("no-such-preset", false).status().code(),
+            StatusCode::kInvalidArgument);
+}
+
+TEST(RunEvaluationLapsTest, ClassicalLapsAreDeterministicAndCancellable) {
+  auto track = std::make_shared<Track>(LoadBuiltinTrack("straight:length=100").value());
+  auto ref = std::make_shared<Reference>(Reference::Centreline(*track, {}).value());
+  const EnvConfig config = EvaluationEnvConfig("", /*classical=*/true).value();
+  auto env = DriftEnv::Create(track, ref, config).value();
+  const std::vector<LapTrace> a = RunEvaluationLaps(*env, "", 2, 5).value();
+  const std::vector<LapTrace> b = RunEvaluationLaps(*env, "", 2, 5).value();
+  ASSERT_EQ(a.size(), 2u);
+  for (size_t lap = 0; lap < a.size(); ++lap) {
+    ASSERT_EQ(a[lap].steps.size(), b[lap].steps.size());
+    EXPECT_GT(a[lap].steps.size(), 1u);
+    EXPECT_EQ(a[lap].end_reason, b[lap].end_reason);
+    EXPECT_EQ(a[lap].steps.back().x_m, b[lap].steps.back().x_m);
+  }
+  std::atomic<bool> cancel{true};
+  EXPECT_EQ(RunEvaluationLaps(*env, "", 1, 5, &cancel).status().code(), StatusCode::kCancelled);
+  EXPECT_FALSE(RunEvaluationLaps(*env, "/nonexistent/checkpoint.pt", 1, 5).ok());
 }
 
 }  // namespace

@@ -20,9 +20,8 @@ ReplayBuffer::ReplayBuffer(int capacity, int obs_dim, int action_dim)
 Status ReplayBuffer::Add(const std::vector<double>& obs, const double* action, double reward,
                          const std::vector<double>& next_obs, bool terminated) {
   if (static_cast<int>(obs.size()) != obs_dim_ || static_cast<int>(next_obs.size()) != obs_dim_) {
-    return Status::InvalidArgument("replay buffer: observation has " +
-                                   std::to_string(obs.size()) + " values, expected " +
-                                   std::to_string(obs_dim_));
+    return Status::InvalidArgument("replay buffer: observation has " + std::to_string(obs.size()) +
+                                   " values, expected " + std::to_string(obs_dim_));
   }
   auto finite = [](double v) { return std::isfinite(v); };
   for (int i = 0; i < obs_dim_; ++i) {
@@ -57,14 +56,16 @@ constexpr uint64_t kBufferMagic = 0x44524c4252554631ULL;  // "DRLBRUF1"
 
 Status ReplayBuffer::Save(const std::string& path) const {
   std::ofstream out(path, std::ios::binary);
-  const int64_t header[6] = {static_cast<int64_t>(kBufferMagic), capacity_, obs_dim_, action_dim_,
-                             size_, next_};
+  const int64_t header[6] = {
+      static_cast<int64_t>(kBufferMagic), capacity_, obs_dim_, action_dim_, size_, next_};
   out.write(reinterpret_cast<const char*>(header), sizeof header);
   out.write(reinterpret_cast<const char*>(&total_added_), sizeof total_added_);
   // Rows [0, size) hold data (the ring fills from 0): only those are written.
-  const std::pair<const std::vector<float>*, int> arrays[] = {
-      {&obs_, obs_dim_}, {&action_, action_dim_}, {&reward_, 1}, {&next_obs_, obs_dim_},
-      {&terminated_, 1}};
+  const std::pair<const std::vector<float>*, int> arrays[] = {{&obs_, obs_dim_},
+                                                              {&action_, action_dim_},
+                                                              {&reward_, 1},
+                                                              {&next_obs_, obs_dim_},
+                                                              {&terminated_, 1}};
   for (const auto& [v, width] : arrays) {
     out.write(reinterpret_cast<const char*>(v->data()),
               static_cast<std::streamsize>(static_cast<size_t>(size_) * width * sizeof(float)));
@@ -96,9 +97,11 @@ Status ReplayBuffer::Load(const std::string& path) {
   int64_t total = 0;
   in.read(reinterpret_cast<char*>(&total), sizeof total);
   const int rows = static_cast<int>(header[4]);
-  const std::pair<std::vector<float>*, int> arrays[] = {
-      {&obs_, obs_dim_}, {&action_, action_dim_}, {&reward_, 1}, {&next_obs_, obs_dim_},
-      {&terminated_, 1}};
+  const std::pair<std::vector<float>*, int> arrays[] = {{&obs_, obs_dim_},
+                                                        {&action_, action_dim_},
+                                                        {&reward_, 1},
+                                                        {&next_obs_, obs_dim_},
+                                                        {&terminated_, 1}};
   for (const auto& [v, width] : arrays) {
     in.read(reinterpret_cast<char*>(v->data()),
             static_cast<std::streamsize>(static_cast<size_t>(rows) * width * sizeof(float)));

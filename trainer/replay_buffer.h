@@ -8,8 +8,8 @@
 #include <string>
 #include <vector>
 
-#include "sim/random.h"
-#include "sim/status.h"
+#include "base/random.h"
+#include "base/status.h"
 
 namespace driftlab {
 

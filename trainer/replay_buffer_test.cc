@@ -1,9 +1,9 @@
 #include "trainer/replay_buffer.h"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <set>
-
-#include <gtest/gtest.h>
 
 namespace driftlab {
 namespace {

@@ -1,11 +1,11 @@
 #include "trainer/sac.h"
 
+#include <torch/torch.h>
+
 #include <algorithm>
 #include <cmath>
 #include <sstream>
 #include <thread>
-
-#include <torch/torch.h>
 
 // OpenBLAS's thread control, when OpenBLAS is the BLAS in the process (weak: absent otherwise).
 extern "C" void openblas_set_num_threads(int) __attribute__((weak));
@@ -39,7 +39,9 @@ torch::Tensor LogProb(const torch::Tensor& mean, const torch::Tensor& log_std,
 struct ActorImpl : torch::nn::Module {
   ActorImpl(int obs_dim, int act_dim, const SacConfig& c)
       : trunk(Mlp(obs_dim, 2 * act_dim, c.hidden_units, c.hidden_layers)),
-        act_dim(act_dim), log_std_min(c.log_std_min), log_std_max(c.log_std_max) {
+        act_dim(act_dim),
+        log_std_min(c.log_std_min),
+        log_std_max(c.log_std_max) {
     register_module("trunk", trunk);
   }
   // Mean and log-std of the pre-squash Gaussian.
@@ -87,19 +89,22 @@ Status SacConfig::IsValid() const {
     os << "SacConfig." << f << " = " << v << " is out of range " << range;
     return Status::InvalidArgument(os.str());
   };
-  if (hidden_units < 1 || hidden_units > 4096) return bad("hidden_units", hidden_units, "[1, 4096]");
+  if (hidden_units < 1 || hidden_units > 4096)
+    return bad("hidden_units", hidden_units, "[1, 4096]");
   if (hidden_layers < 1 || hidden_layers > 8) return bad("hidden_layers", hidden_layers, "[1, 8]");
   if (batch_size < 1 || batch_size > 65536) return bad("batch_size", batch_size, "[1, 65536]");
   if (buffer_capacity < 1) return bad("buffer_capacity", buffer_capacity, "[1, inf)");
   if (!(gamma > 0 && gamma < 1)) return bad("gamma", gamma, "(0, 1)");
-  if (actor_update_interval < 1) return bad("actor_update_interval", actor_update_interval, "[1, inf)");
+  if (actor_update_interval < 1)
+    return bad("actor_update_interval", actor_update_interval, "[1, inf)");
   if (!(tau > 0 && tau <= 1)) return bad("tau", tau, "(0, 1]");
   if (!(actor_lr > 0 && actor_lr < 1)) return bad("actor_lr", actor_lr, "(0, 1)");
   if (!(critic_lr > 0 && critic_lr < 1)) return bad("critic_lr", critic_lr, "(0, 1)");
   if (!(alpha_lr > 0 && alpha_lr < 1)) return bad("alpha_lr", alpha_lr, "(0, 1)");
   if (!(initial_alpha > 0)) return bad("initial_alpha", initial_alpha, "(0, inf)");
   if (!(log_std_min < log_std_max)) return bad("log_std_min", log_std_min, "(-inf, log_std_max)");
-  if (torch_threads < 1 || torch_threads > 64) return bad("torch_threads", torch_threads, "[1, 64]");
+  if (torch_threads < 1 || torch_threads > 64)
+    return bad("torch_threads", torch_threads, "[1, 64]");
   if (blas_threads < 0 || blas_threads > 64) return bad("blas_threads", blas_threads, "[0, 64]");
   for (size_t i = 0; i < observation_scale.size(); ++i) {
     if (!(observation_scale[i] > 0 && std::isfinite(observation_scale[i]))) {
@@ -116,8 +121,8 @@ struct SacAgent::Impl {
   SacConfig c;
   int obs_dim, act_dim;
   torch::Tensor scale, offset, log_scale;  // a = offset + scale * tanh(u).
-  torch::Tensor inv_obs_scale;               // [obs_dim]: observations are multiplied by it.
-  std::vector<double> low, high;             // The action bounds, exactly.
+  torch::Tensor inv_obs_scale;             // [obs_dim]: observations are multiplied by it.
+  std::vector<double> low, high;           // The action bounds, exactly.
   Actor actor{nullptr};
   Critic q1{nullptr}, q2{nullptr}, q1_target{nullptr}, q2_target{nullptr};
   torch::Tensor log_alpha;
@@ -139,8 +144,7 @@ struct SacAgent::Impl {
 SacAgent::SacAgent(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 SacAgent::~SacAgent() = default;
 
-StatusOr<std::unique_ptr<SacAgent>> SacAgent::Create(int obs_dim,
-                                                     const std::vector<double>& low,
+StatusOr<std::unique_ptr<SacAgent>> SacAgent::Create(int obs_dim, const std::vector<double>& low,
                                                      const std::vector<double>& high,
                                                      const SacConfig& config) {
   if (Status s = config.IsValid(); !s.ok()) return s;
@@ -196,14 +200,14 @@ StatusOr<std::unique_ptr<SacAgent>> SacAgent::Create(int obs_dim,
   CopyParameters(*m.q2_target, *m.q2);
   m.log_alpha = torch::full({1}, std::log(config.initial_alpha), torch::requires_grad());
   m.target_entropy = config.target_entropy != 0.0 ? config.target_entropy : -m.act_dim;
-  m.actor_opt = std::make_unique<torch::optim::Adam>(
-      m.actor->parameters(), torch::optim::AdamOptions(config.actor_lr));
+  m.actor_opt = std::make_unique<torch::optim::Adam>(m.actor->parameters(),
+                                                     torch::optim::AdamOptions(config.actor_lr));
   std::vector<torch::Tensor> critic_params = m.q1->parameters();
   for (const auto& p : m.q2->parameters()) critic_params.push_back(p);
-  m.critic_opt = std::make_unique<torch::optim::Adam>(
-      critic_params, torch::optim::AdamOptions(config.critic_lr));
-  m.alpha_opt = std::make_unique<torch::optim::Adam>(
-      std::vector<torch::Tensor>{m.log_alpha}, torch::optim::AdamOptions(config.alpha_lr));
+  m.critic_opt = std::make_unique<torch::optim::Adam>(critic_params,
+                                                      torch::optim::AdamOptions(config.critic_lr));
+  m.alpha_opt = std::make_unique<torch::optim::Adam>(std::vector<torch::Tensor>{m.log_alpha},
+                                                     torch::optim::AdamOptions(config.alpha_lr));
   m.last.alpha = config.initial_alpha;
   return std::unique_ptr<SacAgent>(new SacAgent(std::move(impl)));
 }
@@ -254,8 +258,7 @@ SacUpdateInfo SacAgent::Update(const TransitionBatch& b) {
   // 2. Twin critics regress onto the target.
   const torch::Tensor q1 = m.q1->Forward(obs, act);
   const torch::Tensor q2 = m.q2->Forward(obs, act);
-  const torch::Tensor critic_loss =
-      torch::mse_loss(q1, target) + torch::mse_loss(q2, target);
+  const torch::Tensor critic_loss = torch::mse_loss(q1, target) + torch::mse_loss(q2, target);
   m.critic_opt->zero_grad();
   critic_loss.backward();
   m.critic_opt->step();
@@ -279,8 +282,7 @@ SacUpdateInfo SacAgent::Update(const TransitionBatch& b) {
     info.actor_loss = actor_loss.item<double>();
     info.entropy = -logp.mean().item<double>();
     if (m.c.auto_entropy) {
-      const torch::Tensor alpha_loss =
-          -(m.log_alpha * (logp.detach() + m.target_entropy)).mean();
+      const torch::Tensor alpha_loss = -(m.log_alpha * (logp.detach() + m.target_entropy)).mean();
       m.alpha_opt->zero_grad();
       alpha_loss.backward();
       m.alpha_opt->step();
@@ -319,14 +321,15 @@ Status SacAgent::Save(const std::string& path) const {
     optimiser("critic_opt", *m.critic_opt);
     optimiser("alpha_opt", *m.alpha_opt);
     ar.write("log_alpha", m.log_alpha.detach().clone());
-    ar.write("dims", torch::tensor({static_cast<int64_t>(m.obs_dim), static_cast<int64_t>(m.act_dim)}));
+    ar.write("dims",
+             torch::tensor({static_cast<int64_t>(m.obs_dim), static_cast<int64_t>(m.act_dim)}));
     ar.write("arch", torch::tensor({static_cast<int64_t>(m.c.hidden_units),
                                     static_cast<int64_t>(m.c.hidden_layers)}));
     ar.write("critic_updates", torch::tensor({m.critic_updates}));
-    ar.write("observation_scale", torch::tensor(m.c.observation_scale.empty()
-                                                    ? std::vector<double>(m.obs_dim, 1.0)
-                                                    : m.c.observation_scale,
-                                                torch::kFloat64));
+    ar.write("observation_scale",
+             torch::tensor(m.c.observation_scale.empty() ? std::vector<double>(m.obs_dim, 1.0)
+                                                         : m.c.observation_scale,
+                           torch::kFloat64));
     ar.write("generator", m.gen.get_state());
     ar.write("last_info", torch::tensor({m.last.actor_loss, m.last.alpha_loss, m.last.entropy},
                                         torch::kFloat64));
@@ -348,12 +351,14 @@ Status SacAgent::Load(const std::string& path) {
         dims[1].item<int64_t>() != m.act_dim) {
       return Status::InvalidArgument(
           path + ": checkpoint is for " + std::to_string(dims[0].item<int64_t>()) +
-          " observations and " + std::to_string(dims[1].item<int64_t>()) + " actions; this agent has " +
-          std::to_string(m.obs_dim) + " and " + std::to_string(m.act_dim));
+          " observations and " + std::to_string(dims[1].item<int64_t>()) +
+          " actions; this agent has " + std::to_string(m.obs_dim) + " and " +
+          std::to_string(m.act_dim));
     }
     torch::Tensor arch;
     ar.read("arch", arch);
-    if (arch[0].item<int64_t>() != m.c.hidden_units || arch[1].item<int64_t>() != m.c.hidden_layers) {
+    if (arch[0].item<int64_t>() != m.c.hidden_units ||
+        arch[1].item<int64_t>() != m.c.hidden_layers) {
       return Status::InvalidArgument(
           path + ": checkpoint networks have " + std::to_string(arch[1].item<int64_t>()) + " x " +
           std::to_string(arch[0].item<int64_t>()) + " hidden units; this agent has " +
@@ -366,9 +371,8 @@ Status SacAgent::Load(const std::string& path) {
       obs_scale = obs_scale.to(torch::kFloat64).contiguous();
       stored.assign(obs_scale.data_ptr<double>(), obs_scale.data_ptr<double>() + obs_scale.numel());
     }
-    const std::vector<double> mine = m.c.observation_scale.empty()
-                                         ? std::vector<double>(m.obs_dim, 1.0)
-                                         : m.c.observation_scale;
+    const std::vector<double> mine =
+        m.c.observation_scale.empty() ? std::vector<double>(m.obs_dim, 1.0) : m.c.observation_scale;
     if (stored != mine) {
       return Status::InvalidArgument(path +
                                      ": the checkpoint's observation scales differ from this "
@@ -409,8 +413,8 @@ Status SacAgent::Load(const std::string& path) {
     m.last.entropy = last[2].item<double>();
     m.last.alpha = m.log_alpha.exp().item<double>();
   } catch (const c10::Error& e) {
-    return Status::InvalidArgument(path + ": not a readable SAC checkpoint: " +
-                                   e.what_without_backtrace());
+    return Status::InvalidArgument(
+        path + ": not a readable SAC checkpoint: " + e.what_without_backtrace());
   }
   return Status::Ok();
 }
@@ -436,8 +440,8 @@ StatusOr<std::unique_ptr<SacAgent>> SacAgent::FromCheckpoint(const std::string& 
                                  obs_scale.data_ptr<double>() + obs_scale.numel());
     }
   } catch (const c10::Error& e) {
-    return Status::InvalidArgument(path + ": not a readable SAC checkpoint: " +
-                                   e.what_without_backtrace());
+    return Status::InvalidArgument(
+        path + ": not a readable SAC checkpoint: " + e.what_without_backtrace());
   }
   StatusOr<std::unique_ptr<SacAgent>> agent = Create(obs_dim, low, high, c);
   if (!agent.ok()) return agent.status();
@@ -458,8 +462,8 @@ std::vector<double> SquashedGaussianLogProb(const std::vector<double>& mean,
   auto t = [&](const std::vector<double>& v) {
     return torch::tensor(v, torch::kFloat64).reshape({n, dim});
   };
-  const torch::Tensor lp = LogProb(t(mean), t(log_std), t(u),
-                                   torch::log(torch::tensor(action_scale, torch::kFloat64)));
+  const torch::Tensor lp =
+      LogProb(t(mean), t(log_std), t(u), torch::log(torch::tensor(action_scale, torch::kFloat64)));
   std::vector<double> out(n);
   for (int64_t i = 0; i < n; ++i) out[i] = lp[i].item<double>();
   return out;

@@ -10,30 +10,30 @@
 #include <string>
 #include <vector>
 
-#include "sim/status.h"
+#include "base/status.h"
 #include "trainer/replay_buffer.h"
 
 namespace driftlab {
 
 // Every SAC hyperparameter. Defaults from the paper's Table 3 where it gives one.
 struct SacConfig {
-  int hidden_units = 256;          // Width of each hidden layer (actor and critics). Not in the paper.
-  int hidden_layers = 2;           // Not in the paper; CleanRL's 256-256.
-  int batch_size = 128;            // Table 3.
-  int buffer_capacity = 300000;    // Table 3.
-  double gamma = 0.995;            // Table 3 discount factor.
-  int actor_update_interval = 5;   // Table 3: actor : critic = 1 : 5.
-  double tau = 0.005;              // Table 3 target network update parameter.
-  double actor_lr = 1e-4;          // Table 3.
-  double critic_lr = 1e-3;         // Table 3.
-  double alpha_lr = 1e-4;          // Entropy temperature learning rate (not in the paper).
-  double initial_alpha = 0.2;      // Starting temperature (not in the paper).
-  bool auto_entropy = true;        // Tune alpha towards target_entropy.
-  double target_entropy = 0.0;     // 0 = automatic: -|A| (the action dimension).
-  double log_std_min = -5.0;       // Actor log-std range (tanh-rescaled).
+  int hidden_units = 256;  // Width of each hidden layer (actor and critics). Not in the paper.
+  int hidden_layers = 2;   // Not in the paper; CleanRL's 256-256.
+  int batch_size = 128;    // Table 3.
+  int buffer_capacity = 300000;   // Table 3.
+  double gamma = 0.995;           // Table 3 discount factor.
+  int actor_update_interval = 5;  // Table 3: actor : critic = 1 : 5.
+  double tau = 0.005;             // Table 3 target network update parameter.
+  double actor_lr = 1e-4;         // Table 3.
+  double critic_lr = 1e-3;        // Table 3.
+  double alpha_lr = 1e-4;         // Entropy temperature learning rate (not in the paper).
+  double initial_alpha = 0.2;     // Starting temperature (not in the paper).
+  bool auto_entropy = true;       // Tune alpha towards target_entropy.
+  double target_entropy = 0.0;    // 0 = automatic: -|A| (the action dimension).
+  double log_std_min = -5.0;      // Actor log-std range (tanh-rescaled).
   double log_std_max = 2.0;
-  uint64_t seed = 1;               // Network initialisation and action sampling.
-  int torch_threads = 1;           // Intra-op threads (docs/benchmarks.md).
+  uint64_t seed = 1;      // Network initialisation and action sampling.
+  int torch_threads = 1;  // Intra-op threads (docs/benchmarks.md).
   // OpenBLAS threads (when OpenBLAS is the system BLAS); 0 = one per core, OpenBLAS's own
   // default. More than one makes a lone update faster but spins through training, doubling the
   // CPU used for the same wall time (docs/benchmarks.md).
@@ -49,13 +49,13 @@ struct SacConfig {
 
 // What one update did.
 struct SacUpdateInfo {
-  double critic_loss = 0.0;   // Sum of both critics' MSE.
-  double q_mean = 0.0;        // Mean Q1 on the batch.
+  double critic_loss = 0.0;  // Sum of both critics' MSE.
+  double q_mean = 0.0;       // Mean Q1 on the batch.
   bool actor_updated = false;
-  double actor_loss = 0.0;    // Last actor update's loss.
+  double actor_loss = 0.0;  // Last actor update's loss.
   double alpha = 0.0;
   double alpha_loss = 0.0;
-  double entropy = 0.0;       // -mean log pi of the batch's sampled actions (last actor update).
+  double entropy = 0.0;  // -mean log pi of the batch's sampled actions (last actor update).
 };
 
 class SacAgent {

@@ -1,10 +1,10 @@
 #include "trainer/sac.h"
 
-#include <cmath>
-
 #include <gtest/gtest.h>
 
-#include "sim/random.h"
+#include <cmath>
+
+#include "base/random.h"
 
 namespace driftlab {
 namespace {
@@ -30,7 +30,8 @@ TEST(SquashedGaussianTest, LogProbMatchesTheNumericalDensity) {
         const double sign = upper ? -1.0 : 1.0;
         const double density = sign *
                                (SquashedTail(a + h, mean, sd, scale, upper) -
-                                SquashedTail(a - h, mean, sd, scale, upper)) / (2 * h);
+                                SquashedTail(a - h, mean, sd, scale, upper)) /
+                               (2 * h);
         const double lp = SquashedGaussianLogProb({mean}, {log_std}, {u}, 1, {scale})[0];
         EXPECT_NEAR(lp, std::log(density), 1e-5 * std::max(1.0, std::abs(lp)))
             << "mean " << mean << " log_std " << log_std << " u " << u;
@@ -45,7 +46,8 @@ TEST(SquashedGaussianTest, StableFarInTheTails) {
   for (double v : lp) EXPECT_TRUE(std::isfinite(v));
   // Two dimensions sum their logs.
   const double one = SquashedGaussianLogProb({0.1}, {-0.2}, {0.3}, 1, {1.0})[0];
-  const double two = SquashedGaussianLogProb({0.1, 0.1}, {-0.2, -0.2}, {0.3, 0.3}, 2, {1.0, 1.0})[0];
+  const double two =
+      SquashedGaussianLogProb({0.1, 0.1}, {-0.2, -0.2}, {0.3, 0.3}, 2, {1.0, 1.0})[0];
   EXPECT_NEAR(two, 2 * one, 1e-12);
 }
 
@@ -90,7 +92,9 @@ double Rollout(SacAgent* agent, Rng* rng, bool deterministic, ReplayBuffer* buff
     }
     const double nx = std::clamp(x + 0.25 * a, -2.0, 2.0);
     const double r = -nx * nx;
-    if (buffer) EXPECT_TRUE(buffer->Add({x}, &a, r, {nx}, false).ok());
+    if (buffer) {
+      EXPECT_TRUE(buffer->Add({x}, &a, r, {nx}, false).ok());
+    }
     ret += r;
     x = nx;
   }
@@ -125,8 +129,10 @@ TEST(SacAgentTest, CheckpointRoundTripResumesTheSameRun) {
   Rng fill(5);
   for (int i = 0; i < 200; ++i) {
     const double act[2] = {fill.Uniform(-1, 1), fill.Uniform(0, 2)};
-    ASSERT_TRUE(buffer.Add({fill.Uniform(-1, 1), fill.Uniform(-1, 1), 0.5}, act, fill.Uniform(),
-                           {fill.Uniform(-1, 1), 0.0, 0.5}, i % 17 == 0).ok());
+    ASSERT_TRUE(buffer
+                    .Add({fill.Uniform(-1, 1), fill.Uniform(-1, 1), 0.5}, act, fill.Uniform(),
+                         {fill.Uniform(-1, 1), 0.0, 0.5}, i % 17 == 0)
+                    .ok());
   }
   Rng rng(7);
   TransitionBatch batch;

@@ -8,9 +8,9 @@
 namespace driftlab {
 
 StatusOr<TrainingPreset> ParseTrainingPreset(const std::string& name) {
-  for (TrainingPreset p : {TrainingPreset::kMltTgrl, TrainingPreset::kMltRl,
-                           TrainingPreset::kClTgrl, TrainingPreset::kClRl,
-                           TrainingPreset::kCai2020}) {
+  for (TrainingPreset p :
+       {TrainingPreset::kMltTgrl, TrainingPreset::kMltRl, TrainingPreset::kClTgrl,
+        TrainingPreset::kClRl, TrainingPreset::kCai2020}) {
     if (name == TrainingPresetName(p)) return p;
   }
   return Status::InvalidArgument("unknown training preset '" + name +
@@ -19,11 +19,16 @@ StatusOr<TrainingPreset> ParseTrainingPreset(const std::string& name) {
 
 const char* TrainingPresetName(TrainingPreset preset) {
   switch (preset) {
-    case TrainingPreset::kMltTgrl: return "mlt-tgrl";
-    case TrainingPreset::kMltRl: return "mlt-rl";
-    case TrainingPreset::kClTgrl: return "cl-tgrl";
-    case TrainingPreset::kClRl: return "cl-rl";
-    case TrainingPreset::kCai2020: return "cai2020";
+    case TrainingPreset::kMltTgrl:
+      return "mlt-tgrl";
+    case TrainingPreset::kMltRl:
+      return "mlt-rl";
+    case TrainingPreset::kClTgrl:
+      return "cl-tgrl";
+    case TrainingPreset::kClRl:
+      return "cl-rl";
+    case TrainingPreset::kCai2020:
+      return "cai2020";
   }
   return "unknown";
 }
@@ -61,11 +66,17 @@ TrainerConfig TrainerConfig::ForPreset(TrainingPreset preset, const TrainerConfi
 Status TrainerConfig::IsValid() const {
   if (Status s = sac.IsValid(); !s.ok()) return s;
   if (Status s = env.IsValid(); !s.ok()) return s;
-  if (episodes < 1) return Status::InvalidArgument("TrainerConfig.episodes must be >= 1");
-  if (stage2_episode < 0 || stage3_episode < stage2_episode) {
-    return Status::InvalidArgument(
-        "TrainerConfig: need 0 <= stage2_episode (M) <= stage3_episode (P), got " +
-        std::to_string(stage2_episode) + " and " + std::to_string(stage3_episode));
+  constexpr int kMaxEpisodes = 10000000;
+  const std::string max = std::to_string(kMaxEpisodes);
+  if (episodes < 0 || episodes > kMaxEpisodes) {
+    return OutOfRange("TrainerConfig", "episodes", episodes, "[0, " + max + "]");
+  }
+  if (stage2_episode < 0 || stage2_episode > kMaxEpisodes) {
+    return OutOfRange("TrainerConfig", "stage2_episode", stage2_episode, "[0, " + max + "] (M)");
+  }
+  if (stage3_episode < stage2_episode || stage3_episode > kMaxEpisodes) {
+    return OutOfRange("TrainerConfig", "stage3_episode", stage3_episode,
+                      "[stage2_episode = " + std::to_string(stage2_episode) + ", " + max + "] (P)");
   }
   if (warmup_steps < 0) return Status::InvalidArgument("TrainerConfig.warmup_steps must be >= 0");
   if (!(reward_scale > 0 && std::isfinite(reward_scale))) {
@@ -81,8 +92,7 @@ Status TrainerConfig::IsValid() const {
 Trainer::~Trainer() = default;
 
 StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const Curriculum& cur,
-                                                   const TrainerConfig& config,
-                                                   MetricsSink* sink) {
+                                                   const TrainerConfig& config, MetricsSink* sink) {
   if (Status s = config.IsValid(); !s.ok()) return s;
   std::unique_ptr<Trainer> t(new Trainer());
   t->config_ = config;
@@ -95,7 +105,8 @@ StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const Curriculum& cur,
     return DriftEnv::Create(task.track, task.reference, config.env);
   };
   StatusOr<std::unique_ptr<DriftEnv>> circuit = make(cur.circuit);
-  if (!circuit.ok()) return Status(circuit.status().code(), "circuit: " + circuit.status().message());
+  if (!circuit.ok())
+    return Status(circuit.status().code(), "circuit: " + circuit.status().message());
   t->circuit_ = std::move(circuit).value();
   EnvConfig eval_config = config.env;
   eval_config.random_start = false;
@@ -139,7 +150,8 @@ Status Trainer::SaveCheckpoint(const std::string& dir) const {
   if (Status s = buffer_->Save(dir + "/replay.bin"); !s.ok()) return s;
   std::ofstream out(dir + "/trainer.txt");
   out << "episodes_done " << episodes_done_ << "\nenv_steps " << env_steps_ << "\nrng "
-      << rng_.state() << "\n" << ConfigKey() << "\n"
+      << rng_.state() << "\n"
+      << ConfigKey() << "\n"
       << "first_lap " << first_lap_.episode << " " << first_lap_.env_steps << " "
       << first_lap_.lap_time_s << " " << first_lap_.wall_time_s << "\n";
   if (!out) return Status::Internal(dir + "/trainer.txt: cannot write");
@@ -296,7 +308,8 @@ Status Trainer::Run(const std::atomic<bool>* cancel) {
         std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     episodes_done_ = episode + 1;
     if (sink_) sink_->OnEpisode(em);
-    const int first_circuit_episode = PresetUsesCurriculum(config_.preset) ? config_.stage3_episode : 0;
+    const int first_circuit_episode =
+        PresetUsesCurriculum(config_.preset) ? config_.stage3_episode : 0;
     if (stage == 3 && config_.eval_every > 0 &&
         (episode + 1 - first_circuit_episode) % config_.eval_every == 0) {
       Evaluate(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());

@@ -11,8 +11,8 @@
 #include <string>
 #include <vector>
 
+#include "base/status.h"
 #include "sim/env.h"
-#include "sim/status.h"
 #include "trainer/sac.h"
 
 namespace driftlab {
@@ -39,7 +39,8 @@ struct TrainingTask {
 // The tracks of each stage; without the curriculum only `circuit` is used.
 struct Curriculum {
   std::vector<TrainingTask> straight;
-  std::vector<TrainingTask> hairpins;  // In order, easy to hard, each for an equal share of stage 2.
+  std::vector<TrainingTask>
+      hairpins;  // In order, easy to hard, each for an equal share of stage 2.
   TrainingTask circuit;
 };
 
@@ -56,11 +57,11 @@ struct TrainerConfig {
   TrainingPreset preset = TrainingPreset::kMltTgrl;
   SacConfig sac;
   EnvConfig env = TrainingEnvConfig();  // The preset adjusts reward and smoothing (ForPreset).
-  int episodes = 300;             // Total episodes.
-  int stage2_episode = 100;       // M: first episode of the hairpin stage (paper: 100).
-  int stage3_episode = 200;       // P: first episode of the circuit stage (paper: 200).
-  int warmup_steps = 2000;        // Uniform random actions before the policy acts.
-  int updates_per_step = 1;       // Critic updates per env step once warm.
+  int episodes = 300;                   // Total episodes.
+  int stage2_episode = 100;             // M: first episode of the hairpin stage (paper: 100).
+  int stage3_episode = 200;             // P: first episode of the circuit stage (paper: 200).
+  int warmup_steps = 2000;              // Uniform random actions before the policy acts.
+  int updates_per_step = 1;             // Critic updates per env step once warm.
   // Rewards are multiplied by this before they reach the critics (metrics report the unscaled
   // return). The paper's end rewards are ~1e5 against ~1e2 per step; unscaled, Q values reach
   // -7e4 and the entropy temperature (alpha ~0.2) is irrelevant to the policy's objective.
@@ -68,7 +69,7 @@ struct TrainerConfig {
   // Divide observations by the env's typical magnitudes (BoxSpec::scale) before the networks
   // (SacConfig.observation_scale; not in the paper, docs/trainer.md).
   bool normalise_observations = true;
-  uint64_t seed = 1;              // Env seeds and batch sampling; sac.seed for the networks.
+  uint64_t seed = 1;  // Env seeds and batch sampling; sac.seed for the networks.
   // Every this many circuit episodes (stage 3), one deterministic evaluation lap on the circuit
   // from its start (s = 0, no random start), not stored in the buffer; 0 = never.
   int eval_every = 10;
@@ -76,34 +77,36 @@ struct TrainerConfig {
 
   // The config a preset implies on top of `base` (reward preset, action filter).
   static TrainerConfig ForPreset(TrainingPreset preset, const TrainerConfig& base);
-  static TrainerConfig ForPreset(TrainingPreset preset) { return ForPreset(preset, TrainerConfig()); }
+  static TrainerConfig ForPreset(TrainingPreset preset) {
+    return ForPreset(preset, TrainerConfig());
+  }
   Status IsValid() const;
 };
 
 struct EpisodeMetrics {
   int episode = 0;
-  int stage = 1;                  // 1 straight, 2 hairpins, 3 circuit.
+  int stage = 1;  // 1 straight, 2 hairpins, 3 circuit.
   std::string track;
   double episode_return = 0.0;
-  int length = 0;                 // Steps.
+  int length = 0;  // Steps.
   std::string end_reason;
-  double lap_time_s = 0.0;        // When end_reason is "goal"; else 0.
+  double lap_time_s = 0.0;  // When end_reason is "goal"; else 0.
   double progress_m = 0.0;
-  int64_t env_steps = 0;          // Total so far.
-  int64_t updates = 0;            // Critic updates so far.
-  double wall_time_s = 0.0;       // Since Run started.
+  int64_t env_steps = 0;     // Total so far.
+  int64_t updates = 0;       // Critic updates so far.
+  double wall_time_s = 0.0;  // Since Run started.
 };
 
 // One deterministic evaluation lap (TrainerConfig.eval_every).
 struct EvaluationMetrics {
-  int episode = 0;                // Training episodes done before it.
+  int episode = 0;  // Training episodes done before it.
   std::string end_reason;
-  double lap_time_s = 0.0;        // When end_reason is "goal"; else 0.
+  double lap_time_s = 0.0;  // When end_reason is "goal"; else 0.
   double progress_m = 0.0;
   int length = 0;
   double episode_return = 0.0;
-  int64_t env_steps = 0;          // Training env steps so far.
-  double wall_time_s = 0.0;       // Since Run started (including evaluations).
+  int64_t env_steps = 0;     // Training env steps so far.
+  double wall_time_s = 0.0;  // Since Run started (including evaluations).
 };
 
 struct UpdateMetrics {
@@ -161,7 +164,12 @@ class Trainer {
   MetricsSink* sink_ = nullptr;
   std::vector<std::unique_ptr<DriftEnv>> straight_, hairpins_;
   std::unique_ptr<DriftEnv> circuit_, eval_env_;
-  EvaluationMetrics first_lap_{-1};
+  EvaluationMetrics first_lap_ = NoLap();
+  static EvaluationMetrics NoLap() {
+    EvaluationMetrics m;
+    m.episode = -1;
+    return m;
+  }
   // Runs one evaluation lap, reports it and records the first lap.
   void Evaluate(double wall_time_s);
   std::unique_ptr<SacAgent> agent_;

@@ -1,7 +1,7 @@
 // SAC benchmarks: build/bin/driftlab_bench --benchmark_filter=BM_SacUpdate
 #include <benchmark/benchmark.h>
 
-#include "sim/random.h"
+#include "base/random.h"
 #include "trainer/sac.h"
 
 namespace driftlab {

@@ -1,9 +1,9 @@
 #include "trainer/trainer.h"
 
+#include <gtest/gtest.h>
+
 #include <atomic>
 #include <memory>
-
-#include <gtest/gtest.h>
 
 #include "sim/builtin_tracks.h"
 
@@ -55,8 +55,8 @@ TEST(TrainerTest, CurriculumStagesTracksAndMetrics) {
   ASSERT_TRUE(trainer->Run().ok());
   ASSERT_EQ(sink.episodes.size(), 6u);
   const int expected_stage[6] = {1, 1, 2, 2, 3, 3};
-  const char* expected_track[6] = {"straight", "straight", "hairpin-1", "hairpin-3", "senato",
-                                   "senato"};
+  const char* expected_track[6] = {"straight",  "straight", "hairpin-1",
+                                   "hairpin-3", "senato",   "senato"};
   int64_t last_steps = 0;
   for (int i = 0; i < 6; ++i) {
     EXPECT_EQ(sink.episodes[i].stage, expected_stage[i]) << i;

@@ -1,45 +1,75 @@
 // driftctl: the command-line client of a driftlab server. Knows only the proto
 // (proto/driftlab/v1/driftlab.proto).
 //
-// Exit codes: 0 success; 1 the server refused the request (the message says why); 2 usage;
-// 3 the job ended failed, cancelled or interrupted; 4 the server is unreachable.
+// Users name resources bare ("senato", "3", "foo") or in full ("tracks/senato", "jobs/3",
+// "experiments/foo"); driftctl adds the collection. A flag sets its request field only when it
+// is given, so `--margin 0` asks for a zero margin and an absent flag leaves the server's
+// default. Text output shows times in local ISO-8601 and enums as lower-case words; --json prints
+// the API messages in the proto3 JSON mapping.
+//
+// Exit codes: 0 success; 1 the server refused the request (the status, and for INVALID_ARGUMENT
+// each bad field, on stderr); 2 usage; 3 the job ended failed, cancelled or interrupted; 4 the
+// server is unreachable.
 #include <google/protobuf/util/json_util.h>
 #include <grpcpp/grpcpp.h>
 #include <unistd.h>
 
+#include <algorithm>
+#include <cctype>
+#include <cerrno>
+#include <chrono>
+#include <cinttypes>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <ctime>
 #include <fstream>
 #include <iomanip>
 #include <iostream>
+#include <limits>
 #include <map>
+#include <memory>
+#include <optional>
+#include <set>
 #include <sstream>
 #include <string>
 #include <vector>
 
 #include "driftlab/v1/driftlab.grpc.pb.h"
+#include "google/rpc/error_details.pb.h"
+#include "google/rpc/status.pb.h"
 
 namespace {
 
 namespace pb = ::driftlab::v1;
+namespace gp = ::google::protobuf;
 
 constexpr const char* kUsage = R"(usage: driftctl [--server HOST:PORT] [--json] <command> [args]
-  plan --track T [--csv FILE] [--ds M] [--mu MU] [--margin M] [--experiment E] [--request-id ID] [--detach]
-  train --preset P --track T [--episodes N] [--stages M,P] [--seed S] [--plan-id N] [--until-lap] [--detach]
-  evaluate (--run N | --classical) --track T [--laps K] [--plan-id N | --centreline] [--detach]
-  jobs list [--kind K] [--state S] [--experiment E] | jobs show ID | jobs watch ID [--after N] | jobs cancel ID
-  laps list [--track T] [--method M] [--run N] [--max-time S] [--completed] | laps show ID
-  laps export ID [--out FILE]          the lap's per-step trace as CSV
-  runs list [--experiment E] [--kind K] | runs compare ID ID...
+  plan --track T [--csv FILE] [--ds M] [--mu MU] [--margin M] [--max-speed V]
+       [--max-iterations N] [--threads N] [--experiment E] [--request-id ID] [--detach]
+  train --preset P --track T [--csv FILE] [--episodes N] [--stages M,P] [--seed S]
+        [--checkpoint-every N] [--plan-id PLAN] [--until-lap] [--experiment E]
+        [--request-id ID] [--detach]
+  evaluate (--run RUN | --classical) --track T [--csv FILE] [--laps K] [--seed S]
+           [--plan-id PLAN | --centreline] [--experiment E] [--request-id ID] [--detach]
+  jobs list [--kind K] [--state S] [--experiment E] | jobs show JOB | jobs watch JOB [--after N]
+  jobs cancel JOB
+  laps list [--track T] [--method M] [--run RUN] [--max-time S] [--completed] | laps show LAP
+  laps export LAP [--out FILE]         the lap's per-step trace as CSV
+  runs list [--experiment E] [--kind K] | runs show RUN | runs compare RUN RUN...
   tracks                               built-in tracks
-  sim --track T [--envs N] [--seed S] [--plan-id N] [--classical-env] [--auto-reset] [--random-start]
+  sim --track T [--csv FILE] [--envs N] [--seed S] [--plan-id PLAN] [--preset P]
+      [--max-steps N] [--classical-env] [--auto-reset] [--random-start] [--action-latency]
+      [--randomise] [--unary]
                                        a session stepped from stdin: one line per step with
                                        envs x 2 numbers (steer throttle ...), or "reset"; prints
-                                       one JSON line per step
+                                       the session, then one JSON line per reset or step (over
+                                       one stream; --unary: one call each)
   info                                 server version, build, limits
-The server comes from --server, else $DRIFTLAB_SERVER, else 127.0.0.1:50051. plan, train and
-evaluate wait for the job with a progress bar unless --detach (then they print the job).
+Names are bare (senato, 3, foo) or full (tracks/senato, jobs/3, runs/5, plans/7, laps/9,
+experiments/foo). Presets: mlt-tgrl, mlt-rl, cl-tgrl, cl-rl, cai2020. The server comes from
+--server, else $DRIFTLAB_SERVER, else 127.0.0.1:50051. plan, train and evaluate wait for the job
+with a progress bar unless --detach (then they print the job's name).
 Exit codes: 0 ok, 1 refused by the server, 2 usage, 3 job failed/cancelled/interrupted,
 4 server unreachable.
 )";
@@ -48,30 +78,201 @@ struct Usage {
   std::string message;
 };
 
-// Arguments after the command: flags with values and positionals.
+// A resource name from what a user typed: Name("jobs", "3") and Name("jobs", "jobs/3") are both
+// "jobs/3".
+std::string Name(const std::string& collection, const std::string& typed) {
+  const std::string prefix = collection + "/";
+  return typed.rfind(prefix, 0) == 0 ? typed : prefix + typed;
+}
+
+// An enum value as a lower-case word: JOB_STATE_SUCCEEDED -> "succeeded", PRESET_MLT_TGRL ->
+// "mlt-tgrl", END_REASON_U_TURN -> "u-turn". A value this client does not know prints as its
+// number.
+std::string Word(const gp::EnumDescriptor* d, const std::string& prefix, int value) {
+  const gp::EnumValueDescriptor* v = d->FindValueByNumber(value);
+  if (v == nullptr) return std::to_string(value);
+  std::string w = v->name().rfind(prefix, 0) == 0 ? v->name().substr(prefix.size()) : v->name();
+  for (char& c : w) c = c == '_' ? '-' : static_cast<char>(std::tolower(c));
+  return w;
+}
+std::string StateWord(pb::JobState s) { return Word(pb::JobState_descriptor(), "JOB_STATE_", s); }
+std::string KindWord(pb::JobKind k) { return Word(pb::JobKind_descriptor(), "JOB_KIND_", k); }
+std::string PresetWord(pb::Preset p) { return Word(pb::Preset_descriptor(), "PRESET_", p); }
+std::string EndWord(pb::EndReason r) { return Word(pb::EndReason_descriptor(), "END_REASON_", r); }
+
+// The inverse of Word for a flag's value; UNSPECIFIED is refused. Throws Usage listing the words.
+int ParseWord(const gp::EnumDescriptor* d, const std::string& prefix, const std::string& flag,
+              const std::string& typed) {
+  std::string n = prefix;
+  for (char c : typed) n += c == '-' ? '_' : static_cast<char>(std::toupper(c));
+  const gp::EnumValueDescriptor* v = d->FindValueByName(n);
+  if (v != nullptr && v->number() != 0) return v->number();
+  std::string words;
+  for (int i = 0; i < d->value_count(); ++i) {
+    if (d->value(i)->number() == 0) continue;
+    words += (words.empty() ? "" : ", ") + Word(d, prefix, d->value(i)->number());
+  }
+  throw Usage{"--" + flag + ": '" + typed + "' is not one of " + words};
+}
+
+// A Timestamp as local ISO-8601 with the UTC offset ("2026-12-16T07:10:29+01:00"); "-" if unset.
+std::string LocalTime(const gp::Timestamp& t) {
+  if (t.seconds() == 0 && t.nanos() == 0) return "-";
+  const time_t s = static_cast<time_t>(t.seconds());
+  struct tm tm;
+  if (localtime_r(&s, &tm) == nullptr) return std::to_string(t.seconds());
+  char date[32];
+  std::strftime(date, sizeof date, "%Y-%m-%dT%H:%M:%S", &tm);
+  const long offset_min = std::labs(tm.tm_gmtoff) / 60;
+  char out[64];
+  std::snprintf(out, sizeof out, "%s%c%02ld:%02ld", date, tm.tm_gmtoff < 0 ? '-' : '+',
+                offset_min / 60, offset_min % 60);
+  return out;
+}
+
+std::string Num(double v, int precision = 6) {
+  std::ostringstream os;
+  os << std::setprecision(precision) << v;
+  return os.str();
+}
+std::string Fixed(double v, int decimals) {
+  std::ostringstream os;
+  os << std::fixed << std::setprecision(decimals) << v;
+  return os.str();
+}
+
+std::string Json(const gp::Message& m) {
+  std::string out;
+  gp::util::JsonPrintOptions o;
+  o.preserve_proto_field_names = true;
+  o.always_print_primitive_fields = true;
+  (void)gp::util::MessageToJsonString(m, &out, o);
+  return out;
+}
+
+std::string TrackText(const pb::TrackSource& t) {
+  if (t.source_case() == pb::TrackSource::kCsv) {
+    return "csv:" + (t.csv_name().empty() ? std::string("upload") : t.csv_name());
+  }
+  return t.track();
+}
+
+// The fields a spec sets, as "key=value" words in field order (a set optional zero included).
+std::string FieldsText(const gp::Message& m) {
+  std::vector<const gp::FieldDescriptor*> fields;
+  m.GetReflection()->ListFields(m, &fields);
+  const gp::Reflection* r = m.GetReflection();
+  std::string out;
+  for (const gp::FieldDescriptor* f : fields) {
+    if (f->is_repeated()) continue;
+    std::string v;
+    switch (f->cpp_type()) {
+      case gp::FieldDescriptor::CPPTYPE_MESSAGE: {
+        const gp::Message& sub = r->GetMessage(m, f);
+        v = f->message_type() == pb::TrackSource::descriptor()
+                ? TrackText(static_cast<const pb::TrackSource&>(sub))
+                : "{" + FieldsText(sub) + "}";
+        break;
+      }
+      case gp::FieldDescriptor::CPPTYPE_ENUM:
+        v = f->enum_type() == pb::Preset_descriptor()
+                ? PresetWord(pb::Preset(r->GetEnumValue(m, f)))
+                : r->GetEnum(m, f)->name();
+        break;
+      case gp::FieldDescriptor::CPPTYPE_DOUBLE:
+        v = Num(r->GetDouble(m, f));
+        break;
+      case gp::FieldDescriptor::CPPTYPE_INT32:
+        v = std::to_string(r->GetInt32(m, f));
+        break;
+      case gp::FieldDescriptor::CPPTYPE_INT64:
+        v = std::to_string(r->GetInt64(m, f));
+        break;
+      case gp::FieldDescriptor::CPPTYPE_UINT64:
+        v = std::to_string(r->GetUInt64(m, f));
+        break;
+      case gp::FieldDescriptor::CPPTYPE_BOOL:
+        v = r->GetBool(m, f) ? "true" : "false";
+        break;
+      case gp::FieldDescriptor::CPPTYPE_STRING:
+        v = r->GetString(m, f);
+        break;
+      default:
+        continue;
+    }
+    out += (out.empty() ? "" : " ") + f->name() + "=" + v;
+  }
+  return out;
+}
+
+// "plan track=tracks/senato ds_m=2 boundary_margin_m=0".
+std::string SpecText(const pb::JobSpec& spec) {
+  switch (spec.spec_case()) {
+    case pb::JobSpec::kPlan:
+      return "plan " + FieldsText(spec.plan());
+    case pb::JobSpec::kTrain:
+      return "train " + FieldsText(spec.train());
+    case pb::JobSpec::kEvaluate:
+      return "evaluate " + FieldsText(spec.evaluate());
+    default:
+      return "-";
+  }
+}
+
+std::string CodeWords(int code) {
+  static const char* kWords[] = {"ok",
+                                 "cancelled",
+                                 "unknown",
+                                 "invalid argument",
+                                 "deadline exceeded",
+                                 "not found",
+                                 "already exists",
+                                 "permission denied",
+                                 "resource exhausted",
+                                 "failed precondition",
+                                 "aborted",
+                                 "out of range",
+                                 "unimplemented",
+                                 "internal",
+                                 "unavailable",
+                                 "data loss",
+                                 "unauthenticated"};
+  return code >= 0 && code <= 16 ? kWords[code] : "error " + std::to_string(code);
+}
+
+// Arguments after the command: flags with values ("--k v" or "--k=v"), switches and
+// positionals. Each accessor marks its flag used; Done() refuses the rest.
 class Args {
  public:
-  Args(const std::vector<std::string>& a, const std::vector<std::string>& switches) {
+  Args(const std::vector<std::string>& a, const std::set<std::string>& switches) {
     for (size_t i = 0; i < a.size(); ++i) {
-      if (a[i].rfind("--", 0) == 0) {
-        const std::string name = a[i].substr(2);
-        bool is_switch = false;
-        for (const std::string& s : switches) is_switch |= s == name;
-        if (is_switch) {
-          flags_[name] = "1";
-        } else if (i + 1 < a.size()) {
-          flags_[name] = a[++i];
-        } else {
-          throw Usage{"--" + name + " needs a value"};
-        }
-      } else {
+      if (a[i].rfind("--", 0) != 0 || a[i].size() == 2) {
         pos_.push_back(a[i]);
+        continue;
+      }
+      std::string name = a[i].substr(2);
+      const size_t eq = name.find('=');
+      if (eq != std::string::npos) {
+        if (switches.count(name.substr(0, eq)))
+          throw Usage{"--" + name.substr(0, eq) + " takes no value"};
+        flags_[name.substr(0, eq)] = name.substr(eq + 1);
+      } else if (switches.count(name)) {
+        flags_[name] = "1";
+      } else if (i + 1 < a.size()) {
+        flags_[name] = a[++i];
+      } else {
+        throw Usage{"--" + name + " needs a value"};
       }
     }
   }
   bool has(const std::string& k) const { return flags_.count(k) > 0; }
+  // A switch: whether it was given.
+  bool on(const std::string& k) {
+    used_.insert(k);
+    return has(k);
+  }
   std::string str(const std::string& k, const std::string& def = "") {
-    used_.push_back(k);
+    used_.insert(k);
     auto it = flags_.find(k);
     return it == flags_.end() ? def : it->second;
   }
@@ -79,71 +280,128 @@ class Args {
     if (!has(k)) throw Usage{"--" + k + " is required"};
     return str(k);
   }
-  double num(const std::string& k, double def = 0) {
-    if (!has(k)) return def;
+  // The flag's value as a number, when given.
+  std::optional<double> real(const std::string& k) {
+    if (!has(k)) return std::nullopt;
     const std::string v = str(k);
     char* end = nullptr;
+    errno = 0;
     const double d = std::strtod(v.c_str(), &end);
-    if (v.empty() || *end != '\0') throw Usage{"--" + k + " needs a number, not '" + v + "'"};
+    if (v.empty() || *end != '\0' || errno == ERANGE || std::isnan(d)) {
+      throw Usage{"--" + k + " needs a number, not '" + v + "'"};
+    }
     return d;
   }
-  long long integer(const std::string& k, long long def = 0) {
-    const double d = num(k, static_cast<double>(def));
-    if (d != std::floor(d)) throw Usage{"--" + k + " needs a whole number"};
-    return static_cast<long long>(d);
+  std::optional<int32_t> int32(const std::string& k) {
+    const std::optional<long long> v =
+        integer(k, std::numeric_limits<int32_t>::min(), std::numeric_limits<int32_t>::max());
+    if (!v) return std::nullopt;
+    return static_cast<int32_t>(*v);
+  }
+  std::optional<int64_t> int64(const std::string& k) {
+    return integer(k, std::numeric_limits<long long>::min(), std::numeric_limits<long long>::max());
+  }
+  std::optional<uint64_t> uint64(const std::string& k) {
+    if (!has(k)) return std::nullopt;
+    const std::string v = str(k);
+    char* end = nullptr;
+    errno = 0;
+    const unsigned long long u = std::strtoull(v.c_str(), &end, 10);
+    if (v.empty() || !std::isdigit(static_cast<unsigned char>(v[0])) || *end != '\0' ||
+        errno == ERANGE) {
+      throw Usage{"--" + k + " needs a whole number >= 0, not '" + v + "'"};
+    }
+    return static_cast<uint64_t>(u);
   }
   const std::vector<std::string>& positional() const { return pos_; }
-  // Refuses flags that no one read.
   void Done() const {
     for (const auto& [k, v] : flags_) {
-      bool used = false;
-      for (const std::string& u : used_) used |= u == k;
-      if (!used) throw Usage{"unknown option --" + k};
+      if (!used_.count(k)) throw Usage{"unknown option --" + k};
     }
   }
 
  private:
+  std::optional<long long> integer(const std::string& k, long long lo, long long hi) {
+    if (!has(k)) return std::nullopt;
+    const std::string v = str(k);
+    char* end = nullptr;
+    errno = 0;
+    const long long n = std::strtoll(v.c_str(), &end, 10);
+    if (v.empty() || *end != '\0' || errno == ERANGE) {
+      throw Usage{"--" + k + " needs a whole number, not '" + v + "'"};
+    }
+    if (n < lo || n > hi) throw Usage{"--" + k + " is out of range: " + v};
+    return n;
+  }
+
   std::map<std::string, std::string> flags_;
   std::vector<std::string> pos_;
-  std::vector<std::string> used_;
+  std::set<std::string> used_;
 };
 
-std::string Json(const google::protobuf::Message& m) {
-  std::string out;
-  google::protobuf::util::JsonPrintOptions o;
-  o.preserve_proto_field_names = true;
-  o.always_print_primitive_fields = true;
-  (void)google::protobuf::util::MessageToJsonString(m, &out, o);
-  return out;
+// A job's progress in whole percent, within [0, 100].
+int Percent(const pb::Job& j) {
+  const double p = std::isfinite(j.progress()) ? j.progress() : 0;
+  return static_cast<int>(100 * std::clamp(p, 0.0, 1.0) + 0.5);
 }
 
-std::string StateName(pb::JobState s) {
-  std::string n = pb::JobState_Name(s);
-  n = n.substr(std::string("JOB_STATE_").size());
-  for (char& c : n) c = static_cast<char>(std::tolower(c));
-  return n;
-}
-std::string KindName(pb::JobKind k) {
-  std::string n = pb::JobKind_Name(k).substr(std::string("JOB_KIND_").size());
-  for (char& c : n) c = static_cast<char>(std::tolower(c));
-  return n;
-}
-bool Ended(const pb::Job& j) {
-  return j.state() == pb::JOB_STATE_SUCCEEDED || j.state() == pb::JOB_STATE_FAILED ||
-         j.state() == pb::JOB_STATE_CANCELLED || j.state() == pb::JOB_STATE_INTERRUPTED;
+// A job's result in words: "plans/3  laps/4  lap 30.910 s  converged".
+std::string ResultText(const pb::Job& j) {
+  std::ostringstream os;
+  switch (j.result_case()) {
+    case pb::Job::kPlanResult: {
+      const pb::PlanJobResult& r = j.plan_result();
+      if (!r.plan().empty()) os << r.plan() << "  ";
+      if (!r.lap().empty()) os << r.lap() << "  ";
+      os << "lap " << Fixed(r.lap_time_s(), 3) << " s  "
+         << (r.converged() ? "converged" : "not converged");
+      break;
+    }
+    case pb::Job::kTrainResult: {
+      const pb::TrainJobResult& r = j.train_result();
+      os << "episodes " << r.episodes_done() << "  env steps " << r.env_steps();
+      if (r.has_checkpoint()) os << "  checkpoint at episode " << r.checkpoint_episode();
+      if (r.has_first_lap_time_s()) {
+        os << "  first lap " << Fixed(r.first_lap_time_s(), 3) << " s at episode "
+           << r.first_lap_episode();
+      }
+      if (r.best_eval_lap_time_s() > 0) {
+        os << "  best eval lap " << Fixed(r.best_eval_lap_time_s(), 3) << " s";
+      }
+      break;
+    }
+    case pb::Job::kEvaluateResult: {
+      const pb::EvaluateJobResult& r = j.evaluate_result();
+      const pb::LapStatistics& s = r.statistics();
+      os << "laps " << r.laps_size() << "  completed " << s.completed_laps() << "/" << s.laps();
+      if (s.completed_laps() > 0) {
+        os << "  lap min/avg " << Fixed(s.lap_time_min_s(), 3) << "/"
+           << Fixed(s.lap_time_avg_s(), 3) << " s";
+      }
+      break;
+    }
+    case pb::Job::kError:
+      os << "error: " << CodeWords(j.error().code()) << ": " << j.error().message();
+      break;
+    default:
+      break;
+  }
+  return os.str();
 }
 
 class Cli {
  public:
-  Cli(const std::string& target, bool json) : json_(json) {
+  Cli(const std::string& target, bool json) : json_(json), target_(target) {
     grpc::ChannelArguments args;
     args.SetMaxReceiveMessageSize(64 << 20);
     args.SetMaxSendMessageSize(64 << 20);
     channel_ = grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args);
-    jobs_ = pb::Jobs::NewStub(channel_);
-    sim_ = pb::Sim::NewStub(channel_);
-    query_ = pb::Query::NewStub(channel_);
-    target_ = target;
+    jobs_ = pb::JobService::NewStub(channel_);
+    runs_ = pb::RunService::NewStub(channel_);
+    laps_ = pb::LapService::NewStub(channel_);
+    sessions_ = pb::SessionService::NewStub(channel_);
+    tracks_ = pb::TrackService::NewStub(channel_);
+    info_ = pb::InfoService::NewStub(channel_);
   }
 
   int Run(const std::string& cmd, const std::vector<std::string>& rest) {
@@ -166,26 +424,38 @@ class Cli {
     grpc::ClientContext ctx;
     ctx.set_deadline(std::chrono::system_clock::now() +
                      std::chrono::milliseconds(static_cast<int64_t>(timeout_s * 1000)));
-    grpc::Status st = fn(&ctx, req, resp);
-    return Failed(st);
-  }
-  int Failed(const grpc::Status& st) {
-    if (st.ok()) return 0;
-    const bool unreachable = st.error_code() == grpc::StatusCode::UNAVAILABLE ||
-                             st.error_code() == grpc::StatusCode::DEADLINE_EXCEEDED;
-    static const char* kNames[] = {"OK", "CANCELLED", "UNKNOWN", "INVALID_ARGUMENT",
-                                   "DEADLINE_EXCEEDED", "NOT_FOUND", "ALREADY_EXISTS",
-                                   "PERMISSION_DENIED", "RESOURCE_EXHAUSTED", "FAILED_PRECONDITION",
-                                   "ABORTED", "OUT_OF_RANGE", "UNIMPLEMENTED", "INTERNAL",
-                                   "UNAVAILABLE", "DATA_LOSS", "UNAUTHENTICATED"};
-    const int code = st.error_code();
-    std::cerr << "driftctl: " << (code >= 0 && code <= 16 ? kNames[code] : "ERROR") << ": "
-              << st.error_message();
-    if (unreachable) std::cerr << " (server " << target_ << ")";
-    std::cerr << "\n";
-    return unreachable ? 4 : 1;
+    return Failed(fn(&ctx, req, resp));
   }
 
+  // Prints a failed call's status (with the BadRequest field violations of its details) and
+  // returns the exit code: 4 unreachable, else 1. 0 for OK.
+  int Failed(const grpc::Status& st) {
+    if (st.ok()) return 0;
+    google::rpc::Status details;
+    if (st.error_details().empty() || !details.ParseFromString(st.error_details())) {
+      details.Clear();
+    }
+    return PrintStatus(st.error_code(), st.error_message(), details);
+  }
+  int PrintStatus(int code, const std::string& message, const google::rpc::Status& details) {
+    const bool unreachable =
+        code == grpc::StatusCode::UNAVAILABLE || code == grpc::StatusCode::DEADLINE_EXCEEDED;
+    std::cerr << "driftctl: " << CodeWords(code) << ": " << message;
+    if (unreachable) std::cerr << " (server " << target_ << ")";
+    std::cerr << "\n";
+    for (const gp::Any& any : details.details()) {
+      google::rpc::BadRequest bad;
+      if (!any.UnpackTo(&bad)) continue;
+      for (const google::rpc::BadRequest::FieldViolation& v : bad.field_violations()) {
+        std::cerr << "  " << v.field() << ": " << v.description() << "\n";
+      }
+    }
+    return unreachable ? 4 : 1;
+  }
+  // An in-band error of a StreamSession response.
+  int PrintStatus(const google::rpc::Status& s) { return PrintStatus(s.code(), s.message(), s); }
+
+  // --track T (a built-in track) or --csv FILE (an upload named by --track, else the path).
   static void Track(Args& a, pb::TrackSource* t) {
     if (a.has("csv")) {
       const std::string path = a.str("csv");
@@ -196,31 +466,88 @@ class Cli {
       t->set_csv(ss.str());
       t->set_csv_name(a.str("track", path));
     } else {
-      t->set_name(a.required("track"));
+      t->set_track(Name("tracks", a.required("track")));
     }
   }
 
-  // Prints a submitted job, or waits for it with a progress bar and prints its end.
-  int Submitted(const pb::Job& job, bool detach) {
+  // --kind plan|train|evaluate, when given.
+  static pb::JobKind Kind(Args& a) {
+    if (!a.has("kind")) return pb::JOB_KIND_UNSPECIFIED;
+    return pb::JobKind(ParseWord(pb::JobKind_descriptor(), "JOB_KIND_", "kind", a.str("kind")));
+  }
+
+  // One line per job (ListJobs, watch ends).
+  void PrintJob(const pb::Job& j) {
+    if (json_) {
+      std::cout << Json(j) << "\n";
+      return;
+    }
+    std::cout << j.name() << "  " << KindWord(j.kind()) << "  " << StateWord(j.state()) << "  "
+              << Percent(j) << "%  " << LocalTime(j.create_time()) << "  " << j.run();
+    const std::string result = ResultText(j);
+    if (!result.empty()) std::cout << "  " << result;
+    if (!j.progress_text().empty()) std::cout << "  " << j.progress_text();
+    std::cout << "\n";
+  }
+
+  // A job in full (GetJob, CreateJob).
+  void ShowJob(const pb::Job& j) {
+    if (json_) {
+      std::cout << Json(j) << "\n";
+      return;
+    }
+    auto row = [](const std::string& k, const std::string& v) {
+      std::cout << std::left << std::setw(12) << k << v << "\n";
+    };
+    row("name", j.name());
+    row("kind", KindWord(j.kind()));
+    row("state", StateWord(j.state()));
+    row("experiment", j.experiment());
+    row("run", j.run());
+    if (!j.request_id().empty()) row("request id", j.request_id());
+    row("progress", std::to_string(Percent(j)) + "%" +
+                        (j.progress_text().empty() ? "" : "  " + j.progress_text()));
+    row("created", LocalTime(j.create_time()));
+    row("started", LocalTime(j.start_time()));
+    row("ended", LocalTime(j.end_time()));
+    if (j.has_spec()) row("spec", SpecText(j.spec()));
+    const std::string result = ResultText(j);
+    if (!result.empty()) row(j.has_error() ? "error" : "result", result);
+  }
+
+  // Creates the job with the flags every submit takes (--experiment, --request-id, --detach), then
+  // prints its name (detached) or waits for it with a progress bar and prints its end.
+  int Submit(Args& a, pb::CreateJobRequest& r) {
+    if (a.has("experiment"))
+      r.mutable_job()->set_experiment(Name("experiments", a.str("experiment")));
+    if (a.has("request-id")) r.mutable_job()->set_request_id(a.str("request-id"));
+    const bool detach = a.on("detach");
+    a.Done();
+    pb::Job job;
+    if (int rc =
+            Call([&](auto* c, auto& q, auto* o) { return jobs_->CreateJob(c, q, o); }, r, &job)) {
+      return rc;
+    }
     if (detach) {
       if (json_) {
         std::cout << Json(job) << "\n";
       } else {
-        std::cout << job.id() << "\n";
+        std::cout << job.name() << "\n";
       }
       return 0;
     }
-    return Watch(job.id(), 0, /*print_events=*/false);
+    return Watch(job.name(), 0, /*print_events=*/false);
   }
 
-  int Watch(const std::string& id, int64_t after, bool print_events) {
+  // Follows a job to its end: the events (print_events) or a progress bar on a terminal, then
+  // the final job. Returns 3 unless it succeeded.
+  int Watch(const std::string& name, int64_t after, bool print_events) {
     const bool tty = isatty(STDERR_FILENO);
-    pb::Job last;
     int64_t seq = after;
     for (int attempt = 0;; ++attempt) {
       grpc::ClientContext ctx;
       pb::WatchJobRequest req;
-      req.set_job_id(id);
+      req.set_name(name);
       req.set_after_sequence(seq);
       auto reader = jobs_->WatchJob(&ctx, req);
       pb::JobEvent e;
@@ -229,16 +556,16 @@ class Cli {
         attempt = 0;
         if (print_events && json_) std::cout << Json(e) << std::endl;
         if (!e.has_job()) continue;
-        last = e.job();
+        const pb::Job& j = e.job();
         if (print_events && !json_) {
-          std::cout << "#" << e.sequence() << " " << StateName(last.state()) << " "
-                    << std::fixed << std::setprecision(0) << 100 * last.progress() << "% "
-                    << last.progress_text() << std::defaultfloat << std::endl;
+          std::cout << "#" << e.sequence() << " " << StateWord(j.state()) << " " << Percent(j)
+                    << "% " << j.progress_text() << std::endl;
         } else if (!print_events && tty) {
-          const int width = 30, filled = static_cast<int>(last.progress() * width + 0.5);
-          std::cerr << "\r[" << std::string(filled, '#') << std::string(width - filled, '.')
-                    << "] " << std::setw(3) << static_cast<int>(100 * last.progress() + 0.5)
-                    << "% " << last.progress_text().substr(0, 60) << "\033[K" << std::flush;
+          const int width = 30;
+          const int filled = Percent(j) * width / 100;
+          std::cerr << "\r[" << std::string(filled, '#') << std::string(width - filled, '.') << "] "
+                    << std::setw(3) << Percent(j) << "% " << j.progress_text().substr(0, 60)
+                    << "\033[K" << std::flush;
         }
       }
       grpc::Status st = reader->Finish();
@@ -252,102 +579,79 @@ class Cli {
       return Failed(st);
     }
     if (tty && !print_events) std::cerr << "\n";
-    // The final state (a watcher may join after the end).
+    // The final state, with its spec (a watcher may join after the end).
     pb::GetJobRequest g;
-    g.set_job_id(id);
-    if (int rc = Call([&](auto* c, auto& r, auto* o) { return jobs_->GetJob(c, r, o); }, g, &last)) return rc;
-    if (!print_events) PrintJob(last);
-    if (last.state() == pb::JOB_STATE_SUCCEEDED) return 0;
-    if (!json_) std::cerr << "driftctl: job " << id << " " << StateName(last.state()) << ": " << last.error() << "\n";
-    return 3;
-  }
-
-  void PrintJob(const pb::Job& j) {
-    if (json_) {
-      std::cout << Json(j) << "\n";
-      return;
+    g.set_name(name);
+    pb::Job last;
+    if (int rc =
+            Call([&](auto* c, auto& q, auto* o) { return jobs_->GetJob(c, q, o); }, g, &last)) {
+      return rc;
     }
-    std::cout << j.id() << "  " << KindName(j.kind()) << "  " << StateName(j.state()) << "  run "
-              << j.run_id() << "  " << j.progress_text();
-    if (j.plan_id()) std::cout << "  plan " << j.plan_id();
-    if (j.lap_time_s() > 0) std::cout << "  lap " << std::fixed << std::setprecision(3) << j.lap_time_s() << " s" << std::defaultfloat;
-    if (j.lap_ids_size()) std::cout << "  laps " << j.lap_ids_size();
-    if (j.has_checkpoint()) std::cout << "  checkpoint";
-    if (!j.error().empty()) std::cout << "  error: " << j.error();
-    std::cout << "\n";
-  }
-
-  // The flags every submit takes (--experiment, --request-id, --detach), then the submit itself
-  // and, unless detached, the watch.
-  template <typename Req, typename Fn>
-  int Submit(Args& a, Req& r, Fn submit) {
-    r.set_experiment(a.str("experiment"));
-    r.set_request_id(a.str("request-id"));
-    const bool detach = a.has("detach");
-    a.str("detach");
-    a.Done();
-    pb::Job job;
-    if (int rc = Call(submit, r, &job)) return rc;
-    return Submitted(job, detach);
-  }
-
-  // --kind plan|train|evaluate, when given.
-  static bool Kind(Args& a, pb::JobKind* kind) {
-    if (!a.has("kind")) return false;
-    std::string n = a.str("kind");
-    for (char& c : n) c = static_cast<char>(std::toupper(c));
-    if (!pb::JobKind_Parse("JOB_KIND_" + n, kind)) throw Usage{"--kind: plan, train or evaluate"};
-    return true;
+    if (!print_events) ShowJob(last);
+    if (last.state() == pb::JOB_STATE_SUCCEEDED) return 0;
+    std::cerr << "driftctl: " << last.name() << " " << StateWord(last.state());
+    if (last.has_error()) std::cerr << ": " << last.error().message();
+    std::cerr << "\n";
+    return 3;
   }
 
   int Plan(const std::vector<std::string>& rest) {
     Args a(rest, {"detach"});
-    pb::PlanRequest r;
-    Track(a, r.mutable_track());
-    r.set_ds_m(a.num("ds"));
-    r.set_mu(a.num("mu"));
-    r.set_boundary_margin_m(a.num("margin"));
-    r.set_max_speed_mps(a.num("max-speed"));
-    return Submit(a, r, [&](auto* c, auto& q, auto* o) { return jobs_->SubmitPlan(c, q, o); });
+    pb::CreateJobRequest r;
+    pb::PlanJobSpec* p = r.mutable_job()->mutable_spec()->mutable_plan();
+    Track(a, p->mutable_track());
+    if (auto v = a.real("ds")) p->set_ds_m(*v);
+    if (auto v = a.real("mu")) p->set_mu(*v);
+    if (auto v = a.real("max-speed")) p->set_max_speed_mps(*v);
+    if (auto v = a.real("margin")) p->set_boundary_margin_m(*v);
+    if (auto v = a.int32("max-iterations")) p->set_max_outer_iterations(*v);
+    if (auto v = a.int32("threads")) p->set_threads(*v);
+    return Submit(a, r);
   }
 
   int Train(const std::vector<std::string>& rest) {
     Args a(rest, {"detach", "until-lap"});
-    pb::TrainRequest r;
-    r.set_until_lap(a.has("until-lap"));
-    a.str("until-lap");
-    r.set_preset(a.required("preset"));
-    Track(a, r.mutable_track());
-    r.set_episodes(static_cast<int>(a.integer("episodes")));
-    r.set_seed(static_cast<uint64_t>(a.integer("seed")));
-    r.set_reference_plan_id(a.integer("plan-id"));
-    r.set_checkpoint_every(static_cast<int>(a.integer("checkpoint-every")));
+    pb::CreateJobRequest r;
+    pb::TrainJobSpec* t = r.mutable_job()->mutable_spec()->mutable_train();
+    t->set_preset(
+        pb::Preset(ParseWord(pb::Preset_descriptor(), "PRESET_", "preset", a.required("preset"))));
+    Track(a, t->mutable_track());
+    if (a.has("plan-id")) t->set_reference_plan(Name("plans", a.str("plan-id")));
+    if (auto v = a.int32("episodes")) t->set_episodes(*v);
     if (a.has("stages")) {
+      const std::string s = a.str("stages");
       int m = 0, p = 0;
-      if (std::sscanf(a.str("stages").c_str(), "%d,%d", &m, &p) != 2) throw Usage{"--stages needs M,P"};
-      r.set_stage2_episode(m);
-      r.set_stage3_episode(p);
+      char extra = 0;
+      if (std::sscanf(s.c_str(), "%d,%d%c", &m, &p, &extra) != 2) {
+        throw Usage{"--stages needs M,P (two whole numbers), not '" + s + "'"};
+      }
+      t->set_stage2_episode(m);
+      t->set_stage3_episode(p);
     }
-    return Submit(a, r, [&](auto* c, auto& q, auto* o) { return jobs_->SubmitTrain(c, q, o); });
+    if (auto v = a.uint64("seed")) t->set_seed(*v);
+    if (auto v = a.int32("checkpoint-every")) t->set_checkpoint_every(*v);
+    t->set_until_lap(a.on("until-lap"));
+    return Submit(a, r);
   }
 
   int Evaluate(const std::vector<std::string>& rest) {
     Args a(rest, {"detach", "classical", "centreline"});
-    pb::EvaluateRequest r;
-    Track(a, r.mutable_track());
-    if (a.has("classical") == a.has("run")) throw Usage{"give exactly one of --run N or --classical"};
-    if (a.has("classical")) {
-      r.set_classical(true);
-    } else {
-      r.set_policy_run_id(a.integer("run"));
+    pb::CreateJobRequest r;
+    pb::EvaluateJobSpec* e = r.mutable_job()->mutable_spec()->mutable_evaluate();
+    if (a.has("classical") == a.has("run")) {
+      throw Usage{"give exactly one of --run RUN or --classical"};
     }
-    a.str("classical");
-    r.set_laps(static_cast<int>(a.integer("laps")));
-    r.set_seed(static_cast<uint64_t>(a.integer("seed")));
-    r.set_reference_plan_id(a.integer("plan-id"));
-    r.set_centreline(a.has("centreline"));
-    a.str("centreline");
-    return Submit(a, r, [&](auto* c, auto& q, auto* o) { return jobs_->SubmitEvaluate(c, q, o); });
+    if (a.on("classical")) {
+      e->set_classical(true);
+    } else {
+      e->set_policy_run(Name("runs", a.str("run")));
+    }
+    Track(a, e->mutable_track());
+    if (a.has("plan-id")) e->set_reference_plan(Name("plans", a.str("plan-id")));
+    e->set_centreline(a.on("centreline"));
+    if (auto v = a.int32("laps")) e->set_laps(*v);
+    if (auto v = a.uint64("seed")) e->set_seed(*v);
+    return Submit(a, r);
   }
 
   int Jobs(const std::vector<std::string>& rest) {
@@ -356,51 +660,50 @@ class Cli {
     Args a(std::vector<std::string>(rest.begin() + 1, rest.end()), {});
     if (sub == "list") {
       pb::ListJobsRequest r;
-      pb::JobKind k;
-      if (Kind(a, &k)) r.set_kind(k);
+      r.set_kind(Kind(a));
       if (a.has("state")) {
-        pb::JobState s;
-        std::string n = a.str("state");
-        for (char& c : n) c = static_cast<char>(std::toupper(c));
-        if (!pb::JobState_Parse("JOB_STATE_" + n, &s)) throw Usage{"--state: queued, running, succeeded, failed, cancelled, interrupted"};
-        r.set_state(s);
+        r.set_state(pb::JobState(
+            ParseWord(pb::JobState_descriptor(), "JOB_STATE_", "state", a.str("state"))));
       }
-      r.set_experiment(a.str("experiment"));
+      if (a.has("experiment")) r.set_experiment(Name("experiments", a.str("experiment")));
       a.Done();
+      if (!a.positional().empty()) throw Usage{"jobs list takes no arguments"};
       do {
         pb::ListJobsResponse resp;
-        if (int rc = Call([&](auto* c, auto& q, auto* o) { return jobs_->ListJobs(c, q, o); }, r, &resp)) return rc;
+        if (int rc = Call([&](auto* c, auto& q, auto* o) { return jobs_->ListJobs(c, q, o); }, r,
+                          &resp)) {
+          return rc;
+        }
         for (const pb::Job& j : resp.jobs()) PrintJob(j);
         r.set_page_token(resp.next_page_token());
       } while (!r.page_token().empty());
       return 0;
     }
-    if (a.positional().size() != 1) throw Usage{"jobs " + sub + " needs a job id"};
-    const std::string id = a.positional()[0];
+    if (sub != "show" && sub != "watch" && sub != "cancel") {
+      throw Usage{"jobs needs list, show, watch or cancel"};
+    }
+    const std::optional<int64_t> after = sub == "watch" ? a.int64("after") : std::nullopt;
+    a.Done();
+    if (a.positional().size() != 1) throw Usage{"jobs " + sub + " needs one job (3 or jobs/3)"};
+    const std::string name = Name("jobs", a.positional()[0]);
+    if (sub == "watch") return Watch(name, after.value_or(0), /*print_events=*/true);
+    pb::Job j;
     if (sub == "show") {
-      a.Done();
       pb::GetJobRequest r;
-      r.set_job_id(id);
-      pb::Job j;
-      if (int rc = Call([&](auto* c, auto& q, auto* o) { return jobs_->GetJob(c, q, o); }, r, &j)) return rc;
-      PrintJob(j);
-      return 0;
-    }
-    if (sub == "watch") {
-      const int64_t after = a.integer("after");
-      a.Done();
-      return Watch(id, after, /*print_events=*/true);
-    }
-    if (sub == "cancel") {
-      a.Done();
+      r.set_name(name);
+      if (int rc = Call([&](auto* c, auto& q, auto* o) { return jobs_->GetJob(c, q, o); }, r, &j)) {
+        return rc;
+      }
+    } else {
       pb::CancelJobRequest r;
-      r.set_job_id(id);
-      pb::Job j;
-      if (int rc = Call([&](auto* c, auto& q, auto* o) { return jobs_->CancelJob(c, q, o); }, r, &j)) return rc;
-      PrintJob(j);
-      return 0;
+      r.set_name(name);
+      if (int rc =
+              Call([&](auto* c, auto& q, auto* o) { return jobs_->CancelJob(c, q, o); }, r, &j)) {
+        return rc;
+      }
     }
-    throw Usage{"jobs needs list, show, watch or cancel"};
+    ShowJob(j);
+    return 0;
   }
 
   void PrintLap(const pb::Lap& l) {
@@ -408,13 +711,13 @@ class Cli {
       std::cout << Json(l) << "\n";
       return;
     }
-    std::cout << std::fixed << std::setprecision(2) << "lap " << l.id() << "  run " << l.run_id()
-              << "  " << l.track() << "  " << l.method() << "  "
-              << (l.completed() ? std::to_string(l.lap_time_s()).substr(0, std::to_string(l.lap_time_s()).find('.') + 4) + " s"
-                                : l.end_reason())
-              << "  sideslip max " << l.sideslip_max_deg() << " deg  speed max/avg " << l.speed_max_mps()
-              << "/" << l.speed_avg_mps() << " m/s  L.O. max/avg " << l.offset_max_m() << "/"
-              << l.offset_avg_m() << " m" << std::defaultfloat << "\n";
+    const pb::LapStatistics& s = l.statistics();
+    std::cout << l.name() << "  " << l.run() << "  " << l.track() << "  " << l.method() << "  "
+              << (l.completed() ? Fixed(l.lap_time_s(), 3) + " s " : std::string())
+              << EndWord(l.end_reason()) << "  sideslip max " << Fixed(s.sideslip_max_deg(), 2)
+              << " deg  speed max/avg " << Fixed(s.speed_max_mps(), 2) << "/"
+              << Fixed(s.speed_avg_mps(), 2) << " m/s  offset max/avg "
+              << Fixed(s.offset_max_m(), 2) << "/" << Fixed(s.offset_avg_m(), 2) << " m\n";
   }
 
   int Laps(const std::vector<std::string>& rest) {
@@ -423,38 +726,56 @@ class Cli {
     Args a(std::vector<std::string>(rest.begin() + 1, rest.end()), {"completed"});
     if (sub == "list") {
       pb::ListLapsRequest r;
-      r.set_track(a.str("track"));
+      // Laps name their track as driven ("senato", or an upload's csv_name).
+      std::string track = a.str("track");
+      if (track.rfind("tracks/", 0) == 0) track = track.substr(7);
+      r.set_track(track);
       r.set_method(a.str("method"));
-      r.set_run_id(a.integer("run"));
-      r.set_max_lap_time_s(a.num("max-time"));
-      r.set_completed_only(a.has("completed"));
-      a.str("completed");
+      if (a.has("run")) r.set_run(Name("runs", a.str("run")));
+      if (auto v = a.real("max-time")) r.set_max_lap_time_s(*v);
+      r.set_completed_only(a.on("completed"));
       a.Done();
+      if (!a.positional().empty()) throw Usage{"laps list takes no arguments"};
       do {
         pb::ListLapsResponse resp;
-        if (int rc = Call([&](auto* c, auto& q, auto* o) { return query_->ListLaps(c, q, o); }, r, &resp)) return rc;
+        if (int rc = Call([&](auto* c, auto& q, auto* o) { return laps_->ListLaps(c, q, o); }, r,
+                          &resp)) {
+          return rc;
+        }
         for (const pb::Lap& l : resp.laps()) PrintLap(l);
         r.set_page_token(resp.next_page_token());
       } while (!r.page_token().empty());
       return 0;
     }
-    if (a.positional().size() != 1) throw Usage{"laps " + sub + " needs a lap id"};
-    pb::GetLapRequest r;
-    char* end = nullptr;
-    r.set_lap_id(std::strtoll(a.positional()[0].c_str(), &end, 10));
-    if (*end != '\0') throw Usage{"lap id must be a number"};
-    const std::string out_path = a.str("out");
+    if (sub != "show" && sub != "export") throw Usage{"laps needs list, show or export"};
+    const std::string out_path = sub == "export" ? a.str("out") : "";
     a.Done();
+    if (a.positional().size() != 1) throw Usage{"laps " + sub + " needs one lap (9 or laps/9)"};
+    pb::GetLapRequest r;
+    r.set_name(Name("laps", a.positional()[0]));
     pb::Lap lap;
-    if (int rc = Call([&](auto* c, auto& q, auto* o) { return query_->GetLap(c, q, o); }, r, &lap)) return rc;
+    if (int rc = Call([&](auto* c, auto& q, auto* o) { return laps_->GetLap(c, q, o); }, r, &lap)) {
+      return rc;
+    }
+    const pb::Trace& t = lap.trace();
     if (sub == "show") {
       pb::Lap summary = lap;
       summary.clear_trace();
       PrintLap(summary);
-      if (!json_) std::cout << "trace: " << lap.trace().rows() << " steps, columns " << lap.trace().columns_size() << "\n";
+      if (!json_) {
+        std::cout << "created " << LocalTime(lap.create_time()) << "\ntrace: " << t.rows()
+                  << " steps, columns";
+        for (const std::string& c : t.columns()) std::cout << " " << c;
+        std::cout << "\n";
+      }
       return 0;
     }
-    if (sub != "export") throw Usage{"laps needs list, show or export"};
+    if (static_cast<int64_t>(t.values_size()) !=
+        static_cast<int64_t>(t.rows()) * t.columns_size()) {
+      std::cerr << "driftctl: " << lap.name() << ": the trace has " << t.values_size()
+                << " values for " << t.rows() << " rows x " << t.columns_size() << " columns\n";
+      return 1;
+    }
     std::ofstream file;
     if (!out_path.empty()) {
       file.open(out_path);
@@ -464,74 +785,137 @@ class Cli {
       }
     }
     std::ostream& out = out_path.empty() ? std::cout : file;
-    const pb::Trace& t = lap.trace();
     for (int c = 0; c < t.columns_size(); ++c) out << (c ? "," : "") << t.columns(c);
     out << "\n" << std::setprecision(10);
     for (int i = 0; i < t.rows(); ++i) {
-      for (int c = 0; c < t.columns_size(); ++c) out << (c ? "," : "") << t.values(c * t.rows() + i);
+      for (int c = 0; c < t.columns_size(); ++c) {
+        out << (c ? "," : "") << t.values(c * t.rows() + i);
+      }
       out << "\n";
     }
     return 0;
   }
 
+  void PrintRun(const pb::Run& run) {
+    if (json_) {
+      std::cout << Json(run) << "\n";
+      return;
+    }
+    std::cout << run.name() << "  " << run.experiment() << "  " << KindWord(run.kind()) << "  "
+              << StateWord(run.state()) << "  " << run.job() << "  "
+              << LocalTime(run.create_time());
+    for (const auto& [k, v] :
+         std::map<std::string, std::string>(run.params().begin(), run.params().end())) {
+      std::cout << "  " << k << "=" << v;
+    }
+    std::cout << "\n";
+  }
+
+  // A run in full: its settings, spec, params and latest metrics.
+  void ShowRun(const pb::Run& run) {
+    if (json_) {
+      std::cout << Json(run) << "\n";
+      return;
+    }
+    auto row = [](const std::string& k, const std::string& v) {
+      std::cout << std::left << std::setw(14) << k << v << "\n";
+    };
+    row("name", run.name());
+    row("experiment", run.experiment());
+    row("kind", KindWord(run.kind()));
+    row("state", StateWord(run.state()));
+    row("job", run.job());
+    row("seed", std::to_string(run.seed()));
+    row("code version", run.code_version());
+    row("created", LocalTime(run.create_time()));
+    row("started", LocalTime(run.start_time()));
+    row("ended", LocalTime(run.end_time()));
+    if (run.kind() == pb::JOB_KIND_TRAIN) {
+      row("checkpoint", run.has_checkpoint() ? "episode " + std::to_string(run.checkpoint_episode())
+                                             : std::string("none"));
+    }
+    if (run.has_error()) {
+      row("error", CodeWords(run.error().code()) + ": " + run.error().message());
+    }
+    if (run.has_spec()) row("spec", SpecText(run.spec()));
+    std::cout << "params\n";
+    for (const auto& [k, v] :
+         std::map<std::string, std::string>(run.params().begin(), run.params().end())) {
+      std::cout << "  " << std::left << std::setw(30) << k << v << "\n";
+    }
+    std::cout << "latest metrics\n";
+    for (const auto& [k, v] :
+         std::map<std::string, double>(run.latest_metrics().begin(), run.latest_metrics().end())) {
+      std::cout << "  " << std::left << std::setw(30) << k << Num(v, 8) << "\n";
+    }
+  }
+
+  int GetRun(const std::string& typed, pb::Run* run) {
+    pb::GetRunRequest r;
+    r.set_name(Name("runs", typed));
+    return Call([&](auto* c, auto& q, auto* o) { return runs_->GetRun(c, q, o); }, r, run);
+  }
+
   int Runs(const std::vector<std::string>& rest) {
-    if (rest.empty()) throw Usage{"runs needs list or compare"};
+    if (rest.empty()) throw Usage{"runs needs list, show or compare"};
     const std::string sub = rest[0];
     Args a(std::vector<std::string>(rest.begin() + 1, rest.end()), {});
-    auto print = [&](const pb::Run& run) {
-      if (json_) {
-        std::cout << Json(run) << "\n";
-        return;
-      }
-      std::cout << "run " << run.id() << "  " << run.experiment() << "  " << KindName(run.kind())
-                << "  " << run.status() << "  " << run.job_id();
-      for (const auto& [k, v] : run.params()) std::cout << "  " << k << "=" << v;
-      std::cout << "\n";
-    };
     if (sub == "list") {
       pb::ListRunsRequest r;
-      r.set_experiment(a.str("experiment"));
-      pb::JobKind k;
-      if (Kind(a, &k)) r.set_kind(k);
+      if (a.has("experiment")) r.set_experiment(Name("experiments", a.str("experiment")));
+      r.set_kind(Kind(a));
       a.Done();
+      if (!a.positional().empty()) throw Usage{"runs list takes no arguments"};
       do {
         pb::ListRunsResponse resp;
-        if (int rc = Call([&](auto* c, auto& q, auto* o) { return query_->ListRuns(c, q, o); }, r, &resp)) return rc;
-        for (const pb::Run& run : resp.runs()) print(run);
+        if (int rc = Call([&](auto* c, auto& q, auto* o) { return runs_->ListRuns(c, q, o); }, r,
+                          &resp)) {
+          return rc;
+        }
+        for (const pb::Run& run : resp.runs()) PrintRun(run);
         r.set_page_token(resp.next_page_token());
       } while (!r.page_token().empty());
       return 0;
     }
-    if (sub != "compare") throw Usage{"runs needs list or compare"};
-    a.Done();
-    if (a.positional().size() < 2) throw Usage{"runs compare needs two or more run ids"};
-    std::vector<pb::Run> runs;
-    for (const std::string& id : a.positional()) {
-      pb::GetRunRequest r;
-      r.set_run_id(std::atoll(id.c_str()));
+    if (sub == "show") {
+      a.Done();
+      if (a.positional().size() != 1) throw Usage{"runs show needs one run (5 or runs/5)"};
       pb::Run run;
-      if (int rc = Call([&](auto* c, auto& q, auto* o) { return query_->GetRun(c, q, o); }, r, &run)) return rc;
+      if (int rc = GetRun(a.positional()[0], &run)) return rc;
+      ShowRun(run);
+      return 0;
+    }
+    if (sub != "compare") throw Usage{"runs needs list, show or compare"};
+    a.Done();
+    if (a.positional().size() < 2) throw Usage{"runs compare needs two or more runs"};
+    std::vector<pb::Run> runs;
+    for (const std::string& typed : a.positional()) {
+      pb::Run run;
+      if (int rc = GetRun(typed, &run)) return rc;
       runs.push_back(run);
     }
     if (json_) {
-      for (const pb::Run& r : runs) print(r);
+      for (const pb::Run& r : runs) PrintRun(r);
       return 0;
     }
     // One row per param and latest metric, one column per run.
     std::map<std::string, std::vector<std::string>> rows;
     for (size_t i = 0; i < runs.size(); ++i) {
-      for (const auto& [k, v] : runs[i].params()) rows["param " + k].resize(runs.size()), rows["param " + k][i] = v;
+      for (const auto& [k, v] : runs[i].params()) {
+        rows["param " + k].resize(runs.size());
+        rows["param " + k][i] = v;
+      }
       for (const auto& [k, v] : runs[i].latest_metrics()) {
-        std::ostringstream os;
-        os << std::setprecision(6) << v;
         rows["metric " + k].resize(runs.size());
-        rows["metric " + k][i] = os.str();
+        rows["metric " + k][i] = Num(v);
       }
     }
     std::cout << std::left << std::setw(32) << "";
-    for (const pb::Run& r : runs) std::cout << std::setw(16) << ("run " + std::to_string(r.id()));
-    std::cout << "\n" << std::setw(32) << "status";
-    for (const pb::Run& r : runs) std::cout << std::setw(16) << r.status();
+    for (const pb::Run& r : runs) std::cout << std::setw(16) << r.name();
+    std::cout << "\n" << std::setw(32) << "kind";
+    for (const pb::Run& r : runs) std::cout << std::setw(16) << KindWord(r.kind());
+    std::cout << "\n" << std::setw(32) << "state";
+    for (const pb::Run& r : runs) std::cout << std::setw(16) << StateWord(r.state());
     std::cout << "\n";
     for (auto& [k, vals] : rows) {
       vals.resize(runs.size());
@@ -545,139 +929,222 @@ class Cli {
   int Tracks(const std::vector<std::string>& rest) {
     Args a(rest, {});
     a.Done();
-    pb::ListTracksResponse resp;
-    if (int rc = Call([&](auto* c, auto& q, auto* o) { return query_->ListTracks(c, q, o); }, pb::ListTracksRequest(), &resp)) return rc;
-    if (json_) {
-      std::cout << Json(resp) << "\n";
-      return 0;
-    }
-    for (const pb::TrackInfo& t : resp.tracks()) {
-      std::cout << std::left << std::setw(28) << t.name() << std::right << std::fixed
-                << std::setprecision(1) << std::setw(9) << t.length_m() << " m  "
-                << (t.closed() ? "closed" : "open") << std::defaultfloat << "\n";
-    }
+    if (!a.positional().empty()) throw Usage{"tracks takes no arguments"};
+    pb::ListTracksRequest r;
+    do {
+      pb::ListTracksResponse resp;
+      if (int rc = Call([&](auto* c, auto& q, auto* o) { return tracks_->ListTracks(c, q, o); }, r,
+                        &resp)) {
+        return rc;
+      }
+      for (const pb::Track& t : resp.tracks()) {
+        if (json_) {
+          std::cout << Json(t) << "\n";
+          continue;
+        }
+        std::cout << std::left << std::setw(34) << t.name() << std::right << std::setw(9)
+                  << Fixed(t.length_m(), 1) << " m  " << (t.closed() ? "closed" : "open") << "\n";
+      }
+      r.set_page_token(resp.next_page_token());
+    } while (!r.page_token().empty());
     return 0;
   }
 
   int Info(const std::vector<std::string>& rest) {
     Args a(rest, {});
     a.Done();
+    if (!a.positional().empty()) throw Usage{"info takes no arguments"};
     pb::ServerInfo info;
-    if (int rc = Call([&](auto* c, auto& q, auto* o) { return query_->GetServerInfo(c, q, o); }, pb::GetServerInfoRequest(), &info)) return rc;
+    if (int rc = Call([&](auto* c, auto& q, auto* o) { return info_->GetServerInfo(c, q, o); },
+                      pb::GetServerInfoRequest(), &info)) {
+      return rc;
+    }
     if (json_) {
       std::cout << Json(info) << "\n";
     } else {
       std::cout << "driftlabd " << info.version() << " (" << info.build() << ")\n"
-                << "database " << info.database() << "\nworkers " << info.workers()
-                << ", queue limit " << info.queue_limit() << "\nsessions " << info.open_sessions()
-                << "/" << info.max_sessions() << "\n";
+                << "started " << LocalTime(info.start_time()) << "\ndatabase " << info.database()
+                << "\nworkers " << info.workers() << ", queue limit " << info.queue_limit()
+                << "\nsessions " << info.open_sessions() << "/" << info.max_sessions() << "\n";
     }
     return 0;
   }
 
+  // A session stepped from stdin. Resets and steps go over one StreamSession call (one Write,
+  // then one Read, per line), or with --unary one ResetSession/StepSession call each; both print
+  // the same lines.
   int Sim(const std::vector<std::string>& rest) {
-    Args a(rest, {"classical-env", "auto-reset", "random-start"});
+    Args a(rest,
+           {"classical-env", "auto-reset", "random-start", "action-latency", "randomise", "unary"});
     pb::CreateSessionRequest c;
-    Track(a, c.mutable_track());
-    c.set_num_envs(static_cast<int>(a.integer("envs", 1)));
-    c.set_seed(static_cast<uint64_t>(a.integer("seed")));
-    c.set_reference_plan_id(a.integer("plan-id"));
-    c.set_preset(a.str("preset"));
-    c.set_max_steps(static_cast<int>(a.integer("max-steps")));
-    c.set_classical_env(a.has("classical-env"));
-    c.set_auto_reset(a.has("auto-reset"));
-    c.set_random_start(a.has("random-start"));
-    a.str("random-start");
-    a.str("classical-env");
-    a.str("auto-reset");
+    pb::SessionConfig* cfg = c.mutable_session()->mutable_config();
+    Track(a, cfg->mutable_track());
+    if (a.has("plan-id")) cfg->set_reference_plan(Name("plans", a.str("plan-id")));
+    if (a.has("preset")) {
+      cfg->set_preset(
+          pb::Preset(ParseWord(pb::Preset_descriptor(), "PRESET_", "preset", a.str("preset"))));
+    }
+    if (auto v = a.int32("envs")) cfg->set_num_envs(*v);
+    if (auto v = a.uint64("seed")) cfg->set_seed(*v);
+    if (auto v = a.int32("max-steps")) cfg->set_max_steps(*v);
+    cfg->set_classical_env(a.on("classical-env"));
+    cfg->set_auto_reset(a.on("auto-reset"));
+    cfg->set_random_start(a.on("random-start"));
+    cfg->set_action_latency(a.on("action-latency"));
+    cfg->set_randomise(a.on("randomise"));
+    const bool unary = a.on("unary");
     a.Done();
-    pb::CreateSessionResponse sess;
-    if (int rc = Call([&](auto* x, auto& q, auto* o) { return sim_->CreateSession(x, q, o); }, c, &sess)) return rc;
-    std::cout << Json(sess) << std::endl;
-    auto reset = [&]() {
-      pb::ResetRequest r;
-      r.set_session_id(sess.session_id());
-      pb::ResetResponse resp;
-      int rc = Call([&](auto* x, auto& q, auto* o) { return sim_->Reset(x, q, o); }, r, &resp);
-      if (!rc) std::cout << Json(resp) << std::endl;
+    if (!a.positional().empty()) throw Usage{"sim takes no arguments; steps come on stdin"};
+    pb::Session session;
+    if (int rc = Call([&](auto* x, auto& q, auto* o) { return sessions_->CreateSession(x, q, o); },
+                      c, &session)) {
       return rc;
+    }
+    std::cout << Json(session) << std::endl;
+
+    grpc::ClientContext stream_ctx;
+    std::unique_ptr<grpc::ClientReaderWriter<pb::SessionRequest, pb::SessionResponse>> stream;
+    if (!unary) stream = sessions_->StreamSession(&stream_ctx);
+    bool stream_open = !unary;
+    // One request and its answer; prints the answer's message or its error.
+    auto exchange = [&](const pb::SessionRequest& req) -> int {
+      if (unary) {
+        if (req.has_reset()) {
+          pb::ResetSessionResponse resp;
+          int rc = Call([&](auto* x, auto& q, auto* o) { return sessions_->ResetSession(x, q, o); },
+                        req.reset(), &resp);
+          if (!rc) std::cout << Json(resp) << std::endl;
+          return rc;
+        }
+        pb::StepSessionResponse resp;
+        int rc = Call([&](auto* x, auto& q, auto* o) { return sessions_->StepSession(x, q, o); },
+                      req.step(), &resp);
+        if (!rc) std::cout << Json(resp) << std::endl;
+        return rc;
+      }
+      pb::SessionResponse resp;
+      if (!stream->Write(req) || !stream->Read(&resp)) {
+        stream_open = false;
+        const grpc::Status st = stream->Finish();
+        if (!st.ok()) return Failed(st);
+        std::cerr << "driftctl: the server ended the session stream early\n";
+        return 1;
+      }
+      switch (resp.response_case()) {
+        case pb::SessionResponse::kError:
+          return PrintStatus(resp.error());
+        case pb::SessionResponse::kReset:
+          if (req.has_reset()) {
+            std::cout << Json(resp.reset()) << std::endl;
+            return 0;
+          }
+          break;
+        case pb::SessionResponse::kStep:
+          if (req.has_step()) {
+            std::cout << Json(resp.step()) << std::endl;
+            return 0;
+          }
+          break;
+        default:
+          break;
+      }
+      std::cerr << "driftctl: the server answered a " << (req.has_reset() ? "reset" : "step")
+                << " with " << Json(resp) << "\n";
+      return 1;
     };
+    auto reset = [&]() {
+      pb::SessionRequest req;
+      req.mutable_reset()->set_session(session.name());
+      return exchange(req);
+    };
+
     int rc = reset();
     std::string line;
     while (rc == 0 && std::getline(std::cin, line)) {
+      while (!line.empty() && std::isspace(static_cast<unsigned char>(line.back())))
+        line.pop_back();
       if (line.empty() || line[0] == '#') continue;
       if (line == "reset") {
         rc = reset();
         continue;
       }
-      pb::StepRequest s;
-      s.set_session_id(sess.session_id());
+      pb::SessionRequest req;
+      pb::StepSessionRequest* s = req.mutable_step();
+      s->set_session(session.name());
       std::istringstream in(line);
       std::string tok;
       while (in >> tok) {
         char* end = nullptr;
         const double v = std::strtod(tok.c_str(), &end);
         if (*end != '\0') {
-          std::cerr << "driftctl: '" << tok << "' is not a number (a step line holds envs x 2 numbers, or 'reset')\n";
+          std::cerr << "driftctl: '" << tok
+                    << "' is not a number (a step line holds envs x 2 numbers, or 'reset')\n";
           rc = 2;
           break;
         }
-        s.add_actions(v);
+        s->add_actions(v);
       }
       if (rc) break;
-      pb::StepResponse resp;
-      rc = Call([&](auto* x, auto& q, auto* o) { return sim_->Step(x, q, o); }, s, &resp);
-      if (!rc) std::cout << Json(resp) << std::endl;
+      rc = exchange(req);
     }
-    pb::CloseSessionRequest cl;
-    cl.set_session_id(sess.session_id());
-    pb::CloseSessionResponse cr;
-    Call([&](auto* x, auto& q, auto* o) { return sim_->CloseSession(x, q, o); }, cl, &cr);
-    return rc;
+    if (stream_open) {
+      stream->WritesDone();
+      const grpc::Status st = stream->Finish();
+      if (rc == 0) rc = Failed(st);
+    }
+    pb::DeleteSessionRequest d;
+    d.set_name(session.name());
+    pb::DeleteSessionResponse dr;
+    const int delete_rc =
+        Call([&](auto* x, auto& q, auto* o) { return sessions_->DeleteSession(x, q, o); }, d, &dr);
+    return rc ? rc : delete_rc;
   }
 
   bool json_;
   std::string target_;
   std::shared_ptr<grpc::Channel> channel_;
-  std::unique_ptr<pb::Jobs::Stub> jobs_;
-  std::unique_ptr<pb::Sim::Stub> sim_;
-  std::unique_ptr<pb::Query::Stub> query_;
+  std::unique_ptr<pb::JobService::Stub> jobs_;
+  std::unique_ptr<pb::RunService::Stub> runs_;
+  std::unique_ptr<pb::LapService::Stub> laps_;
+  std::unique_ptr<pb::SessionService::Stub> sessions_;
+  std::unique_ptr<pb::TrackService::Stub> tracks_;
+  std::unique_ptr<pb::InfoService::Stub> info_;
 };
 
 }  // namespace
 
 int main(int argc, char** argv) {
+  tzset();
   std::vector<std::string> args(argv + 1, argv + argc);
-  std::string server = std::getenv("DRIFTLAB_SERVER") ? std::getenv("DRIFTLAB_SERVER") : "127.0.0.1:50051";
+  const char* env_server = std::getenv("DRIFTLAB_SERVER");
+  std::string server = env_server && *env_server ? env_server : "127.0.0.1:50051";
   bool json = false;
-  size_t i = 0;
-  for (; i < args.size(); ++i) {
-    if (args[i] == "--server" && i + 1 < args.size()) {
-      server = args[++i];
-    } else if (args[i] == "--json") {
+  // --json and --server may come before or after the command.
+  std::vector<std::string> rest;
+  for (size_t i = 0; i < args.size(); ++i) {
+    if (args[i] == "--json") {
       json = true;
-    } else if (args[i] == "--help" || args[i] == "-h" || args[i] == "help") {
+    } else if (args[i] == "--server") {
+      if (i + 1 >= args.size()) {
+        std::cerr << "driftctl: --server needs HOST:PORT\n" << kUsage;
+        return 2;
+      }
+      server = args[++i];
+    } else if (args[i].rfind("--server=", 0) == 0) {
+      server = args[i].substr(9);
+    } else if (rest.empty() && (args[i] == "--help" || args[i] == "-h" || args[i] == "help")) {
       std::cout << kUsage;
       return 0;
     } else {
-      break;
+      rest.push_back(args[i]);
     }
   }
-  if (i >= args.size()) {
+  if (rest.empty()) {
     std::cerr << kUsage;
     return 2;
   }
-  const std::string cmd = args[i];
-  std::vector<std::string> rest(args.begin() + i + 1, args.end());
-  // --json may also follow the command.
-  for (auto it = rest.begin(); it != rest.end();) {
-    if (*it == "--json") {
-      json = true;
-      it = rest.erase(it);
-    } else {
-      ++it;
-    }
-  }
+  const std::string cmd = rest[0];
+  rest.erase(rest.begin());
   try {
     return Cli(server, json).Run(cmd, rest);
   } catch (const Usage& u) {

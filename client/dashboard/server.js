@@ -1,11 +1,20 @@
 #!/usr/bin/env node
 // The driftlab dashboard: a thin bridge from the gRPC API (proto/driftlab/v1) to HTTP. JSON for
 // queries, Server-Sent Events for live updates, and the static page in public/. It holds no
-// planning, simulation or training logic.
+// planning, simulation or training logic and validates nothing the server validates.
 //
 //   node server.js [--grpc 127.0.0.1:50051] [--listen 127.0.0.1:8080]
+//                  [--proto PATH] [--googleapis DIR]
 //
 // Prints "dashboard: http://HOST:PORT/" when it listens (port 0 picks a free one).
+//
+// URLs mirror resource names: GET /api/jobs/3 is GetJob("jobs/3"), GET /api/plans/2 is
+// GetPlan("plans/2"), so the page turns any name the API returns into a URL by prefixing /api/.
+// Messages are JSON as @grpc/proto-loader gives them (field names as in the proto, enums as
+// their names, int64 as numbers, Timestamps as {seconds, nanos}); a Trace becomes
+// {column: [values]}. NaN and infinities become null. Errors are
+// {error, code, field_violations: [{field, description}]} with the gRPC status mapped to an
+// HTTP status; field_violations come from the google.rpc.BadRequest in the status details.
 'use strict';
 
 const http = require('http');
@@ -14,6 +23,7 @@ const path = require('path');
 const url = require('url');
 const grpc = require('@grpc/grpc-js');
 const protoLoader = require('@grpc/proto-loader');
+const protobuf = require('protobufjs');
 
 function arg(name, def) {
   const i = process.argv.indexOf('--' + name);
@@ -22,14 +32,37 @@ function arg(name, def) {
 const GRPC_TARGET = arg('grpc', process.env.DRIFTLAB_SERVER || '127.0.0.1:50051');
 const LISTEN = arg('listen', '127.0.0.1:8080');
 const PROTO = arg('proto', path.join(__dirname, '..', '..', 'proto', 'driftlab', 'v1', 'driftlab.proto'));
+// google/rpc/{status,error_details}.proto (Debian's golang-github-gogo-googleapis-dev);
+// google/protobuf/*.proto come with protobufjs.
+const GOOGLEAPIS = arg('googleapis', process.env.DRIFTLAB_GOOGLEAPIS_DIR ||
+    '/usr/share/gocode/src/github.com/gogo/googleapis');
+if (!fs.existsSync(path.join(GOOGLEAPIS, 'google', 'rpc', 'status.proto'))) {
+  console.error(`dashboard: no google/rpc/status.proto under ${GOOGLEAPIS} ` +
+      '(install golang-github-gogo-googleapis-dev or pass --googleapis DIR)');
+  process.exit(2);
+}
 
-const def = protoLoader.loadSync(PROTO, {keepCase: true, longs: Number, enums: String, defaults: true, oneofs: true});
+const def = protoLoader.loadSync(PROTO, {keepCase: true, longs: Number, enums: String, defaults: true,
+  oneofs: true, includeDirs: [GOOGLEAPIS]});
 const v1 = grpc.loadPackageDefinition(def).driftlab.v1;
 const opts = {'grpc.max_receive_message_length': 64 << 20};
-const jobs = new v1.Jobs(GRPC_TARGET, grpc.credentials.createInsecure(), opts);
-const query = new v1.Query(GRPC_TARGET, grpc.credentials.createInsecure(), opts);
+const creds = grpc.credentials.createInsecure();
+const jobs = new v1.JobService(GRPC_TARGET, creds, opts);
+const runs = new v1.RunService(GRPC_TARGET, creds, opts);
+const plans = new v1.PlanService(GRPC_TARGET, creds, opts);
+const laps = new v1.LapService(GRPC_TARGET, creds, opts);
+const tracks = new v1.TrackService(GRPC_TARGET, creds, opts);
+const info = new v1.InfoService(GRPC_TARGET, creds, opts);
 
-const HTTP_STATUS = {3: 400, 5: 404, 9: 409, 8: 429, 14: 503, 4: 504};
+// The error model's messages, to read grpc-status-details-bin.
+const rpcRoot = new protobuf.Root();
+rpcRoot.resolvePath = (origin, target) => (target.startsWith('google/protobuf/') ? target : path.join(GOOGLEAPIS, target));
+rpcRoot.loadSync(['google/rpc/status.proto', 'google/rpc/error_details.proto'], {keepCase: true});
+const RpcStatus = rpcRoot.lookupType('google.rpc.Status');
+const BadRequest = rpcRoot.lookupType('google.rpc.BadRequest');
+
+const HTTP_STATUS = {1: 499, 3: 400, 4: 504, 5: 404, 6: 409, 7: 403, 8: 429, 9: 409, 10: 409, 11: 400,
+  12: 501, 14: 503, 16: 401};
 
 function call(client, method, req) {
   return new Promise((resolve, reject) => {
@@ -37,14 +70,47 @@ function call(client, method, req) {
   });
 }
 
+// Calls a List method page by page while it returns a next_page_token, up to `limit` items.
+async function listAll(client, method, req, field, limit = 5000) {
+  const items = [];
+  let token = '';
+  do {
+    const r = await call(client, method, {...req, page_token: token});
+    items.push(...r[field]);
+    token = r.next_page_token;
+  } while (token && items.length < limit);
+  return items;
+}
+
 function sendJson(res, status, body) {
-  const data = JSON.stringify(body);
   res.writeHead(status, {'Content-Type': 'application/json', 'Cache-Control': 'no-store'});
-  res.end(data);
+  res.end(JSON.stringify(body));
+}
+
+// The field violations of the google.rpc.BadRequest in a gRPC error's status details, if any.
+function fieldViolations(err) {
+  const out = [];
+  const bin = err.metadata && err.metadata.get('grpc-status-details-bin');
+  if (!bin || !bin.length) return out;
+  try {
+    const status = RpcStatus.decode(bin[0]);
+    for (const any of status.details) {
+      if (any.type_url.endsWith('/google.rpc.BadRequest')) {
+        for (const v of BadRequest.decode(any.value).field_violations) out.push({field: v.field, description: v.description});
+      }
+    }
+  } catch (e) { /* not a google.rpc.Status: the message alone */ }
+  return out;
+}
+
+function errorBody(err) {
+  if (err.code === undefined) return {error: String(err.message || err), code: 2, field_violations: []};
+  return {error: err.details || String(err), code: err.code, field_violations: fieldViolations(err)};
 }
 
 function fail(res, err) {
-  sendJson(res, HTTP_STATUS[err.code] || 502, {error: err.details || String(err), code: err.code});
+  if (res.headersSent) { res.end(); return; }
+  sendJson(res, HTTP_STATUS[err.code] || (err.code === undefined ? 500 : 502), errorBody(err));
 }
 
 // A Trace message as {column: [values]}.
@@ -72,25 +138,28 @@ function sse(res) {
   };
 }
 
-// GET /api/watch/:job — the job's events as SSE; the event id is the job's sequence number, so
-// a reconnecting EventSource (Last-Event-ID) resumes where it stopped.
-function watch(req, res, jobId) {
+// GET /api/jobs/:job/watch: the job's events as SSE ("job" with the Job, "metrics" with the
+// Metric list); the event id is the job's sequence number, so a reconnecting EventSource
+// (Last-Event-ID) resumes where it stopped. ?after=N starts after sequence N. "end" when the
+// job has ended, "failure" with the error body when the stream failed.
+function watch(req, res, name) {
   const after = Number(req.headers['last-event-id'] || url.parse(req.url, true).query.after || 0);
   const send = sse(res);
-  const stream = jobs.WatchJob({job_id: jobId, after_sequence: after});
+  let closed = false;
+  const stream = jobs.WatchJob({name, after_sequence: after});
   stream.on('data', (e) => {
-    if (e.job) send('job', e.job, e.sequence);
-    else send('metrics', e.metrics.metrics, e.sequence);
+    if (e.event === 'job') send('job', e.job, e.sequence);
+    else if (e.event === 'metrics') send('metrics', e.metrics.metrics, e.sequence);
   });
   stream.on('end', () => { send('end', {}); res.end(); });
   stream.on('error', (err) => {
-    if (err.code !== grpc.status.CANCELLED) send('failure', {error: err.details, code: err.code});
+    if (!closed) send('failure', errorBody(err));
     res.end();
   });
-  req.on('close', () => stream.cancel());
+  req.on('close', () => { closed = true; stream.cancel(); });
 }
 
-// GET /api/events — the job list, pushed when it changes (polled from ListJobs every second).
+// GET /api/events: the newest 100 jobs ("jobs"), pushed when they change (ListJobs every second).
 function events(req, res) {
   const send = sse(res);
   let last = '';
@@ -102,13 +171,23 @@ function events(req, res) {
       const text = JSON.stringify(r.jobs);
       if (text !== last) { last = text; send('jobs', r.jobs); }
     } catch (err) {
-      send('failure', {error: err.details || String(err), code: err.code});
+      last = '';
+      send('failure', errorBody(err));
     }
     if (!stopped) setTimeout(tick, 1000);
   };
   tick();
   req.on('close', () => { stopped = true; });
 }
+
+// A resource name from a user's or a URL's "3" or "runs/3"; empty stays empty.
+function resourceName(collection, id) {
+  if (!id) return '';
+  return id.startsWith(collection + '/') ? id : `${collection}/${id}`;
+}
+
+// A page of a List method: page_size and page_token from the query string, passed through.
+const paging = (q) => ({page_size: Number(q.page_size || 0), page_token: q.page_token || ''});
 
 const STATIC = {
   '/': ['public/index.html', 'text/html'],
@@ -132,45 +211,62 @@ async function route(req, res) {
     return;
   }
   let m;
+  const get = req.method === 'GET';
   try {
-    if (p === '/api/events') return events(req, res);
-    if ((m = p.match(/^\/api\/watch\/([\w-]+)$/))) return watch(req, res, m[1]);
-    if (req.method === 'POST' && (m = p.match(/^\/api\/jobs\/(plan|train|evaluate)$/))) {
-      const body = await readBody(req);
-      const method = {plan: 'SubmitPlan', train: 'SubmitTrain', evaluate: 'SubmitEvaluate'}[m[1]];
-      return sendJson(res, 200, await call(jobs, method, body));
+    if (get && p === '/api/events') return events(req, res);
+    if (get && (m = p.match(/^\/api\/jobs\/(\d+)\/watch$/))) return watch(req, res, `jobs/${m[1]}`);
+    // POST /api/jobs with a Job (experiment, request_id, spec {plan|train|evaluate}): CreateJob.
+    if (req.method === 'POST' && p === '/api/jobs') {
+      const job = await readBody(req);
+      return sendJson(res, 200, await call(jobs, 'CreateJob', {job}));
     }
-    if (req.method === 'POST' && (m = p.match(/^\/api\/jobs\/([\w-]+)\/cancel$/))) {
-      return sendJson(res, 200, await call(jobs, 'CancelJob', {job_id: m[1]}));
+    if (req.method === 'POST' && (m = p.match(/^\/api\/jobs\/(\d+)\/cancel$/))) {
+      return sendJson(res, 200, await call(jobs, 'CancelJob', {name: `jobs/${m[1]}`}));
     }
-    if (p === '/api/jobs') return sendJson(res, 200, (await call(jobs, 'ListJobs', {page_size: 100})).jobs);
-    if ((m = p.match(/^\/api\/jobs\/([\w-]+)$/))) return sendJson(res, 200, await call(jobs, 'GetJob', {job_id: m[1]}));
-    if (p === '/api/runs') return sendJson(res, 200, (await call(query, 'ListRuns', {experiment: q.experiment || '', page_size: 200})).runs);
-    if ((m = p.match(/^\/api\/runs\/(\d+)$/))) return sendJson(res, 200, await call(query, 'GetRun', {run_id: Number(m[1])}));
+    if (!get) return sendJson(res, 405, {error: `${req.method} ${p} is not supported`, code: 12, field_violations: []});
+    if (p === '/api/jobs') {
+      return sendJson(res, 200, await call(jobs, 'ListJobs', {...paging(q), kind: q.kind || 0, state: q.state || 0,
+        experiment: resourceName('experiments', q.experiment)}));
+    }
+    if ((m = p.match(/^\/api\/jobs\/(\d+)$/))) return sendJson(res, 200, await call(jobs, 'GetJob', {name: `jobs/${m[1]}`}));
+    if (p === '/api/experiments') {
+      return sendJson(res, 200, await listAll(runs, 'ListExperiments', {page_size: 1000}, 'experiments'));
+    }
+    if (p === '/api/runs') {
+      return sendJson(res, 200, await call(runs, 'ListRuns', {...paging(q), kind: q.kind || 0,
+        experiment: resourceName('experiments', q.experiment)}));
+    }
+    if ((m = p.match(/^\/api\/runs\/(\d+)$/))) return sendJson(res, 200, await call(runs, 'GetRun', {name: `runs/${m[1]}`}));
     if ((m = p.match(/^\/api\/runs\/(\d+)\/metrics\/([\w.-]+)$/))) {
-      const r = await call(query, 'GetMetricHistory', {run_id: Number(m[1]), key: m[2], max_points: Number(q.max_points || 0)});
-      return sendJson(res, 200, r);
+      return sendJson(res, 200, await call(runs, 'GetMetricHistory',
+          {run: `runs/${m[1]}`, key: m[2], max_points: Number(q.max_points || 0)}));
     }
     if (p === '/api/laps') {
-      const r = await call(query, 'ListLaps', {track: q.track || '', method: q.method || '', run_id: Number(q.run || 0),
-        max_lap_time_s: Number(q.max_time || 0), completed_only: q.completed === '1', page_size: 500});
-      return sendJson(res, 200, r.laps);
+      const r = {...paging(q), track: q.track || '', method: q.method || '', run: resourceName('runs', q.run),
+        completed_only: q.completed === '1'};
+      if (q.max_time) r.max_lap_time_s = Number(q.max_time);  // Optional: only when given.
+      return sendJson(res, 200, await call(laps, 'ListLaps', r));
     }
     if ((m = p.match(/^\/api\/laps\/(\d+)$/))) {
-      const lap = await call(query, 'GetLap', {lap_id: Number(m[1])});
+      const lap = await call(laps, 'GetLap', {name: `laps/${m[1]}`});
       lap.trace = traceColumns(lap.trace);
       return sendJson(res, 200, lap);
     }
+    if (p === '/api/plans') {
+      return sendJson(res, 200, await call(plans, 'ListPlans', {...paging(q), track: q.track || ''}));
+    }
     if ((m = p.match(/^\/api\/plans\/(\d+)$/))) {
-      const plan = await call(query, 'GetPlan', {plan_id: Number(m[1])});
+      const plan = await call(plans, 'GetPlan', {name: `plans/${m[1]}`});
       plan.nodes = traceColumns(plan.nodes);
       return sendJson(res, 200, plan);
     }
-    if (p === '/api/tracks') return sendJson(res, 200, (await call(query, 'ListTracks', {})).tracks);
-    if (p === '/api/info') return sendJson(res, 200, await call(query, 'GetServerInfo', {}));
-    sendJson(res, 404, {error: `no such page: ${p}`});
+    if (p === '/api/tracks') return sendJson(res, 200, await listAll(tracks, 'ListTracks', {page_size: 1000}, 'tracks'));
+    if (p === '/api/info') return sendJson(res, 200, await call(info, 'GetServerInfo', {}));
+    sendJson(res, 404, {error: `no such page: ${p}`, code: 5, field_violations: []});
   } catch (err) {
-    if (err instanceof SyntaxError) return sendJson(res, 400, {error: 'request body is not JSON: ' + err.message});
+    if (err instanceof SyntaxError) {
+      return sendJson(res, 400, {error: 'request body is not JSON: ' + err.message, code: 3, field_violations: []});
+    }
     fail(res, err);
   }
 }

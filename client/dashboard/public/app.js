@@ -1,37 +1,64 @@
-// The dashboard page: jobs (live), a job's curves (live, smoothed, with curriculum stages), the
-// track map of a plan or lap coloured by speed with its sideslip, the laps table and run
-// comparison. Data comes from the bridge (server.js); charts are uPlot.
+// The dashboard page: jobs (live, submit and cancel), a job's curves (live, smoothed, with the
+// curriculum stages and the evaluation laps), the track map of a plan or lap coloured by speed
+// with its sideslip and offset, the laps table and run comparison. Data comes from the bridge
+// (server.js), whose URLs are /api/ + a resource name ("jobs/3" -> /api/jobs/3); charts are
+// uPlot.
 'use strict';
 
 const $ = (id) => document.getElementById(id);
+
+// Fetches JSON from the bridge; a failure throws an Error with the server's message, its gRPC
+// code and the BadRequest field violations ([{field, description}]).
 const api = async (path, init) => {
   const r = await fetch(path, init);
-  const body = await r.json();
-  if (!r.ok) throw new Error(body.error || r.statusText);
+  let body;
+  try { body = await r.json(); } catch (e) { body = {error: `${r.status} ${r.statusText}`}; }
+  if (!r.ok) {
+    const err = new Error(body.error || r.statusText);
+    err.code = body.code;
+    err.violations = body.field_violations || [];
+    throw err;
+  }
   return body;
 };
-const esc = (s) => String(s).replace(/[&<>"]/g, (c) => ({'&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;'}[c]));
-const stateName = (s) => String(s).replace('JOB_STATE_', '').toLowerCase();
-const kindName = (k) => String(k).replace('JOB_KIND_', '').toLowerCase();
+const esc = (s) => String(s === undefined || s === null ? '' : s)
+    .replace(/[&<>"]/g, (c) => ({'&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;'}[c]));
 const fmt = (v, d = 2) => (v === null || v === undefined || Number.isNaN(v) ? '–' : Number(v).toFixed(d));
+const id = (name) => String(name || '').split('/').pop();  // "jobs/3" -> "3".
+const enumName = (v, prefix) => String(v || '').replace(prefix, '').toLowerCase();
+const stateName = (s) => enumName(s, 'JOB_STATE_');
+const kindName = (k) => enumName(k, 'JOB_KIND_');
+const endReason = (r) => enumName(r, 'END_REASON_').replace(/_/g, ' ');
+const presetName = (p) => enumName(p, 'PRESET_').replace(/_/g, '-');
+const presetEnum = (name) => 'PRESET_' + name.toUpperCase().replace(/-/g, '_');
+const seconds = (t) => (t ? t.seconds + t.nanos / 1e9 : null);  // A Timestamp as Unix seconds.
+const clock = (t) => (t ? new Date(seconds(t) * 1000).toLocaleTimeString() : '–');
+const CODES = ['OK', 'CANCELLED', 'UNKNOWN', 'INVALID_ARGUMENT', 'DEADLINE_EXCEEDED', 'NOT_FOUND', 'ALREADY_EXISTS',
+  'PERMISSION_DENIED', 'RESOURCE_EXHAUSTED', 'FAILED_PRECONDITION', 'ABORTED', 'OUT_OF_RANGE', 'UNIMPLEMENTED',
+  'INTERNAL', 'UNAVAILABLE', 'DATA_LOSS', 'UNAUTHENTICATED'];
+const codeName = (c) => CODES[c] || `code ${c}`;
+const ended = (j) => !['queued', 'running', 'unspecified'].includes(stateName(j.state));
 
 // ----- jobs -----------------------------------------------------------------------------------
 
-let jobsById = {};
-let selectedJob = null;
+let jobsByName = {};
+let jobOrder = [];
+let selectedJob = null;   // "jobs/3"
+let selectedSpec = null;  // Its JobSpec (from GetJob: list and watch events carry none).
 
 function renderJobs(jobs) {
-  jobsById = {};
+  jobsByName = {};
+  jobOrder = jobs.map((j) => j.name);
   const rows = jobs.map((j) => {
-    jobsById[j.id] = j;
+    jobsByName[j.name] = j;
     const st = stateName(j.state);
-    return `<tr data-job="${esc(j.id)}" class="${j.id === selectedJob ? 'selected' : ''}">
-      <td>${esc(j.id)}</td><td>${kindName(j.kind)}</td><td class="state-${st}">${st}</td>
+    return `<tr data-job="${esc(j.name)}" class="${j.name === selectedJob ? 'selected' : ''}">
+      <td>${esc(id(j.name))}</td><td>${kindName(j.kind)}</td><td class="state-${st}">${st}</td>
       <td><span class="bar"><span style="width:${Math.round(100 * j.progress)}%"></span></span></td>
-      <td>${esc(j.progress_text).slice(0, 60)}</td></tr>`;
+      <td>${esc(j.progress_text.slice(0, 60))}</td><td>${clock(j.create_time)}</td></tr>`;
   });
-  $('jobs').tBodies[0].innerHTML = rows.join('');
-  if (selectedJob && jobsById[selectedJob]) renderJobDetail(jobsById[selectedJob]);
+  $('jobs').tBodies[0].innerHTML = rows.join('') || '<tr class="empty"><td colspan="6">no jobs yet</td></tr>';
+  if (selectedJob && jobsByName[selectedJob]) renderJobDetail(jobsByName[selectedJob]);
 }
 
 function connectEvents() {
@@ -46,43 +73,192 @@ $('jobs').addEventListener('click', (e) => {
   if (tr) selectJob(tr.dataset.job);
 });
 
+// ----- the submit form ------------------------------------------------------------------------
+
+// The form's settings, by kind: [input id, field of the kind's spec, parse]. A field is sent only
+// when the user filled it in (the API's `optional`: unset is the default, zero is zero).
+const SETTINGS = {
+  plan: [['submit-ds', 'ds_m'], ['submit-mu', 'mu'], ['submit-max-speed', 'max_speed_mps'],
+    ['submit-margin', 'boundary_margin_m']],
+  train: [['submit-episodes', 'episodes'], ['submit-stage2', 'stage2_episode'], ['submit-stage3', 'stage3_episode'],
+    ['submit-seed', 'seed']],
+  evaluate: [['submit-laps', 'laps'], ['submit-seed', 'seed']],
+};
+
+function showKindFields() {
+  const kind = $('submit-kind').value;
+  document.querySelectorAll('#submit-form [data-kinds]').forEach((el) => {
+    el.hidden = !el.dataset.kinds.split(' ').includes(kind);
+  });
+}
+$('submit-kind').addEventListener('change', showKindFields);
+
+// The Job to create from the form, and the request field each input sets ("job.spec.plan.ds_m").
+function jobFromForm() {
+  const kind = $('submit-kind').value;
+  const fields = {};
+  const spec = {};
+  const track = $('submit-track').value.trim();
+  if (track) spec.track = {track: track.includes('/') ? track : `tracks/${track}`};
+  fields[`job.spec.${kind}.track`] = 'submit-track';
+  for (const [input, field] of SETTINGS[kind]) {
+    const text = $(input).value.trim();
+    if (text !== '') spec[field] = Number(text);
+    fields[`job.spec.${kind}.${field}`] = input;
+  }
+  if (kind === 'train') {
+    spec.preset = presetEnum($('submit-preset').value);
+    fields['job.spec.train.preset'] = 'submit-preset';
+  }
+  if (kind === 'evaluate') {
+    const policy = $('submit-policy').value.trim();
+    if (policy) spec.policy_run = policy.includes('/') ? policy : `runs/${policy}`;
+    else spec.classical = true;
+    spec.centreline = $('submit-centreline').checked;
+    fields['job.spec.evaluate.policy_run'] = 'submit-policy';
+  }
+  const job = {spec: {[kind]: spec}, request_id: newRequestId()};
+  const experiment = $('submit-experiment').value.trim();
+  if (experiment) job.experiment = experiment.includes('/') ? experiment : `experiments/${experiment}`;
+  fields['job.experiment'] = 'submit-experiment';
+  return {job, fields};
+}
+
+function newRequestId() {
+  if (window.crypto && crypto.randomUUID) return crypto.randomUUID();
+  return `dash-${Date.now()}-${Math.random().toString(16).slice(2)}`;
+}
+
+// Shows a rejected job's message and field violations beside the form, and marks the inputs
+// they name.
+function showSubmitError(err, fields) {
+  // Each violation as "field: description" (or the description alone when it starts with the
+  // field), but not again when it is the message itself.
+  const list = (err.violations || []).map((v) => {
+    const rest = v.description.startsWith(v.field) ? v.description.slice(v.field.length) : `: ${v.description}`;
+    return v.field + rest === err.message ? '' : `<li><b>${esc(v.field)}</b>${esc(rest)}</li>`;
+  }).join('');
+  $('submit-error').innerHTML = `<div>${esc(err.message)}${err.code ? ` <small>(${codeName(err.code)})</small>` : ''}</div>` +
+      (list ? `<ul class="violations">${list}</ul>` : '');
+  for (const v of err.violations || []) {
+    // The input whose field is the violation's or a parent of it ("job.spec.plan.track.track").
+    const path = Object.keys(fields).filter((f) => v.field === f || v.field.startsWith(f + '.'))
+        .sort((a, b) => b.length - a.length)[0];
+    if (path) { $(fields[path]).classList.add('invalid'); $(fields[path]).title = v.description; }
+  }
+}
+
 $('submit-form').addEventListener('submit', async (e) => {
   e.preventDefault();
-  $('submit-error').textContent = '';
-  const kind = $('submit-kind').value;
-  const body = {track: {name: $('submit-track').value}};
-  if (kind === 'train') {
-    body.preset = $('submit-preset').value;
-    body.episodes = Number($('submit-episodes').value);
-  }
+  $('submit-error').innerHTML = '';
+  document.querySelectorAll('#submit-form .invalid').forEach((el) => { el.classList.remove('invalid'); el.title = ''; });
+  const {job, fields} = jobFromForm();
   try {
-    const job = await api(`/api/jobs/${kind}`, {method: 'POST', body: JSON.stringify(body)});
-    selectJob(job.id);
+    const created = await api('/api/jobs', {method: 'POST', headers: {'Content-Type': 'application/json'},
+      body: JSON.stringify(job)});
+    selectJob(created.name);
   } catch (err) {
-    $('submit-error').textContent = err.message;
+    showSubmitError(err, fields);
   }
 });
 
+// ----- the selected job -----------------------------------------------------------------------
+
+function specText(spec) {
+  if (!spec || !spec.spec) return '';
+  const s = spec[spec.spec];
+  const parts = [];
+  if (s.track) parts.push(s.track.track ? id(s.track.track) : s.track.csv_name || 'upload');
+  if (s.preset) parts.push(presetName(s.preset));
+  if (s.policy_run) parts.push(`policy ${s.policy_run}`);
+  if (s.classical) parts.push('classical controller');
+  if (s.reference_plan) parts.push(`reference ${s.reference_plan}`);
+  for (const k of Object.keys(s)) {
+    if (k.startsWith('_') && s[k]) parts.push(`${s[k]} ${s[s[k]]}`);  // The optional fields that are set.
+  }
+  if (s.until_lap) parts.push('until lap');
+  return parts.join(', ');
+}
+
+function resultHtml(j) {
+  const link = (name) => `<a href="#" data-show="${esc(name)}">${esc(name)}</a>`;
+  if (j.result === 'error') {
+    return `<span class="error">${codeName(j.error.code)}: ${esc(j.error.message)}</span>`;
+  }
+  if (j.result === 'plan_result') {
+    const r = j.plan_result;
+    return `${link(r.plan)} (${link(r.lap)}), lap time ${fmt(r.lap_time_s, 3)} s${r.converged ? ', converged' : ', not converged'}`;
+  }
+  if (j.result === 'train_result') {
+    const r = j.train_result;
+    let s = `${r.episodes_done} episodes, ${r.env_steps} env steps`;
+    if (r.has_checkpoint) s += `, checkpoint at episode ${r.checkpoint_episode}`;
+    if (r._first_lap_time_s) s += `, first lap ${fmt(r.first_lap_time_s, 3)} s at episode ${r.first_lap_episode}`;
+    if (r.best_eval_lap_time_s) s += `, best evaluation lap ${fmt(r.best_eval_lap_time_s, 3)} s`;
+    return s;
+  }
+  if (j.result === 'evaluate_result') {
+    const r = j.evaluate_result;
+    const st = r.statistics || {};
+    let s = `${r.laps.length} lap(s)${r.laps.length ? ` (${link(r.laps[0])} …)` : ''}`;
+    if (st.laps) {
+      s += `, completed ${st.completed_laps}/${st.laps}, best ${fmt(st.lap_time_min_s, 3)} s, mean ` +
+          `${fmt(st.lap_time_avg_s, 3)} s, sideslip max ${fmt(st.sideslip_max_deg, 1)}°`;
+    }
+    return s;
+  }
+  return '';
+}
+
 function renderJobDetail(j) {
   const st = stateName(j.state);
-  let html = `<b>${esc(j.id)}</b> ${kindName(j.kind)}, <span class="state-${st}">${st}</span>, run ${j.run_id}`;
-  if (j.plan_id) html += `, plan ${j.plan_id}`;
-  if (j.lap_time_s) html += `, lap time ${fmt(j.lap_time_s, 3)} s`;
-  if (j.error) html += ` <span class="error">${esc(j.error)}</span>`;
-  if (st === 'queued' || st === 'running') html += ` <button id="cancel-job">cancel</button>`;
+  const start = seconds(j.start_time), end = seconds(j.end_time);
+  let html = `<div><b>${esc(j.name)}</b> ${kindName(j.kind)}, <span class="state-${st}">${st}</span>, ` +
+      `${esc(j.run)}, ${esc(j.experiment)}`;
+  if (start) html += `, started ${clock(j.start_time)}${end ? `, took ${fmt(end - start, 1)} s` : ''}`;
+  if (!ended(j)) html += ` <button id="cancel-job">cancel</button>`;
+  html += '</div>';
+  if (selectedSpec) html += `<div class="spec">${esc(specText(selectedSpec))}</div>`;
+  if (j.progress_text) html += `<div>${esc(j.progress_text)}</div>`;
+  const result = resultHtml(j);
+  if (result) html += `<div class="result">${result}</div>`;
   $('job-detail').innerHTML = html;
   const cancel = $('cancel-job');
-  if (cancel) cancel.onclick = () => api(`/api/jobs/${j.id}/cancel`, {method: 'POST'}).catch(() => {});
+  if (cancel) {
+    cancel.onclick = () => api(`/api/${j.name}/cancel`, {method: 'POST'}).catch((err) => {
+      $('job-detail').insertAdjacentHTML('beforeend', `<div class="error">${esc(err.message)}</div>`);
+    });
+  }
 }
+$('job-detail').addEventListener('click', (e) => {
+  const a = e.target.closest('a[data-show]');
+  if (!a) return;
+  e.preventDefault();
+  show(a.dataset.show);
+});
 
 // ----- live curves ----------------------------------------------------------------------------
 
-const CURVES = [
-  {title: 'Episode return', keys: ['episode_return']},
-  {title: 'Lap time (s): training, evaluation', keys: ['lap_time_s', 'eval_lap_time_s']},
-  {title: 'Losses', keys: ['critic_loss', 'actor_loss']},
-  {title: 'Entropy temperature α', keys: ['alpha']},
-];
+// Charts per job kind. x: 'episode' charts show the curriculum stages; a `raw` series is not
+// smoothed (the sparse evaluation laps, drawn as points).
+const CURVES = {
+  train: [
+    {title: 'Episode return · evaluation laps', x: 'episode', keys: ['episode_return', 'eval_return'], raw: ['eval_return']},
+    {title: 'Lap time s: training · evaluation', x: 'episode', keys: ['lap_time_s', 'eval_lap_time_s'],
+      raw: ['eval_lap_time_s']},
+    {title: 'Progress m · evaluation laps', x: 'episode', keys: ['progress_m', 'eval_progress_m'], raw: ['eval_progress_m']},
+    {title: 'Losses (per update)', x: 'update', keys: ['critic_loss', 'actor_loss']},
+    {title: 'Entropy temperature α (per update)', x: 'update', keys: ['alpha']},
+  ],
+  plan: [
+    {title: 'Lap time s (solver progress)', x: 'iteration', keys: ['lap_time_s'], raw: ['lap_time_s']},
+    {title: 'Max scaled defect', x: 'iteration', keys: ['max_scaled_defect'], raw: ['max_scaled_defect']},
+  ],
+  evaluate: [
+    {title: 'Lap time s (per lap)', x: 'lap', keys: ['lap_time_s'], raw: ['lap_time_s']},
+    {title: 'Progress m (per lap)', x: 'lap', keys: ['progress_m'], raw: ['progress_m']},
+  ],
+};
 const COLOURS = ['#1565c0', '#c62828', '#2e7d32', '#6a1b9a'];
 let series = {};       // key -> Map(step -> value)
 let stages = [];       // [{step (episode), stage}]
@@ -90,10 +266,11 @@ let charts = [];
 let watchSource = null;
 let redrawPending = false;
 
+// Exponential moving average over the values that are there; gaps stay gaps.
 function smooth(values, alpha) {
   let acc = null;
   return values.map((v) => {
-    if (v === null || Number.isNaN(v)) return acc;
+    if (v === null || Number.isNaN(v)) return null;
     acc = acc === null ? v : alpha * acc + (1 - alpha) * v;
     return acc;
   });
@@ -123,21 +300,26 @@ function stagePlugin() {
   }]}};
 }
 
-function buildCharts() {
+function buildCharts(kind) {
   $('curves').innerHTML = '';
-  charts = CURVES.map((c, i) => {
+  charts = (CURVES[kind] || []).map((c) => {
     const div = document.createElement('div');
     div.className = 'curve';
     div.id = `curve-${c.keys[0]}`;
     div.dataset.points = '0';
     $('curves').appendChild(div);
+    const raw = c.raw || [];
     const u = new uPlot({
       title: c.title, width: 360, height: 200, plugins: [stagePlugin()],
-      scales: {x: {time: false}}, axes: [{}, {size: 70}],
-      series: [{label: 'step'}, ...c.keys.map((k, j) => ({label: k, stroke: COLOURS[j], spanGaps: true}))],
+      scales: {x: {time: false}}, axes: [{label: c.x, labelSize: 20}, {size: 70}],
+      series: [{label: c.x}, ...c.keys.map((k, j) => ({label: k, stroke: COLOURS[j], spanGaps: true,
+        points: raw.includes(k) ? {show: true, size: 5, fill: COLOURS[j]} : {}}))],
     }, [[], ...c.keys.map(() => [])], div);
-    u.__episodeAxis = !['critic_loss', 'alpha'].includes(c.keys[0]);
-    return {u, div, keys: c.keys};
+    u.__episodeAxis = c.x === 'episode';
+    const caption = document.createElement('div');
+    caption.className = 'caption';
+    div.appendChild(caption);
+    return {u, div, caption, keys: c.keys, raw};
   });
 }
 
@@ -147,17 +329,28 @@ function redraw() {
   $('smoothing-value').textContent = alpha.toFixed(2);
   for (const c of charts) {
     const steps = [...new Set(c.keys.flatMap((k) => [...(series[k] || new Map()).keys()]))].sort((a, b) => a - b);
-    const data = [steps, ...c.keys.map((k) => smooth(steps.map((s) => (series[k] && series[k].has(s) ? series[k].get(s) : null)), alpha))];
-    c.u.setData(data);
-    c.div.dataset.points = String((series[c.keys[0]] || new Map()).size);
+    const column = (k) => steps.map((s) => (series[k] && series[k].has(s) ? series[k].get(s) : null));
+    c.u.setData([steps, ...c.keys.map((k) => (c.raw.includes(k) ? column(k) : smooth(column(k), alpha)))]);
+    const main = series[c.keys[0]] || new Map();
+    c.div.dataset.points = String(main.size);
+    const parts = [`${main.size} points`];
+    if (main.size) parts.push(`last at ${Math.max(...main.keys())}: ${fmt(main.get(Math.max(...main.keys())), 3)}`);
+    for (const k of c.keys.slice(1)) if (series[k] && series[k].size) parts.push(`${series[k].size} ${k}`);
+    c.caption.textContent = parts.join(', ');
   }
+  $('stages').textContent = stages.length ?
+    'curriculum: ' + stages.map((s) => `stage ${s.stage} from episode ${s.step}`).join(', ') : '';
 }
 const scheduleRedraw = () => { if (!redrawPending) { redrawPending = true; requestAnimationFrame(redraw); } };
 $('smoothing').addEventListener('input', scheduleRedraw);
 
 function addMetrics(metrics) {
   for (const m of metrics) {
-    if (m.key === 'stage_change') { stages.push({step: m.step, stage: m.value}); continue; }
+    if (m.key === 'stage_change') {
+      if (!stages.some((s) => s.step === m.step)) stages.push({step: m.step, stage: m.value});
+      stages.sort((a, b) => a.step - b.step);
+      continue;
+    }
     if (!series[m.key]) series[m.key] = new Map();
     series[m.key].set(m.step, m.value === null ? NaN : m.value);
   }
@@ -165,58 +358,71 @@ function addMetrics(metrics) {
 }
 
 let selection = 0;  // Bumped on every selection: late answers for an older one are dropped.
+let shown = null;   // The plan or lap on the map.
 
-async function selectJob(id) {
+// What a job has to show on the map: its plan, or its first lap.
+function jobMapName(j) {
+  if (j.result === 'plan_result' && j.plan_result.plan) return j.plan_result.plan;
+  if (j.result === 'evaluate_result' && j.evaluate_result.laps.length) return j.evaluate_result.laps[0];
+  return null;
+}
+
+async function selectJob(name) {
   const mine = ++selection;
-  selectedJob = id;
+  selectedJob = name;
+  selectedSpec = null;
   if (watchSource) { watchSource.close(); watchSource = null; }
   series = {};
   stages = [];
-  let job = jobsById[id];
-  try { job = await api(`/api/jobs/${id}`); } catch (e) { return; }
+  let job;
+  try { job = await api(`/api/${name}`); } catch (e) { $('job-detail').textContent = e.message; return; }
   if (mine !== selection) return;
-  $('job-title').textContent = `Job ${id}`;
-  renderJobDetail(job);
-  renderJobs(Object.values(jobsById).sort((a, b) => Number(b.id.split('-')[1]) - Number(a.id.split('-')[1])));
-  const train = kindName(job.kind) === 'train';
-  $('curves-controls').hidden = !train;
-  if (train) {
-    buildCharts();
-    // What is stored so far, then the live stream from the job's latest event on.
-    const keys = ['episode_return', 'lap_time_s', 'eval_lap_time_s', 'critic_loss', 'actor_loss', 'alpha',
-      'stage_change'];
-    await Promise.all(keys.map(async (k) => {
-      try {
-        const h = await api(`/api/runs/${job.run_id}/metrics/${k}?max_points=5000`);
-        if (mine === selection) addMetrics(h.steps.map((s, i) => ({key: k, step: s, value: h.values[i]})));
-      } catch (e) { /* no such metric yet */ }
-    }));
+  selectedSpec = job.spec;
+  if (!selectedSpec && job.run) {  // The run has the job's spec too.
+    try { selectedSpec = (await api(`/api/${job.run}`)).spec; } catch (e) { /* shown without it */ }
     if (mine !== selection) return;
-  } else {
-    $('curves').innerHTML = '';
-    charts = [];
   }
-  const source = new EventSource(`/api/watch/${id}?after=${job.last_sequence || 0}`);
+  jobsByName[name] = job;
+  $('job-title').textContent = `Job ${id(name)}`;
+  renderJobDetail(job);
+  document.querySelectorAll('#jobs tr[data-job]').forEach((tr) => tr.classList.toggle('selected', tr.dataset.job === name));
+  const kind = kindName(job.kind);
+  $('curves-controls').hidden = kind !== 'train';
+  buildCharts(kind);
+  // What is stored so far, then the live stream from the job's latest event on.
+  const keys = [...new Set((CURVES[kind] || []).flatMap((c) => c.keys))];
+  if (kind === 'train') keys.push('stage_change');
+  await Promise.all(keys.map(async (k) => {
+    try {
+      const h = await api(`/api/${job.run}/metrics/${k}?max_points=5000`);
+      if (mine === selection) addMetrics(h.steps.map((s, i) => ({key: k, step: s, value: h.values[i]})));
+    } catch (e) { /* no such metric yet */ }
+  }));
+  if (mine !== selection) return;
+  scheduleRedraw();
+  const first = jobMapName(job);
+  if (first) show(first);
+  else clearMap();
+  if (ended(job)) return;
+  const source = new EventSource(`/api/${name}/watch?after=${job.last_sequence || 0}`);
   watchSource = source;
   source.addEventListener('metrics', (e) => { if (mine === selection) addMetrics(JSON.parse(e.data)); });
   source.addEventListener('job', (e) => {
     if (mine !== selection) return;
     const j = JSON.parse(e.data);
-    jobsById[j.id] = j;
+    jobsByName[j.name] = j;
     renderJobDetail(j);
-    if (j.plan_id && stateName(j.state) === 'succeeded') showPlan(j.plan_id);
+    const m = jobMapName(j);
+    if (m && m !== shown && ended(j)) show(m);
   });
   // The stream ended with the job, or failed for good (e.g. an unknown job): no reconnects.
   source.addEventListener('end', () => source.close());
   source.addEventListener('failure', () => source.close());
-  if (job.plan_id) showPlan(job.plan_id);
-  else if (job.lap_ids && job.lap_ids.length) showLap(job.lap_ids[0]);
-  else clearMap();
 }
 
-// ----- track map and sideslip -----------------------------------------------------------------
+// ----- track map, sideslip and offset ---------------------------------------------------------
 
-let sideslipChart = null;
+let traceChart = null;
 
 function speedColour(v, lo, hi) {
   const t = hi > lo ? (v - lo) / (hi - lo) : 0.5;
@@ -224,18 +430,24 @@ function speedColour(v, lo, hi) {
   return `hsl(${hue}, 85%, 45%)`;
 }
 
-function drawMap(title, x, y, speed, along, sideslipRad) {
+const minOf = (a) => a.reduce((m, v) => (v < m ? v : m), Infinity);
+const maxOf = (a) => a.reduce((m, v) => (v > m ? v : m), -Infinity);
+
+// Draws a trace ({column: values}: x_m, y_m, speed_mps, time_s, sideslip_rad, offset_m).
+function drawMap(title, t) {
   $('map-title').textContent = title;
   const canvas = $('map');
   const ctx = canvas.getContext('2d');
   ctx.clearRect(0, 0, canvas.width, canvas.height);
+  const x = t.x_m || [], y = t.y_m || [], speed = t.speed_mps || [];
   const n = Math.min(x.length, y.length, speed.length);
+  canvas.dataset.points = String(n);
   if (n < 2) return;
-  const minX = Math.min(...x), maxX = Math.max(...x), minY = Math.min(...y), maxY = Math.max(...y);
+  const minX = minOf(x), maxX = maxOf(x), minY = minOf(y), maxY = maxOf(y);
   const scale = 0.9 * Math.min(canvas.width / (maxX - minX || 1), canvas.height / (maxY - minY || 1));
   const ox = (canvas.width - scale * (maxX - minX)) / 2, oy = (canvas.height - scale * (maxY - minY)) / 2;
   const px = (i) => ox + scale * (x[i] - minX), py = (i) => canvas.height - (oy + scale * (y[i] - minY));
-  const lo = Math.min(...speed), hi = Math.max(...speed);
+  const lo = minOf(speed), hi = maxOf(speed);
   ctx.lineWidth = 3;
   for (let i = 1; i < n; i++) {
     ctx.strokeStyle = speedColour(speed[i], lo, hi);
@@ -244,87 +456,178 @@ function drawMap(title, x, y, speed, along, sideslipRad) {
     ctx.lineTo(px(i), py(i));
     ctx.stroke();
   }
-  canvas.dataset.points = String(n);
   $('map-legend').innerHTML = `speed <span style="color:${speedColour(lo, lo, hi)}">${fmt(lo, 1)}</span> … ` +
       `<span style="color:${speedColour(hi, lo, hi)}">${fmt(hi, 1)}</span> m/s`;
-  const deg = sideslipRad.map((b) => (b * 180) / Math.PI);
-  if (!sideslipChart) {
-    sideslipChart = new uPlot({width: 420, height: 240, scales: {x: {time: false}},
-      series: [{label: 'time s'}, {label: 'sideslip °', stroke: '#c62828'}]}, [along, deg], $('sideslip'));
+  const along = t.time_s || [];
+  const deg = (t.sideslip_rad || []).map((b) => (b * 180) / Math.PI);
+  const offset = t.offset_m || along.map(() => null);
+  const data = [along, deg, offset];
+  if (!traceChart) {
+    traceChart = new uPlot({width: 420, height: 240, scales: {x: {time: false}, deg: {}, m: {}},
+      axes: [{label: 'time s', labelSize: 20}, {scale: 'deg', label: 'sideslip °', labelSize: 20},
+        {scale: 'm', side: 1, label: 'offset m', labelSize: 20, grid: {show: false}}],
+      series: [{label: 'time s'}, {label: 'sideslip °', stroke: '#c62828', scale: 'deg'},
+        {label: 'offset m', stroke: '#1565c0', scale: 'm'}]}, data, $('sideslip'));
   } else {
-    sideslipChart.setData([along, deg]);
+    traceChart.setData(data);
   }
 }
 
 function clearMap() {
+  shown = null;
   const canvas = $('map');
   canvas.getContext('2d').clearRect(0, 0, canvas.width, canvas.height);
   canvas.dataset.points = '0';
   $('map-title').textContent = 'Track map (select a plan, a lap, or a plan or evaluate job)';
   $('map-legend').textContent = '';
-  if (sideslipChart) sideslipChart.setData([[], []]);
+  if (traceChart) traceChart.setData([[], [], []]);
 }
 
-async function showPlan(id) {
-  const p = await api(`/api/plans/${id}`);
-  drawMap(`Plan ${id}: ${p.track}, ${fmt(p.lap_time_s, 3)} s`, p.nodes.x_m, p.nodes.y_m, p.nodes.speed_mps,
-          p.nodes.time_s, p.nodes.sideslip_rad);
+// Draws a plan ("plans/2") or a lap ("laps/4") on the map.
+async function show(name) {
+  shown = name;
+  try {
+    if (name.startsWith('plans/')) {
+      const p = await api(`/api/${name}`);
+      if (shown !== name) return;
+      drawMap(`Plan ${id(name)}: ${p.track}, ${fmt(p.lap_time_s, 3)} s${p.converged ? '' : ' (not converged)'}`, p.nodes);
+    } else {
+      const l = await api(`/api/${name}`);
+      if (shown !== name) return;
+      drawMap(`Lap ${id(name)}: ${l.track}, ${l.method}, ${l.completed ? fmt(l.lap_time_s, 3) + ' s' : endReason(l.end_reason)}`,
+          l.trace);
+    }
+  } catch (err) {
+    $('map-title').textContent = `${name}: ${err.message}`;
+  }
 }
 
-async function showLap(id) {
-  const l = await api(`/api/laps/${id}`);
-  drawMap(`Lap ${id}: ${l.track}, ${l.method}, ${l.completed ? fmt(l.lap_time_s, 3) + ' s' : l.end_reason}`,
-          l.trace.x_m, l.trace.y_m, l.trace.speed_mps, l.trace.time_s, l.trace.sideslip_rad);
+// ----- laps -----------------------------------------------------------------------------------
+
+let lapQuery = null;  // The filter of the rows shown; a page token is valid with it only.
+
+function lapRow(l) {
+  const s = l.statistics || {};
+  return `<tr data-lap="${esc(l.name)}"><td>${esc(id(l.name))}</td><td>${esc(id(l.run))}</td>
+    <td>${esc(l.track)}</td><td>${esc(l.method)}</td><td>${l.completed ? fmt(l.lap_time_s, 3) : esc(endReason(l.end_reason))}</td>
+    <td>${fmt(s.sideslip_max_deg, 1)}</td><td>${fmt(s.speed_max_mps, 1)} / ${fmt(s.speed_avg_mps, 1)}</td>
+    <td>${fmt(s.yaw_error_max_deg, 1)}</td><td>${fmt(s.offset_max_m, 2)} / ${fmt(s.offset_avg_m, 2)}</td></tr>`;
 }
 
-// ----- laps and runs --------------------------------------------------------------------------
-
-async function loadLaps() {
-  const q = new URLSearchParams({track: $('lap-track').value, method: $('lap-method').value,
-    max_time: $('lap-max').value || 0, completed: $('lap-completed').checked ? '1' : '0'});
-  const laps = await api(`/api/laps?${q}`);
-  $('laps').tBodies[0].innerHTML = laps.map((l) => `<tr data-lap="${l.id}"><td>${l.id}</td><td>${l.run_id}</td>
-    <td>${esc(l.track)}</td><td>${esc(l.method)}</td><td>${l.completed ? fmt(l.lap_time_s, 3) : esc(l.end_reason)}</td>
-    <td>${fmt(l.sideslip_max_deg, 1)}</td><td>${fmt(l.speed_max_mps, 1)} / ${fmt(l.speed_avg_mps, 1)}</td>
-    <td>${fmt(l.yaw_error_max_deg, 1)}</td><td>${fmt(l.offset_max_m, 2)} / ${fmt(l.offset_avg_m, 2)}</td></tr>`).join('');
+async function loadLaps(more) {
+  $('lap-error').textContent = '';
+  if (!more) {
+    lapQuery = new URLSearchParams({track: $('lap-track').value.trim(), method: $('lap-method').value.trim(),
+      run: $('lap-run').value.trim(), completed: $('lap-completed').checked ? '1' : '0', page_size: '100'});
+    if ($('lap-max').value.trim() !== '') lapQuery.set('max_time', $('lap-max').value.trim());
+    lapQuery.delete('page_token');
+  }
+  try {
+    const r = await api(`/api/laps?${lapQuery}`);
+    const body = $('laps').tBodies[0];
+    if (!more) body.innerHTML = '';
+    body.insertAdjacentHTML('beforeend', r.laps.map(lapRow).join(''));
+    if (!body.rows.length) body.innerHTML = '<tr class="empty"><td colspan="9">no laps match</td></tr>';
+    lapQuery.set('page_token', r.next_page_token);
+    $('laps-more').hidden = !r.next_page_token;
+  } catch (err) {
+    $('lap-error').textContent = err.message;
+  }
 }
-$('lap-filters').addEventListener('submit', (e) => { e.preventDefault(); loadLaps().catch(() => {}); });
+$('lap-filters').addEventListener('submit', (e) => { e.preventDefault(); loadLaps(false); });
+$('laps-more').addEventListener('click', () => loadLaps(true));
 $('laps').addEventListener('click', (e) => {
   const tr = e.target.closest('tr[data-lap]');
-  if (tr) showLap(Number(tr.dataset.lap));
+  if (tr) show(tr.dataset.lap);
 });
 
-async function loadRuns() {
-  const runs = await api('/api/runs');
-  $('runs').tBodies[0].innerHTML = runs.map((r) => `<tr><td><input type="checkbox" value="${r.id}"></td>
-    <td>${r.id}</td><td>${esc(r.experiment)}</td><td>${kindName(r.kind)}</td><td>${esc(r.status)}</td>
-    <td>${esc(Object.entries(r.params).map(([k, v]) => `${k}=${v}`).join(' '))}</td></tr>`).join('');
+// ----- runs and their comparison --------------------------------------------------------------
+
+let runPages = 1;  // Pages of runs shown; a refresh reloads as many.
+
+function runRow(r, checked) {
+  return `<tr><td><input type="checkbox" value="${esc(r.name)}"${checked.has(r.name) ? ' checked' : ''}></td>
+    <td>${esc(id(r.name))}</td><td>${esc(id(r.experiment))}</td><td>${kindName(r.kind)}</td>
+    <td class="state-${stateName(r.state)}">${stateName(r.state)}</td>
+    <td>${r.has_checkpoint ? `episode ${r.checkpoint_episode}` : ''}</td>
+    <td>${esc(Object.entries(r.params).sort().map(([k, v]) => `${k}=${v}`).join(' '))}</td></tr>`;
 }
+
+async function loadRuns() {
+  const checked = new Set([...document.querySelectorAll('#runs input:checked')].map((c) => c.value));
+  const experiment = $('run-experiment').value;
+  const rows = [];
+  let token = '';
+  let pages = 0;
+  do {
+    const q = new URLSearchParams({experiment, page_size: '50', page_token: token});
+    const r = await api(`/api/runs?${q}`);
+    rows.push(...r.runs);
+    token = r.next_page_token;
+    pages++;
+  } while (token && pages < runPages);
+  if (experiment !== $('run-experiment').value) return;
+  $('runs').tBodies[0].innerHTML = rows.map((r) => runRow(r, checked)).join('') ||
+      '<tr class="empty"><td colspan="7">no runs yet</td></tr>';
+  $('runs-more').hidden = !token;
+}
+
+async function loadExperiments() {
+  const experiments = await api('/api/experiments');
+  const select = $('run-experiment');
+  const current = select.value;
+  select.innerHTML = '<option value="">all experiments</option>' + experiments.map((e) =>
+    `<option value="${esc(e.name)}">${esc(id(e.name))} (${e.run_count})</option>`).join('');
+  select.value = experiments.some((e) => e.name === current) ? current : '';
+}
+$('run-experiment').addEventListener('change', () => { runPages = 1; loadRuns().catch(() => {}); });
+$('runs-more').addEventListener('click', () => { runPages++; loadRuns().catch(() => {}); });
+
 $('compare').addEventListener('click', async () => {
-  const ids = [...document.querySelectorAll('#runs input:checked')].map((c) => c.value);
-  const runs = await Promise.all(ids.map((id) => api(`/api/runs/${id}`)));
+  const names = [...document.querySelectorAll('#runs input:checked')].map((c) => c.value);
+  let runs;
+  try {
+    runs = await Promise.all(names.map((name) => api(`/api/${name}`)));
+  } catch (err) {
+    $('comparison').innerHTML = `<tr><td class="error">${esc(err.message)}</td></tr>`;
+    return;
+  }
   const keys = new Set();
-  runs.forEach((r) => { Object.keys(r.params).forEach((k) => keys.add('param ' + k)); Object.keys(r.latest_metrics).forEach((k) => keys.add('metric ' + k)); });
+  runs.forEach((r) => {
+    Object.keys(r.params).forEach((k) => keys.add('param ' + k));
+    Object.keys(r.latest_metrics).forEach((k) => keys.add('metric ' + k));
+  });
   const cell = (r, k) => {
     const [kind, name] = k.split(' ');
     const v = kind === 'param' ? r.params[name] : r.latest_metrics[name];
-    return v === undefined ? '–' : esc(typeof v === 'number' ? v.toPrecision(6) : v);
+    if (v === undefined) return '–';
+    return esc(typeof v === 'number' ? v.toPrecision(6) : v === null ? 'NaN' : v);
   };
-  $('comparison').innerHTML = `<tr><th></th>${runs.map((r) => `<th>run ${r.id}</th>`).join('')}</tr>` +
-    `<tr><td>status</td>${runs.map((r) => `<td>${esc(r.status)}</td>`).join('')}</tr>` +
-    [...keys].sort().map((k) => `<tr><td>${esc(k)}</td>${runs.map((r) => `<td>${cell(r, k)}</td>`).join('')}</tr>`).join('');
+  const row = (label, f) => `<tr><td>${label}</td>${runs.map((r) => `<td>${f(r)}</td>`).join('')}</tr>`;
+  $('comparison').innerHTML = `<tr><th></th>${runs.map((r) => `<th>${esc(r.name)}</th>`).join('')}</tr>` +
+    row('experiment', (r) => esc(id(r.experiment))) +
+    row('kind', (r) => kindName(r.kind)) +
+    row('state', (r) => `<span class="state-${stateName(r.state)}">${stateName(r.state)}</span>` +
+        (r.error ? ` <span class="error">${esc(r.error.message)}</span>` : '')) +
+    row('seed', (r) => esc(r.seed)) +
+    row('duration s', (r) => (r.start_time && r.end_time ? fmt(seconds(r.end_time) - seconds(r.start_time), 1) : '–')) +
+    row('checkpoint', (r) => (r.has_checkpoint ? `episode ${r.checkpoint_episode}` : '–')) +
+    [...keys].sort().map((k) => row(esc(k), (r) => cell(r, k))).join('');
 });
 
 async function start() {
+  showKindFields();
   try {
     const info = await api('/api/info');
-    $('server-info').textContent = `driftlabd ${info.version} · ${info.database} · ${info.workers} worker(s)`;
+    $('server-info').textContent = `driftlabd ${info.version} · ${info.database} · ${info.workers} worker(s) · ` +
+        `sessions ${info.open_sessions}/${info.max_sessions}`;
   } catch (e) {
     $('server-info').textContent = `server unreachable: ${e.message}`;
   }
   connectEvents();
-  loadLaps().catch(() => {});
-  loadRuns().catch(() => {});
-  setInterval(() => { loadRuns().catch(() => {}); }, 5000);
+  loadLaps(false);
+  const refreshRuns = () => loadExperiments().catch(() => {}).then(() => loadRuns()).catch(() => {});
+  refreshRuns();
+  setInterval(refreshRuns, 5000);
 }
 start();

@@ -1,13 +1,21 @@
 #!/usr/bin/env node
 // The dashboard in a real browser (Debian's chromium through playwright-core), against a real
-// driftlabd and the bridge: the page loads, a plan job's map is drawn, a training job's curve
-// appears and grows while it runs, and the laps table lists the plan's lap.
+// driftlabd and the bridge, asserting what a person would see: the page loads; a bad plan from
+// the form is refused with the server's message naming the bad field; a plan job draws its
+// track map (inked, in several speed colours); a training job's curve appears and grows while it
+// runs, with its curriculum stages, and cancel shows it cancelled; the laps table lists the
+// plan's lap, draws it, and filters; selected runs compare. And the bridge's job stream resumes
+// from Last-Event-ID.
 //
-//   node client/dashboard/test/browser_test.js [--bin build/bin]
+//   DRIFTLAB_BIN_DIR=build/bin node client/dashboard/test/browser_test.js
+//
+// DRIFTLAB_BIN_DIR holds driftlabd (default build/bin); CHROMIUM the browser (/usr/bin/chromium);
+// DASHBOARD_SCREENSHOT=FILE.png saves the page at the end.
 'use strict';
 
 const {spawn} = require('child_process');
 const fs = require('fs');
+const http = require('http');
 const os = require('os');
 const path = require('path');
 const {chromium} = require('playwright-core');
@@ -32,6 +40,49 @@ function startAndWait(cmd, args, pattern, what) {
   });
 }
 
+function check(ok, what) {
+  if (!ok) throw new Error(what);
+}
+
+const text = async (page, selector) => (await page.innerText(selector)).replace(/\s+/g, ' ').trim();
+
+// The SSE events of GET url with the given Last-Event-ID, until the stream ends: [{id, event}].
+function readEvents(url, lastEventId) {
+  return new Promise((resolve, reject) => {
+    const req = http.get(url, {headers: {'Last-Event-ID': String(lastEventId)}}, (res) => {
+      let body = '';
+      res.on('data', (d) => { body += d; });
+      res.on('end', () => {
+        resolve(body.split('\n\n').filter((b) => /event:/.test(b)).map((b) => ({
+          id: (b.match(/^id: (\d+)$/m) || [])[1], event: b.match(/^event: (\w+)$/m)[1]})));
+      });
+    });
+    req.on('error', reject);
+    req.setTimeout(20000, () => req.destroy(new Error('the watch stream did not end')));
+  });
+}
+
+// Pixels drawn on the map and how many speed colours (hue buckets of 30°) they use.
+function mapInk(page) {
+  return page.evaluate(() => {
+    const c = document.getElementById('map');
+    const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+    let inked = 0;
+    const hues = new Set();
+    for (let i = 0; i < d.length; i += 4) {
+      if (d[i + 3] === 0) continue;
+      inked++;
+      const [r, g, b] = [d[i], d[i + 1], d[i + 2]];
+      const max = Math.max(r, g, b), min = Math.min(r, g, b);
+      if (max - min < 60) continue;  // Grey edges of the antialiasing.
+      let h = max === r ? (g - b) / (max - min) : max === g ? 2 + (b - r) / (max - min) : 4 + (r - g) / (max - min);
+      h = (h * 60 + 360) % 360;
+      hues.add(Math.floor(h / 30));
+    }
+    return {inked, hues: hues.size};
+  });
+}
+
 async function main() {
   const tmp = fs.mkdtempSync(path.join(os.tmpdir(), 'driftlab-dash-'));
   const procs = [];
@@ -46,55 +97,121 @@ async function main() {
     const url = bridge.match[1];
 
     browser = await chromium.launch({executablePath: CHROMIUM, args: ['--no-sandbox', '--headless=new']});
-    const page = await browser.newPage();
+    const page = await browser.newPage({viewport: {width: 1400, height: 1000}});
     const errors = [];
     page.on('pageerror', (e) => errors.push(String(e)));
     await page.goto(url);
     await page.waitForFunction(() => document.getElementById('server-info').textContent.startsWith('driftlabd'));
-    console.log('page loaded:', await page.textContent('#server-info'));
+    console.log('page loaded:', await text(page, '#server-info'));
+    await page.waitForFunction(() => /no jobs yet/.test(document.getElementById('jobs').textContent));
 
-    // A plan job from the form: the map draws the plan.
+    // A bad plan from the form: the server's message and the bad field beside the form, the input
+    // marked, and no job.
     await page.selectOption('#submit-kind', 'plan');
     await page.fill('#submit-track', 'senato');
-    await page.click('#submit-form button');
-    await page.waitForFunction(() => Number(document.getElementById('map').dataset.points) > 100, null, {timeout: 60000});
-    console.log('plan drawn with', await page.getAttribute('#map', 'data-points'), 'points');
-    // The canvas really has coloured pixels.
-    const inked = await page.evaluate(() => {
-      const c = document.getElementById('map');
-      const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
-      let n = 0;
-      for (let i = 3; i < d.length; i += 4) n += d[i] > 0;
-      return n;
-    });
-    if (inked < 500) throw new Error(`the map has only ${inked} drawn pixels`);
+    await page.fill('#submit-ds', '500');
+    await page.click('#submit-form button[type=submit]');
+    await page.waitForFunction(() => document.getElementById('submit-error').textContent.length > 0);
+    const refusal = await text(page, '#submit-error');
+    console.log('bad plan refused:', refusal);
+    check(/job\.spec\.plan\.ds_m/.test(refusal), `the refusal does not name job.spec.plan.ds_m: ${refusal}`);
+    check(/INVALID_ARGUMENT/.test(refusal), `the refusal does not say INVALID_ARGUMENT: ${refusal}`);
+    check(/500/.test(refusal), `the refusal does not quote the bad value 500: ${refusal}`);
+    check(await page.$eval('#submit-ds', (e) => e.classList.contains('invalid')), 'the ds input is not marked invalid');
+    await page.waitForTimeout(1500);  // A list update would show a job by now.
+    check(/no jobs yet/.test(await text(page, '#jobs')), 'a refused plan made a job');
 
-    // A training job: its return curve appears and grows while it runs.
+    // A plan job from the form: the error goes, the job succeeds and the map draws the plan.
+    await page.fill('#submit-ds', '');
+    await page.click('#submit-form button[type=submit]');
+    await page.waitForFunction(() => /^Plan \d+: senato/.test(document.getElementById('map-title').textContent),
+      null, {timeout: 90000});
+    check((await text(page, '#submit-error')) === '', 'the old refusal is still shown');
+    check(!(await page.$eval('#submit-ds', (e) => e.classList.contains('invalid'))), 'the ds input is still marked');
+    const planDetail = await text(page, '#job-detail');
+    console.log('plan job:', planDetail);
+    check(/succeeded/.test(planDetail) && /lap time \d+\.\d{3} s/.test(planDetail), `plan job detail: ${planDetail}`);
+    console.log('map:', await text(page, '#map-title'), '|', await text(page, '#map-legend'));
+    const planInk = await mapInk(page);
+    console.log('map ink:', planInk);
+    check(planInk.inked > 1000, `the map has only ${planInk.inked} drawn pixels`);
+    check(planInk.hues >= 3, `the map uses ${planInk.hues} colours, not a speed scale`);
+    check(/speed \d+\.\d … \d+\.\d m\/s/.test(await text(page, '#map-legend')), 'no speed legend');
+    await page.waitForFunction(() => /succeeded/.test(document.querySelector('#jobs tbody tr').innerText), null,
+      {timeout: 5000});
+
+    // The bridge's stream resumes after Last-Event-ID: an ended job replays only what followed.
+    const planName = await page.$eval('#jobs tbody tr', (tr) => tr.dataset.job);
+    const planJob = await page.evaluate((n) => fetch(`/api/${n}`).then((r) => r.json()), planName);
+    const resumed = await readEvents(`${url}api/${planName}/watch`, planJob.last_sequence - 1);
+    console.log(`watch ${planName} after ${planJob.last_sequence - 1}:`, JSON.stringify(resumed));
+    check(resumed.length === 2 && Number(resumed[0].id) === planJob.last_sequence && resumed[1].event === 'end',
+      `the resumed stream is not [event ${planJob.last_sequence}, end]`);
+
+    // A training job with a short curriculum: its return curve appears and grows while it runs,
+    // the stage boundaries are listed, and cancel shows it cancelled.
     await page.selectOption('#submit-kind', 'train');
-    await page.selectOption('#submit-preset', 'cl-rl');
+    await page.selectOption('#submit-preset', 'cl-tgrl');
     await page.fill('#submit-track', 'straight');
     await page.fill('#submit-episodes', '100000');
-    await page.click('#submit-form button');
+    await page.fill('#submit-stage2', '2');
+    await page.fill('#submit-stage3', '4');
+    await page.click('#submit-form button[type=submit]');
+    const points = async () => Number(((await text(page, '#curve-episode_return .caption')).match(/^(\d+) points/) || [])[1]);
     await page.waitForFunction(() => {
-      const d = document.getElementById('curve-episode_return');
-      return d && Number(d.dataset.points) >= 2;
+      const c = document.querySelector('#curve-episode_return .caption');
+      return c && Number((c.textContent.match(/^(\d+) points/) || [])[1]) >= 2;
     }, null, {timeout: 60000});
-    const first = Number(await page.getAttribute('#curve-episode_return', 'data-points'));
-    await page.waitForFunction((n) => Number(document.getElementById('curve-episode_return').dataset.points) > n + 2,
-      first, {timeout: 60000});
-    const later = Number(await page.getAttribute('#curve-episode_return', 'data-points'));
-    console.log(`return curve grew from ${first} to ${later} points`);
-    const state = await page.textContent('#job-detail');
-    if (!/running/.test(state)) throw new Error(`the training job is not shown running: ${state}`);
+    const first = await points();
+    await page.waitForFunction((n) => Number((document.querySelector('#curve-episode_return .caption').textContent
+      .match(/^(\d+) points/) || [])[1]) > n + 2, first, {timeout: 60000});
+    const later = await points();
+    console.log(`return curve grew from ${first} to ${later} points:`, await text(page, '#curve-episode_return .caption'));
+    await page.waitForFunction(() => /stage 3 from episode 4/.test(document.getElementById('stages').textContent),
+      null, {timeout: 60000});
+    console.log(await text(page, '#stages'));
+    const trainDetail = await text(page, '#job-detail');
+    check(/running/.test(trainDetail), `the training job is not shown running: ${trainDetail}`);
+    check(/cl-tgrl/.test(trainDetail) && /straight/.test(trainDetail), `the job's spec is not shown: ${trainDetail}`);
     await page.click('#cancel-job');
-    await page.waitForFunction(() => /cancelled/.test(document.getElementById('job-detail').textContent), null, {timeout: 60000});
+    await page.waitForFunction(() => /cancelled/.test(document.getElementById('job-detail').textContent), null,
+      {timeout: 60000});
+    const cancelled = await text(page, '#job-detail');
+    console.log('after cancel:', cancelled);
+    check(/CANCELLED/.test(cancelled), `the cancelled job shows no CANCELLED status: ${cancelled}`);
+    check(!(await page.$('#cancel-job')), 'a cancelled job still offers cancel');
 
-    // The laps table lists the plan's lap.
+    // The laps table lists the plan's lap; a click draws it; a lap-time bound filters it out.
     await page.fill('#lap-method', 'mlt-plan');
     await page.click('#lap-filters button');
-    await page.waitForFunction(() => document.querySelectorAll('#laps tbody tr').length >= 1);
-    console.log('laps table:', (await page.textContent('#laps tbody tr')).replace(/\s+/g, ' ').trim());
-    if (errors.length) throw new Error('page errors: ' + errors.join('; '));
+    await page.waitForFunction(() => /mlt-plan/.test(document.querySelector('#laps tbody').textContent));
+    const lapRow = await text(page, '#laps tbody tr');
+    console.log('laps table:', lapRow);
+    check(/senato mlt-plan \d+\.\d{3}/.test(lapRow), `the plan's lap row: ${lapRow}`);
+    await page.click('#laps tbody tr');
+    await page.waitForFunction(() => /^Lap \d+: senato, mlt-plan, \d+\.\d{3} s/.test(
+      document.getElementById('map-title').textContent));
+    check((await mapInk(page)).inked > 1000, 'the lap is not drawn');
+    await page.fill('#lap-max', '1');
+    await page.click('#lap-filters button');
+    await page.waitForFunction(() => /no laps match/.test(document.querySelector('#laps tbody').textContent));
+
+    // Run comparison: both runs side by side with their states and params.
+    await page.waitForFunction(() => document.querySelectorAll('#runs tbody input[type=checkbox]').length >= 2,
+      null, {timeout: 15000});
+    const boxes = await page.$$('#runs tbody input[type=checkbox]');
+    await boxes[0].check();
+    await boxes[1].check();
+    await page.click('#compare');
+    await page.waitForFunction(() => document.querySelectorAll('#comparison th').length === 3);
+    const comparison = await text(page, '#comparison');
+    console.log('comparison:', comparison.slice(0, 300));
+    check(/runs\/\d+ runs\/\d+/.test(comparison), `comparison header: ${comparison}`);
+    check(/state (cancelled|succeeded)/.test(comparison) && /param track/.test(comparison), `comparison rows: ${comparison}`);
+    check(/succeeded/.test(comparison) && /cancelled/.test(comparison), `comparison states: ${comparison}`);
+
+    if (process.env.DASHBOARD_SCREENSHOT) await page.screenshot({path: process.env.DASHBOARD_SCREENSHOT, fullPage: true});
+    check(!errors.length, 'page errors: ' + errors.join('; '));
     console.log('dashboard browser test: ok');
   } finally {
     if (browser) await browser.close();

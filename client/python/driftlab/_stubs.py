@@ -1,4 +1,6 @@
-"""Finds the generated protobuf/gRPC modules (built by `./driftlab build` into build/python)."""
+"""Finds the generated protobuf/gRPC modules (built by `./driftlab build` into build/python):
+driftlab_pb2, driftlab_pb2_grpc and google.rpc.{status,error_details}_pb2 (a PEP 420 namespace
+beside Debian's google.protobuf)."""
 import importlib
 import os
 import sys
@@ -21,3 +23,5 @@ else:
 
 pb = importlib.import_module("driftlab_pb2")
 rpc = importlib.import_module("driftlab_pb2_grpc")
+status_pb2 = importlib.import_module("google.rpc.status_pb2")
+error_details_pb2 = importlib.import_module("google.rpc.error_details_pb2")

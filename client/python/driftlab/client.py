@@ -1,82 +1,412 @@
-"""Client: jobs, queries and simulator sessions of a driftlab server, with numpy results."""
+"""Client: jobs, runs, plans, laps, tracks and sessions of a driftlab server, with numpy results.
+
+Resources are named as the API names them ("jobs/3", "plans/2", "tracks/senato"); every method
+also takes the bare name (3, "3", "senato") or a result object (a Job where a plan is expected
+means the job's plan) and adds the prefix. Settings left as None are not sent, so the server's
+documented default applies; a zero is sent as a zero.
+
+Results are plain Python objects built from the API messages (`.message` holds the message):
+Timestamps become timezone-aware UTC datetimes (None when unset), enums lower-case strings
+("succeeded", "goal", "mlt-tgrl"), traces {column: numpy array}, unset optional fields None.
+"""
+from __future__ import annotations
+
+import datetime
 import os
 import time
+from typing import Any, Callable, Dict, Iterator, List, Optional, Tuple, Union
 
 import grpc
 import numpy as np
 
 from driftlab._stubs import pb, rpc
-from driftlab.errors import JobFailed, Unavailable, from_rpc_error, job_state_name  # noqa: F401
+from driftlab.errors import (FieldViolation, InvalidArgument, JobFailed,
+                             bad_request_violations, from_rpc_error, status_code)
+from driftlab.errors import job_state_name  # noqa: F401  (re-exported)
 
 DEFAULT_SERVER = "127.0.0.1:50051"
+CHANNEL_OPTIONS = [("grpc.max_receive_message_length", 64 << 20),
+                   ("grpc.max_send_message_length", 64 << 20)]
+
+# A reference to a resource: its name ("jobs/3"), the bare id or name (3, "3", "senato"), or a
+# result object that names it or refers to it.
+Ref = Union[str, int, "View"]
+# A track: a built-in one by name ("senato", "tracks/senato"), an uploaded CSV as
+# (csv_name, csv_text), a path to a CSV file, or a TrackSource message.
+TrackLike = Union[str, Tuple[str, str], "os.PathLike[str]", Any]
+
+_TERMINAL_STATES = ("succeeded", "failed", "cancelled", "interrupted")
 
 
-def _trace_dict(trace):
-    """A Trace message as {column: numpy array}."""
-    values = np.asarray(trace.values, dtype=np.float64).reshape(len(trace.columns), trace.rows) \
-        if trace.columns else np.zeros((0, 0))
-    return {name: values[i] for i, name in enumerate(trace.columns)}
+# ----- resource names, enums, tracks ------------------------------------------------------------
+
+def resource_name(collection: str, value: Optional[Ref]) -> str:
+    """The resource name in `collection` ("jobs", "plans", ...) of value: 3, "3" and "jobs/3" all
+    give "jobs/3"; a name of another collection ("runs/5") is kept as given (the server then
+    refuses it); None and "" give "" (none). A result object gives its own name if it is in the
+    collection, else the one it refers to (Job -> its plan for "plans", its run for "runs")."""
+    if value is None:
+        return ""
+    if isinstance(value, View):
+        own = getattr(value, "name", "")
+        if isinstance(own, str) and own.startswith(collection + "/"):
+            return own
+        ref = getattr(value, collection[:-1], None)
+        if isinstance(ref, str) and ref:
+            return ref
+        raise TypeError(f"a {type(value).__name__} does not refer to one of {collection}")
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer, str)):
+        raise TypeError(f"a name in {collection} must be a str or an int, "
+                        f"not {type(value).__name__}")
+    text = str(value)
+    if not text or "/" in text:
+        return text
+    return f"{collection}/{text}"
 
 
-def _track(track):
-    """A TrackSource from a built-in name, or from CSV text given as ('name', text)."""
+def bare_name(value: str) -> str:
+    """"senato" from "tracks/senato"; a name without a collection is returned as it is."""
+    return value.split("/", 1)[1] if "/" in value else value
+
+
+_ENUM_PREFIX: Dict[str, str] = {}
+
+
+def _enum_prefix(enum_desc) -> str:
+    prefix = _ENUM_PREFIX.get(enum_desc.full_name)
+    if prefix is None:
+        first = enum_desc.values_by_number[0].name  # FOO_UNSPECIFIED
+        prefix = _ENUM_PREFIX[enum_desc.full_name] = first[:-len("UNSPECIFIED")]
+    return prefix
+
+
+def enum_label(enum_desc, number: int) -> str:
+    """The lower-case label of an enum value: JOB_STATE_SUCCEEDED -> "succeeded",
+    PRESET_MLT_TGRL -> "mlt-tgrl", END_REASON_U_TURN -> "u_turn"; UNSPECIFIED gives "" (for
+    EndReason "none": the episode has not ended)."""
+    value = enum_desc.values_by_number.get(number)
+    if value is None:
+        return str(number)
+    label = value.name[len(_enum_prefix(enum_desc)):].lower()
+    if label == "unspecified":
+        return "none" if enum_desc.name == "EndReason" else ""
+    return label.replace("_", "-") if enum_desc.name == "Preset" else label
+
+
+def enum_number(enum_desc, value, field: str) -> int:
+    """The number of an enum value given as a label ("mlt-tgrl", "succeeded"), a full name
+    ("PRESET_MLT_TGRL") or a number; None and "" give 0 (UNSPECIFIED). Raises InvalidArgument
+    naming `field` for an unknown label."""
+    if value is None or value == "":
+        return 0
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        return int(value)
+    prefix = _enum_prefix(enum_desc)
+    key = str(value).strip().upper().replace("-", "_")
+    v = enum_desc.values_by_name.get(key) or enum_desc.values_by_name.get(prefix + key)
+    if v is None or v.number == 0:
+        labels = ", ".join(enum_label(enum_desc, n) for n in sorted(enum_desc.values_by_number)
+                           if n != 0)
+        description = f"unknown {enum_desc.name} '{value}'; one of {labels}"
+        raise InvalidArgument(grpc.StatusCode.INVALID_ARGUMENT, f"{field}: {description}",
+                              [(field, description)])
+    return v.number
+
+
+def track_source(track: TrackLike, csv_name: Optional[str] = None):
+    """A TrackSource: a built-in track by name ("senato" -> track "tracks/senato"), a CSV as
+    (csv_name, csv_text) or a path to a CSV file (csv_name: the file's stem)."""
+    if isinstance(track, pb.TrackSource):
+        return track
     src = pb.TrackSource()
     if isinstance(track, tuple):
         src.csv_name, src.csv = track
+    elif isinstance(track, os.PathLike):
+        with open(track) as f:
+            src.csv = f.read()
+        src.csv_name = os.path.splitext(os.path.basename(os.fspath(track)))[0]
     else:
-        src.name = track
+        src.track = resource_name("tracks", track)
+    if csv_name is not None:
+        src.csv_name = csv_name
     return src
 
 
-class Plan:
-    """A stored plan: its fields and `nodes`, {column: numpy array} (s_m, x_m, ..., time_s)."""
+def _set_optional(msg, **values) -> None:
+    """Sets each field whose value is not None (an `optional` field then has presence)."""
+    for field, value in values.items():
+        if value is not None:
+            setattr(msg, field, value)
+
+
+# ----- results: messages as Python objects ------------------------------------------------------
+
+def trace_arrays(trace) -> Dict[str, np.ndarray]:
+    """A Trace message as {column: float64 array of trace.rows values}."""
+    if not trace.columns:
+        return {}
+    values = np.asarray(trace.values, dtype=np.float64).reshape(len(trace.columns), trace.rows)
+    return {name: values[i] for i, name in enumerate(trace.columns)}
+
+
+def to_datetime(ts) -> datetime.datetime:
+    """A google.protobuf.Timestamp as a timezone-aware UTC datetime."""
+    return ts.ToDatetime(tzinfo=datetime.timezone.utc)
+
+
+class RpcStatus:
+    """A google.rpc.Status: `code` (grpc.StatusCode), `message`, `violations` (FieldViolation
+    list from a google.rpc.BadRequest in its details)."""
 
     def __init__(self, msg):
-        self.message = msg
-        self.id = msg.id
-        self.run_id = msg.run_id
-        self.track = msg.track
-        self.lap_time_s = msg.lap_time_s
-        self.converged = msg.converged
-        self.closed = msg.closed
-        self.summary_json = msg.summary_json
-        self.nodes = _trace_dict(msg.nodes)
-
-
-class Lap:
-    """A stored lap: the paper's columns and, from get_lap, `trace`, {column: numpy array}."""
-
-    def __init__(self, msg):
-        self.message = msg
-        for field in ("id", "run_id", "track", "method", "completed", "end_reason", "lap_time_s",
-                      "sideslip_max_deg", "speed_max_mps", "speed_avg_mps", "yaw_error_max_deg",
-                      "offset_max_m", "offset_avg_m", "created_unix_s"):
-            setattr(self, field, getattr(msg, field))
-        self.trace = _trace_dict(msg.trace) if msg.HasField("trace") else {}
+        self.message_proto = msg
+        self.code: grpc.StatusCode = status_code(msg.code)
+        self.message: str = msg.message
+        self.violations: List[FieldViolation] = bad_request_violations(msg.details)
 
     def __repr__(self):
-        return (f"Lap(id={self.id}, track={self.track!r}, method={self.method!r}, "
+        return f"RpcStatus({self.code.name}, {self.message!r})"
+
+
+_VIEWS: Dict[str, type] = {}
+
+
+def _is_map(field) -> bool:
+    return field.message_type is not None and field.message_type.GetOptions().map_entry
+
+
+def _convert(msg, field):
+    value = getattr(msg, field.name)
+    if _is_map(field):
+        vfield = field.message_type.fields_by_name["value"]
+        if vfield.message_type is not None:
+            return {k: view(v) for k, v in value.items()}
+        return dict(value)
+    if field.label == field.LABEL_REPEATED:
+        if field.message_type is not None:
+            return [view(m) for m in value]
+        if field.enum_type is not None:
+            return [enum_label(field.enum_type, v) for v in value]
+        return list(value)
+    if field.has_presence and not msg.HasField(field.name):
+        return None
+    if field.message_type is not None:
+        return view(value)
+    if field.enum_type is not None:
+        return enum_label(field.enum_type, value)
+    return value
+
+
+def view(msg):
+    """A message as a Python object: Timestamp -> datetime (None for the epoch, as for an unset
+    one), google.rpc.Status -> RpcStatus, Trace -> {column: array}, other messages -> View (or
+    its registered subclass)."""
+    name = msg.DESCRIPTOR.full_name
+    if name == "google.protobuf.Timestamp":
+        # The epoch itself is never a time of ours: a set but empty Timestamp reads as unset.
+        return to_datetime(msg) if msg.seconds or msg.nanos else None
+    if name == "google.rpc.Status":
+        return RpcStatus(msg)
+    if name == "driftlab.v1.Trace":
+        return trace_arrays(msg)
+    return _VIEWS.get(name, View)(msg)
+
+
+class View:
+    """An API message's fields as attributes (see the module's docstring for the conversions);
+    `message` is the message itself."""
+
+    def __init__(self, msg):
+        self.message = msg
+        for field in msg.DESCRIPTOR.fields:
+            setattr(self, field.name, _convert(msg, field))
+
+    def __init_subclass__(cls, message: str = "", **kwargs):
+        super().__init_subclass__(**kwargs)
+        if message:
+            _VIEWS[message] = cls
+
+    def __eq__(self, other):
+        return type(self) is type(other) and self.message == other.message
+
+    def __repr__(self):
+        shown = []
+        for field in self.message.DESCRIPTOR.fields[:8]:
+            value = getattr(self, field.name)
+            if isinstance(value, (str, int, float, bool, datetime.datetime)) and value != "":
+                shown.append(f"{field.name}={value!r}")
+        return f"{type(self).__name__}({', '.join(shown)})"
+
+
+def _id(name: str) -> int:
+    return int(name.rsplit("/", 1)[1])
+
+
+class Job(View, message="driftlab.v1.Job"):
+    """A job: name "jobs/3", experiment, kind ("plan", "train", "evaluate"), state ("queued",
+    "running", "succeeded", "failed", "cancelled", "interrupted"), progress, progress_text,
+    create_time/start_time/end_time (datetime or None), run ("runs/5"), spec (from submit and
+    get_job; else None), one of plan_result / train_result / evaluate_result / error (RpcStatus),
+    last_sequence."""
+    name: str
+    experiment: str
+    request_id: str
+    kind: str
+    state: str
+    progress: float
+    progress_text: str
+    create_time: Optional[datetime.datetime]
+    start_time: Optional[datetime.datetime]
+    end_time: Optional[datetime.datetime]
+    run: str
+    error: Optional[RpcStatus]
+    last_sequence: int
+
+    @property
+    def id(self) -> int:
+        """The number in the job's name (3 for "jobs/3")."""
+        return _id(self.name)
+
+    @property
+    def done(self) -> bool:
+        """Whether the job has ended (succeeded, failed, cancelled or interrupted)."""
+        return self.state in _TERMINAL_STATES
+
+    @property
+    def result(self):
+        """The plan_result, train_result or evaluate_result (None when there is none yet)."""
+        return self.plan_result or self.train_result or self.evaluate_result
+
+    @property
+    def plan(self) -> str:
+        """A plan job's plan ("plans/3"); "" until it has one."""
+        return self.plan_result.plan if self.plan_result is not None else ""
+
+    @property
+    def lap(self) -> str:
+        """A plan job's plan as a lap ("laps/4"); "" until it has one."""
+        return self.plan_result.lap if self.plan_result is not None else ""
+
+    @property
+    def laps(self) -> List[str]:
+        """An evaluate job's laps, or a plan job's one lap, in order."""
+        if self.evaluate_result is not None:
+            return list(self.evaluate_result.laps)
+        return [self.lap] if self.lap else []
+
+
+class JobEvent(View, message="driftlab.v1.JobEvent"):
+    """One WatchJob event: `sequence`, and either `job` (a Job, without spec) or `metrics` (a
+    list of Metric with key, step, value, wall_time_s; empty for a job event)."""
+    sequence: int
+    job: Optional[Job]
+    metrics: list
+
+    def __init__(self, msg):
+        super().__init__(msg)
+        self.metrics = self.metrics.metrics if self.metrics is not None else []
+
+
+class Run(View, message="driftlab.v1.Run"):
+    """A run: name "runs/5", experiment, kind, state, spec (get_run only), seed, code_version,
+    create/start/end_time, error, params {str: str}, latest_metrics {str: float}, job,
+    has_checkpoint, checkpoint_episode."""
+    name: str
+    params: Dict[str, str]
+    latest_metrics: Dict[str, float]
+
+    @property
+    def id(self) -> int:
+        return _id(self.name)
+
+
+class Plan(View, message="driftlab.v1.Plan"):
+    """A stored plan: name "plans/3", run, track, lap_time_s, converged, closed, summary (a
+    PlanSummary), create_time and, from get_plan, `nodes` {column: numpy array} (s_m, x_m, y_m,
+    yaw_rad, speed_mps, sideslip_rad, yaw_rate_radps, offset_m, heading_error_rad, steer_rad,
+    slip_ratio, time_s); {} from list_plans."""
+    name: str
+    track: str
+    lap_time_s: float
+    converged: bool
+    nodes: Dict[str, np.ndarray]
+
+    def __init__(self, msg):
+        super().__init__(msg)
+        if self.nodes is None:
+            self.nodes = {}
+
+    @property
+    def id(self) -> int:
+        return _id(self.name)
+
+
+_LAP_STATISTICS = ("sideslip_max_deg", "speed_max_mps", "speed_avg_mps", "yaw_error_max_deg",
+                   "offset_max_m", "offset_avg_m")
+
+
+class Lap(View, message="driftlab.v1.Lap"):
+    """A stored lap: name "laps/4", run, track, method, completed, end_reason ("goal",
+    "collision", ..., "not_converged"), lap_time_s, statistics (a LapStatistics; its
+    sideslip_max_deg, speed_max_mps, speed_avg_mps, yaw_error_max_deg, offset_max_m and
+    offset_avg_m are also attributes of the lap), create_time and, from get_lap, `trace`
+    {column: numpy array}; {} from list_laps."""
+    name: str
+    track: str
+    method: str
+    completed: bool
+    end_reason: str
+    lap_time_s: float
+    trace: Dict[str, np.ndarray]
+
+    def __init__(self, msg):
+        super().__init__(msg)
+        if self.trace is None:
+            self.trace = {}
+        for key in _LAP_STATISTICS:
+            setattr(self, key, getattr(self.statistics, key) if self.statistics else 0.0)
+
+    @property
+    def id(self) -> int:
+        return _id(self.name)
+
+    def __repr__(self):
+        return (f"Lap({self.name!r}, track={self.track!r}, method={self.method!r}, "
                 f"completed={self.completed}, lap_time_s={self.lap_time_s:.3f})")
 
+
+class Session(View, message="driftlab.v1.Session"):
+    """A simulator session: name "sessions/ID", config, observation_spec, action_spec,
+    num_envs, control_period_s, reference_lap_time_s, track_length_m, idle_timeout_s,
+    create_time, expire_time, steps."""
+    name: str
+    num_envs: int
+    control_period_s: float
+
+
+# ----- the client -------------------------------------------------------------------------------
 
 class Client:
     """A connection to a driftlab server.
 
-    target: "host:port"; default $DRIFTLAB_SERVER, else 127.0.0.1:50051. Every call raises a
-    driftlab.DriftlabError subclass (InvalidArgument, NotFound, ...) when the server refuses it.
+    target: "host:port"; default $DRIFTLAB_SERVER, else 127.0.0.1:50051. timeout_s bounds each
+    unary call. Every call raises a driftlab.DriftlabError subclass (InvalidArgument, NotFound,
+    ...) when the server refuses it, with the status code, message and field violations.
     """
 
-    def __init__(self, target=None, timeout_s=30.0):
+    def __init__(self, target: Optional[str] = None, timeout_s: float = 30.0):
         self.target = target or os.environ.get("DRIFTLAB_SERVER") or DEFAULT_SERVER
         self.timeout_s = timeout_s
-        options = [("grpc.max_receive_message_length", 64 << 20),
-                   ("grpc.max_send_message_length", 64 << 20)]
-        self.channel = grpc.insecure_channel(self.target, options=options)
-        self.jobs = rpc.JobsStub(self.channel)
-        self.sim = rpc.SimStub(self.channel)
-        self.query = rpc.QueryStub(self.channel)
+        self.channel = grpc.insecure_channel(self.target, options=CHANNEL_OPTIONS)
+        self.job_service = rpc.JobServiceStub(self.channel)
+        self.run_service = rpc.RunServiceStub(self.channel)
+        self.plan_service = rpc.PlanServiceStub(self.channel)
+        self.lap_service = rpc.LapServiceStub(self.channel)
+        self.session_service = rpc.SessionServiceStub(self.channel)
+        self.track_service = rpc.TrackServiceStub(self.channel)
+        self.info_service = rpc.InfoServiceStub(self.channel)
 
-    def close(self):
+    def close(self) -> None:
         self.channel.close()
 
     def __enter__(self):
@@ -85,160 +415,243 @@ class Client:
     def __exit__(self, *exc):
         self.close()
 
-    def call(self, method, request, timeout_s=None):
-        """Calls a unary RPC, translating failures into driftlab errors."""
+    def call(self, method, request, timeout_s: Optional[float] = None):
+        """Calls a unary RPC, translating a failure into a driftlab error."""
         try:
             return method(request, timeout=timeout_s or self.timeout_s)
         except grpc.RpcError as err:
             raise from_rpc_error(err) from None
 
+    def _list(self, method, request, items: str, limit: Optional[int], wrap) -> list:
+        """Every item of a List method over all pages (at most `limit`)."""
+        if limit is not None and limit <= 0:
+            return []
+        if limit is not None and not request.page_size:
+            request.page_size = min(limit, 1000)
+        out = []
+        while True:
+            resp = self.call(method, request)
+            for msg in getattr(resp, items):
+                out.append(wrap(msg))
+                if limit is not None and len(out) >= limit:
+                    return out
+            if not resp.next_page_token:
+                return out
+            request.page_token = resp.next_page_token
+
     # ----- jobs ---------------------------------------------------------------------------------
 
-    def submit_plan(self, track, ds_m=0.0, mu=0.0, max_speed_mps=0.0, boundary_margin_m=0.0,
-                    max_outer_iterations=0, threads=0, request_id="", experiment=""):
-        """Queues a minimum-lap-time plan of `track` (a name, or ('name', csv_text)). Returns the Job."""
-        req = pb.PlanRequest(track=_track(track), ds_m=ds_m, mu=mu, max_speed_mps=max_speed_mps,
-                             boundary_margin_m=boundary_margin_m,
-                             max_outer_iterations=max_outer_iterations, threads=threads,
-                             request_id=request_id, experiment=experiment)
-        return self.call(self.jobs.SubmitPlan, req)
+    def _create_job(self, request_id: str, experiment: Optional[str], **spec) -> Job:
+        job = pb.Job(experiment=resource_name("experiments", experiment), request_id=request_id,
+                     spec=pb.JobSpec(**spec))
+        return Job(self.call(self.job_service.CreateJob, pb.CreateJobRequest(job=job)))
 
-    def submit_train(self, preset, track, episodes=0, stages=None, seed=0, reference_plan_id=0,
-                     checkpoint_every=0, until_lap=False, request_id="", experiment=""):
-        """Queues SAC training with a preset (mlt-tgrl, mlt-rl, cl-tgrl, cl-rl, cai2020).
-        stages=(M, P) sets the curriculum boundaries (paper: 100, 200); until_lap stops at the
-        first deterministic evaluation lap without collision."""
-        req = pb.TrainRequest(preset=preset, track=_track(track), episodes=episodes, seed=seed,
-                              reference_plan_id=reference_plan_id,
-                              checkpoint_every=checkpoint_every, until_lap=until_lap,
-                              request_id=request_id,
-                              experiment=experiment)
-        if stages is not None:
-            req.stage2_episode, req.stage3_episode = stages
-        return self.call(self.jobs.SubmitTrain, req)
+    def submit_plan(self, track: TrackLike, ds_m: Optional[float] = None,
+                    mu: Optional[float] = None, max_speed_mps: Optional[float] = None,
+                    boundary_margin_m: Optional[float] = None,
+                    max_outer_iterations: Optional[int] = None, threads: Optional[int] = None,
+                    request_id: str = "", experiment: Optional[str] = None) -> Job:
+        """Queues a minimum-lap-time plan of `track` and returns the Job (queued). Settings left
+        None take the server's defaults (ds_m 1 m, mu 0.6, boundary_margin_m 0.05 m, ...).
+        A repeated request_id returns the same job."""
+        spec = pb.PlanJobSpec(track=track_source(track))
+        _set_optional(spec, ds_m=ds_m, mu=mu, max_speed_mps=max_speed_mps,
+                      boundary_margin_m=boundary_margin_m,
+                      max_outer_iterations=max_outer_iterations, threads=threads)
+        return self._create_job(request_id, experiment, plan=spec)
 
-    def submit_evaluate(self, track, policy_run_id=0, classical=False, laps=0, seed=0,
-                        reference_plan_id=0, centreline=False, request_id="", experiment=""):
-        """Queues an evaluation of a train run's policy (policy_run_id) or the classical controller."""
-        req = pb.EvaluateRequest(track=_track(track), laps=laps, seed=seed,
-                                 reference_plan_id=reference_plan_id, centreline=centreline,
-                                 request_id=request_id, experiment=experiment)
+    def submit_train(self, preset: Union[str, int], track: TrackLike,
+                     episodes: Optional[int] = None,
+                     stages: Optional[Tuple[Optional[int], Optional[int]]] = None,
+                     seed: Optional[int] = None, reference_plan: Optional[Ref] = None,
+                     checkpoint_every: Optional[int] = None, until_lap: bool = False,
+                     request_id: str = "", experiment: Optional[str] = None) -> Job:
+        """Queues SAC training with a preset ("mlt-tgrl", "mlt-rl", "cl-tgrl", "cl-rl",
+        "cai2020"). stages=(M, P) sets the curriculum boundaries (default 100, 200; either may be
+        None); reference_plan a stored plan of the track (default: planned, for mlt-* presets);
+        until_lap stops at the first deterministic evaluation lap that reaches the goal."""
+        spec = pb.TrainJobSpec(preset=enum_number(pb.Preset.DESCRIPTOR, preset,
+                                                  "job.spec.train.preset"),
+                               track=track_source(track),
+                               reference_plan=resource_name("plans", reference_plan),
+                               until_lap=until_lap)
+        m, p = stages if stages is not None else (None, None)
+        _set_optional(spec, episodes=episodes, stage2_episode=m, stage3_episode=p, seed=seed,
+                      checkpoint_every=checkpoint_every)
+        return self._create_job(request_id, experiment, train=spec)
+
+    def submit_evaluate(self, track: TrackLike, policy_run: Optional[Ref] = None,
+                        classical: bool = False, laps: Optional[int] = None,
+                        seed: Optional[int] = None, reference_plan: Optional[Ref] = None,
+                        centreline: bool = False, request_id: str = "",
+                        experiment: Optional[str] = None) -> Job:
+        """Queues laps of `track` driven by a train run's policy (policy_run: "runs/5", 5, or
+        the train Job) or by the classical controller (classical=True)."""
+        spec = pb.EvaluateJobSpec(track=track_source(track),
+                                  reference_plan=resource_name("plans", reference_plan),
+                                  centreline=centreline)
         if classical:
-            req.classical = True
-        else:
-            req.policy_run_id = policy_run_id
-        return self.call(self.jobs.SubmitEvaluate, req)
+            spec.classical = True
+        elif policy_run is not None:
+            spec.policy_run = resource_name("runs", policy_run)
+        _set_optional(spec, laps=laps, seed=seed)
+        return self._create_job(request_id, experiment, evaluate=spec)
 
-    def get_job(self, job_id):
-        return self.call(self.jobs.GetJob, pb.GetJobRequest(job_id=job_id))
+    def get_job(self, job: Ref) -> Job:
+        """The job with its spec."""
+        return Job(self.call(self.job_service.GetJob,
+                             pb.GetJobRequest(name=resource_name("jobs", job))))
 
-    def cancel(self, job_id):
-        return self.call(self.jobs.CancelJob, pb.CancelJobRequest(job_id=job_id))
+    def cancel(self, job: Ref) -> Job:
+        """Cancels a queued job at once, asks a running one to stop (a train job checkpoints)."""
+        return Job(self.call(self.job_service.CancelJob,
+                             pb.CancelJobRequest(name=resource_name("jobs", job))))
 
-    def list_jobs(self, kind=None, state=None, experiment="", page_size=0):
-        """Every matching job, newest first (pages fetched as needed). kind: 'plan', 'train',
-        'evaluate'; state: 'queued', 'running', ..."""
-        req = pb.ListJobsRequest(experiment=experiment, page_size=page_size)
-        if kind:
-            req.kind = pb.JobKind.Value("JOB_KIND_" + kind.upper())
-        if state:
-            req.state = pb.JobState.Value("JOB_STATE_" + state.upper())
-        while True:
-            resp = self.call(self.jobs.ListJobs, req)
-            yield from resp.jobs
-            if not resp.next_page_token:
-                return
-            req.page_token = resp.next_page_token
+    def list_jobs(self, kind: Optional[str] = None, state: Optional[str] = None,
+                  experiment: Optional[str] = None, limit: Optional[int] = None,
+                  page_size: int = 0) -> List[Job]:
+        """Matching jobs, newest first, over all pages (at most `limit`), without spec.
+        kind: "plan", "train", "evaluate"; state: "queued", "running", "succeeded", ..."""
+        req = pb.ListJobsRequest(
+            page_size=page_size, experiment=resource_name("experiments", experiment),
+            kind=enum_number(pb.JobKind.DESCRIPTOR, kind, "kind"),
+            state=enum_number(pb.JobState.DESCRIPTOR, state, "state"))
+        return self._list(self.job_service.ListJobs, req, "jobs", limit, Job)
 
-    def watch(self, job_id, after_sequence=0, reconnect_s=30.0, timeout_s=None):
-        """Yields the job's events (JobEvent: .sequence, and .job or .metrics) until it has ended.
+    def watch(self, job: Ref, after_sequence: int = 0, reconnect_s: float = 30.0,
+              timeout_s: Optional[float] = None) -> Iterator[JobEvent]:
+        """Yields the job's events (JobEvent: sequence, and job or metrics) until it has ended.
 
         Resumable: pass the last sequence seen as after_sequence. A dropped stream is reopened
-        from the last event received, for up to reconnect_s seconds of failed attempts.
+        after the last event received, for up to reconnect_s seconds of failed attempts.
         timeout_s bounds the whole watch (TimeoutError).
         """
+        name = resource_name("jobs", job)
         last = after_sequence
-        deadline = None
+        retry_until = None
         end = None if timeout_s is None else time.monotonic() + timeout_s
         while True:
             try:
                 remaining = None if end is None else max(0.001, end - time.monotonic())
-                for event in self.jobs.WatchJob(pb.WatchJobRequest(job_id=job_id,
-                                                                   after_sequence=last),
-                                                timeout=remaining):
-                    last = event.sequence
-                    deadline = None
-                    yield event
+                stream = self.job_service.WatchJob(
+                    pb.WatchJobRequest(name=name, after_sequence=last), timeout=remaining)
+                try:
+                    for event in stream:
+                        last = event.sequence
+                        retry_until = None
+                        yield JobEvent(event)
+                finally:
+                    stream.cancel()  # Ended, failed, or the caller stopped iterating.
                 return
             except grpc.RpcError as err:
                 if err.code() == grpc.StatusCode.DEADLINE_EXCEEDED and end is not None:
-                    raise TimeoutError(f"watching job {job_id}: no end after {timeout_s} s") from None
+                    raise TimeoutError(f"watching {name}: not ended after {timeout_s} s") from None
                 if err.code() != grpc.StatusCode.UNAVAILABLE:
                     raise from_rpc_error(err) from None
-                deadline = deadline or time.monotonic() + reconnect_s
-                if time.monotonic() > deadline:
-                    raise Unavailable(err.code(), err.details() or "") from None
+                retry_until = retry_until or time.monotonic() + reconnect_s
+                if time.monotonic() > retry_until:
+                    raise from_rpc_error(err) from None
                 time.sleep(0.2)
 
-    def wait(self, job_id, timeout_s=None, on_event=None):
-        """Watches the job to its end and returns the final Job. Raises JobFailed unless it
-        SUCCEEDED, TimeoutError after timeout_s."""
-        for event in self.watch(job_id, timeout_s=timeout_s):
+    def wait(self, job: Ref, timeout_s: Optional[float] = None,
+             on_event: Optional[Callable[[JobEvent], None]] = None) -> Job:
+        """Watches the job to its end and returns the final Job (with spec). Raises JobFailed
+        unless it succeeded, TimeoutError after timeout_s."""
+        for event in self.watch(job, timeout_s=timeout_s):
             if on_event:
                 on_event(event)
-        job = self.get_job(job_id)
-        if job.state != pb.JOB_STATE_SUCCEEDED:
-            raise JobFailed(job)
-        return job
+        final = self.get_job(job)
+        if final.state != "succeeded":
+            raise JobFailed(final)
+        return final
 
-    # ----- queries ------------------------------------------------------------------------------
+    # ----- runs and experiments -----------------------------------------------------------------
 
-    def metric_history(self, run_id, key, max_points=0):
+    def get_run(self, run: Ref) -> Run:
+        """A run with its spec, params and latest metrics (a Job gives its run)."""
+        return Run(self.call(self.run_service.GetRun,
+                             pb.GetRunRequest(name=resource_name("runs", run))))
+
+    def list_runs(self, experiment: Optional[str] = None, kind: Optional[str] = None,
+                  limit: Optional[int] = None, page_size: int = 0) -> List[Run]:
+        """Matching runs, newest first, over all pages (at most `limit`), without spec."""
+        req = pb.ListRunsRequest(experiment=resource_name("experiments", experiment),
+                                 kind=enum_number(pb.JobKind.DESCRIPTOR, kind, "kind"),
+                                 page_size=page_size)
+        return self._list(self.run_service.ListRuns, req, "runs", limit, Run)
+
+    def list_experiments(self, limit: Optional[int] = None, page_size: int = 0) -> List[View]:
+        """Experiments by name (name "experiments/NAME", create_time, run_count)."""
+        req = pb.ListExperimentsRequest(page_size=page_size)
+        return self._list(self.run_service.ListExperiments, req, "experiments", limit, view)
+
+    def metric_history(self, run: Ref, key: str,
+                       max_points: int = 0) -> Tuple[np.ndarray, np.ndarray]:
         """(steps int64 array, values float64 array) of a run's metric, downsampled on the server
-        to at most max_points bucket means (0: every point)."""
-        r = self.call(self.query.GetMetricHistory,
-                      pb.GetMetricHistoryRequest(run_id=run_id, key=key, max_points=max_points))
+        to at most max_points bucket means (0: every point). A Job gives its run."""
+        r = self.call(self.run_service.GetMetricHistory,
+                      pb.GetMetricHistoryRequest(run=resource_name("runs", run), key=key,
+                                                 max_points=max_points))
         return np.asarray(r.steps, dtype=np.int64), np.asarray(r.values, dtype=np.float64)
 
-    def get_plan(self, plan_id):
-        return Plan(self.call(self.query.GetPlan, pb.GetPlanRequest(plan_id=plan_id)))
+    # ----- plans and laps -----------------------------------------------------------------------
 
-    def get_lap(self, lap_id):
-        return Lap(self.call(self.query.GetLap, pb.GetLapRequest(lap_id=lap_id)))
+    def get_plan(self, plan: Ref) -> Plan:
+        """A plan with its nodes as numpy arrays (a plan Job gives its plan)."""
+        return Plan(self.call(self.plan_service.GetPlan,
+                              pb.GetPlanRequest(name=resource_name("plans", plan))))
 
-    def list_laps(self, track="", method="", run_id=0, max_lap_time_s=0.0, completed_only=False):
-        """Laps (without traces): fastest completed first, then the rest, newest first."""
-        req = pb.ListLapsRequest(track=track, method=method, run_id=run_id,
-                                 max_lap_time_s=max_lap_time_s, completed_only=completed_only)
-        laps = []
-        while True:
-            resp = self.call(self.query.ListLaps, req)
-            laps.extend(Lap(m) for m in resp.laps)
-            if not resp.next_page_token:
-                return laps
-            req.page_token = resp.next_page_token
+    def list_plans(self, track: Optional[str] = None, limit: Optional[int] = None,
+                   page_size: int = 0) -> List[Plan]:
+        """Plans, newest first, without nodes; track filters by Plan.track ("senato")."""
+        req = pb.ListPlansRequest(track=bare_name(track or ""), page_size=page_size)
+        return self._list(self.plan_service.ListPlans, req, "plans", limit, Plan)
 
-    def get_run(self, run_id):
-        return self.call(self.query.GetRun, pb.GetRunRequest(run_id=run_id))
+    def get_lap(self, lap: Ref) -> Lap:
+        """A lap with its trace as numpy arrays (a plan Job gives its lap)."""
+        return Lap(self.call(self.lap_service.GetLap,
+                             pb.GetLapRequest(name=resource_name("laps", lap))))
 
-    def list_runs(self, experiment="", kind=None):
-        req = pb.ListRunsRequest(experiment=experiment)
-        if kind:
-            req.kind = pb.JobKind.Value("JOB_KIND_" + kind.upper())
-        runs = []
-        while True:
-            resp = self.call(self.query.ListRuns, req)
-            runs.extend(resp.runs)
-            if not resp.next_page_token:
-                return runs
-            req.page_token = resp.next_page_token
+    def list_laps(self, track: Optional[str] = None, method: Optional[str] = None,
+                  run: Optional[Ref] = None, max_lap_time_s: Optional[float] = None,
+                  completed_only: bool = False, limit: Optional[int] = None,
+                  page_size: int = 0) -> List[Lap]:
+        """Laps without traces: fastest completed first, then the rest, newest first.
+        max_lap_time_s keeps only completed laps at most that long."""
+        req = pb.ListLapsRequest(track=bare_name(track or ""), method=method or "",
+                                 run=resource_name("runs", run), completed_only=completed_only,
+                                 page_size=page_size)
+        _set_optional(req, max_lap_time_s=max_lap_time_s)
+        return self._list(self.lap_service.ListLaps, req, "laps", limit, Lap)
 
-    def list_experiments(self):
-        return list(self.call(self.query.ListExperiments, pb.ListExperimentsRequest()).experiments)
+    # ----- tracks, sessions, the server ---------------------------------------------------------
 
-    def tracks(self):
-        """Built-in track names with length and closure."""
-        return list(self.call(self.query.ListTracks, pb.ListTracksRequest()).tracks)
+    def get_track(self, track: Ref) -> View:
+        """A built-in track: name "tracks/NAME", length_m, closed."""
+        return view(self.call(self.track_service.GetTrack,
+                              pb.GetTrackRequest(name=resource_name("tracks", track))))
 
-    def server_info(self):
-        return self.call(self.query.GetServerInfo, pb.GetServerInfoRequest())
+    def list_tracks(self, limit: Optional[int] = None, page_size: int = 0) -> List[View]:
+        """The built-in tracks by name (name "tracks/NAME", length_m, closed)."""
+        req = pb.ListTracksRequest(page_size=page_size)
+        return self._list(self.track_service.ListTracks, req, "tracks", limit, view)
+
+    tracks = list_tracks
+
+    def get_session(self, session: Ref) -> Session:
+        return Session(self.call(self.session_service.GetSession,
+                                 pb.GetSessionRequest(name=resource_name("sessions", session))))
+
+    def list_sessions(self, limit: Optional[int] = None, page_size: int = 0) -> List[Session]:
+        """Open sessions, oldest first."""
+        req = pb.ListSessionsRequest(page_size=page_size)
+        return self._list(self.session_service.ListSessions, req, "sessions", limit, Session)
+
+    def delete_session(self, session: Ref) -> None:
+        self.call(self.session_service.DeleteSession,
+                  pb.DeleteSessionRequest(name=resource_name("sessions", session)))
+
+    def server_info(self) -> View:
+        """version, build, start_time, database, workers, queue_limit, open_sessions,
+        max_sessions."""
+        return view(self.call(self.info_service.GetServerInfo, pb.GetServerInfoRequest()))

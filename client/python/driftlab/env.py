@@ -4,20 +4,54 @@ RemoteEnv follows the Gymnasium API (reset(seed, options) -> (obs, info); step(a
 (obs, reward, terminated, truncated, info)) and works without gymnasium; when gymnasium is
 installed it is a gymnasium.Env and its spaces are gymnasium.spaces.Box. VectorRemoteEnv steps
 num_envs environments in one call (auto-reset, like Gymnasium's vector envs).
+
+Transports (`transport=`):
+  "stream" (default)  SessionService.StreamSession: one bidirectional stream for the env's life
+                      (no per-call set-up), driven from the caller's thread (_CoreStream).
+  "unary"             one ResetSession / StepSession call per reset / step.
+Both send the same request bytes and decode the same StepSessionResponse bytes, so their results
+are identical. Step requests are written straight as wire bytes and observations are read
+straight from the response's wire bytes (numpy over a protobuf repeated field costs ~0.2 us per
+element; this is a memory copy).
 """
+from __future__ import annotations
+
+import queue
+import struct
+from typing import Any, Dict, Optional, Tuple
+
+import grpc
 import numpy as np
 
-from driftlab._stubs import pb
-from driftlab.client import Client, _track
+from driftlab._stubs import pb, status_pb2
+from driftlab.client import (Client, Ref, Session, TrackLike, enum_label,
+                             enum_number, resource_name, track_source)
+from driftlab.errors import from_rpc_error, from_status
+
+try:  # grpcio's internal API, for _CoreStream; grpcio 1.51 has it.
+    from grpc._cython import cygrpc as _cygrpc
+    import grpc._channel  # noqa: F401
+except ImportError:  # pragma: no cover - depends on the grpcio version
+    _cygrpc = None
+
+_CODES = {code.value[0]: code for code in grpc.StatusCode}
 
 try:  # Optional.
     import gymnasium as _gym
 except ImportError:  # pragma: no cover - depends on the machine
     _gym = None
 
-END_REASONS = {pb.END_REASON_NONE: "none", pb.END_REASON_COLLISION: "collision",
-               pb.END_REASON_ROLLOVER: "rollover", pb.END_REASON_U_TURN: "u_turn",
-               pb.END_REASON_GOAL: "goal", pb.END_REASON_MAX_STEPS: "max_steps"}
+_END_REASON = pb.EndReason.DESCRIPTOR
+END_REASONS = {v.number: enum_label(_END_REASON, v.number) for v in _END_REASON.values}
+_END_REASON_LABELS = np.array([END_REASONS.get(i, "none") for i in range(max(END_REASONS) + 1)])
+
+
+def _end_reason_labels(numbers: np.ndarray) -> np.ndarray:
+    """EndReason numbers as an array of labels ("none", "goal", ...; unknown numbers "none")."""
+    if numbers.size and (numbers.min() < 0 or numbers.max() >= len(_END_REASON_LABELS)):
+        return np.array([END_REASONS.get(int(e), "none") for e in numbers])
+    return _END_REASON_LABELS[numbers]
+_SERVICE = "/driftlab.v1.SessionService/"
 
 
 class Box:
@@ -50,11 +84,19 @@ def _space(spec, batch=None):
     if batch is not None:
         low, high = np.tile(low, (batch, 1)), np.tile(high, (batch, 1))
     if _gym is not None:
-        return _gym.spaces.Box(low=low, high=high, dtype=np.float64)
+        space = _gym.spaces.Box(low=low, high=high, dtype=np.float64)
+        space.names = list(spec.names)
+        return space
     return Box(low, high, names=spec.names)
 
 
-def _varint(buf, i):
+# ----- wire format ------------------------------------------------------------------------------
+
+def _varint(buf, i: int) -> Tuple[int, int]:
+    """(value, next index) of the varint at buf[i]."""
+    b = buf[i]
+    if b < 0x80:
+        return b, i + 1
     shift = value = 0
     while True:
         b = buf[i]
@@ -65,121 +107,470 @@ def _varint(buf, i):
         shift += 7
 
 
-def _packed_doubles(buf, fields):
-    """{field number: float64 array} of packed repeated double fields at the top level of a
-    serialized message, read straight from the wire bytes (numpy.asarray over a protobuf
-    repeated field costs ~0.2 us per element; this is a memory copy)."""
-    chunks = {f: [] for f in fields}
-    i, n = 0, len(buf)
+def _encode_varint(value: int) -> bytes:
+    out = bytearray()
+    while value >= 0x80:
+        out.append((value & 0x7F) | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+def _fields(buf, start: int = 0, end: Optional[int] = None) -> Dict[int, list]:
+    """{field number: [(wire type, value or (offset, length))]} of the top-level fields of a
+    serialized message in buf[start:end]."""
+    out: Dict[int, list] = {}
+    i, n = start, len(buf) if end is None else end
     while i < n:
         tag, i = _varint(buf, i)
         field, wire = tag >> 3, tag & 7
         if wire == 2:
             length, i = _varint(buf, i)
-            if field in chunks:
-                chunks[field].append(np.frombuffer(buf, dtype="<f8", count=length // 8, offset=i))
+            item = (2, (i, length))
             i += length
         elif wire == 0:
-            _, i = _varint(buf, i)
+            value, i = _varint(buf, i)
+            item = (0, value)
         elif wire == 1:
+            item = (1, (i, 8))
             i += 8
         elif wire == 5:
+            item = (5, (i, 4))
             i += 4
         else:
-            raise ValueError(f"unexpected wire type {wire} in a StepResponse")
-    return {f: (np.concatenate(c) if len(c) > 1 else (c[0].copy() if c else np.zeros(0)))
-            for f, c in chunks.items()}
+            raise ValueError(f"unexpected wire type {wire} at byte {i}")
+        out.setdefault(field, []).append(item)
+    return out
 
+
+def _doubles(buf, items) -> np.ndarray:
+    """A repeated double field (packed or not) as a float64 array (a copy)."""
+    if not items:
+        return np.zeros(0)
+    chunks = [np.frombuffer(buf, dtype="<f8", count=length // 8, offset=offset)
+              for _, (offset, length) in items]
+    return np.concatenate(chunks) if len(chunks) > 1 else chunks[0].copy()
+
+
+def _varints(buf, items) -> np.ndarray:
+    """A repeated varint field (bool or enum; packed or not) as an int64 array."""
+    if len(items) == 1 and items[0][0] == 2:
+        offset, length = items[0][1]
+        if not length:
+            return np.zeros(0, dtype=np.int64)
+        packed = np.frombuffer(buf, dtype=np.uint8, count=length, offset=offset)
+        if packed.max() < 0x80:  # Every value one byte (bools, end reasons): no decoding.
+            return packed.astype(np.int64)
+    out = []
+    for wire, value in items:
+        if wire == 0:
+            out.append(value)
+            continue
+        offset, length = value
+        i, end = offset, offset + length
+        while i < end:
+            v, i = _varint(buf, i)
+            out.append(v)
+    return np.asarray(out, dtype=np.int64)
+
+
+def _packed_doubles(buf, fields) -> Dict[int, np.ndarray]:
+    """{field number: float64 array} of repeated double fields of a serialized message."""
+    parsed = _fields(buf)
+    return {f: _doubles(buf, parsed.get(f, ())) for f in fields}
+
+
+class _StepRequests:
+    """Serialized step requests of one session, built from the actions' bytes: the session
+    field and the actions' tag and length are written once per action size."""
+
+    def __init__(self, session: str, wrap: bytes = b""):
+        name = session.encode()
+        self._session = b"\x0a" + _encode_varint(len(name)) + name
+        self._wrap = wrap  # b"\x12": as SessionRequest.step (StreamSession); b"": bare.
+        self._prefixes: Dict[int, bytes] = {}
+
+    def __call__(self, actions: bytes) -> bytes:
+        prefix = self._prefixes.get(len(actions))
+        if prefix is None:
+            prefix = self._session + b"\x12" + _encode_varint(len(actions))
+            if self._wrap:
+                prefix = self._wrap + _encode_varint(len(prefix) + len(actions)) + prefix
+            self._prefixes[len(actions)] = prefix
+        return prefix + actions
+
+
+class StepBatch:
+    """A decoded StepSessionResponse: observations [n, obs_dim] and per-env arrays."""
+
+    __slots__ = ("observations", "rewards", "terminated", "truncated", "end_reasons",
+                 "lap_time_s", "progress_m", "speed_mps", "sideslip_rad", "time_s",
+                 "final_observations")
+
+    def __init__(self, buf, obs_dim: int):
+        f = _fields(buf)
+        get = f.get
+        self.observations = _doubles(buf, get(1, ())).reshape(-1, obs_dim)
+        self.rewards = _doubles(buf, get(2, ()))
+        self.terminated = np.asarray(_varints(buf, get(3, ())), dtype=bool)
+        self.truncated = np.asarray(_varints(buf, get(4, ())), dtype=bool)
+        self.end_reasons = _varints(buf, get(5, ()))
+        self.lap_time_s = _doubles(buf, get(6, ()))
+        self.progress_m = _doubles(buf, get(7, ()))
+        self.speed_mps = _doubles(buf, get(8, ()))
+        self.sideslip_rad = _doubles(buf, get(9, ()))
+        self.time_s = _doubles(buf, get(10, ()))
+        self.final_observations = _doubles(buf, get(11, ())).reshape(-1, obs_dim)
+
+
+_F64 = struct.Struct("<d")
+# Field number -> info key of the one-env step's doubles (besides observations and reward).
+_INFO_DOUBLES = {6: "lap_time_s", 7: "progress_m", 8: "speed_mps", 9: "sideslip_rad",
+                 10: "time_s"}
+# What follows the observations in a one-env StepSessionResponse as the server writes it
+# (fields in number order, each packed with one element): rewards, terminated, truncated,
+# end_reasons (one-byte varint), lap_time_s, progress_m, speed_mps, sideslip_rad, time_s.
+_ONE_ENV_TAIL = struct.Struct("<2sd2s?2s?2sB2sd2sd2sd2sd2sd")
+_ONE_ENV_TAGS = (b"\x12\x08", b"\x1a\x01", b"\x22\x01", b"\x2a\x01", b"\x32\x08", b"\x3a\x08",
+                 b"\x42\x08", b"\x4a\x08", b"\x52\x08")
+
+
+def _decode_one(buf) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
+    """(obs, reward, terminated, truncated, info) of a one-env StepSessionResponse, read from
+    the wire bytes: one struct.unpack when the bytes have the layout the server writes, else a
+    general walk over the fields (_decode_one_fields)."""
+    if buf and buf[0] == 0x0A:
+        length, i = _varint(buf, 1)
+        end = i + length
+        if len(buf) >= end + _ONE_ENV_TAIL.size:
+            t = _ONE_ENV_TAIL.unpack_from(buf, end)
+            if t[0::2] == _ONE_ENV_TAGS:
+                obs = np.frombuffer(buf, dtype="<f8", count=length // 8, offset=i).copy()
+                return obs, t[1], t[3], t[5], {
+                    "end_reason": END_REASONS.get(t[7], "none"), "lap_time_s": t[9],
+                    "progress_m": t[11], "speed_mps": t[13], "sideslip_rad": t[15],
+                    "time_s": t[17]}
+    return _decode_one_fields(buf)
+
+
+def _decode_one_fields(buf) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
+    """_decode_one for any valid encoding (fields in any order, packed or not)."""
+    obs = None
+    reward = 0.0
+    terminated = truncated = False
+    info: Dict[str, Any] = {"end_reason": "none", "lap_time_s": 0.0, "progress_m": 0.0,
+                            "speed_mps": 0.0, "sideslip_rad": 0.0, "time_s": 0.0}
+    for field, items in _fields(buf).items():
+        if field == 1:
+            obs = _doubles(buf, items)
+        elif field == 2:
+            reward = float(_doubles(buf, items)[0])
+        elif field in _INFO_DOUBLES:
+            info[_INFO_DOUBLES[field]] = float(_doubles(buf, items)[0])
+        elif field == 3:
+            terminated = bool(_varints(buf, items)[0])
+        elif field == 4:
+            truncated = bool(_varints(buf, items)[0])
+        elif field == 5:
+            info["end_reason"] = END_REASONS.get(int(_varints(buf, items)[0]), "none")
+    return (obs if obs is not None else np.zeros(0)), reward, terminated, truncated, info
+
+
+# ----- transports -------------------------------------------------------------------------------
+# A transport carries one session's resets and steps: reset(ResetSessionRequest bytes) and
+# step(actions as float64 bytes) return the ResetSessionResponse / StepSessionResponse bytes, or
+# raise the DriftlabError the server answered.
+
+class _Unary:
+    """ResetSession and StepSession calls, bytes in and bytes out."""
+
+    def __init__(self, client: Client, session: str):
+        self._client = client
+        self._requests = _StepRequests(session)
+        self._step = client.channel.unary_unary(_SERVICE + "StepSession")
+        self._reset = client.channel.unary_unary(_SERVICE + "ResetSession")
+
+    def reset(self, request: bytes) -> bytes:
+        return self._client.call(self._reset, request)
+
+    def step(self, actions: bytes) -> bytes:
+        return self._client.call(self._step, self._requests(actions))
+
+    def close(self) -> None:
+        pass
+
+
+def _session_response(raw: bytes, expected: int) -> bytes:
+    """The ResetSessionResponse (expected 1) or StepSessionResponse (2) bytes inside a
+    SessionResponse; raises its in-band error."""
+    if not raw:
+        raise ValueError("an empty SessionResponse")
+    tag, i = _varint(raw, 0)
+    length, i = _varint(raw, i)
+    field = tag >> 3
+    if field == 3:
+        raise from_status(status_pb2.Status.FromString(raw[i:i + length]))
+    if field != expected or (tag & 7) != 2:
+        raise ValueError(f"a SessionResponse with field {field} answers a request of "
+                         f"field {expected}")
+    return raw[i:i + length]
+
+
+class _EndedStream(grpc.RpcError):
+    """The final status of a stream that ended early, as from_rpc_error reads it."""
+
+    def __init__(self, code, details, trailers):
+        super().__init__()
+        self._code, self._details, self._trailers = code, details, trailers
+
+    def code(self):
+        return self._code or grpc.StatusCode.UNKNOWN
+
+    def details(self):
+        return self._details or "the session stream ended"
+
+    def trailing_metadata(self):
+        return self._trailers
+
+
+class _CoreStream:
+    """StreamSession on one grpc-core call driven from the caller's thread: a request is one
+    batch (send the message, receive the answer) and one wait on the call's own completion
+    queue. This is how grpcio runs its blocking unary calls (a "segregated call"), through its
+    internal cygrpc API; the sync API's streams instead hand every message to and from threads
+    of their own (_SyncStream), and grpc.aio to its poller thread and the event loop, which
+    costs more than the step itself (bench_remote_env.py)."""
+
+    def __init__(self, client: Client, session: str):
+        cy = _cygrpc
+        self._requests = _StepRequests(session, wrap=b"\x12")
+        self._send = cy.SendMessageOperation
+        self._receive = cy.ReceiveMessageOperation
+        self._receive_message = cy.OperationType.receive_message
+        self._receive_status = cy.OperationType.receive_status_on_client
+        self._status = None  # (code, details, trailing metadata) once the call has ended.
+        self._call = client.channel._channel.segregated_call(
+            cy.PropagationConstants.GRPC_PROPAGATE_DEFAULTS,
+            (_SERVICE + "StreamSession").encode(), None, None, (), None,
+            (((cy.SendInitialMetadataOperation((), 0),), None),
+             ((cy.ReceiveInitialMetadataOperation(0),), None),
+             ((cy.ReceiveStatusOnClientOperation(0),), None)),
+            cy.build_census_context())
+
+    def _events_until(self, kind):
+        """Waits for the call's events up to one holding an operation of `kind`; returns that
+        operation (None if the call ended first)."""
+        while True:
+            found = None
+            for op in self._call.next_event().batch_operations:
+                t = op.type()
+                if t == kind:
+                    found = op
+                if t == self._receive_status:
+                    self._status = (op.code(), op.details(), op.trailing_metadata())
+            if found is not None or self._status is not None:
+                return found
+
+    def _roundtrip(self, request: bytes) -> bytes:
+        if self._status is None:
+            self._call.operate((self._send(request, 0), self._receive(0)), None)
+            op = self._events_until(self._receive_message)
+            message = op.message() if op is not None else None
+            if message is not None:
+                return message
+            if self._status is None:  # The server closed its side: the status follows.
+                self._events_until(self._receive_status)
+        code, details, trailers = self._status
+        raise from_rpc_error(_EndedStream(_CODES.get(code), details, trailers))
+
+    def reset(self, request: bytes) -> bytes:
+        raw = self._roundtrip(b"\x0a" + _encode_varint(len(request)) + request)
+        return _session_response(raw, 1)
+
+    def step(self, actions: bytes) -> bytes:
+        return _session_response(self._roundtrip(self._requests(actions)), 2)
+
+    def close(self) -> None:
+        if self._status is None:
+            self._call.operate((_cygrpc.SendCloseFromClientOperation(0),), None)
+            self._events_until(self._receive_status)
+
+
+class _SyncStream:
+    """StreamSession with grpcio's public sync API: requests fed to the call's request
+    iterator from a queue, answers read from its response iterator. The fallback of
+    _CoreStream where grpcio's internal API differs."""
+
+    def __init__(self, client: Client, session: str):
+        self._requests = _StepRequests(session, wrap=b"\x12")
+        self._queue: "queue.SimpleQueue" = queue.SimpleQueue()
+        method = client.channel.stream_stream(_SERVICE + "StreamSession")  # bytes in and out
+        self._responses = method(iter(self._queue.get, None))
+
+    def _roundtrip(self, request: bytes) -> bytes:
+        self._queue.put(request)
+        try:
+            return next(self._responses)
+        except grpc.RpcError as err:
+            raise from_rpc_error(err) from None
+        except StopIteration:
+            raise from_rpc_error(_EndedStream(self._responses.code(), self._responses.details(),
+                                              self._responses.trailing_metadata())) from None
+
+    def reset(self, request: bytes) -> bytes:
+        raw = self._roundtrip(b"\x0a" + _encode_varint(len(request)) + request)
+        return _session_response(raw, 1)
+
+    def step(self, actions: bytes) -> bytes:
+        return _session_response(self._roundtrip(self._requests(actions)), 2)
+
+    def close(self) -> None:
+        self._queue.put(None)
+        try:
+            for _ in self._responses:  # The server ends the call once the requests end.
+                pass
+        except grpc.RpcError:
+            pass
+
+
+def _core_available() -> bool:
+    """Whether grpcio's internal API has what _CoreStream uses (grpcio 1.51 does)."""
+    return _cygrpc is not None and all(
+        hasattr(_cygrpc, name) for name in (
+            "SegregatedCall", "SendMessageOperation", "ReceiveMessageOperation",
+            "SendInitialMetadataOperation", "ReceiveInitialMetadataOperation",
+            "ReceiveStatusOnClientOperation", "SendCloseFromClientOperation",
+            "PropagationConstants", "OperationType", "build_census_context")) and hasattr(
+        getattr(grpc, "_channel", None), "Channel")
+
+
+def _stream(client: Client, session: str):
+    if _core_available() and hasattr(client.channel, "_channel"):
+        return _CoreStream(client, session)
+    return _SyncStream(client, session)
+
+
+# transport name -> factory(client, session name) of the session's transport. "stream-sync" is
+# the fallback of "stream", selectable for tests and benchmarks.
+TRANSPORTS = {"stream": _stream, "unary": _Unary, "stream-sync": _SyncStream}
+
+
+# ----- sessions ---------------------------------------------------------------------------------
 
 class _Session:
-    """One server session; closes itself."""
+    """One server session and its transport; deletes itself on close."""
 
-    def __init__(self, client, track, num_envs, reference_plan_id, preset, seed, max_steps,
-                 randomise, action_latency, auto_reset, classical_env=False, random_start=False):
-        self.client = client if isinstance(client, Client) else Client(client)
-        req = pb.CreateSessionRequest(track=_track(track), num_envs=num_envs,
-                                      reference_plan_id=reference_plan_id, preset=preset,
-                                      seed=seed, max_steps=max_steps, randomise=randomise,
-                                      action_latency=action_latency, auto_reset=auto_reset,
-                                      classical_env=classical_env, random_start=random_start)
-        self.spec = self.client.call(self.client.sim.CreateSession, req)
-        self.id = self.spec.session_id
+    def __init__(self, client, transport: str, **config):
+        if transport not in TRANSPORTS:
+            raise ValueError(f"transport must be one of {', '.join(TRANSPORTS)}, "
+                             f"not {transport!r}")
+        self.closed = True
+        self._own_client = not isinstance(client, Client)
+        self.client = Client(client) if self._own_client else client
+        cfg = pb.SessionConfig(
+            track=track_source(config.pop("track")),
+            reference_plan=resource_name("plans", config.pop("reference_plan")),
+            preset=enum_number(pb.Preset.DESCRIPTOR, config.pop("preset"),
+                               "session.config.preset"))
+        for key, value in config.items():
+            if value is not None:
+                setattr(cfg, key, value)
+        self.spec = Session(self.client.call(
+            self.client.session_service.CreateSession,
+            pb.CreateSessionRequest(session=pb.Session(config=cfg))))
+        self.name = self.spec.name
+        self.num_envs = self.spec.num_envs
         self.obs_dim = len(self.spec.observation_spec.low)
-        self._step = pb.StepRequest(session_id=self.id)
-        # Step returns the raw bytes: observations are decoded with numpy (_packed_doubles).
-        self._raw_step = self.client.channel.unary_unary(
-            "/driftlab.v1.Sim/Step", request_serializer=pb.StepRequest.SerializeToString,
-            response_deserializer=lambda b: b)
         self.closed = False
+        try:
+            self._transport = TRANSPORTS[transport](self.client, self.name)
+        except BaseException:
+            self.close()
+            raise
 
-    def reset(self, seed=None):
-        req = pb.ResetRequest(session_id=self.id)
+    def reset(self, seed: Optional[int] = None, env_indices=None) -> np.ndarray:
+        """Observations [len(env_indices) or num_envs, obs_dim]."""
+        req = pb.ResetSessionRequest(session=self.name)
+        if env_indices is not None:
+            req.env_indices.extend(int(i) for i in env_indices)
         if seed is not None:
             req.seed = int(seed)
-        r = self.client.call(self.client.sim.Reset, req)
-        return np.asarray(r.observations, dtype=np.float64).reshape(-1, self.obs_dim)
+        raw = self._transport.reset(req.SerializeToString())
+        return _doubles(raw, _fields(raw).get(1, ())).reshape(-1, self.obs_dim)
 
-    def step(self, actions):
-        """(StepResponse, observations float64 [n * obs_dim], final_observations)."""
-        del self._step.actions[:]
-        self._step.actions.extend(np.asarray(actions, dtype=np.float64).tolist())
-        raw = self.client.call(self._raw_step, self._step)
-        arrays = _packed_doubles(raw, (1, 11))
-        return pb.StepResponse.FromString(raw), arrays[1], arrays[11]
+    def step(self, actions) -> bytes:
+        """The StepSessionResponse bytes for actions [num_envs][2] (anything numpy takes)."""
+        return self._transport.step(np.asarray(actions, dtype=np.float64).tobytes())
 
-    def close(self):
-        if not self.closed:
-            self.closed = True
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        transport = getattr(self, "_transport", None)
+        if transport is not None:
             try:
-                self.client.call(self.client.sim.CloseSession,
-                                 pb.CloseSessionRequest(session_id=self.id))
-            except Exception:  # Already expired or the server is gone: nothing to release.
+                transport.close()
+            except Exception:  # The stream is gone already.
                 pass
-
-
-def _info(r, i):
-    return {"end_reason": END_REASONS.get(r.end_reasons[i], "none"),
-            "lap_time_s": r.lap_time_s[i], "progress_m": r.progress_m[i],
-            "speed_mps": r.speed_mps[i], "sideslip_rad": r.sideslip_rad[i], "time_s": r.time_s[i]}
+        try:
+            self.client.delete_session(self.name)
+        except Exception:  # Already expired or the server is gone: nothing to release.
+            pass
+        if self._own_client:
+            self.client.close()
 
 
 class RemoteEnv(_gym.Env if _gym is not None else object):
     """One drift environment on the server.
 
-    client: a Client or "host:port". track: a built-in name or ('name', csv_text).
-    reference_plan_id: a stored plan as reference (0: the centreline with a speed profile).
-    preset: the env configuration of a training preset (default mlt-tgrl's).
-    max_steps: truncation limit (0: the server's, 3x the reference time + 10 s).
-    classical_env: throttle in [0, 1] and no action smoothing (for scripted controllers).
-    random_start: start episodes at a point drawn from the seed (closed tracks), as the trainer.
+    client: a Client or "host:port" (default: Client()). track: a built-in name ("senato"), a
+    CSV as (csv_name, csv_text) or a path. reference_plan: a stored plan ("plans/7", 7 or the
+    plan Job); None: the centreline with a speed profile. preset: the env of a training preset
+    (default mlt-tgrl's). seed: the seed of resets without one (default 1). max_steps: the
+    truncation limit (default 3x the reference time + 10 s). classical_env: throttle in [0, 1]
+    and no action smoothing (for scripted controllers). random_start: start episodes at a point
+    drawn from the seed, as the trainer does. transport: "stream" (one StreamSession for the
+    env's life; default) or "unary" (a StepSession call per step): same results.
     """
 
     metadata = {"render_modes": []}
 
-    def __init__(self, client=None, track="senato", reference_plan_id=0, preset="", seed=0,
-                 max_steps=0, randomise=False, action_latency=False, classical_env=False,
-                 random_start=False):
-        self._s = _Session(client or Client(), track, 1, reference_plan_id, preset, seed,
-                           max_steps, randomise, action_latency, auto_reset=False,
+    def __init__(self, client=None, track: TrackLike = "senato",
+                 reference_plan: Optional[Ref] = None, preset=None, seed: Optional[int] = None,
+                 max_steps: Optional[int] = None, randomise: bool = False,
+                 action_latency: bool = False, classical_env: bool = False,
+                 random_start: bool = False, transport: str = "stream"):
+        self._s = _Session(client, transport, track=track,
+                           reference_plan=reference_plan, preset=preset, seed=seed,
+                           max_steps=max_steps, randomise=randomise,
+                           action_latency=action_latency, auto_reset=False,
                            classical_env=classical_env, random_start=random_start)
-        self.observation_space = _space(self._s.spec.observation_spec)
-        self.action_space = _space(self._s.spec.action_spec)
-        self.control_period_s = self._s.spec.control_period_s
-        self.reference_lap_time_s = self._s.spec.reference_lap_time_s
-        self.track_length_m = self._s.spec.track_length_m
+        spec = self._s.spec
+        self.transport = transport
+        self.session = spec
+        self.observation_space = _space(spec.observation_spec)
+        self.action_space = _space(spec.action_spec)
+        self.control_period_s = spec.control_period_s
+        self.reference_lap_time_s = spec.reference_lap_time_s
+        self.track_length_m = spec.track_length_m
 
     @property
-    def session_id(self):
-        return self._s.id
+    def session_name(self) -> str:
+        """The server session's name ("sessions/ID")."""
+        return self._s.name
 
-    def reset(self, *, seed=None, options=None):
+    def reset(self, *, seed: Optional[int] = None, options=None):
         """Starts an episode; a seed makes it reproducible (friction, mass, start)."""
+        if _gym is not None:
+            super().reset(seed=seed)
         obs = self._s.reset(seed)[0]
-        return obs, {"session_id": self._s.id}
+        return obs, {"session": self._s.name}
 
     def step(self, action):
-        r, obs, _ = self._s.step(np.asarray(action, dtype=np.float64).reshape(-1))
-        return obs, float(r.rewards[0]), bool(r.terminated[0]), bool(r.truncated[0]), _info(r, 0)
+        """(obs float64 (obs_dim,), reward, terminated, truncated, info) with info end_reason
+        ("none" while running, "goal", "collision", ...), lap_time_s, progress_m, speed_mps,
+        sideslip_rad, time_s."""
+        return _decode_one(self._s.step(action))
 
     def close(self):
         self._s.close()
@@ -194,40 +585,55 @@ class RemoteEnv(_gym.Env if _gym is not None else object):
 class VectorRemoteEnv:
     """num_envs environments stepped together by one call, each reset automatically when its
     episode ends (the returned observation is then the new episode's; the last one is in
-    info["final_observation"][i], with info["_final_observation"][i] True)."""
+    info["final_observation"][i], with info["_final_observation"][i] True). Arguments as
+    RemoteEnv's; transport "stream" or "unary"."""
 
-    def __init__(self, num_envs, client=None, track="senato", reference_plan_id=0, preset="",
-                 seed=0, max_steps=0, randomise=False, action_latency=False, random_start=False):
-        self.num_envs = num_envs
-        self._s = _Session(client or Client(), track, num_envs, reference_plan_id, preset, seed,
-                           max_steps, randomise, action_latency, auto_reset=True,
-                           random_start=random_start)
-        self.single_observation_space = _space(self._s.spec.observation_spec)
-        self.single_action_space = _space(self._s.spec.action_spec)
-        self.observation_space = _space(self._s.spec.observation_spec, num_envs)
-        self.action_space = _space(self._s.spec.action_spec, num_envs)
+    def __init__(self, num_envs: int, client=None, track: TrackLike = "senato",
+                 reference_plan: Optional[Ref] = None, preset=None, seed: Optional[int] = None,
+                 max_steps: Optional[int] = None, randomise: bool = False,
+                 action_latency: bool = False, random_start: bool = False,
+                 classical_env: bool = False, transport: str = "stream"):
+        self._s = _Session(client, transport, track=track,
+                           reference_plan=reference_plan, preset=preset, num_envs=num_envs,
+                           seed=seed, max_steps=max_steps, randomise=randomise,
+                           action_latency=action_latency, auto_reset=True,
+                           classical_env=classical_env, random_start=random_start)
+        spec = self._s.spec
+        self.num_envs = spec.num_envs
+        self.transport = transport
+        self.session = spec
+        self.single_observation_space = _space(spec.observation_spec)
+        self.single_action_space = _space(spec.action_spec)
+        self.observation_space = _space(spec.observation_spec, self.num_envs)
+        self.action_space = _space(spec.action_spec, self.num_envs)
 
-    def reset(self, *, seed=None, options=None):
+    @property
+    def session_name(self) -> str:
+        return self._s.name
+
+    def reset(self, *, seed: Optional[int] = None, options=None):
+        """Resets every env (env i with seed + i); observations [num_envs, obs_dim]."""
         return self._s.reset(seed), {}
 
     def step(self, actions):
-        r, flat, final_flat = self._s.step(np.asarray(actions, dtype=np.float64).reshape(-1))
-        n, d = self.num_envs, self._s.obs_dim
-        obs = flat.reshape(n, d)
-        terminated = np.asarray(r.terminated, dtype=bool)
-        truncated = np.asarray(r.truncated, dtype=bool)
-        ended = terminated | truncated
-        info = {"end_reason": np.array([END_REASONS.get(e, "none") for e in r.end_reasons]),
-                "lap_time_s": np.asarray(r.lap_time_s), "progress_m": np.asarray(r.progress_m),
-                "speed_mps": np.asarray(r.speed_mps)}
+        b = StepBatch(self._s.step(actions), self._s.obs_dim)
+        ended = b.terminated | b.truncated
+        info = {"end_reason": _end_reason_labels(b.end_reasons),
+                "lap_time_s": b.lap_time_s, "progress_m": b.progress_m,
+                "speed_mps": b.speed_mps, "sideslip_rad": b.sideslip_rad, "time_s": b.time_s}
         if ended.any():
-            finals = final_flat.reshape(-1, d)
-            final = np.empty(n, dtype=object)
+            final = np.empty(self.num_envs, dtype=object)
             for k, i in enumerate(np.flatnonzero(ended)):
-                final[i] = finals[k]
+                final[i] = b.final_observations[k]
             info["final_observation"] = final
             info["_final_observation"] = ended
-        return obs, np.asarray(r.rewards, dtype=np.float64), terminated, truncated, info
+        return b.observations, b.rewards, b.terminated, b.truncated, info
 
     def close(self):
         self._s.close()
+
+    def __del__(self):
+        try:
+            self._s.close()
+        except Exception:
+            pass

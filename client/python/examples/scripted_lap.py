@@ -36,10 +36,12 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--server", default=None)
     p.add_argument("--track", default="senato")
-    p.add_argument("--plan", type=int, default=0, help="a stored plan id as reference (default: centreline)")
+    p.add_argument("--plan", default=None,
+                   help='a stored plan as reference, "plans/7" or 7 (default: the centreline)')
     a = p.parse_args()
     # The classical env: throttle in [0, 1], so the controller can slow down for corners.
-    env = RemoteEnv(Client(a.server), track=a.track, reference_plan_id=a.plan, classical_env=True)
+    env = RemoteEnv(Client(a.server), track=a.track, reference_plan=a.plan,
+                    classical_env=True)
     obs, _ = env.reset(seed=1)
     names = env.observation_space.names if hasattr(env.observation_space, "names") else \
         [f"o{i}" for i in range(38)]

@@ -1,4 +1,10 @@
-"""Starts a real driftlabd server on a free loopback port with a fresh SQLite file."""
+"""Starts a real driftlabd server on a free loopback port with a fresh SQLite file.
+
+Fixtures: `server` (.target "127.0.0.1:PORT", .db, .log_path), `client` (a driftlab.Client) and
+`senato_plan` (the final Job of a plan of senato at 2 m). DRIFTLAB_BIN_DIR picks the folder
+with driftlabd and driftctl (default build/bin); DRIFTLAB_PY_STUBS the generated stubs (default
+build/python).
+"""
 import os
 import re
 import subprocess
@@ -60,6 +66,6 @@ def client(server):
 
 @pytest.fixture(scope="session")
 def senato_plan(client):
-    """A converged plan of senato at 2 m, shared by the tests (~1 s)."""
+    """The final Job of a converged plan of senato at 2 m, shared by the tests (~1 s)."""
     job = client.submit_plan(track="senato", ds_m=2.0, boundary_margin_m=0.5)
-    return client.wait(job.id, timeout_s=120)
+    return client.wait(job, timeout_s=120)

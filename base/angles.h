@@ -1,6 +1,6 @@
 // Angle helpers shared by the simulator, planner and trainer.
-#ifndef DRIFTLAB_SIM_ANGLES_H_
-#define DRIFTLAB_SIM_ANGLES_H_
+#ifndef DRIFTLAB_BASE_ANGLES_H_
+#define DRIFTLAB_BASE_ANGLES_H_
 
 #include <cmath>
 
@@ -21,4 +21,4 @@ inline double RadToDeg(double rad) { return rad * kDegPerRad; }
 
 }  // namespace driftlab
 
-#endif  // DRIFTLAB_SIM_ANGLES_H_
+#endif  // DRIFTLAB_BASE_ANGLES_H_

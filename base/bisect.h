@@ -1,7 +1,7 @@
 // Bisection root finding, for the independent reference solutions of the tests (steady states,
 // equilibria) and anything else that needs a robust 1-D solve.
-#ifndef DRIFTLAB_SIM_BISECT_H_
-#define DRIFTLAB_SIM_BISECT_H_
+#ifndef DRIFTLAB_BASE_BISECT_H_
+#define DRIFTLAB_BASE_BISECT_H_
 
 #include <functional>
 
@@ -27,4 +27,4 @@ inline bool Bisect(const std::function<double(double)>& f, double lo, double hi,
 
 }  // namespace driftlab
 
-#endif  // DRIFTLAB_SIM_BISECT_H_
+#endif  // DRIFTLAB_BASE_BISECT_H_

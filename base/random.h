@@ -1,7 +1,7 @@
 // A small, portable, seeded random generator (SplitMix64): the same numbers on every platform
 // and standard library, so that a seed reproduces an episode exactly.
-#ifndef DRIFTLAB_SIM_RANDOM_H_
-#define DRIFTLAB_SIM_RANDOM_H_
+#ifndef DRIFTLAB_BASE_RANDOM_H_
+#define DRIFTLAB_BASE_RANDOM_H_
 
 #include <cstdint>
 
@@ -29,4 +29,4 @@ class Rng {
 
 }  // namespace driftlab
 
-#endif  // DRIFTLAB_SIM_RANDOM_H_
+#endif  // DRIFTLAB_BASE_RANDOM_H_

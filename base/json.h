@@ -1,6 +1,6 @@
 // Minimal JSON helpers for the one-shot commands and summaries.
-#ifndef DRIFTLAB_SIM_JSON_H_
-#define DRIFTLAB_SIM_JSON_H_
+#ifndef DRIFTLAB_BASE_JSON_H_
+#define DRIFTLAB_BASE_JSON_H_
 
 #include <cstdio>
 #include <string>
@@ -12,11 +12,21 @@ inline std::string JsonString(const std::string& s) {
   std::string out = "\"";
   for (const char c : s) {
     switch (c) {
-      case '"': out += "\\\""; break;
-      case '\\': out += "\\\\"; break;
-      case '\n': out += "\\n"; break;
-      case '\t': out += "\\t"; break;
-      case '\r': out += "\\r"; break;
+      case '"':
+        out += "\\\"";
+        break;
+      case '\\':
+        out += "\\\\";
+        break;
+      case '\n':
+        out += "\\n";
+        break;
+      case '\t':
+        out += "\\t";
+        break;
+      case '\r':
+        out += "\\r";
+        break;
       default:
         if (static_cast<unsigned char>(c) < 0x20) {
           char buf[8];
@@ -32,4 +42,4 @@ inline std::string JsonString(const std::string& s) {
 
 }  // namespace driftlab
 
-#endif  // DRIFTLAB_SIM_JSON_H_
+#endif  // DRIFTLAB_BASE_JSON_H_

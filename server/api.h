@@ -1,0 +1,96 @@
+// Internal to the gRPC layer (never included outside server/*_service.cc, api.cc, service.cc):
+// resource names, errors as google.rpc.Status with BadRequest details, timestamps, opaque page
+// tokens, and the records of the store as API messages.
+#ifndef DRIFTLAB_SERVER_API_H_
+#define DRIFTLAB_SERVER_API_H_
+
+#include <grpcpp/grpcpp.h>
+
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <string>
+
+#include "base/status.h"
+#include "driftlab/v1/driftlab.grpc.pb.h"
+#include "server/store.h"
+#include "sim/track.h"
+
+namespace driftlab {
+namespace pb = ::driftlab::v1;
+
+// ----- resource names --------------------------------------------------------------------------
+
+// "jobs/3" from ("jobs", 3).
+std::string ResourceName(const char* collection, int64_t id);
+// The id of "<collection>/<n>" (n >= 1); INVALID_ARGUMENT on `field` otherwise.
+StatusOr<int64_t> ParseId(const std::string& name, const char* collection,
+                          const std::string& field);
+// The id of "<collection>/<id>" with a non-empty id of at most 128 bytes.
+StatusOr<std::string> ParseKey(const std::string& name, const char* collection,
+                               const std::string& field);
+// An optional reference: 0 for an empty string, else ParseId.
+StatusOr<int64_t> ParseOptionalId(const std::string& name, const char* collection,
+                                  const std::string& field);
+
+// ----- inputs ----------------------------------------------------------------------------------
+
+// A track from a request: a built-in one by resource name (never a server-side path) or
+// uploaded CSV text (at most 8 MiB), with the label runs and laps store ("senato", or the CSV's
+// csv_name). Errors name `field` ("job.spec.plan.track") and its sub-fields.
+struct TrackInput {
+  std::shared_ptr<const Track> track;
+  std::string label;
+};
+StatusOr<TrackInput> TrackFrom(const pb::TrackSource& source, const std::string& field);
+
+// ----- errors ----------------------------------------------------------------------------------
+
+// Maps a Status to the API's error: the same code, and for INVALID_ARGUMENT a google.rpc.Status
+// in the details with one BadRequest field violation. Its field is `field_of(s.field())` when
+// the map knows the status's field, else the status's field as it is (a request path set by the
+// gRPC layer), else `default_field`; the message starts with
+// that field path in place of the component's own name ("PlannerOptions.ds_m = 60 ..." becomes
+// "job.spec.plan.ds_m = 60 ...").
+grpc::Status ToGrpc(const Status& s, const std::string& default_field = "",
+                    const std::map<std::string, std::string>& field_of = {});
+// The same error as a google.rpc.Status message (for in-band errors and job results).
+void ToRpcStatus(const Status& s, google::rpc::Status* out, const std::string& default_field = "",
+                 const std::map<std::string, std::string>& field_of = {});
+// A StatusCode as gRPC's.
+grpc::StatusCode GrpcCode(StatusCode code);
+
+// ----- time ------------------------------------------------------------------------------------
+
+// Seconds since the Unix epoch as a Timestamp; leaves `out` unset for 0 (not yet).
+void SetTimestamp(double unix_s, google::protobuf::Timestamp* out);
+
+// ----- paging ----------------------------------------------------------------------------------
+
+// Opaque page tokens: a cursor (the sort key of the last row returned) bound to the request's
+// filter. Decode fails with INVALID_ARGUMENT on "page_token" for a token of another filter or
+// not of this server.
+std::string EncodePageToken(const std::string& filter, const std::string& cursor);
+StatusOr<std::string> DecodePageToken(const std::string& token, const std::string& filter);
+// page_size 0 gives `default_size`; larger than 1000 is capped at 1000; negative is
+// INVALID_ARGUMENT.
+StatusOr<int> PageSize(int requested, int default_size);
+
+// ----- records as messages ---------------------------------------------------------------------
+
+pb::JobKind ToProto(JobKind k);
+JobKind FromProto(pb::JobKind k);
+pb::JobState ToProto(JobState s);
+JobState FromProto(pb::JobState s);
+pb::EndReason EndReasonFromName(const std::string& name);
+void ToProto(const TraceTable& t, pb::Trace* out);
+// Without the spec (the service adds it where the API returns it).
+void ToProto(const JobRecord& j, pb::Job* out);
+void ToProto(const RunRecord& r, pb::Run* out);
+void ToProto(const LapRecord& l, pb::Lap* out);
+void ToProto(const PlanRecord& p, pb::Plan* out);
+void ToProto(const ExperimentRecord& e, pb::Experiment* out);
+
+}  // namespace driftlab
+
+#endif  // DRIFTLAB_SERVER_API_H_

@@ -1,0 +1,414 @@
+#include "server/job_bodies.h"
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <sstream>
+#include <utility>
+#include <vector>
+
+#include "base/angles.h"
+#include "server/workflows.h"
+#include "trainer/checkpoint.h"
+#include "trainer/evaluation.h"
+#include "trainer/train_metrics.h"
+
+namespace driftlab {
+namespace {
+
+TraceTable LapTraceTable(const LapTrace& lap) {
+  TraceTable t;
+  auto col = [&](const char* name, auto get) {
+    std::vector<double> v;
+    v.reserve(lap.steps.size());
+    for (const StepInfo& s : lap.steps) v.push_back(get(s));
+    t.AddColumn(name, v);
+  };
+  col("time_s", [](const StepInfo& s) { return s.time_s; });
+  col("s_m", [](const StepInfo& s) { return s.track_s_m; });
+  col("progress_m", [](const StepInfo& s) { return s.progress_m; });
+  col("x_m", [](const StepInfo& s) { return s.x_m; });
+  col("y_m", [](const StepInfo& s) { return s.y_m; });
+  col("yaw_rad", [](const StepInfo& s) { return s.yaw_rad; });
+  col("speed_mps", [](const StepInfo& s) { return s.speed_mps; });
+  col("sideslip_rad", [](const StepInfo& s) { return s.sideslip_rad; });
+  col("yaw_rate_radps", [](const StepInfo& s) { return s.yaw_rate_radps; });
+  col("offset_m", [](const StepInfo& s) { return s.centreline_offset_m; });
+  col("lateral_error_m", [](const StepInfo& s) { return s.lateral_error_m; });
+  col("heading_error_rad", [](const StepInfo& s) { return s.heading_error_rad; });
+  col("steer_rad", [](const StepInfo& s) { return s.steer_rad; });
+  col("steer_action", [](const StepInfo& s) { return s.steer_action; });
+  col("throttle_action", [](const StepInfo& s) { return s.throttle_action; });
+  col("reward", [](const StepInfo& s) { return s.reward.total; });
+  return t;
+}
+
+// The plan as a lap of the "mlt-plan" method, with the paper's columns from its nodes.
+LapRecord PlanLap(const Plan& plan, int64_t run_id, const std::string& track_label) {
+  LapRecord l;
+  l.run_id = run_id;
+  l.track = track_label;
+  l.method = "mlt-plan";
+  l.completed = plan.summary.converged;
+  l.end_reason = plan.summary.converged ? "goal" : "not_converged";
+  l.lap_time_s = plan.summary.converged ? plan.lap_time_s : 0.0;
+  double weighted_speed = 0, weighted_offset = 0, total = 0;
+  for (size_t i = 0; i < plan.nodes.size(); ++i) {
+    const PlanNode& n = plan.nodes[i];
+    l.sideslip_max_deg = std::max(l.sideslip_max_deg, std::abs(RadToDeg(n.sideslip_rad)));
+    l.speed_max_mps = std::max(l.speed_max_mps, n.speed_mps);
+    if (std::abs(n.offset_m) > std::abs(l.offset_max_m)) l.offset_max_m = n.offset_m;
+    if (i + 1 < plan.nodes.size()) {
+      const double dt = plan.nodes[i + 1].time_s - n.time_s;
+      weighted_speed += dt * 0.5 * (n.speed_mps + plan.nodes[i + 1].speed_mps);
+      weighted_offset += dt * 0.5 * (n.offset_m + plan.nodes[i + 1].offset_m);
+      total += dt;
+    }
+  }
+  if (total > 0) {
+    l.speed_avg_mps = weighted_speed / total;
+    l.offset_avg_m = weighted_offset / total;
+  }
+  l.created_unix_s = UnixNow();
+  l.trace = PlanNodesTable(plan);
+  return l;
+}
+
+// The paper's columns over laps, as one row of named values (the evaluate job's result).
+TraceTable StatisticsRow(const EvaluationSummary& s, int laps) {
+  TraceTable t;
+  auto col = [&](const char* name, double v) { t.AddColumn(name, std::vector<double>{v}); };
+  col("laps", laps);
+  col("completed_laps", std::round(s.completion_rate * laps));
+  col("completion_rate", s.completion_rate);
+  col("lap_time_min_s", s.lap_time_min_s);
+  col("lap_time_avg_s", s.lap_time_avg_s);
+  col("sideslip_max_deg", s.sideslip_max_deg);
+  col("sideslip_avg_of_lap_max_deg", s.sideslip_avg_of_lap_max_deg);
+  col("speed_max_mps", s.speed_max_mps);
+  col("speed_avg_mps", s.speed_avg_mps);
+  col("yaw_error_max_deg", s.yaw_error_max_deg);
+  col("yaw_error_avg_deg", s.yaw_error_avg_deg);
+  col("offset_max_m", s.offset_max_m);
+  col("offset_avg_m", s.offset_avg_m);
+  return t;
+}
+
+Status RequireTrack(const std::shared_ptr<const Track>& track) {
+  if (!track) return Status::InvalidArgument("track is required").WithField("track");
+  return Status::Ok();
+}
+
+}  // namespace
+
+TraceTable PlanNodesTable(const Plan& plan) {
+  TraceTable t;
+  auto col = [&](const char* name, double PlanNode::*f) {
+    std::vector<double> v;
+    v.reserve(plan.nodes.size());
+    for (const PlanNode& n : plan.nodes) v.push_back(n.*f);
+    t.AddColumn(name, v);
+  };
+  col("s_m", &PlanNode::s_m);
+  col("x_m", &PlanNode::x_m);
+  col("y_m", &PlanNode::y_m);
+  col("yaw_rad", &PlanNode::yaw_rad);
+  col("speed_mps", &PlanNode::speed_mps);
+  col("sideslip_rad", &PlanNode::sideslip_rad);
+  col("yaw_rate_radps", &PlanNode::yaw_rate_radps);
+  col("offset_m", &PlanNode::offset_m);
+  col("heading_error_rad", &PlanNode::heading_error_rad);
+  col("steer_rad", &PlanNode::steer_rad);
+  col("slip_ratio", &PlanNode::slip_ratio);
+  col("time_s", &PlanNode::time_s);
+  return t;
+}
+
+StatusOr<std::shared_ptr<const Reference>> ReferenceFromStoredPlan(Store& store, int64_t plan_id) {
+  StatusOr<PlanRecord> plan = store.GetPlan(plan_id);
+  if (!plan.ok()) return plan.status();
+  const TraceTable& n = plan->nodes;
+  const std::vector<double> x = n.Column("x_m"), y = n.Column("y_m"), yaw = n.Column("yaw_rad"),
+                            v = n.Column("speed_mps"), beta = n.Column("sideslip_rad"),
+                            r = n.Column("yaw_rate_radps"), t = n.Column("time_s");
+  if (x.empty() || t.empty()) {
+    return Status::Internal("plans/" + std::to_string(plan_id) + " has no nodes");
+  }
+  std::vector<ReferencePoint> pts;
+  pts.reserve(x.size());
+  for (size_t i = 0; i < x.size(); ++i)
+    pts.push_back({x[i], y[i], yaw[i], v[i], beta[i], r[i], t[i]});
+  return ReferenceFromNodes(pts, plan->closed, plan->lap_time_s,
+                            plan->track + ":plan" + std::to_string(plan_id));
+}
+
+// ----- plan ------------------------------------------------------------------------------------
+
+Status PlanJobOptions::IsValid() const {
+  if (Status s = RequireTrack(track); !s.ok()) return s;
+  return planner.IsValid();
+}
+
+std::map<std::string, std::string> PlanJobOptions::Params() const {
+  return {{"track", track_label},
+          {"ds_m", FormatNumber(planner.ds_m)},
+          {"mu", FormatNumber(planner.vehicle.mu)},
+          {"max_speed_mps", FormatNumber(planner.max_speed_mps)},
+          {"boundary_margin_m", FormatNumber(planner.boundary_margin_m)},
+          {"max_outer_iterations", FormatNumber(planner.max_outer_iterations)},
+          {"threads", FormatNumber(planner.num_threads)}};
+}
+
+Status RunPlanJob(const PlanJobOptions& o, JobContext& ctx) {
+  PlannerControl control;
+  control.cancel = ctx.cancel_flag();
+  int64_t step = 0;
+  control.on_progress = [&](const PlannerProgress& p) {
+    const double frac =
+        std::min(0.99, (p.level + std::min(1.0, p.outer_iteration / 10.0)) / std::max(1, p.levels));
+    std::ostringstream os;
+    os << "level " << p.level + 1 << "/" << p.levels << ", outer iteration " << p.outer_iteration
+       << ": lap " << p.lap_time_s << " s";
+    ctx.Progress(frac, os.str());
+    const double t_s = ctx.elapsed_s();
+    ctx.Metrics({{"lap_time_s", step, p.lap_time_s, t_s},
+                 {"max_scaled_defect", step, p.max_scaled_defect, t_s},
+                 {"level", step, static_cast<double>(p.level), t_s}});
+    ++step;
+  };
+  StatusOr<Plan> plan = PlanMinimumLapTime(*o.track, o.planner, control);
+  if (!plan.ok()) return plan.status();
+  PlanRecord rec;
+  rec.run_id = ctx.run_id();
+  rec.track = o.track_label;
+  rec.closed = plan->closed;
+  rec.lap_time_s = plan->lap_time_s;
+  rec.converged = plan->summary.converged;
+  rec.summary_json = PlanSummaryJson(*plan);
+  rec.nodes = PlanNodesTable(*plan);
+  rec.created_unix_s = UnixNow();
+  StatusOr<int64_t> plan_id = ctx.store().PutPlan(rec);
+  if (!plan_id.ok()) return plan_id.status();
+  StatusOr<int64_t> lap_id = ctx.store().PutLap(PlanLap(*plan, ctx.run_id(), o.track_label));
+  if (!lap_id.ok()) return lap_id.status();
+  const double t_s = ctx.elapsed_s();
+  ctx.Metrics({{"final_lap_time_s", 0, plan->lap_time_s, t_s},
+               {"converged", 0, plan->summary.converged ? 1.0 : 0.0, t_s},
+               {"solve_time_s", 0, plan->summary.solve_time_s, t_s}});
+  ctx.SetResult([&](JobRecord& j) {
+    j.plan_id = *plan_id;
+    j.lap_ids = {*lap_id};
+    j.lap_time_s = plan->lap_time_s;
+    j.converged = plan->summary.converged;
+    j.progress_text =
+        plan->summary.converged ? "converged" : "not converged: " + plan->summary.termination;
+  });
+  return Status::Ok();
+}
+
+// ----- train -----------------------------------------------------------------------------------
+
+Status TrainJobOptions::IsValid() const {
+  if (Status s = RequireTrack(track); !s.ok()) return s;
+  if (checkpoint_every < 1 || checkpoint_every > 10000000) {
+    return OutOfRange("TrainJobOptions", "checkpoint_every", checkpoint_every, "[1, 10000000]");
+  }
+  if (reference && !PresetUsesPlans(preset)) {
+    return Status::InvalidArgument(std::string("the ") + TrainingPresetName(preset) +
+                                   " preset uses centreline references, not plans")
+        .WithField("reference_plan");
+  }
+  if (Status s = config.IsValid(); !s.ok()) return s;
+  if (reference) {  // The plan must be of this track: an env on them must build.
+    StatusOr<std::unique_ptr<DriftEnv>> probe = DriftEnv::Create(track, reference, config.env);
+    if (!probe.ok()) return probe.status().WithField("reference_plan");
+  }
+  return Status::Ok();
+}
+
+std::map<std::string, std::string> TrainJobOptions::Params() const {
+  std::map<std::string, std::string> p = {
+      {"preset", TrainingPresetName(preset)},
+      {"track", track_label},
+      {"episodes", FormatNumber(config.episodes)},
+      {"stages", FormatNumber(config.stage2_episode) + "," + FormatNumber(config.stage3_episode)},
+      {"seed", std::to_string(config.seed)},
+      {"checkpoint_every", FormatNumber(checkpoint_every)},
+      {"until_lap", config.stop_at_first_lap ? "true" : "false"}};
+  if (reference_plan_id != 0) p["reference_plan"] = "plans/" + std::to_string(reference_plan_id);
+  return p;
+}
+
+Status RunTrainJob(const TrainJobOptions& o, JobContext& ctx) {
+  const NoteFn note = [&ctx](const std::string& m) { ctx.Progress(0.0, m); };
+  TrainingTask circuit;
+  circuit.track = o.track;
+  if (o.reference) {
+    circuit.reference = o.reference;
+  } else {
+    StatusOr<TrainingTask> task =
+        MakeTask(o.track, PresetUsesPlans(o.preset), note, ctx.cancel_flag());
+    if (!task.ok()) return task.status();
+    circuit = *task;
+  }
+  StatusOr<Curriculum> curriculum = BuildCurriculum(o.preset, circuit, note, ctx.cancel_flag());
+  if (!curriculum.ok()) return curriculum.status();
+  const std::string dir =
+      (std::filesystem::path(o.runs_dir) / std::to_string(ctx.run_id())).string();
+  std::error_code ec;
+  std::filesystem::create_directories(dir, ec);
+  if (ec) return Status::Internal(dir + ": cannot create: " + ec.message());
+
+  const int episodes = o.config.episodes;
+  TrainMetrics metrics(
+      [&ctx](const char*, std::vector<MetricPoint> pts) { ctx.Metrics(std::move(pts)); },
+      [&ctx] { return ctx.elapsed_s(); });
+  StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(*curriculum, o.config, &metrics);
+  if (!trainer.ok()) return trainer.status();
+  Status checkpoint_status;
+  auto checkpoint = [&](int episodes_done) {
+    Status s = SaveCheckpointAtomically(**trainer, dir);
+    if (s.ok()) s = ctx.store().PutCheckpoint(ctx.run_id(), episodes_done, dir + "/checkpoint");
+    if (s.ok()) {
+      ctx.SetResult([&](JobRecord& j) {
+        j.has_checkpoint = true;
+        j.checkpoint_episode = episodes_done;
+      });
+    } else if (checkpoint_status.ok()) {
+      checkpoint_status = s;
+    }
+  };
+  metrics.after_episode = [&](const EpisodeMetrics& m) {
+    std::ostringstream os;
+    os.setf(std::ios::fixed);
+    os.precision(1);
+    os << "episode " << m.episode + 1 << "/" << episodes << ", stage " << m.stage << " (" << m.track
+       << "), " << m.end_reason << ", return " << m.episode_return << ", " << m.progress_m << " m";
+    ctx.Progress(episodes > 0 ? static_cast<double>(m.episode + 1) / episodes : 1.0, os.str());
+    ctx.SetResult([&](JobRecord& j) {
+      j.episodes_done = m.episode + 1;
+      j.env_steps = m.env_steps;
+    });
+    if ((m.episode + 1) % o.checkpoint_every == 0) checkpoint(m.episode + 1);
+  };
+  metrics.after_evaluation = [&](const EvaluationMetrics&) {
+    if (!metrics.has_first_lap()) return;
+    ctx.SetResult([&](JobRecord& j) {
+      j.first_lap_time_s = metrics.first_lap().lap_time_s;
+      j.first_lap_episode = metrics.first_lap().episode;
+      j.best_lap_time_s = metrics.best_eval_lap_time_s();
+    });
+  };
+  const Status run = (*trainer)->Run(ctx.cancel_flag());
+  if (!run.ok() && run.code() != StatusCode::kCancelled) return run;
+  if ((*trainer)->episodes_done() > 0) checkpoint((*trainer)->episodes_done());
+  if (!checkpoint_status.ok()) return checkpoint_status;
+  return run;
+}
+
+// ----- evaluate --------------------------------------------------------------------------------
+
+Status EvaluateJobOptions::IsValid() const {
+  if (Status s = RequireTrack(track); !s.ok()) return s;
+  if (laps < 1 || laps > 1000) return OutOfRange("EvaluateJobOptions", "laps", laps, "[1, 1000]");
+  if (!classical && policy_pt.empty()) {
+    return Status::InvalidArgument(
+               "give a policy (a train run with a checkpoint) or the classical "
+               "controller")
+        .WithField("controller");
+  }
+  if (Status s = env.IsValid(); !s.ok()) return s;
+  if (reference) {  // The plan must be of this track: an env on them must build.
+    StatusOr<std::unique_ptr<DriftEnv>> probe = DriftEnv::Create(track, reference, env);
+    if (!probe.ok()) return probe.status().WithField("reference_plan");
+  }
+  return Status::Ok();
+}
+
+std::map<std::string, std::string> EvaluateJobOptions::Params() const {
+  std::map<std::string, std::string> p = {
+      {"track", track_label},
+      {"controller", classical ? "classical" : "runs/" + std::to_string(policy_run_id)},
+      {"method", method},
+      {"laps", FormatNumber(laps)},
+      {"seed", std::to_string(seed)},
+      {"reference", reference                 ? "plans/" + std::to_string(reference_plan_id)
+                    : centreline || classical ? "centreline"
+                                              : "plan"}};
+  return p;
+}
+
+Status RunEvaluateJob(const EvaluateJobOptions& o, JobContext& ctx) {
+  std::shared_ptr<const Reference> ref = o.reference;
+  if (!ref) {
+    StatusOr<std::shared_ptr<const Reference>> r =
+        o.centreline || o.classical
+            ? CentrelineReference(*o.track, o.classical)
+            : PlanReference(
+                  *o.track, [&ctx](const std::string& m) { ctx.Progress(0, m); },
+                  ctx.cancel_flag());
+    if (!r.ok()) return r.status();
+    ref = *r;
+  }
+  StatusOr<std::unique_ptr<DriftEnv>> env = DriftEnv::Create(o.track, ref, o.env);
+  if (!env.ok()) return env.status();
+  std::vector<int64_t> lap_ids;
+  double best = 0.0;
+  std::vector<LapTrace> all;
+  for (int lap = 0; lap < o.laps; ++lap) {
+    StatusOr<std::vector<LapTrace>> one =
+        RunEvaluationLaps(**env, o.policy_pt, 1, o.seed + lap, ctx.cancel_flag());
+    if (!one.ok()) return one.status();
+    const LapTrace& trace = one->front();
+    const EvaluationSummary s = SummariseLaps(*one);
+    LapRecord rec;
+    rec.run_id = ctx.run_id();
+    rec.track = o.track_label;
+    rec.method = o.method;
+    rec.completed = trace.end_reason == EndReason::kGoal;
+    rec.end_reason = EndReasonName(trace.end_reason);
+    rec.lap_time_s = rec.completed ? trace.lap_time_s : 0.0;
+    rec.sideslip_max_deg = s.sideslip_max_deg;
+    rec.speed_max_mps = s.speed_max_mps;
+    rec.speed_avg_mps = s.speed_avg_mps;
+    rec.yaw_error_max_deg = s.yaw_error_max_deg;
+    rec.yaw_error_avg_deg = s.yaw_error_avg_deg;
+    rec.offset_max_m = s.offset_max_m;
+    rec.offset_avg_m = s.offset_avg_m;
+    rec.created_unix_s = UnixNow();
+    rec.trace = LapTraceTable(trace);
+    StatusOr<int64_t> id = ctx.store().PutLap(rec);
+    if (!id.ok()) return id.status();
+    lap_ids.push_back(*id);
+    if (rec.completed && (best == 0.0 || rec.lap_time_s < best)) best = rec.lap_time_s;
+    all.push_back(trace);
+    const double t_s = ctx.elapsed_s();
+    ctx.Metrics({{"lap_time_s", lap, rec.completed ? rec.lap_time_s : std::nan(""), t_s},
+                 {"progress_m", lap, trace.steps.back().progress_m, t_s}});
+    const TraceTable stats = StatisticsRow(SummariseLaps(all), static_cast<int>(all.size()));
+    ctx.SetResult([&](JobRecord& j) {
+      j.lap_ids = lap_ids;
+      j.lap_time_s = best;
+      j.statistics = stats;
+    });
+    ctx.Progress(
+        static_cast<double>(lap + 1) / o.laps,
+        "lap " + std::to_string(lap + 1) + "/" + std::to_string(o.laps) + ": " + rec.end_reason);
+  }
+  const EvaluationSummary s = SummariseLaps(all);
+  const double t_s = ctx.elapsed_s();
+  ctx.Metrics({{"completion_rate", 0, s.completion_rate, t_s},
+               {"lap_time_min_s", 0, s.lap_time_min_s, t_s},
+               {"lap_time_avg_s", 0, s.lap_time_avg_s, t_s},
+               {"sideslip_max_deg", 0, s.sideslip_max_deg, t_s},
+               {"sideslip_avg_of_lap_max_deg", 0, s.sideslip_avg_of_lap_max_deg, t_s},
+               {"speed_max_mps", 0, s.speed_max_mps, t_s},
+               {"speed_avg_mps", 0, s.speed_avg_mps, t_s},
+               {"yaw_error_max_deg", 0, s.yaw_error_max_deg, t_s},
+               {"yaw_error_avg_deg", 0, s.yaw_error_avg_deg, t_s},
+               {"offset_max_m", 0, s.offset_max_m, t_s},
+               {"offset_avg_m", 0, s.offset_avg_m, t_s}});
+  return Status::Ok();
+}
+
+}  // namespace driftlab

@@ -1,0 +1,335 @@
+// SessionService: simulator sessions. Converts a SessionConfig into a SessionSpec, validates it
+// and delegates to the SessionManager; steps one call at a time (unary) or over one
+// bidirectional stream (StreamSession), with the same conversion for both.
+#include <cstring>
+
+#include "server/api.h"
+#include "server/job_bodies.h"
+#include "server/services.h"
+#include "server/workflows.h"
+#include "trainer/evaluation.h"
+
+namespace driftlab {
+namespace {
+
+pb::EndReason EndReasonToProto(EndReason r) {
+  switch (r) {
+    case EndReason::kNone:
+      return pb::END_REASON_UNSPECIFIED;
+    case EndReason::kCollision:
+      return pb::END_REASON_COLLISION;
+    case EndReason::kRollover:
+      return pb::END_REASON_ROLLOVER;
+    case EndReason::kUTurn:
+      return pb::END_REASON_U_TURN;
+    case EndReason::kGoal:
+      return pb::END_REASON_GOAL;
+    case EndReason::kMaxSteps:
+      return pb::END_REASON_MAX_STEPS;
+  }
+  return pb::END_REASON_UNSPECIFIED;
+}
+
+// Fields of SessionConfig by the name the env's and the manager's checks use.
+const std::map<std::string, std::string>& ConfigFields() {
+  static const auto* m =
+      new std::map<std::string, std::string>{{"num_envs", "session.config.num_envs"},
+                                             {"max_steps", "session.config.max_steps"},
+                                             {"track", "session.config.track"},
+                                             {"reference_plan", "session.config.reference_plan"}};
+  return *m;
+}
+
+void ToProto(const BoxSpec& b, pb::BoxSpec* out) {
+  out->mutable_low()->Add(b.low.begin(), b.low.end());
+  out->mutable_high()->Add(b.high.begin(), b.high.end());
+  for (const std::string& n : b.names) out->add_names(n);
+}
+
+class SessionServiceImpl final : public pb::SessionService::CallbackService {
+ public:
+  explicit SessionServiceImpl(ServiceEnv* env) : env_(env) {}
+
+  grpc::ServerUnaryReactor* CreateSession(grpc::CallbackServerContext* ctx,
+                                          const pb::CreateSessionRequest* req,
+                                          pb::Session* resp) override {
+    auto* reactor = ctx->DefaultReactor();
+    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    reactor->Finish(
+        ToGrpc(Create(req->session().config(), resp), "session.config", ConfigFields()));
+    return reactor;
+  }
+  grpc::ServerUnaryReactor* GetSession(grpc::CallbackServerContext* ctx,
+                                       const pb::GetSessionRequest* req,
+                                       pb::Session* resp) override {
+    auto* reactor = ctx->DefaultReactor();
+    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    StatusOr<std::string> id = ParseKey(req->name(), "sessions", "name");
+    StatusOr<SessionInfo> info =
+        id.ok() ? env_->sessions->Get(*id) : StatusOr<SessionInfo>(id.status());
+    if (info.ok()) Describe(*info, resp);
+    reactor->Finish(ToGrpc(info.status()));
+    return reactor;
+  }
+  grpc::ServerUnaryReactor* ListSessions(grpc::CallbackServerContext* ctx,
+                                         const pb::ListSessionsRequest* req,
+                                         pb::ListSessionsResponse* resp) override {
+    auto* reactor = ctx->DefaultReactor();
+    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    reactor->Finish(ToGrpc(List(*req, resp)));
+    return reactor;
+  }
+  grpc::ServerUnaryReactor* DeleteSession(grpc::CallbackServerContext* ctx,
+                                          const pb::DeleteSessionRequest* req,
+                                          pb::DeleteSessionResponse*) override {
+    auto* reactor = ctx->DefaultReactor();
+    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    StatusOr<std::string> id = ParseKey(req->name(), "sessions", "name");
+    reactor->Finish(ToGrpc(id.ok() ? env_->sessions->Close(*id) : id.status()));
+    return reactor;
+  }
+  grpc::ServerUnaryReactor* ResetSession(grpc::CallbackServerContext* ctx,
+                                         const pb::ResetSessionRequest* req,
+                                         pb::ResetSessionResponse* resp) override {
+    auto* reactor = ctx->DefaultReactor();
+    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    reactor->Finish(ToGrpc(Reset(*env_, *req, resp), "env_indices"));
+    return reactor;
+  }
+  grpc::ServerUnaryReactor* StepSession(grpc::CallbackServerContext* ctx,
+                                        const pb::StepSessionRequest* req,
+                                        pb::StepSessionResponse* resp) override {
+    auto* reactor = ctx->DefaultReactor();
+    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    reactor->Finish(ToGrpc(Step(*env_, *req, resp), "actions"));
+    return reactor;
+  }
+  grpc::ServerBidiReactor<pb::SessionRequest, pb::SessionResponse>* StreamSession(
+      grpc::CallbackServerContext* ctx) override;
+
+  static Status Reset(ServiceEnv& env, const pb::ResetSessionRequest& req,
+                      pb::ResetSessionResponse* resp) {
+    StatusOr<std::string> id = ParseKey(req.session(), "sessions", "session");
+    if (!id.ok()) return id.status();
+    std::vector<int> indices(req.env_indices().begin(), req.env_indices().end());
+    std::optional<uint64_t> seed;
+    if (req.has_seed()) seed = req.seed();
+    thread_local std::vector<double> obs;
+    int dim = 0;
+    Status s = env.sessions->Reset(*id, indices, seed, UnixNow(), &obs, &dim);
+    if (s.ok()) {
+      resp->mutable_observations()->Resize(static_cast<int>(obs.size()), 0.0);
+      if (!obs.empty()) {
+        std::memcpy(resp->mutable_observations()->mutable_data(), obs.data(),
+                    obs.size() * sizeof(double));
+      }
+      resp->set_obs_dim(dim);
+    }
+    return s;
+  }
+
+  static Status Step(ServiceEnv& env, const pb::StepSessionRequest& req,
+                     pb::StepSessionResponse* resp) {
+    StatusOr<std::string> id = ParseKey(req.session(), "sessions", "session");
+    if (!id.ok()) return id.status();
+    thread_local StepBatch batch;
+    Status s = env.sessions->Step(*id, req.actions().data(), req.actions_size(), UnixNow(), &batch);
+    if (!s.ok()) return s;
+    auto copy = [](const std::vector<double>& v, google::protobuf::RepeatedField<double>* f) {
+      f->Resize(static_cast<int>(v.size()), 0.0);
+      if (!v.empty()) std::memcpy(f->mutable_data(), v.data(), v.size() * sizeof(double));
+    };
+    copy(batch.observations, resp->mutable_observations());
+    copy(batch.rewards, resp->mutable_rewards());
+    copy(batch.lap_time_s, resp->mutable_lap_time_s());
+    copy(batch.progress_m, resp->mutable_progress_m());
+    copy(batch.speed_mps, resp->mutable_speed_mps());
+    copy(batch.sideslip_rad, resp->mutable_sideslip_rad());
+    copy(batch.time_s, resp->mutable_time_s());
+    copy(batch.final_observations, resp->mutable_final_observations());
+    const size_t n = batch.rewards.size();
+    resp->mutable_terminated()->Resize(static_cast<int>(n), false);
+    resp->mutable_truncated()->Resize(static_cast<int>(n), false);
+    resp->mutable_end_reasons()->Clear();
+    resp->mutable_end_reasons()->Reserve(static_cast<int>(n));
+    for (size_t e = 0; e < n; ++e) {
+      resp->mutable_terminated()->Set(static_cast<int>(e), batch.terminated[e] != 0);
+      resp->mutable_truncated()->Set(static_cast<int>(e), batch.truncated[e] != 0);
+      resp->add_end_reasons(EndReasonToProto(batch.end_reasons[e]));
+    }
+    resp->set_obs_dim(batch.obs_dim);
+    return Status::Ok();
+  }
+
+ private:
+  void Describe(const SessionInfo& info, pb::Session* out) {
+    out->set_name("sessions/" + info.id);
+    (void)out->mutable_config()->ParseFromString(info.description);
+    ToProto(info.observation_spec, out->mutable_observation_spec());
+    ToProto(info.action_spec, out->mutable_action_spec());
+    out->set_num_envs(info.num_envs);
+    out->set_control_period_s(info.control_period_s);
+    const double idle = env_->sessions->limits().idle_timeout_s;
+    out->set_idle_timeout_s(idle);
+    SetTimestamp(info.created_s, out->mutable_create_time());
+    SetTimestamp(info.last_used_s + idle, out->mutable_expire_time());
+    out->set_steps(info.steps);
+    out->set_reference_lap_time_s(info.reference_lap_time_s);
+    out->set_track_length_m(info.track_length_m);
+  }
+
+  Status Create(const pb::SessionConfig& config, pb::Session* resp) {
+    StatusOr<TrackInput> track = TrackFrom(config.track(), "session.config.track");
+    if (!track.ok()) return track.status();
+    SessionSpec spec;
+    spec.track = track->track;
+    StatusOr<int64_t> plan_id =
+        ParseOptionalId(config.reference_plan(), "plans", "session.config.reference_plan");
+    if (!plan_id.ok()) return plan_id.status();
+    if (*plan_id != 0) {
+      StatusOr<std::shared_ptr<const Reference>> r =
+          ReferenceFromStoredPlan(*env_->store, *plan_id);
+      if (!r.ok()) return r.status().WithField("session.config.reference_plan");
+      spec.reference = *r;
+    } else {
+      StatusOr<std::shared_ptr<const Reference>> r =
+          CentrelineReference(*track->track, config.classical_env());
+      if (!r.ok()) return r.status().WithField("session.config.track");
+      spec.reference = *r;
+    }
+    TrainingPreset preset = TrainingPreset::kMltTgrl;
+    switch (config.preset()) {
+      case pb::PRESET_UNSPECIFIED:
+      case pb::PRESET_MLT_TGRL:
+        break;
+      case pb::PRESET_MLT_RL:
+        preset = TrainingPreset::kMltRl;
+        break;
+      case pb::PRESET_CL_TGRL:
+        preset = TrainingPreset::kClTgrl;
+        break;
+      case pb::PRESET_CL_RL:
+        preset = TrainingPreset::kClRl;
+        break;
+      case pb::PRESET_CAI2020:
+        preset = TrainingPreset::kCai2020;
+        break;
+      default:
+        return Status::InvalidArgument("is not a Preset").WithField("session.config.preset");
+    }
+    spec.env = TrainerConfig::ForPreset(preset).env;
+    if (config.classical_env()) {
+      StatusOr<EnvConfig> classical = EvaluationEnvConfig("", /*classical=*/true);
+      if (!classical.ok()) return classical.status();
+      spec.env = *classical;
+    }
+    spec.env.plant.action_latency_steps = config.action_latency() ? 1 : 0;
+    if (config.randomise()) {
+      spec.env.plant.friction_randomisation = 0.1;
+      spec.env.plant.mass_randomisation = 0.1;
+    }
+    if (config.has_max_steps()) {
+      if (config.max_steps() < 1)
+        return OutOfRange("SessionConfig", "max_steps", config.max_steps(), "[1, inf)");
+      spec.env.max_steps = config.max_steps();
+    }
+    spec.env.random_start = config.random_start();
+    spec.num_envs = config.has_num_envs() ? config.num_envs() : 1;
+    spec.seed = config.has_seed() ? config.seed() : 1;
+    spec.auto_reset = config.auto_reset();
+    pb::SessionConfig described = config;
+    if (described.track().source_case() == pb::TrackSource::kCsv)
+      described.mutable_track()->clear_csv();
+    spec.description = described.SerializeAsString();
+    StatusOr<SessionInfo> info = env_->sessions->Create(spec, UnixNow());
+    if (!info.ok()) {
+      return info.status().field().empty()
+                 ? info.status().WithField(*plan_id != 0 ? "session.config.reference_plan"
+                                                         : "session.config.track")
+                 : info.status();
+    }
+    Describe(*info, resp);
+    return Status::Ok();
+  }
+
+  Status List(const pb::ListSessionsRequest& req, pb::ListSessionsResponse* resp) {
+    StatusOr<int> size = PageSize(req.page_size(), 50);
+    if (!size.ok()) return size.status();
+    std::string after;
+    if (!req.page_token().empty()) {
+      StatusOr<std::string> cursor = DecodePageToken(req.page_token(), "sessions");
+      if (!cursor.ok()) return cursor.status();
+      after = *cursor;
+    }
+    const std::vector<SessionInfo> infos = env_->sessions->List(after, *size + 1);
+    for (int i = 0; i < static_cast<int>(infos.size()) && i < *size; ++i) {
+      Describe(infos[i], resp->add_sessions());
+    }
+    if (static_cast<int>(infos.size()) > *size) {
+      resp->set_next_page_token(EncodePageToken("sessions", infos[*size - 1].id));
+    }
+    return Status::Ok();
+  }
+
+  ServiceEnv* env_;
+};
+
+// StreamSession: one request read, answered, written, then the next read (lock-step). Errors
+// answer their request in-band.
+class SessionStream : public grpc::ServerBidiReactor<pb::SessionRequest, pb::SessionResponse> {
+ public:
+  explicit SessionStream(ServiceEnv* env) : env_(env) { StartRead(&request_); }
+
+  void OnReadDone(bool ok) override {
+    if (!ok) {  // The client half-closed (or went away).
+      Finish(grpc::Status::OK);
+      return;
+    }
+    if (env_->draining) {
+      Finish({grpc::StatusCode::UNAVAILABLE, "the server is shutting down"});
+      return;
+    }
+    response_.Clear();
+    Status s;
+    switch (request_.request_case()) {
+      case pb::SessionRequest::kReset:
+        s = SessionServiceImpl::Reset(*env_, request_.reset(), response_.mutable_reset());
+        if (!s.ok()) ToRpcStatus(s, response_.mutable_error(), "env_indices");
+        break;
+      case pb::SessionRequest::kStep:
+        s = SessionServiceImpl::Step(*env_, request_.step(), response_.mutable_step());
+        if (!s.ok()) ToRpcStatus(s, response_.mutable_error(), "actions");
+        break;
+      default:
+        ToRpcStatus(Status::InvalidArgument("give a reset or a step").WithField("request"),
+                    response_.mutable_error());
+    }
+    StartWrite(&response_);
+  }
+  void OnWriteDone(bool ok) override {
+    if (!ok) {
+      Finish(grpc::Status(grpc::StatusCode::CANCELLED, "the stream was closed"));
+      return;
+    }
+    StartRead(&request_);
+  }
+  void OnDone() override { delete this; }
+
+ private:
+  ServiceEnv* env_;
+  pb::SessionRequest request_;
+  pb::SessionResponse response_;
+};
+
+grpc::ServerBidiReactor<pb::SessionRequest, pb::SessionResponse>* SessionServiceImpl::StreamSession(
+    grpc::CallbackServerContext*) {
+  return new SessionStream(env_);
+}
+
+}  // namespace
+
+std::unique_ptr<grpc::Service> NewSessionService(ServiceEnv* env) {
+  return std::make_unique<SessionServiceImpl>(env);
+}
+
+}  // namespace driftlab

@@ -1,0 +1,130 @@
+// TrackService and InfoService: the built-in tracks, and the server's own description.
+#include <map>
+#include <mutex>
+
+#include "server/api.h"
+#include "server/build_info.h"
+#include "server/services.h"
+#include "sim/builtin_tracks.h"
+
+namespace driftlab {
+namespace {
+
+class TrackServiceImpl final : public pb::TrackService::CallbackService {
+ public:
+  explicit TrackServiceImpl(ServiceEnv* env) : env_(env) {}
+
+  grpc::ServerUnaryReactor* GetTrack(grpc::CallbackServerContext* ctx,
+                                     const pb::GetTrackRequest* req, pb::Track* resp) override {
+    auto* reactor = ctx->DefaultReactor();
+    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    StatusOr<std::string> name = ParseKey(req->name(), "tracks", "name");
+    Status s = name.status();
+    if (s.ok()) s = Describe(*name, resp);
+    reactor->Finish(ToGrpc(s, "name"));
+    return reactor;
+  }
+  grpc::ServerUnaryReactor* ListTracks(grpc::CallbackServerContext* ctx,
+                                       const pb::ListTracksRequest* req,
+                                       pb::ListTracksResponse* resp) override {
+    auto* reactor = ctx->DefaultReactor();
+    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    reactor->Finish(ToGrpc(List(*req, resp)));
+    return reactor;
+  }
+
+ private:
+  Status List(const pb::ListTracksRequest& req, pb::ListTracksResponse* resp) {
+    StatusOr<int> size = PageSize(req.page_size(), 100);
+    if (!size.ok()) return size.status();
+    std::string after;
+    if (!req.page_token().empty()) {
+      StatusOr<std::string> cursor = DecodePageToken(req.page_token(), "tracks");
+      if (!cursor.ok()) return cursor.status();
+      after = *cursor;
+    }
+    std::map<std::string, bool> names;  // Sorted by name.
+    for (const BuiltinTrackInfo& info : ListBuiltinTracks()) names[info.name] = true;
+    int n = 0;
+    for (auto it = names.upper_bound(after); it != names.end(); ++it) {
+      if (n == *size) {
+        resp->set_next_page_token(EncodePageToken("tracks", resp->tracks(n - 1).name().substr(7)));
+        break;
+      }
+      if (Status s = Describe(it->first, resp->add_tracks()); !s.ok()) return s;
+      ++n;
+    }
+    return Status::Ok();
+  }
+
+  Status Describe(const std::string& name, pb::Track* out) {
+    StatusOr<std::shared_ptr<const Track>> track = Cached(name);
+    if (!track.ok())
+      return Status(track.status().code(), QuoteInput(name) + ": " + track.status().message());
+    out->set_name("tracks/" + name);
+    out->set_length_m((*track)->length_m());
+    out->set_closed((*track)->closed());
+    return Status::Ok();
+  }
+
+  // The listed built-in tracks are cached; any other name (a generated track with parameters,
+  // "straight:length=20") is loaded each time, so that names cannot grow the cache.
+  StatusOr<std::shared_ptr<const Track>> Cached(const std::string& name) {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (listed_.empty()) {
+      for (const BuiltinTrackInfo& info : ListBuiltinTracks()) listed_[info.name] = true;
+    }
+    if (listed_.count(name) == 0) {
+      StatusOr<Track> t = LoadBuiltinTrack(name);
+      if (!t.ok()) return t.status();
+      return std::shared_ptr<const Track>(std::make_shared<Track>(std::move(t).value()));
+    }
+    auto it = cache_.find(name);
+    if (it == cache_.end()) {
+      StatusOr<Track> t = LoadBuiltinTrack(name);
+      if (!t.ok()) return t.status();
+      it = cache_.emplace(name, std::make_shared<const Track>(std::move(t).value())).first;
+    }
+    return it->second;
+  }
+
+  ServiceEnv* env_;
+  std::mutex mu_;
+  std::map<std::string, std::shared_ptr<const Track>> cache_;
+  std::map<std::string, bool> listed_;
+};
+
+class InfoServiceImpl final : public pb::InfoService::CallbackService {
+ public:
+  explicit InfoServiceImpl(ServiceEnv* env) : env_(env) {}
+
+  grpc::ServerUnaryReactor* GetServerInfo(grpc::CallbackServerContext* ctx,
+                                          const pb::GetServerInfoRequest*,
+                                          pb::ServerInfo* resp) override {
+    auto* reactor = ctx->DefaultReactor();
+    resp->set_version(kDriftlabVersion);
+    resp->set_build(kDriftlabBuild);
+    SetTimestamp(env_->started_unix_s, resp->mutable_start_time());
+    resp->set_database(env_->store->location());
+    resp->set_workers(env_->runner->workers());
+    resp->set_queue_limit(env_->runner->queue_limit());
+    resp->set_open_sessions(env_->sessions->open());
+    resp->set_max_sessions(env_->sessions->limits().max_sessions);
+    reactor->Finish(grpc::Status::OK);
+    return reactor;
+  }
+
+ private:
+  ServiceEnv* env_;
+};
+
+}  // namespace
+
+std::unique_ptr<grpc::Service> NewTrackService(ServiceEnv* env) {
+  return std::make_unique<TrackServiceImpl>(env);
+}
+std::unique_ptr<grpc::Service> NewInfoService(ServiceEnv* env) {
+  return std::make_unique<InfoServiceImpl>(env);
+}
+
+}  // namespace driftlab

@@ -1,0 +1,191 @@
+#include "sim/vector_env.h"
+
+#include <algorithm>
+#include <sstream>
+#include <string>
+#include <utility>
+
+namespace driftlab {
+
+namespace {
+// Envs per chunk of a parallel batch: an env step is ~5 us, a hand-off ~1 us.
+constexpr size_t kEnvsPerChunk = 16;
+}  // namespace
+
+Status VectorEnvConfig::IsValid() const {
+  if (!track) return Status::InvalidArgument("track is not set");
+  if (!reference) return Status::InvalidArgument("reference is not set");
+  if (num_envs < 1) {
+    return Status::InvalidArgument("num_envs = " + std::to_string(num_envs) +
+                                   " is out of range [1, inf)");
+  }
+  return Status::Ok();
+}
+
+struct VectorEnv::Impl {
+  std::vector<std::unique_ptr<DriftEnv>> envs;
+  ParallelFor* pool = nullptr;
+  bool auto_reset = false;
+  std::vector<uint8_t> ready;       // Per env: reset and not ended.
+  std::vector<uint64_t> next_seed;  // Per env: the seed of its next reset without a seed.
+  // Per env, reused across steps.
+  std::vector<StepResult> results;
+  std::vector<std::vector<double>> reset_obs;
+  std::vector<uint8_t> reset;  // Auto-reset in this step.
+};
+
+VectorEnv::VectorEnv(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+VectorEnv::~VectorEnv() = default;
+
+StatusOr<std::unique_ptr<VectorEnv>> VectorEnv::Create(const VectorEnvConfig& config,
+                                                       ParallelFor* pool) {
+  if (Status s = config.IsValid(); !s.ok()) return s;
+  auto impl = std::make_unique<Impl>();
+  for (int i = 0; i < config.num_envs; ++i) {
+    StatusOr<std::unique_ptr<DriftEnv>> env =
+        DriftEnv::Create(config.track, config.reference, config.env);
+    if (!env.ok()) return env.status();
+    impl->envs.push_back(std::move(env).value());
+    impl->next_seed.push_back(config.seed + static_cast<uint64_t>(i));
+  }
+  impl->pool = pool;
+  impl->auto_reset = config.auto_reset;
+  impl->ready.assign(config.num_envs, 0);
+  return std::unique_ptr<VectorEnv>(new VectorEnv(std::move(impl)));
+}
+
+int VectorEnv::num_envs() const { return static_cast<int>(impl_->envs.size()); }
+const BoxSpec& VectorEnv::observation_spec() const { return impl_->envs[0]->observation_spec(); }
+const BoxSpec& VectorEnv::action_spec() const { return impl_->envs[0]->action_spec(); }
+const EnvConfig& VectorEnv::env_config() const { return impl_->envs[0]->config(); }
+const DriftEnv& VectorEnv::env(int i) const { return *impl_->envs.at(i); }
+
+Status VectorEnv::Reset(const std::vector<int>& env_indices, std::optional<uint64_t> seed,
+                        std::vector<double>* observations) {
+  Impl& s = *impl_;
+  const int n = num_envs();
+  std::vector<int> list = env_indices;
+  if (list.empty()) {
+    for (int i = 0; i < n; ++i) list.push_back(i);
+  }
+  if (static_cast<int>(list.size()) > n) {
+    return Status::InvalidArgument("env_indices has " + std::to_string(list.size()) +
+                                   " entries; the session has " + std::to_string(n) + " envs")
+        .WithField("env_indices");
+  }
+  std::vector<uint8_t> seen(n, 0);
+  for (size_t k = 0; k < list.size(); ++k) {
+    if (list[k] >= 0 && list[k] < n && seen[list[k]]++) {
+      return Status::InvalidArgument("env_indices[" + std::to_string(k) +
+                                     "] = " + std::to_string(list[k]) + " is listed twice")
+          .WithField("env_indices[" + std::to_string(k) + "]");
+    }
+    if (list[k] < 0 || list[k] >= n) {
+      return Status::InvalidArgument("env_indices[" + std::to_string(k) +
+                                     "] = " + std::to_string(list[k]) + " is out of range [0, " +
+                                     std::to_string(n - 1) + "]")
+          .WithField("env_indices[" + std::to_string(k) + "]");
+    }
+  }
+  const size_t obs_dim = static_cast<size_t>(observation_spec().size());
+  observations->clear();
+  observations->reserve(list.size() * obs_dim);
+  std::vector<double> obs;
+  for (size_t k = 0; k < list.size(); ++k) {
+    const int i = list[k];
+    if (seed) s.next_seed[i] = *seed + k;
+    s.envs[i]->Reset(s.next_seed[i], &obs);
+    // The next reset of this env without a seed continues its own sequence.
+    s.next_seed[i] += static_cast<uint64_t>(n);
+    s.ready[i] = 1;
+    observations->insert(observations->end(), obs.begin(), obs.end());
+  }
+  return Status::Ok();
+}
+
+Status VectorEnv::Step(const double* actions, size_t count, StepBatch* out) {
+  Impl& s = *impl_;
+  const size_t n = s.envs.size();
+  const BoxSpec& spec = action_spec();
+  const size_t dim = static_cast<size_t>(spec.size());
+  if (count != n * dim) {
+    return Status::InvalidArgument("actions has " + std::to_string(count) +
+                                   " values; this session needs " + std::to_string(n * dim) + " (" +
+                                   std::to_string(n) + " envs x " + std::to_string(dim) + ")")
+        .WithField("actions");
+  }
+  // Validate the whole batch first (NaN fails both comparisons), so an error moves no env.
+  for (size_t i = 0; i < count; ++i) {
+    const size_t e = i / dim, k = i % dim;
+    const double a = actions[i];
+    if (!(a >= spec.low[k] && a <= spec.high[k])) {
+      std::ostringstream os;
+      os << "actions[" << i << "] (env " << e << " " << spec.names[k] << ") = " << a
+         << " is outside [" << spec.low[k] << ", " << spec.high[k] << "]";
+      return Status::InvalidArgument(os.str()).WithField("actions[" + std::to_string(i) + "]");
+    }
+  }
+  for (size_t e = 0; e < n; ++e) {
+    if (!s.ready[e]) {
+      return Status::FailedPrecondition("env " + std::to_string(e) +
+                                        " has no running episode (never reset, or it ended); "
+                                        "call Reset");
+    }
+  }
+  const size_t obs_dim = static_cast<size_t>(observation_spec().size());
+  out->obs_dim = static_cast<int>(obs_dim);
+  out->observations.resize(n * obs_dim);
+  for (std::vector<double>* v : {&out->rewards, &out->lap_time_s, &out->progress_m, &out->speed_mps,
+                                 &out->sideslip_rad, &out->time_s}) {
+    v->resize(n);
+  }
+  out->terminated.resize(n);
+  out->truncated.resize(n);
+  out->end_reasons.resize(n);
+  out->final_observations.clear();
+  s.results.resize(n);
+  s.reset_obs.resize(n);
+  s.reset.assign(n, 0);
+  // Each env writes only its own slots, so the batch steps in parallel and stays deterministic.
+  auto step_one = [&](size_t e) {
+    DriftEnv& env = *s.envs[e];
+    StepResult& r = s.results[e];
+    // Validated above (actions in range, episode running): Step cannot fail here.
+    (void)env.Step(actions + e * dim, static_cast<int>(dim), &r);
+    out->rewards[e] = r.reward;
+    out->terminated[e] = r.terminated;
+    out->truncated[e] = r.truncated;
+    out->end_reasons[e] = r.end_reason;
+    out->lap_time_s[e] = r.info.lap_time_s;
+    out->progress_m[e] = r.info.progress_m;
+    out->speed_mps[e] = r.info.speed_mps;
+    out->sideslip_rad[e] = r.info.sideslip_rad;
+    out->time_s[e] = r.info.time_s;
+    const std::vector<double>* next = &r.observation;
+    if (r.terminated || r.truncated) {
+      if (s.auto_reset) {
+        env.Reset(s.next_seed[e], &s.reset_obs[e]);
+        s.next_seed[e] += n;
+        next = &s.reset_obs[e];
+        s.reset[e] = 1;
+      } else {
+        s.ready[e] = 0;
+      }
+    }
+    std::copy(next->begin(), next->end(), out->observations.begin() + e * obs_dim);
+  };
+  if (s.pool != nullptr) {
+    s.pool->Run(n, kEnvsPerChunk, step_one);
+  } else {
+    for (size_t e = 0; e < n; ++e) step_one(e);
+  }
+  for (size_t e = 0; e < n; ++e) {
+    if (s.reset[e]) {
+      const std::vector<double>& last = s.results[e].observation;
+      out->final_observations.insert(out->final_observations.end(), last.begin(), last.end());
+    }
+  }
+  return Status::Ok();
+}
+
+}  // namespace driftlab

@@ -1,0 +1,44 @@
+#include "trainer/checkpoint.h"
+
+#include <filesystem>
+#include <fstream>
+#include <system_error>
+
+#include "trainer/trainer.h"
+
+namespace driftlab {
+
+Status SaveCheckpointAtomically(const Trainer& trainer, const std::string& dir) {
+  namespace fs = std::filesystem;
+  const fs::path tmp = fs::path(dir) / "checkpoint.tmp", final_dir = fs::path(dir) / "checkpoint";
+  const fs::path old = fs::path(dir) / "checkpoint.old";
+  std::error_code ec;
+  fs::remove_all(tmp, ec);
+  fs::create_directories(tmp, ec);
+  if (ec) return Status::Internal(tmp.string() + ": cannot create: " + ec.message());
+  if (Status s = trainer.SaveCheckpoint(tmp.string()); !s.ok()) return s;
+  fs::remove_all(old, ec);
+  if (fs::exists(final_dir)) fs::rename(final_dir, old, ec);
+  fs::rename(tmp, final_dir, ec);
+  if (ec) return Status::Internal(final_dir.string() + ": cannot replace: " + ec.message());
+  fs::remove_all(old, ec);
+  return Status::Ok();
+}
+
+PolicyLocation LocatePolicy(const std::string& policy) {
+  namespace fs = std::filesystem;
+  PolicyLocation loc;
+  std::string p = policy;
+  if (fs::is_directory(fs::path(p) / "checkpoint")) p = (fs::path(p) / "checkpoint").string();
+  if (fs::is_directory(p)) p = (fs::path(p) / "checkpoint.pt").string();
+  loc.checkpoint_pt = p;
+  std::ifstream meta(fs::path(p).parent_path() / "trainer.txt");
+  std::string line;
+  while (loc.preset.empty() && std::getline(meta, line)) {
+    const auto at = line.find("preset=");
+    if (at != std::string::npos) loc.preset = line.substr(at + 7, line.find(' ', at) - at - 7);
+  }
+  return loc;
+}
+
+}  // namespace driftlab

@@ -1,0 +1,29 @@
+// Checkpoints on disk: writing a trainer's checkpoint so that a kill never leaves half of one,
+// and finding a policy's checkpoint and preset from what a user names.
+#ifndef DRIFTLAB_TRAINER_CHECKPOINT_H_
+#define DRIFTLAB_TRAINER_CHECKPOINT_H_
+
+#include <string>
+
+#include "base/status.h"
+
+namespace driftlab {
+
+class Trainer;  // trainer/trainer.h
+
+// Writes the trainer's checkpoint to DIR/checkpoint atomically (via DIR/checkpoint.tmp and a
+// rename), so that a kill at any moment leaves a whole checkpoint. INTERNAL naming the directory
+// when it cannot be created or replaced; the trainer's own error when saving fails.
+Status SaveCheckpointAtomically(const Trainer& trainer, const std::string& dir);
+
+// Resolves a policy given as a run directory, its checkpoint directory or the .pt file to the
+// .pt path, and reads the run's preset from its trainer.txt (empty when unknown).
+struct PolicyLocation {
+  std::string checkpoint_pt;
+  std::string preset;
+};
+PolicyLocation LocatePolicy(const std::string& policy);
+
+}  // namespace driftlab
+
+#endif  // DRIFTLAB_TRAINER_CHECKPOINT_H_
