@@ -1,5 +1,6 @@
 #include "server/api.h"
 
+#include <google/protobuf/struct.pb.h>
 #include <google/protobuf/util/json_util.h>
 #include <google/protobuf/util/time_util.h>
 
@@ -451,26 +452,23 @@ void ToProto(const PlanRecord& p, pb::Plan* out) {
   o.ignore_unknown_fields = true;
   pb::PlanSummary* s = out->mutable_summary();
   (void)google::protobuf::util::JsonStringToMessage(p.summary_json, s, o);
-  // The nested settings, {"options":{...}} and {"vehicle":{...}} (flat objects), by name too.
-  auto extract = [&](const char* key) -> std::string {
-    const std::string tag = std::string("\"") + key + "\":{";
-    const size_t at = p.summary_json.find(tag);
-    if (at == std::string::npos) return "";
-    const size_t open = at + tag.size() - 1, close = p.summary_json.find('}', open);
-    return close == std::string::npos ? "" : p.summary_json.substr(open, close - open + 1);
-  };
-  pb::PlanSummary options, vehicle;
-  (void)google::protobuf::util::JsonStringToMessage(extract("options"), &options, o);
-  (void)google::protobuf::util::JsonStringToMessage(extract("vehicle"), &vehicle, o);
-  s->set_ds_m(options.ds_m());
-  if (s->grid_spacing_m() == 0) s->set_grid_spacing_m(options.grid_spacing_m());
-  s->set_boundary_margin_m(options.boundary_margin_m());
-  s->set_mu(vehicle.mu());
-  s->set_mass_kg(vehicle.mass_kg());
-  // "max_speed_mps" at the top level is the plan's fastest node; the cap is the option's.
-  const std::string opt = extract("options");
-  const size_t cap = opt.find("\"max_speed_mps\":");
-  if (cap != std::string::npos) s->set_speed_cap_mps(std::atof(opt.c_str() + cap + 16));
+  // The settings under "options" and "vehicle". The top level's "max_speed_mps" is the plan's
+  // fastest node; the cap is the option's.
+  google::protobuf::Struct json;
+  if (google::protobuf::util::JsonStringToMessage(p.summary_json, &json, o).ok()) {
+    auto number = [&json](const char* object, const char* key) {
+      auto obj = json.fields().find(object);
+      if (obj == json.fields().end()) return 0.0;
+      auto v = obj->second.struct_value().fields().find(key);
+      return v == obj->second.struct_value().fields().end() ? 0.0 : v->second.number_value();
+    };
+    s->set_ds_m(number("options", "ds_m"));
+    if (s->grid_spacing_m() == 0) s->set_grid_spacing_m(number("options", "grid_spacing_m"));
+    s->set_boundary_margin_m(number("options", "boundary_margin_m"));
+    s->set_speed_cap_mps(number("options", "max_speed_mps"));
+    s->set_mu(number("vehicle", "mu"));
+    s->set_mass_kg(number("vehicle", "mass_kg"));
+  }
   SetTimestamp(p.created_unix_s, out->mutable_create_time());
   if (!p.nodes.empty()) ToProto(p.nodes, out->mutable_nodes());
 }

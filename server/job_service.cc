@@ -107,7 +107,7 @@ class JobServiceImpl final : public pb::JobService::CallbackService {
     if (RefuseWhileDraining(*env_, reactor)) return reactor;
     StatusOr<int64_t> id = ParseId(req->name(), "jobs", "name");
     if (!id.ok()) return Done(reactor, ToGrpc(id.status()));
-    StatusOr<JobRecord> job = env_->runner->Get(*id);
+    StatusOr<JobRecord> job = env_->runner->Get(*id, /*with_request=*/true);
     if (!job.ok()) return Done(reactor, ToGrpc(job.status()));
     ToProto(*job, resp);
     AddSpec(*job, resp);
@@ -199,9 +199,9 @@ class JobServiceImpl final : public pb::JobService::CallbackService {
     if (!created.ok()) {
       return ToGrpc(created.status(), "job.request_id", {{"request_id", "job.request_id"}});
     }
+    // A repeated request id returns the first job, whose spec is this one (the requests match).
     ToProto(*created, resp);
-    AddSpec(*created, resp);
-    if (!resp->has_spec()) *resp->mutable_spec() = job.spec();
+    *resp->mutable_spec() = job.spec();
     return grpc::Status::OK;
   }
 

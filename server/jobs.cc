@@ -19,7 +19,7 @@ class JobRunnerImpl {
   ~JobRunnerImpl();
   Status Start();
   StatusOr<JobRecord> Submit(const JobSubmission& submission, JobBody body);
-  StatusOr<JobRecord> Get(int64_t id);
+  StatusOr<JobRecord> Get(int64_t id, bool with_request);
   StatusOr<JobRecord> Cancel(int64_t id);
   Status EventsAfter(int64_t id, int64_t after_sequence, size_t max,
                      std::vector<JobEventRecord>* events, bool* ended);
@@ -231,22 +231,25 @@ StatusOr<JobRecord> JobRunnerImpl::Submit(const JobSubmission& sub, JobBody body
   }
   EmitJob(live, /*persist=*/false);
   cv_.notify_one();
-  return Get(live->job.id);
+  return Get(live->job.id, /*with_request=*/false);
 }
 
-StatusOr<JobRecord> JobRunnerImpl::Get(int64_t id) {
+StatusOr<JobRecord> JobRunnerImpl::Get(int64_t id, bool with_request) {
   {
     std::lock_guard<std::mutex> lock(mu_);
     auto it = live_.find(id);
     if (it != live_.end()) {
       JobRecord j = it->second->job;
-      j.request = it->second->request;
+      if (with_request) j.request = it->second->request;
       j.last_sequence = it->second->sequence;
       return j;
     }
   }
   StatusOr<JobRecord> stored = store_->GetJob(id);
-  if (stored.ok()) stored->last_sequence = std::max<int64_t>(stored->last_sequence, 1);
+  if (stored.ok()) {
+    stored->last_sequence = std::max<int64_t>(stored->last_sequence, 1);
+    if (!with_request) stored->request.clear();
+  }
   return stored;
 }
 
@@ -534,7 +537,9 @@ Status JobRunner::Start() { return impl_->Start(); }
 StatusOr<JobRecord> JobRunner::Submit(const JobSubmission& submission, JobBody body) {
   return impl_->Submit(submission, std::move(body));
 }
-StatusOr<JobRecord> JobRunner::Get(int64_t id) { return impl_->Get(id); }
+StatusOr<JobRecord> JobRunner::Get(int64_t id, bool with_request) {
+  return impl_->Get(id, with_request);
+}
 StatusOr<JobRecord> JobRunner::Cancel(int64_t id) { return impl_->Cancel(id); }
 Status JobRunner::EventsAfter(int64_t id, int64_t after_sequence, size_t max,
                               std::vector<JobEventRecord>* events, bool* ended) {

@@ -90,7 +90,8 @@ class JobRunner {
   // INVALID_ARGUMENT when it came with a different request. RESOURCE_EXHAUSTED when the queue is
   // full; UNAVAILABLE after Shutdown began.
   StatusOr<JobRecord> Submit(const JobSubmission& submission, JobBody body);
-  StatusOr<JobRecord> Get(int64_t id);
+  // The job; its `request` (the serialized request, up to the message limit) only when asked.
+  StatusOr<JobRecord> Get(int64_t id, bool with_request = false);
   // A queued job is cancelled at once; a running one is asked to stop. FAILED_PRECONDITION for a
   // job that has ended.
   StatusOr<JobRecord> Cancel(int64_t id);

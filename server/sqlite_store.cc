@@ -16,6 +16,7 @@
 #include <sstream>
 #include <thread>
 #include <unordered_map>
+#include <utility>
 
 namespace driftlab {
 namespace {
@@ -303,35 +304,26 @@ std::string JobIdText(int64_t id) { return id == 0 ? "" : "job-" + std::to_strin
 
 // Error codes are stored as gRPC's numbers (google.rpc.Code), so the column reads the same in
 // any client of the database.
+constexpr std::pair<StatusCode, int64_t> kStoredCodes[] = {
+    {StatusCode::kOk, 0},
+    {StatusCode::kCancelled, 1},
+    {StatusCode::kInvalidArgument, 3},
+    {StatusCode::kNotFound, 5},
+    {StatusCode::kResourceExhausted, 8},
+    {StatusCode::kFailedPrecondition, 9},
+    {StatusCode::kAborted, 10},
+    {StatusCode::kInternal, 13},
+    {StatusCode::kUnavailable, 14},
+};
 int64_t StoredCode(StatusCode c) {
-  switch (c) {
-    case StatusCode::kOk:
-      return 0;
-    case StatusCode::kCancelled:
-      return 1;
-    case StatusCode::kInvalidArgument:
-      return 3;
-    case StatusCode::kNotFound:
-      return 5;
-    case StatusCode::kResourceExhausted:
-      return 8;
-    case StatusCode::kFailedPrecondition:
-      return 9;
-    case StatusCode::kAborted:
-      return 10;
-    case StatusCode::kInternal:
-      return 13;
-    case StatusCode::kUnavailable:
-      return 14;
+  for (const auto& [code, stored] : kStoredCodes) {
+    if (code == c) return stored;
   }
-  return 2;
+  return 2;  // UNKNOWN
 }
 StatusCode CodeOf(int64_t stored) {
-  for (StatusCode c :
-       {StatusCode::kOk, StatusCode::kCancelled, StatusCode::kInvalidArgument,
-        StatusCode::kNotFound, StatusCode::kResourceExhausted, StatusCode::kFailedPrecondition,
-        StatusCode::kAborted, StatusCode::kInternal, StatusCode::kUnavailable}) {
-    if (StoredCode(c) == stored) return c;
+  for (const auto& [code, number] : kStoredCodes) {
+    if (number == stored) return code;
   }
   return StatusCode::kInternal;
 }
