@@ -248,6 +248,7 @@ std::map<std::string, std::string> TrainJobOptions::Params() const {
       {"until_lap", config.stop_at_first_lap ? "true" : "false"}};
   if (reference_plan_id != 0) p["reference_plan"] = "plans/" + std::to_string(reference_plan_id);
   if (config.env.allow_surface_mismatch) p["allow_surface_mismatch"] = "true";
+  if (config.overlap) p["overlap"] = "true";
   return p;
 }
 

@@ -258,6 +258,7 @@ class JobServiceImpl final : public pb::JobService::CallbackService {
     if (spec.has_stage2_episode()) base.stage2_episode = spec.stage2_episode();
     if (spec.has_stage3_episode()) base.stage3_episode = spec.stage3_episode();
     base.stop_at_first_lap = spec.until_lap();
+    base.overlap = spec.overlap();
     base.seed = spec.has_seed() ? spec.seed() : 1;
     base.sac.seed = base.seed;
     o.config = TrainerConfig::ForPreset(*preset, base);

@@ -35,13 +35,16 @@ constexpr const char* kTrainUsage =
     "usage: driftlabd train --preset mlt-tgrl|mlt-rl|cl-tgrl|cl-rl|cai2020 --track <file|name>\n"
     "       [--plan plan.csv] [--episodes N] [--stages M,P] [--seed S] [--out DIR] [--resume]\n"
     "       [--quiet] [--until-lap] [--surface tarmac|gravel|snow] [--allow-surface-mismatch]\n"
-    "       [--checkpoint-every N]\n"
+    "       [--checkpoint-every N] [--overlap] [--update-threads 1|2]\n"
     "writes DIR/metrics.jsonl (episode, update, stage and evaluation records), DIR/checkpoint/ "
     "(agent,\n"
     "replay buffer, counters: everything --resume needs to continue the same run; replaced\n"
     "atomically every N episodes, default 50, and at the end), DIR/summary.json (with the\n"
     "plan's lap time and the first deterministic evaluation lap, run every 10 circuit episodes)\n"
     "--until-lap stops at the first evaluation lap without collision\n"
+    "--overlap collects on one thread while another updates (same update ratio, not\n"
+    "bit-reproducible; default: the sequential loop, bit-identical for a seed)\n"
+    "--update-threads: threads one SAC update runs on (default 2; results are the same)\n"
     "exit codes: 0 done, 1 bad input or failure, 2 usage, 130 cancelled (checkpoint written)\n";
 constexpr const char* kEvaluateUsage =
     "usage: driftlabd evaluate (--policy RUN_DIR|CKPT | --classical) --track <file|name>\n"
@@ -195,6 +198,14 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
       quiet = true;
     } else if (a == "--until-lap") {
       base.stop_at_first_lap = true;
+    } else if (a == "--overlap") {
+      base.overlap = true;
+    } else if (a == "--update-threads" && has) {
+      if (!ParseInt(args[++i], 1, 2, &v)) {
+        err << "driftlabd train: --update-threads needs 1 or 2\n" << kTrainUsage;
+        return 2;
+      }
+      base.sac.update_threads = static_cast<int>(v);
     } else if (a == "--surface" && has) {
       surface_name = args[++i];
     } else if (a == "--allow-surface-mismatch") {
@@ -281,7 +292,13 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
     if (Status s = (*trainer)->LoadCheckpoint(out_dir + "/checkpoint"); !s.ok()) return fail(s);
     if (!quiet) err << "resuming after episode " << (*trainer)->episodes_done() << "\n";
   }
+  const int64_t steps_before = (*trainer)->env_steps();
+  const auto run_start = std::chrono::steady_clock::now();
   const Status run = (*trainer)->Run(InstallCancelOnSignal());
+  const double run_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - run_start).count();
+  const double steps_per_s =
+      run_s > 0 ? static_cast<double>((*trainer)->env_steps() - steps_before) / run_s : 0.0;
   if (progress) err << "\n";
   // A failed run keeps the last good checkpoint; a finished or cancelled one (cancellation stops at
   // an episode boundary) is saved.
@@ -296,7 +313,9 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
             << ",\"episodes_done\":" << (*trainer)->episodes_done()
             << ",\"env_steps\":" << (*trainer)->env_steps()
             << ",\"critic_updates\":" << (*trainer)->agent().critic_updates()
-            << ",\"seed\":" << config.seed
+            << ",\"seed\":" << config.seed << ",\"overlap\":" << (config.overlap ? "true" : "false")
+            << ",\"update_threads\":" << config.sac.update_threads
+            << ",\"run_wall_time_s\":" << run_s << ",\"run_env_steps_per_s\":" << steps_per_s
             << ",\"cancelled\":" << (run.code() == StatusCode::kCancelled ? "true" : "false")
             << std::setprecision(8)
             << ",\"plan_lap_time_s\":" << curriculum.circuit.reference->total_time_s();
@@ -316,7 +335,9 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
     return 130;
   }
   out << "trained " << (*trainer)->episodes_done() << " episodes, " << (*trainer)->env_steps()
-      << " env steps, " << (*trainer)->agent().critic_updates() << " critic updates\n";
+      << " env steps, " << (*trainer)->agent().critic_updates() << " critic updates; " << std::fixed
+      << std::setprecision(1) << run_s << " s, " << std::setprecision(0) << steps_per_s
+      << " env steps/s\n";
   return 0;
 }
 

@@ -1,7 +1,10 @@
-// Soft Actor-Critic (paper Sec. 4.5; Haarnoja et al. 2018) in LibTorch, behind a Torch-free
-// header: tanh-squashed Gaussian actor, twin critics with Polyak-averaged targets, automatic
-// entropy tuning, an actor update every `actor_update_interval` critic updates (the paper's 1:5).
-// The update reads top to bottom in sac.cc (CleanRL's sac_continuous_action.py).
+// Soft Actor-Critic (paper Sec. 4.5; Haarnoja et al. 2018) behind a Torch-free header:
+// tanh-squashed Gaussian actor, twin critics with Polyak-averaged targets, automatic entropy
+// tuning, an actor update every `actor_update_interval` critic updates (the paper's 1:5). The
+// update reads top to bottom in sac.cc (CleanRL's sac_continuous_action.py), with its gradients
+// written out by hand over trainer/mlp.h; LibTorch holds the networks for checkpoints, draws the
+// sampling noise, and is the autograd reference the update is tested against
+// (trainer/sac_autograd_reference.h).
 #ifndef DRIFTLAB_TRAINER_SAC_H_
 #define DRIFTLAB_TRAINER_SAC_H_
 
@@ -38,6 +41,10 @@ struct SacConfig {
   // default. More than one makes a lone update faster but spins through training, doubling the
   // CPU used for the same wall time (docs/benchmarks.md).
   int blas_threads = 1;
+  // Threads one update runs on (1 or 2; docs/trainer.md, "The fast update"). The update is split
+  // into the same pieces whatever the count (the two critics, halves of the batch), so the
+  // result is bit-identical for 1 and 2; 2 puts both cores of a 2-core machine to work.
+  int update_threads = 2;
   // Observations are divided by these (one per value, positive) before they reach the networks,
   // so that inputs in raw units (metres, up to ~30 ahead) arrive at O(1). Empty: no scaling.
   // Fixed (not running statistics), so that a checkpoint carries them and evaluation needs
@@ -58,6 +65,8 @@ struct SacUpdateInfo {
   double entropy = 0.0;  // -mean log pi of the batch's sampled actions (last actor update).
 };
 
+class SacPolicy;
+
 class SacAgent {
  public:
   // Networks for `obs_dim` inputs and actions bounded by [action_low, action_high] per element.
@@ -72,6 +81,14 @@ class SacAgent {
   void Act(const std::vector<double>& obs, bool deterministic, double* action);
   // One critic update (and the actor, alpha every actor_update_interval-th call).
   SacUpdateInfo Update(const TransitionBatch& batch);
+
+  // A copy of the policy for acting on another thread while this agent updates (the overlapped
+  // trainer), with its own sampling noise (seeded by `seed`) and the actor's current weights.
+  // It must not outlive the agent.
+  std::unique_ptr<SacPolicy> MakePolicy(uint64_t seed) const;
+  // Hands the actor's current weights to `policy`; its next Act uses them. Call it from the
+  // thread that updates; it may run while another thread is in policy->Act.
+  void PublishPolicy(SacPolicy* policy) const;
 
   int64_t critic_updates() const;
   int obs_dim() const;
@@ -90,8 +107,23 @@ class SacAgent {
                                                             const std::vector<double>& action_high);
 
  private:
+  friend class SacPolicy;
   struct Impl;
   explicit SacAgent(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+// See SacAgent::MakePolicy.
+class SacPolicy {
+ public:
+  ~SacPolicy();
+  // As SacAgent::Act, with the weights last published.
+  void Act(const std::vector<double>& obs, bool deterministic, double* action);
+
+ private:
+  friend class SacAgent;
+  struct Impl;
+  explicit SacPolicy(std::unique_ptr<Impl> impl);
   std::unique_ptr<Impl> impl_;
 };
 

@@ -5,6 +5,7 @@
 #include <cmath>
 
 #include "base/random.h"
+#include "trainer/sac_autograd_reference.h"
 
 namespace driftlab {
 namespace {
@@ -278,6 +279,141 @@ TEST(SacAgentTest, BellmanTargetBootstrapsOnlyWithoutTermination) {
     for (int k = 0; k < 1500; ++k) q = agent->Update(b).q_mean;
     EXPECT_NEAR(q, terminated ? 1.0 : 10.0, terminated ? 0.05 : 0.5) << "terminated " << terminated;
   }
+}
+
+}  // namespace
+}  // namespace driftlab
+
+namespace driftlab {
+namespace {
+
+// A buffer of transitions for 5 observations and the bounds below.
+ReplayBuffer FilledBuffer(int obs_dim) {
+  ReplayBuffer buffer(500, obs_dim, 2);
+  Rng fill(11);
+  for (int i = 0; i < 300; ++i) {
+    std::vector<double> o(obs_dim), n(obs_dim);
+    for (double& v : o) v = fill.Uniform(-2, 2);
+    for (double& v : n) v = fill.Uniform(-2, 2);
+    const double act[2] = {fill.Uniform(-0.8, 0.8), fill.Uniform(0.3, 1.0)};
+    EXPECT_TRUE(buffer.Add(o, act, fill.Uniform(-1, 1), n, i % 13 == 0).ok());
+  }
+  return buffer;
+}
+
+TEST(SacAgentTest, FastUpdateMatchesLibTorchAutograd) {
+  // The hand-written gradients (trainer/mlp.h, sac.cc) against LibTorch autograd running the
+  // same algorithm from the same weights and noise: losses, alpha and every parameter after
+  // several updates, actor and alpha included, an odd batch (uneven halves) and scaled inputs.
+  for (int batch : {8, 7}) {
+    for (int actor_every : {1, 2}) {
+      SacConfig c;
+      c.hidden_units = 16;
+      c.batch_size = batch;
+      c.actor_update_interval = actor_every;
+      c.update_threads = 2;
+      c.observation_scale = {1.0, 2.0, 0.5, 4.0, 1.0};
+      const std::vector<double> low = {-0.8, 0.3}, high = {0.8, 1.0};
+      auto agent = SacAgent::Create(5, low, high, c).value();
+      const std::string path = ::testing::TempDir() + "/fresh.pt";
+      ASSERT_TRUE(agent->Save(path).ok());
+      auto ref = SacAutogradReference::FromFreshCheckpoint(path, 5, low, high, c).value();
+      ReplayBuffer buffer = FilledBuffer(5);
+      Rng rng(3);
+      TransitionBatch b;
+      for (int k = 0; k < 6; ++k) {
+        buffer.Sample(batch, &rng, &b);
+        const SacUpdateInfo mine = agent->Update(b), theirs = ref->Update(b);
+        const std::string where = "batch " + std::to_string(batch) + ", actor every " +
+                                  std::to_string(actor_every) + ", update " + std::to_string(k);
+        EXPECT_NEAR(mine.critic_loss, theirs.critic_loss, 1e-5 * (1 + theirs.critic_loss)) << where;
+        EXPECT_NEAR(mine.q_mean, theirs.q_mean, 1e-5) << where;
+        EXPECT_EQ(mine.actor_updated, theirs.actor_updated) << where;
+        EXPECT_NEAR(mine.actor_loss, theirs.actor_loss, 1e-5) << where;
+        EXPECT_NEAR(mine.entropy, theirs.entropy, 1e-5) << where;
+        EXPECT_NEAR(mine.alpha, theirs.alpha, 1e-7) << where;
+        EXPECT_NEAR(mine.alpha_loss, theirs.alpha_loss, 1e-5) << where;
+      }
+      ASSERT_TRUE(agent->Save(path).ok());
+      // Adam's first steps move each parameter by ~lr = 1e-3; agreement to 1e-5 means the same
+      // gradients, not merely the same signs.
+      EXPECT_LT(ref->MaxParameterDifference(path).value(), 1e-5) << "batch " << batch;
+    }
+  }
+}
+
+TEST(SacAgentTest, UpdatesAreBitIdenticalOnOneAndTwoThreads) {
+  SacConfig c;
+  c.hidden_units = 32;
+  c.batch_size = 33;
+  c.actor_update_interval = 2;
+  std::vector<std::unique_ptr<SacAgent>> agents;
+  for (int threads : {1, 2}) {
+    c.update_threads = threads;
+    agents.push_back(SacAgent::Create(5, {-0.8, 0.3}, {0.8, 1.0}, c).value());
+  }
+  ReplayBuffer buffer = FilledBuffer(5);
+  Rng r1(9), r2(9);
+  for (int k = 0; k < 20; ++k) {
+    TransitionBatch b1, b2;
+    buffer.Sample(c.batch_size, &r1, &b1);
+    buffer.Sample(c.batch_size, &r2, &b2);
+    const SacUpdateInfo i1 = agents[0]->Update(b1), i2 = agents[1]->Update(b2);
+    ASSERT_EQ(i1.critic_loss, i2.critic_loss) << k;
+    ASSERT_EQ(i1.actor_loss, i2.actor_loss) << k;
+    ASSERT_EQ(i1.alpha, i2.alpha) << k;
+  }
+  double a1[2], a2[2];
+  agents[0]->Act({0.1, 0.2, 0.3, 0.4, 0.5}, true, a1);
+  agents[1]->Act({0.1, 0.2, 0.3, 0.4, 0.5}, true, a2);
+  EXPECT_EQ(a1[0], a2[0]);
+  EXPECT_EQ(a1[1], a2[1]);
+}
+
+TEST(SacAgentTest, ResumesACheckpointWrittenBeforeTheFastUpdate) {
+  // trainer/testdata/sac_checkpoint_v1.pt: written by the LibTorch-autograd agent (LibTorch Adam
+  // optimisers) after 7 updates of the run below; the numbers are what that agent printed for
+  // the next updates. The Adam moments come across: with fresh critic moments q_mean would differ
+  // from the third digit on.
+  SacConfig c;
+  c.hidden_units = 8;
+  c.batch_size = 16;
+  c.actor_update_interval = 3;
+  auto agent = SacAgent::Create(3, {-1.0, 0.0}, {1.0, 2.0}, c).value();
+  ASSERT_TRUE(
+      agent->Load(std::string(DRIFTLAB_SOURCE_DIR) + "/trainer/testdata/sac_checkpoint_v1.pt")
+          .ok());
+  EXPECT_EQ(agent->critic_updates(), 7);
+  ReplayBuffer buffer(1000, 3, 2);
+  Rng fill(5);
+  for (int i = 0; i < 200; ++i) {
+    const double act[2] = {fill.Uniform(-1, 1), fill.Uniform(0, 2)};
+    ASSERT_TRUE(buffer
+                    .Add({fill.Uniform(-1, 1), fill.Uniform(-1, 1), 0.5}, act, fill.Uniform(),
+                         {fill.Uniform(-1, 1), 0.0, 0.5}, i % 17 == 0)
+                    .ok());
+  }
+  Rng rng(7);
+  TransitionBatch batch;
+  for (int k = 0; k < 7; ++k) buffer.Sample(c.batch_size, &rng, &batch);
+  const double critic_loss[3] = {0.477433294, 0.218576342, 0.249391079};
+  const double q_mean[3] = {0.355252832, 0.359694719, 0.358637571};
+  for (int k = 0; k < 3; ++k) {
+    buffer.Sample(c.batch_size, &rng, &batch);
+    const SacUpdateInfo info = agent->Update(batch);
+    EXPECT_NEAR(info.critic_loss, critic_loss[k], 1e-5) << k;
+    EXPECT_NEAR(info.q_mean, q_mean[k], 1e-5) << k;
+    if (k == 1) {
+      EXPECT_TRUE(info.actor_updated);
+      EXPECT_NEAR(info.actor_loss, 0.140417069, 1e-5);
+      EXPECT_NEAR(info.alpha, 0.199944139, 1e-7);
+      EXPECT_NEAR(info.entropy, -1.62266016, 1e-5);
+    }
+  }
+  double act[2];
+  agent->Act({0.1, -0.2, 0.3}, true, act);
+  EXPECT_NEAR(act[0], 0.262155652, 1e-5);
+  EXPECT_NEAR(act[1], 1.11177504, 1e-5);
 }
 
 }  // namespace

@@ -34,8 +34,10 @@ void TrainMetrics::OnStageChange(int episode, int stage) {
 
 void TrainMetrics::OnEvaluation(const EvaluationMetrics& m) {
   const double t = m.wall_time_s;
-  std::vector<MetricPoint> pts = {{"eval_return", m.episode, m.episode_return, t},
-                                  {"eval_progress_m", m.episode, m.progress_m, t}};
+  std::vector<MetricPoint> pts = {
+      {"eval_return", m.episode, m.episode_return, t},
+      {"eval_progress_m", m.episode, m.progress_m, t},
+      {"eval_env_steps", m.episode, static_cast<double>(m.env_steps), t}};
   if (m.end_reason == "goal") {
     pts.push_back({"eval_lap_time_s", m.episode, m.lap_time_s, t});
     if (best_eval_lap_time_s_ == 0.0 || m.lap_time_s < best_eval_lap_time_s_) {

@@ -1,9 +1,14 @@
 #include "trainer/trainer.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <fstream>
+#include <mutex>
 #include <sstream>
+#include <thread>
+
+#include "trainer/overlapped_learner.h"
 
 namespace driftlab {
 
@@ -79,6 +84,9 @@ Status TrainerConfig::IsValid() const {
                       "[stage2_episode = " + std::to_string(stage2_episode) + ", " + max + "] (P)");
   }
   if (warmup_steps < 0) return Status::InvalidArgument("TrainerConfig.warmup_steps must be >= 0");
+  if (overlap_max_lag < 1 || overlap_max_lag > 1000) {
+    return OutOfRange("TrainerConfig", "overlap_max_lag", overlap_max_lag, "[1, 1000]");
+  }
   if (!(reward_scale > 0 && std::isfinite(reward_scale))) {
     return Status::InvalidArgument("TrainerConfig.reward_scale must be positive and finite");
   }
@@ -98,6 +106,7 @@ StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const Curriculum& cur,
   t->config_ = config;
   t->sink_ = sink;
   t->rng_ = Rng(config.seed);
+  t->learner_rng_ = Rng(config.seed ^ 0x9e3779b97f4a7c15ULL);
   auto make = [&](const TrainingTask& task) -> StatusOr<std::unique_ptr<DriftEnv>> {
     if (!task.track || !task.reference) {
       return Status::InvalidArgument("a training task needs a track and a reference");
@@ -153,7 +162,8 @@ Status Trainer::SaveCheckpoint(const std::string& dir) const {
       << rng_.state() << "\n"
       << ConfigKey() << "\n"
       << "first_lap " << first_lap_.episode << " " << first_lap_.env_steps << " "
-      << first_lap_.lap_time_s << " " << first_lap_.wall_time_s << "\n";
+      << first_lap_.lap_time_s << " " << first_lap_.wall_time_s << "\n"
+      << "learner_rng " << learner_rng_.state() << "\n";
   if (!out) return Status::Internal(dir + "/trainer.txt: cannot write");
   return Status::Ok();
 }
@@ -181,9 +191,14 @@ Status Trainer::LoadCheckpoint(const std::string& dir) {
     in >> lap.episode >> lap.env_steps >> lap.lap_time_s >> lap.wall_time_s;
     if (lap.episode >= 0) lap.end_reason = "goal";
   }
+  // Checkpoints from before the overlapped mode have no learner generator: keep the seed's.
+  std::string k5;
+  uint64_t learner_state = 0;
+  const bool has_learner_rng = in >> k5 >> learner_state && k5 == "learner_rng";
   if (Status s = agent_->Load(dir + "/checkpoint.pt"); !s.ok()) return s;
   if (Status s = buffer_->Load(dir + "/replay.bin"); !s.ok()) return s;
   first_lap_ = lap;
+  if (has_learner_rng) learner_rng_ = Rng(learner_state);
   episodes_done_ = episodes;
   env_steps_ = steps;
   rng_ = Rng(rng_state);
@@ -228,7 +243,8 @@ DriftEnv& Trainer::EnvFor(int episode) {
   }
 }
 
-void Trainer::Evaluate(double wall_time_s) {
+void Trainer::Evaluate(double wall_time_s,
+                       const std::function<void(const std::vector<double>&, double*)>& act) {
   std::vector<double> obs;
   eval_env_->Reset(config_.seed * 1000003ULL + 999999937ULL, &obs);
   EvaluationMetrics m;
@@ -236,7 +252,7 @@ void Trainer::Evaluate(double wall_time_s) {
   StepResult r;
   while (!eval_env_->episode_done()) {
     double action[2];
-    agent_->Act(obs, /*deterministic=*/true, action);
+    act(obs, action);
     if (!eval_env_->Step(action, 2, &r).ok()) break;  // Actions are inside the spec.
     obs = r.observation;
     m.episode_return += r.reward;
@@ -251,8 +267,39 @@ void Trainer::Evaluate(double wall_time_s) {
   if (sink_) sink_->OnEvaluation(m);
 }
 
+bool Trainer::EndEpisode(int episode, int stage, EpisodeMetrics* em, const StepResult& r,
+                         std::chrono::steady_clock::time_point start,
+                         const std::function<void(const std::vector<double>&, double*)>& act) {
+  auto elapsed = [&start] {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  };
+  em->end_reason = EndReasonName(r.end_reason);
+  em->lap_time_s = r.end_reason == EndReason::kGoal ? r.info.lap_time_s : 0.0;
+  em->progress_m = r.info.progress_m;
+  em->env_steps = env_steps_;
+  em->updates = agent_->critic_updates();
+  em->wall_time_s = elapsed();
+  episodes_done_ = episode + 1;
+  if (sink_) sink_->OnEpisode(*em);
+  const int first_circuit_episode =
+      PresetUsesCurriculum(config_.preset) ? config_.stage3_episode : 0;
+  if (stage == 3 && config_.eval_every > 0 &&
+      (episode + 1 - first_circuit_episode) % config_.eval_every == 0) {
+    Evaluate(elapsed(), act);
+    if (config_.stop_at_first_lap && first_lap_.episode >= 0) return true;
+  }
+  return false;
+}
+
 Status Trainer::Run(const std::atomic<bool>* cancel) {
+  return config_.overlap ? RunOverlapped(cancel) : RunSequential(cancel);
+}
+
+Status Trainer::RunSequential(const std::atomic<bool>* cancel) {
   const auto start = std::chrono::steady_clock::now();
+  const auto act = [this](const std::vector<double>& obs, double* action) {
+    agent_->Act(obs, /*deterministic=*/true, action);
+  };
   std::vector<double> obs;
   StepResult r;
   TransitionBatch batch;
@@ -302,24 +349,96 @@ Status Trainer::Run(const std::atomic<bool>* cancel) {
         }
       }
     }
-    em.end_reason = EndReasonName(r.end_reason);
-    em.lap_time_s = r.end_reason == EndReason::kGoal ? r.info.lap_time_s : 0.0;
-    em.progress_m = r.info.progress_m;
-    em.env_steps = env_steps_;
-    em.updates = agent_->critic_updates();
-    em.wall_time_s =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-    episodes_done_ = episode + 1;
-    if (sink_) sink_->OnEpisode(em);
-    const int first_circuit_episode =
-        PresetUsesCurriculum(config_.preset) ? config_.stage3_episode : 0;
-    if (stage == 3 && config_.eval_every > 0 &&
-        (episode + 1 - first_circuit_episode) % config_.eval_every == 0) {
-      Evaluate(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
-      if (config_.stop_at_first_lap && first_lap_.episode >= 0) break;
-    }
+    if (EndEpisode(episode, stage, &em, r, start, act)) break;
   }
   return Status::Ok();
+}
+
+Status Trainer::RunOverlapped(const std::atomic<bool>* cancel) {
+  const auto start = std::chrono::steady_clock::now();
+  OverlapConfig oc;
+  oc.batch_size = config_.sac.batch_size;
+  oc.updates_per_step = config_.updates_per_step;
+  // The sequential loop updates after step n once n >= warmup and the buffer holds a batch.
+  oc.min_inserts = std::max<int64_t>({config_.warmup_steps, config_.sac.batch_size, int64_t{1}});
+  oc.max_lag = config_.overlap_max_lag;
+  oc.steps_done = env_steps_;
+  oc.policy_seed = config_.sac.seed * 1000003ULL + static_cast<uint64_t>(env_steps_) + 1;
+  // Update metrics wait for this thread, so that the sink is called from one thread only.
+  std::mutex metrics_mu;
+  std::vector<UpdateMetrics> pending;
+  std::atomic<bool> has_pending{false};
+  auto on_update = [&](int64_t updates, const SacUpdateInfo& info) {
+    if (!sink_ || update_metrics_every <= 0 || updates % update_metrics_every != 0) return;
+    std::lock_guard<std::mutex> lock(metrics_mu);
+    pending.push_back({updates, info});
+    has_pending.store(true, std::memory_order_release);
+  };
+  auto deliver = [&] {
+    if (!has_pending.load(std::memory_order_acquire)) return;
+    std::vector<UpdateMetrics> out;
+    {
+      std::lock_guard<std::mutex> lock(metrics_mu);
+      out.swap(pending);
+      has_pending.store(false, std::memory_order_relaxed);
+    }
+    for (const UpdateMetrics& m : out) sink_->OnUpdate(m);
+  };
+  auto learner = std::make_unique<OverlappedLearner>(agent_.get(), buffer_.get(), &learner_rng_, oc,
+                                                     on_update);
+  auto finish = [&](Status s) {
+    learner.reset();  // Joins the learner thread.
+    deliver();
+    return s;
+  };
+  // Evaluation laps run with the learner drained (idle): the agent's own Act.
+  const auto act = [this](const std::vector<double>& obs, double* action) {
+    agent_->Act(obs, /*deterministic=*/true, action);
+  };
+
+  std::vector<double> obs;
+  StepResult r;
+  int last_stage = episodes_done_ > 0 ? StageOf(episodes_done_ - 1) : 0;
+  for (int episode = episodes_done_; episode < config_.episodes; ++episode) {
+    const int stage = StageOf(episode);
+    if (stage != last_stage) {
+      if (sink_) sink_->OnStageChange(episode, stage);
+      last_stage = stage;
+    }
+    DriftEnv& env = EnvFor(episode);
+    env.Reset(config_.seed * 1000003ULL + static_cast<uint64_t>(episode), &obs);
+    EpisodeMetrics em;
+    em.episode = episode;
+    em.stage = stage;
+    em.track = env.track().name();
+    if (cancel && cancel->load()) return finish(Status::Cancelled("training was cancelled"));
+    while (!env.episode_done()) {
+      learner->AwaitInsert();
+      double action[2];
+      const BoxSpec& spec = env.action_spec();
+      if (env_steps_ < config_.warmup_steps) {
+        for (int i = 0; i < 2; ++i) action[i] = rng_.Uniform(spec.low[i], spec.high[i]);
+      } else {
+        learner->policy().Act(obs, /*deterministic=*/false, action);
+      }
+      if (Status s = env.Step(action, 2, &r); !s.ok()) return finish(s);
+      if (Status s = learner->Add(obs, action, config_.reward_scale * r.reward, r.observation,
+                                  r.terminated);
+          !s.ok()) {
+        return finish(s);
+      }
+      obs = r.observation;
+      em.episode_return += r.reward;
+      ++em.length;
+      ++env_steps_;
+      deliver();
+    }
+    // With the learner idle, the episode's metrics, checkpoints and evaluation see one state.
+    learner->Drain();
+    deliver();
+    if (EndEpisode(episode, stage, &em, r, start, act)) break;
+  }
+  return finish(Status::Ok());
 }
 
 }  // namespace driftlab

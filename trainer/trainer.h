@@ -6,7 +6,9 @@
 #define DRIFTLAB_TRAINER_TRAINER_H_
 
 #include <atomic>
+#include <chrono>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -74,6 +76,14 @@ struct TrainerConfig {
   // from its start (s = 0, no random start), not stored in the buffer; 0 = never.
   int eval_every = 10;
   bool stop_at_first_lap = false;  // End Run after the first evaluation lap without collision.
+  // Collection and updates on two threads (docs/trainer.md, "Overlapped training"): an actor
+  // thread steps the env with the latest published weights while a learner thread updates,
+  // held to updates_per_step by a RateLimiter that lets the learner trail by at most
+  // overlap_max_lag updates. The same updates at the same points of collection within that lag,
+  // but not bit-reproducible (thread timing decides which weights act). false: the sequential
+  // loop, bit-identical for a seed.
+  bool overlap = false;
+  int overlap_max_lag = 2;
 
   // The config a preset implies on top of `base` (reward preset, action filter).
   static TrainerConfig ForPreset(TrainingPreset preset, const TrainerConfig& base);
@@ -170,11 +180,20 @@ class Trainer {
     m.episode = -1;
     return m;
   }
-  // Runs one evaluation lap, reports it and records the first lap.
-  void Evaluate(double wall_time_s);
+  // Runs one evaluation lap, reports it and records the first lap. `act` gives the
+  // deterministic action (the agent's, or the overlapped actor thread's policy copy).
+  void Evaluate(double wall_time_s,
+                const std::function<void(const std::vector<double>&, double*)>& act);
+  Status RunSequential(const std::atomic<bool>* cancel);
+  Status RunOverlapped(const std::atomic<bool>* cancel);
+  // Reports an episode's end and evaluates when due; true when Run should stop (first lap).
+  bool EndEpisode(int episode, int stage, EpisodeMetrics* em, const StepResult& r,
+                  std::chrono::steady_clock::time_point start,
+                  const std::function<void(const std::vector<double>&, double*)>& act);
   std::unique_ptr<SacAgent> agent_;
   std::unique_ptr<ReplayBuffer> buffer_;
   Rng rng_{1};
+  Rng learner_rng_{2};  // Batch sampling in the overlapped mode (rng_ does it sequentially).
   int episodes_done_ = 0;
   int64_t env_steps_ = 0;
 };

@@ -2,7 +2,9 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <atomic>
+#include <filesystem>
 #include <memory>
 
 #include "sim/builtin_tracks.h"
@@ -125,6 +127,59 @@ TEST(TrainerTest, ResumedTrainingIsIdenticalToUninterrupted) {
   const Status st = foreign->LoadCheckpoint(dir);
   EXPECT_EQ(st.code(), StatusCode::kFailedPrecondition);
   EXPECT_NE(st.message().find("seed=1"), std::string::npos) << st.message();
+}
+
+// The overlapped mode (an actor and a learner thread) does the sequential loop's updates: after
+// every episode exactly updates_per_step per step past warm-up, and it checkpoints, resumes and
+// cancels at episode boundaries like the sequential loop.
+TEST(TrainerTest, OverlappedRunKeepsTheUpdateRatioAndResumes) {
+  TrainerConfig c = Tiny(TrainingPreset::kMltTgrl);
+  c.overlap = true;
+  c.updates_per_step = 2;
+  c.eval_every = 1;
+  RecordingSink sink;
+  auto a = Trainer::Create(SmallCurriculum(), c, &sink).value();
+  a->update_metrics_every = 7;
+  ASSERT_TRUE(a->Run().ok());
+  ASSERT_EQ(sink.episodes.size(), 6u);
+  for (const EpisodeMetrics& m : sink.episodes) {
+    const int64_t owed = std::max<int64_t>(0, m.env_steps - c.warmup_steps + 1) * 2;
+    EXPECT_EQ(m.updates, owed) << "episode " << m.episode;
+  }
+  EXPECT_EQ(sink.evaluations.size(), 2u);  // Circuit episodes 4 and 5.
+  ASSERT_FALSE(sink.updates.empty());
+  for (size_t i = 0; i < sink.updates.size(); ++i) {
+    EXPECT_EQ(sink.updates[i].update, 7 * static_cast<int64_t>(i + 1));  // In order, none lost.
+  }
+  // Through a checkpoint: the resumed run goes on from the saved counts.
+  TrainerConfig half = c;
+  half.episodes = 3;
+  RecordingSink first, second;
+  auto b = Trainer::Create(SmallCurriculum(), half, &first).value();
+  ASSERT_TRUE(b->Run().ok());
+  const std::string dir = ::testing::TempDir() + "/overlapped";
+  std::filesystem::create_directories(dir);
+  ASSERT_TRUE(b->SaveCheckpoint(dir).ok());
+  auto resumed = Trainer::Create(SmallCurriculum(), c, &second).value();
+  ASSERT_TRUE(resumed->LoadCheckpoint(dir).ok());
+  ASSERT_TRUE(resumed->Run().ok());
+  ASSERT_EQ(second.episodes.size(), 3u);
+  EXPECT_EQ(second.episodes[0].episode, 3);
+  const EpisodeMetrics& last = second.episodes.back();
+  EXPECT_EQ(last.updates, std::max<int64_t>(0, last.env_steps - c.warmup_steps + 1) * 2);
+  // Cancelled from the sink: stops at the next episode boundary, learner joined.
+  std::atomic<bool> cancel{false};
+  struct CancelAfterTwo : RecordingSink {
+    std::atomic<bool>* cancel = nullptr;
+    void OnEpisode(const EpisodeMetrics& m) override {
+      RecordingSink::OnEpisode(m);
+      if (episodes.size() == 2) cancel->store(true);
+    }
+  } cancelling;
+  cancelling.cancel = &cancel;
+  auto d = Trainer::Create(SmallCurriculum(), c, &cancelling).value();
+  EXPECT_EQ(d->Run(&cancel).code(), StatusCode::kCancelled);
+  EXPECT_EQ(d->episodes_done(), 2);
 }
 
 // Cancels after a given number of episodes, from the sink (as a signal handler would).

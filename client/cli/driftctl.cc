@@ -49,7 +49,7 @@ constexpr const char* kUsage = R"(usage: driftctl [--server HOST:PORT] [--json] 
        [--max-iterations N] [--threads N] [--experiment E] [--request-id ID] [--detach]
   train --preset P --track T [--csv FILE] [--surface S] [--episodes N] [--stages M,P]
         [--seed S] [--checkpoint-every N] [--plan-id PLAN] [--allow-surface-mismatch]
-        [--until-lap] [--experiment E] [--request-id ID] [--detach]
+        [--until-lap] [--overlap] [--experiment E] [--request-id ID] [--detach]
   evaluate (--run RUN | --classical) --track T [--csv FILE] [--surface S] [--laps K]
            [--seed S] [--plan-id PLAN | --centreline] [--allow-surface-mismatch]
            [--experiment E] [--request-id ID] [--detach]
@@ -668,7 +668,7 @@ class Cli {
   }
 
   int Train(const std::vector<std::string>& rest) {
-    Args a(rest, {"detach", "until-lap", "allow-surface-mismatch"});
+    Args a(rest, {"detach", "until-lap", "overlap", "allow-surface-mismatch"});
     pb::CreateJobRequest r;
     pb::TrainJobSpec* t = r.mutable_job()->mutable_spec()->mutable_train();
     t->set_preset(
@@ -691,6 +691,7 @@ class Cli {
     if (auto v = a.uint64("seed")) t->set_seed(*v);
     if (auto v = a.int32("checkpoint-every")) t->set_checkpoint_every(*v);
     t->set_until_lap(a.on("until-lap"));
+    t->set_overlap(a.on("overlap"));
     return Submit(a, r);
   }
 

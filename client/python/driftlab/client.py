@@ -493,20 +493,21 @@ class Client:
                      checkpoint_every: Optional[int] = None, until_lap: bool = False,
                      request_id: str = "", experiment: Optional[str] = None,
                      surface: Optional[Ref] = None,
-                     allow_surface_mismatch: bool = False) -> Job:
+                     allow_surface_mismatch: bool = False, overlap: bool = False) -> Job:
         """Queues SAC training with a preset ("mlt-tgrl", "mlt-rl", "cl-tgrl", "cl-rl",
         "cai2020"). stages=(M, P) sets the curriculum boundaries (default 100, 200; either may be
         None); reference_plan a stored plan of the track (default: planned, for mlt-* presets);
         until_lap stops at the first deterministic evaluation lap that reaches the goal.
         surface: the plant's (and a planned reference's) surface, default tarmac; a
         reference_plan made on another surface is refused (InvalidArgument on
-        job.spec.train.surface) unless allow_surface_mismatch."""
+        job.spec.train.surface) unless allow_surface_mismatch. overlap collects on one thread
+        while another updates (same update ratio, not bit-reproducible)."""
         spec = pb.TrainJobSpec(preset=enum_number(pb.Preset.DESCRIPTOR, preset,
                                                   "job.spec.train.preset"),
                                track=track_source(track),
                                reference_plan=resource_name("plans", reference_plan),
                                until_lap=until_lap, surface=resource_name("surfaces", surface),
-                               allow_surface_mismatch=allow_surface_mismatch)
+                               allow_surface_mismatch=allow_surface_mismatch, overlap=overlap)
         m, p = stages if stages is not None else (None, None)
         _set_optional(spec, episodes=episodes, stage2_episode=m, stage3_episode=p, seed=seed,
                       checkpoint_every=checkpoint_every)
