@@ -23,6 +23,7 @@
 #include "server/signals.h"
 #include "server/workflows.h"
 #include "sim/builtin_tracks.h"
+#include "trainer/blas.h"
 #include "trainer/checkpoint.h"
 #include "trainer/evaluation.h"
 #include "trainer/train_metrics.h"
@@ -292,6 +293,7 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
     if (Status s = (*trainer)->LoadCheckpoint(out_dir + "/checkpoint"); !s.ok()) return fail(s);
     if (!quiet) err << "resuming after episode " << (*trainer)->episodes_done() << "\n";
   }
+  if (const std::string hint = BlasKernelHint(); !hint.empty() && !quiet) err << hint << "\n";
   const int64_t steps_before = (*trainer)->env_steps();
   const auto run_start = std::chrono::steady_clock::now();
   const Status run = (*trainer)->Run(InstallCancelOnSignal());
@@ -315,7 +317,8 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
             << ",\"critic_updates\":" << (*trainer)->agent().critic_updates()
             << ",\"seed\":" << config.seed << ",\"overlap\":" << (config.overlap ? "true" : "false")
             << ",\"update_threads\":" << config.sac.update_threads
-            << ",\"run_wall_time_s\":" << run_s << ",\"run_env_steps_per_s\":" << steps_per_s
+            << ",\"blas_core\":" << JsonString(BlasCoreName()) << ",\"run_wall_time_s\":" << run_s
+            << ",\"run_env_steps_per_s\":" << steps_per_s
             << ",\"cancelled\":" << (run.code() == StatusCode::kCancelled ? "true" : "false")
             << std::setprecision(8)
             << ",\"plan_lap_time_s\":" << curriculum.circuit.reference->total_time_s();

@@ -48,6 +48,10 @@ def main():
     args = ap.parse_args()
     if not os.access(args.bench, os.X_OK):
         sys.exit(f"sac_bench_compare.py: {args.bench} not found: run ./driftlab build first")
+    probe = subprocess.run(["/usr/bin/python3", "-c", "import torch"], capture_output=True)
+    if probe.returncode != 0:
+        sys.exit("sac_bench_compare.py: the Python reference needs PyTorch for Debian's "
+                 "interpreter: apt-get install python3-torch")
     cpp = {t: [] for t in CPP_SETTINGS}
     py = {s: [] for s in PY_SETTINGS}
     for r in range(args.rounds):

@@ -1,6 +1,6 @@
 # trainer/: SAC with the track-guided curriculum, in LibTorch. Depends on sim's environment only.
 # Torch stays inside the .cc files: no public header includes it.
-add_library(driftlab_trainer STATIC replay_buffer.cc mlp.cc rate_limiter.cc overlapped_learner.cc
+add_library(driftlab_trainer STATIC replay_buffer.cc blas.cc mlp.cc rate_limiter.cc overlapped_learner.cc
             sac.cc evaluation.cc classical_controller.cc
             trainer.cc checkpoint.cc train_metrics.cc)
 target_include_directories(driftlab_trainer PUBLIC "${CMAKE_SOURCE_DIR}")
@@ -15,7 +15,7 @@ driftlab_add_test(NAME trainer_sac_test SOURCES sac_test.cc sac_autograd_referen
 driftlab_add_test(NAME trainer_evaluation_test SOURCES evaluation_test.cc LIBS driftlab_trainer)
 driftlab_add_test(NAME trainer_checkpoint_test SOURCES checkpoint_test.cc LIBS driftlab_trainer)
 driftlab_add_test(NAME trainer_test SOURCES trainer_test.cc LIBS driftlab_trainer)
-driftlab_add_bench(SOURCES trainer_bench.cc LIBS driftlab_trainer)
+driftlab_add_bench(SOURCES trainer_bench.cc ensemble_bench.cc LIBS driftlab_trainer ${TORCH_LIBRARIES})
 driftlab_add_test(NAME trainer_classical_controller_test SOURCES classical_controller_test.cc
                   LIBS driftlab_trainer)
 driftlab_add_test(NAME trainer_train_metrics_test SOURCES train_metrics_test.cc LIBS driftlab_trainer)

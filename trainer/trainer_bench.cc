@@ -2,6 +2,7 @@
 #include <benchmark/benchmark.h>
 
 #include "base/random.h"
+#include "trainer/blas.h"
 #include "trainer/sac.h"
 
 namespace driftlab {
@@ -27,6 +28,7 @@ void BM_SacUpdate(benchmark::State& state) {
     (void)buffer.Add(obs, a, rng.Uniform(-1, 1), next, i % 100 == 0);
   }
   TransitionBatch batch;
+  state.SetLabel("OpenBLAS " + BlasCoreName());
   for (auto _ : state) {
     buffer.Sample(128, &rng, &batch);
     benchmark::DoNotOptimize(agent->Update(batch));
