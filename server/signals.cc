@@ -1,19 +1,42 @@
 #include "server/signals.h"
 
+#include <time.h>
+
 #include <csignal>
 
 namespace driftlab {
 namespace {
 
 std::atomic<bool> g_cancel{false};
-void OnSignal(int) { g_cancel.store(true); }
+std::atomic<long long> g_first_ns{0};
+
+long long NowNs() {
+  timespec t;
+  clock_gettime(CLOCK_MONOTONIC, &t);  // Async-signal-safe.
+  return static_cast<long long>(t.tv_sec) * 1000000000LL + t.tv_nsec;
+}
+
+// The first signal asks for a clean stop. A repeat within kSameRequestNs is the same request
+// delivered twice (`timeout` signals its command and then the command's process group; a
+// terminal's Ctrl-C reaches every process of the foreground group); a later one kills.
+constexpr long long kSameRequestNs = 1000000000LL;
+
+void OnSignal(int sig) {
+  const long long now = NowNs();
+  if (!g_cancel.exchange(true)) {
+    g_first_ns.store(now);
+    return;
+  }
+  if (now - g_first_ns.load() < kSameRequestNs) return;
+  std::signal(sig, SIG_DFL);
+  std::raise(sig);
+}
 
 }  // namespace
 
 const std::atomic<bool>* InstallCancelOnSignal() {
   struct sigaction sa = {};
   sa.sa_handler = OnSignal;
-  sa.sa_flags = SA_RESETHAND;
   sigemptyset(&sa.sa_mask);
   sigaction(SIGINT, &sa, nullptr);
   sigaction(SIGTERM, &sa, nullptr);

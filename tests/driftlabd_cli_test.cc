@@ -1,10 +1,16 @@
 // End to end: the driftlabd binary's one-shot track commands, their output and exit codes.
 #include <gtest/gtest.h>
 
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
 #include <array>
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <string>
 
 #include "trainer/sac.h"
@@ -139,6 +145,44 @@ TEST(DriftlabdCliTest, TrainWritesMetricsAndACheckpointThatEvaluateReads) {
   r = Driftlabd("evaluate --classical --track hairpin-5 --laps 1 --json");
   EXPECT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("\"completed\":1"), std::string::npos) << r.output;
+}
+
+// `timeout -s INT` signals its command and then the command's process group: the same request,
+// twice at once. Training still stops cleanly at an episode boundary, checkpoints, writes its
+// summary and exits 130; and the summary says how fast it ran and with which kernels.
+TEST(DriftlabdCliTest, TrainStopsCleanlyOnADoubledSignal) {
+  const std::string dir = ::testing::TempDir() + "/cli_doubled_signal";
+  std::filesystem::remove_all(dir);
+  const pid_t pid = fork();
+  ASSERT_GE(pid, 0);
+  if (pid == 0) {
+    const std::string bin = std::string(DRIFTLAB_BIN_DIR) + "/driftlabd";
+    execl(bin.c_str(), bin.c_str(), "train", "--preset", "cl-rl", "--track", "senato",
+          "--episodes", "100000", "--quiet", "--out", dir.c_str(), static_cast<char*>(nullptr));
+    _exit(127);
+  }
+  // Wait until it trains (episodes in its metrics), then signal twice.
+  for (int i = 0; i < 600; ++i) {
+    std::ifstream metrics(dir + "/metrics.jsonl");
+    std::string all((std::istreambuf_iterator<char>(metrics)), std::istreambuf_iterator<char>());
+    if (all.find("\"type\":\"episode\"") != std::string::npos) break;
+    usleep(50000);
+  }
+  // The second one after the first was surely handled (sent back to back, the two usually merge
+  // into one pending signal and hide the case).
+  kill(pid, SIGINT);
+  usleep(100000);
+  kill(pid, SIGINT);
+  int status = 0;
+  ASSERT_EQ(waitpid(pid, &status, 0), pid);
+  ASSERT_TRUE(WIFEXITED(status)) << "killed by signal " << WTERMSIG(status);
+  EXPECT_EQ(WEXITSTATUS(status), 130);
+  std::ifstream summary(dir + "/summary.json");
+  std::string text((std::istreambuf_iterator<char>(summary)), std::istreambuf_iterator<char>());
+  EXPECT_NE(text.find("\"cancelled\":true"), std::string::npos) << text;
+  EXPECT_NE(text.find("\"run_env_steps_per_s\":"), std::string::npos) << text;
+  EXPECT_NE(text.find("\"blas_core\":"), std::string::npos) << text;
+  EXPECT_TRUE(std::filesystem::exists(dir + "/checkpoint/checkpoint.pt"));
 }
 
 TEST(DriftlabdCliTest, EvaluateRefusesAPolicyOfAnotherObservationSize) {

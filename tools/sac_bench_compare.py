@@ -5,8 +5,9 @@
 
 Runs build/bin/driftlab_bench's BM_SacUpdate (update_threads 1 and 2, one OpenBLAS thread) and
 tools/sac_update_reference.py at every thread setting (torch intra-op x OpenBLAS threads, 1 or 2
-each), alternating them for --rounds rounds so that both see the same machine, and prints the
-median updates/s of each and the ratio of the C++ update to Python's best setting.
+each), alternating them for --rounds rounds so that both see the same machine and the same
+OpenBLAS kernels (the bench's, passed on as OPENBLAS_CORETYPE), and prints the median updates/s
+of each and the ratio of the C++ update to Python's best setting. Needs python3-torch.
 """
 import argparse
 import json
@@ -25,18 +26,24 @@ def cpp_rates(bench, seconds):
         [bench, "--benchmark_filter=^BM_SacUpdate/update_threads:[12]/blas_threads:1/",
          f"--benchmark_min_time={seconds}", "--benchmark_format=json"],
         check=True, capture_output=True, text=True).stdout
-    rates = {}
+    rates, core = {}, ""
     for b in json.loads(out)["benchmarks"]:
         threads = int(b["name"].split("update_threads:")[1].split("/")[0])
         rates[threads] = b["items_per_second"]
-    return rates
+        label = b.get("label", "")
+        if label.startswith("OpenBLAS "):
+            core = label[len("OpenBLAS "):]
+    return rates, core
 
 
-def py_rate(threads, blas, seconds):
+def py_rate(threads, blas, seconds, core):
+    env = dict(os.environ)
+    if core:
+        env["OPENBLAS_CORETYPE"] = core  # The kernels the C++ bench ran with: the same BLAS.
     out = subprocess.run(
         ["/usr/bin/python3", os.path.join(ROOT, "tools", "sac_update_reference.py"),
          "--threads", str(threads), "--blas-threads", str(blas), "--seconds", str(seconds)],
-        check=True, capture_output=True, text=True).stdout
+        check=True, capture_output=True, text=True, env=env).stdout
     return json.loads(out)["updates_per_s"]
 
 
@@ -54,13 +61,16 @@ def main():
                  "interpreter: apt-get install python3-torch")
     cpp = {t: [] for t in CPP_SETTINGS}
     py = {s: [] for s in PY_SETTINGS}
+    core = ""
     for r in range(args.rounds):
-        for t, rate in cpp_rates(args.bench, args.seconds).items():
+        rates, core = cpp_rates(args.bench, args.seconds)
+        for t, rate in rates.items():
             cpp[t].append(rate)
         for s in PY_SETTINGS:
-            py[s].append(py_rate(*s, args.seconds))
+            py[s].append(py_rate(*s, args.seconds, core))
         print(f"round {r + 1}/{args.rounds} done", file=sys.stderr)
     med = statistics.median
+    print(f"OpenBLAS kernels: {core or 'not OpenBLAS'} (both sides)")
     print("| implementation | threads | updates/s (median of %d; range) |" % args.rounds)
     print("|---|---|---|")
     for s in PY_SETTINGS:
