@@ -27,7 +27,10 @@ void OnSignal(int sig) {
     g_first_ns.store(now);
     return;
   }
-  if (now - g_first_ns.load() < kSameRequestNs) return;
+  const long long first = g_first_ns.load();
+  // first == 0: the first handler (on another thread) has not stored its time yet: the same
+  // request.
+  if (first == 0 || now - first < kSameRequestNs) return;
   std::signal(sig, SIG_DFL);
   std::raise(sig);
 }
@@ -38,6 +41,8 @@ const std::atomic<bool>* InstallCancelOnSignal() {
   struct sigaction sa = {};
   sa.sa_handler = OnSignal;
   sigemptyset(&sa.sa_mask);
+  sigaddset(&sa.sa_mask, SIGINT);  // Neither handler interrupts the other on one thread.
+  sigaddset(&sa.sa_mask, SIGTERM);
   sigaction(SIGINT, &sa, nullptr);
   sigaction(SIGTERM, &sa, nullptr);
   return &g_cancel;

@@ -1,6 +1,5 @@
 // End to end: the driftlabd binary's one-shot track commands, their output and exit codes.
 #include <gtest/gtest.h>
-
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -157,8 +156,8 @@ TEST(DriftlabdCliTest, TrainStopsCleanlyOnADoubledSignal) {
   ASSERT_GE(pid, 0);
   if (pid == 0) {
     const std::string bin = std::string(DRIFTLAB_BIN_DIR) + "/driftlabd";
-    execl(bin.c_str(), bin.c_str(), "train", "--preset", "cl-rl", "--track", "senato",
-          "--episodes", "100000", "--quiet", "--out", dir.c_str(), static_cast<char*>(nullptr));
+    execl(bin.c_str(), bin.c_str(), "train", "--preset", "cl-rl", "--track", "senato", "--episodes",
+          "100000", "--quiet", "--out", dir.c_str(), static_cast<char*>(nullptr));
     _exit(127);
   }
   // Wait until it trains (episodes in its metrics), then signal twice.

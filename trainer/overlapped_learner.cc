@@ -1,5 +1,7 @@
 #include "trainer/overlapped_learner.h"
 
+#include <algorithm>
+
 namespace driftlab {
 namespace {
 
@@ -17,8 +19,11 @@ OverlappedLearner::OverlappedLearner(SacAgent* agent, ReplayBuffer* buffer, Rng*
       rng_(rng),
       config_(config),
       on_update_(std::move(on_update)),
+      // A lag below one step's updates would hold the actor for updates whose data it has not
+      // collected yet: the lag is at least updates_per_step.
       limiter_(config.updates_per_step, std::max<int64_t>(1, config.min_inserts),
-               std::max<int64_t>(1, config.max_lag), config.steps_done, DoneBefore(config)),
+               std::max<int64_t>({1, config.max_lag, config.updates_per_step}), config.steps_done,
+               DoneBefore(config)),
       policy_(agent->MakePolicy(config.policy_seed)) {
   learner_ = std::thread([this] { Learn(); });
 }

@@ -29,7 +29,7 @@ struct OverlapConfig {
   int batch_size = 128;
   int updates_per_step = 1;  // Updates per inserted step once warm (the UTD ratio).
   int64_t min_inserts = 1;   // Updates start after this many steps (warm-up, a full batch).
-  int64_t max_lag = 2;       // Updates the learner may trail the sequential schedule by.
+  int64_t max_lag = 2;       // Updates the learner may trail the schedule by (>= updates_per_step).
   int64_t steps_done = 0;    // Steps already collected (a resumed run owes nothing for them).
   uint64_t policy_seed = 1;  // The policy copy's sampling noise.
 };

@@ -12,7 +12,7 @@ namespace driftlab {
 namespace {
 
 TEST(RateLimiterTest, TargetIsTheSequentialLoopsUpdateCount) {
-  const RateLimiter r(/*updates_per_insert=*/2, /*min_inserts=*/3, /*max_lag=*/1);
+  const RateLimiter r(/*updates_per_insert=*/2, /*min_inserts=*/3, /*max_lag=*/2);
   EXPECT_EQ(r.Target(0), 0);
   EXPECT_EQ(r.Target(2), 0);
   EXPECT_EQ(r.Target(3), 2);  // After the 3rd step: its two updates.

@@ -11,7 +11,8 @@ RateLimiter::RateLimiter(int updates_per_insert, int64_t min_inserts, int64_t ma
       max_lag_(max_lag),
       inserts_(inserts),
       updates_(updates) {
-  DRIFTLAB_CHECK(updates_per_insert >= 0 && min_inserts >= 1 && max_lag >= 1);
+  DRIFTLAB_CHECK(updates_per_insert >= 0 && min_inserts >= 1 && max_lag >= 1 &&
+                 max_lag >= updates_per_insert);
 }
 
 int64_t RateLimiter::Target(int64_t n) const {

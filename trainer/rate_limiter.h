@@ -18,7 +18,8 @@ namespace driftlab {
 
 class RateLimiter {
  public:
-  // updates_per_insert >= 0, min_inserts >= 1, max_lag >= 1 (in updates).
+  // updates_per_insert >= 0, min_inserts >= 1, max_lag >= max(1, updates_per_insert) (in
+  // updates; a smaller lag would hold the actor for updates the learner may not start yet).
   RateLimiter(int updates_per_insert, int64_t min_inserts, int64_t max_lag, int64_t inserts = 0,
               int64_t updates = 0);
 

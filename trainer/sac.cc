@@ -117,7 +117,7 @@ struct SacAgent::Impl {
   std::vector<float> obs, x, next_obs, next_x, pi_x, reward, term, target, next_logp, logp;
   std::vector<float> noise, d_q, d_act[2], d_actor_out, q_grad[2], actor_grad[2];
   std::vector<float> q_value[2];
-  std::vector<float> act_in, act_out;  // Act's observation and action.
+  std::vector<float> act_in, act_out, act_noise;  // Act's observation, action and noise.
   SampleCache cache;
   Mlp::Workspace actor_ws[2], q_ws[2], qt_ws[2], act_ws;
 
@@ -176,6 +176,7 @@ void SacAgent::Impl::Allocate() {
   act_ws = actor.MakeWorkspace(1);
   act_in.assign(obs_dim, 0.0f);
   act_out.assign(act_dim, 0.0f);
+  act_noise.assign(act_dim, 0.0f);
 }
 
 void SacAgent::Impl::DrawNoiseInto(int rows, torch::Generator& g, float* into) const {
@@ -440,7 +441,7 @@ void SacAgent::Impl::ActWith(const Mlp& net, Mlp::Workspace* ws, torch::Generato
 
 void SacAgent::Act(const std::vector<double>& obs, bool deterministic, double* action) {
   Impl& m = *impl_;
-  m.ActWith(m.actor, &m.act_ws, m.gen, m.act_in.data(), m.act_out.data(), m.noise.data(), obs,
+  m.ActWith(m.actor, &m.act_ws, m.gen, m.act_in.data(), m.act_out.data(), m.act_noise.data(), obs,
             deterministic, action);
 }
 
@@ -523,8 +524,10 @@ void LegacyAdam(torch::serialize::InputArchive& ar, const char* key,
   torch::serialize::InputArchive sub;
   ar.read(key, sub);
   opt.load(sub);
+  int64_t n = 0;
+  for (const torch::Tensor& p : params) n += p.numel();
+  state->Resize(n);  // A parameter without saved state (never stepped) starts from zero.
   int64_t at = 0;
-  state->step = 0;
   for (const torch::Tensor& p : params) {
     auto it = opt.state().find(c10::guts::to_string(p.unsafeGetTensorImpl()));
     if (it != opt.state().end()) {
@@ -646,6 +649,11 @@ Status SacAgent::Load(const std::string& path) {
     }
     torch::Tensor format, updates, gen_state;
     if (ar.try_read("sac_format", format)) {
+      if (format[0].item<int64_t>() != 2) {
+        return Status::InvalidArgument(path + ": SAC checkpoint format " +
+                                       std::to_string(format[0].item<int64_t>()) +
+                                       " is newer than this build reads (2)");
+      }
       auto adam = [&ar](const std::string& key, AdamState* s) {
         ReadFloats(ar, key + "_m", &s->m);
         ReadFloats(ar, key + "_v", &s->v);

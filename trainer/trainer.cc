@@ -94,6 +94,11 @@ Status TrainerConfig::IsValid() const {
   if (updates_per_step < 0 || updates_per_step > 100) {
     return Status::InvalidArgument("TrainerConfig.updates_per_step must be in [0, 100]");
   }
+  if (sac.buffer_capacity < sac.batch_size) {
+    return Status::InvalidArgument(
+        "SacConfig.buffer_capacity (" + std::to_string(sac.buffer_capacity) +
+        ") must hold at least one batch (batch_size " + std::to_string(sac.batch_size) + ")");
+  }
   return Status::Ok();
 }
 

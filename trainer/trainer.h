@@ -83,7 +83,7 @@ struct TrainerConfig {
   // but not bit-reproducible (thread timing decides which weights act). false: the sequential
   // loop, bit-identical for a seed.
   bool overlap = false;
-  int overlap_max_lag = 2;
+  int overlap_max_lag = 2;  // At least updates_per_step is used.
 
   // The config a preset implies on top of `base` (reward preset, action filter).
   static TrainerConfig ForPreset(TrainingPreset preset, const TrainerConfig& base);
@@ -181,7 +181,8 @@ class Trainer {
     return m;
   }
   // Runs one evaluation lap, reports it and records the first lap. `act` gives the
-  // deterministic action (the agent's, or the overlapped actor thread's policy copy).
+  // deterministic action (the agent's own: the overlapped mode evaluates with the learner
+  // drained).
   void Evaluate(double wall_time_s,
                 const std::function<void(const std::vector<double>&, double*)>& act);
   Status RunSequential(const std::atomic<bool>* cancel);

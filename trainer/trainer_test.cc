@@ -167,6 +167,16 @@ TEST(TrainerTest, OverlappedRunKeepsTheUpdateRatioAndResumes) {
   EXPECT_EQ(second.episodes[0].episode, 3);
   const EpisodeMetrics& last = second.episodes.back();
   EXPECT_EQ(last.updates, std::max<int64_t>(0, last.env_steps - c.warmup_steps + 1) * 2);
+  // More updates per step than the lag allows: the lag grows to one step's updates (a lag of 2
+  // with 3 updates a step would wait for an update whose data is not collected).
+  TrainerConfig many = c;
+  many.episodes = 2;
+  many.updates_per_step = 3;
+  RecordingSink three;
+  auto e = Trainer::Create(SmallCurriculum(), many, &three).value();
+  ASSERT_TRUE(e->Run().ok());
+  EXPECT_EQ(three.episodes.back().updates,
+            std::max<int64_t>(0, three.episodes.back().env_steps - c.warmup_steps + 1) * 3);
   // Cancelled from the sink: stops at the next episode boundary, learner joined.
   std::atomic<bool> cancel{false};
   struct CancelAfterTwo : RecordingSink {
