@@ -120,21 +120,28 @@ TEST(SacAgentTest, SaturatedActionsStayExactlyInsideTheBounds) {
   }
 }
 
+// 200 transitions of 3 observations and 2 actions, the same every time (the checkpoint tests and
+// the fixture trainer/testdata/sac_checkpoint_v1.pt were made with them).
+ReplayBuffer CheckpointTestBuffer() {
+  ReplayBuffer buffer(1000, 3, 2);
+  Rng fill(5);
+  for (int i = 0; i < 200; ++i) {
+    const double act[2] = {fill.Uniform(-1, 1), fill.Uniform(0, 2)};
+    EXPECT_TRUE(buffer
+                    .Add({fill.Uniform(-1, 1), fill.Uniform(-1, 1), 0.5}, act, fill.Uniform(),
+                         {fill.Uniform(-1, 1), 0.0, 0.5}, i % 17 == 0)
+                    .ok());
+  }
+  return buffer;
+}
+
 TEST(SacAgentTest, CheckpointRoundTripResumesTheSameRun) {
   SacConfig c;
   c.hidden_units = 32;
   c.batch_size = 16;
   c.actor_update_interval = 3;  // 25 updates end between actor updates: the last info travels.
   auto a = SacAgent::Create(3, {-1.0, 0.0}, {1.0, 2.0}, c).value();
-  ReplayBuffer buffer(1000, 3, 2);
-  Rng fill(5);
-  for (int i = 0; i < 200; ++i) {
-    const double act[2] = {fill.Uniform(-1, 1), fill.Uniform(0, 2)};
-    ASSERT_TRUE(buffer
-                    .Add({fill.Uniform(-1, 1), fill.Uniform(-1, 1), 0.5}, act, fill.Uniform(),
-                         {fill.Uniform(-1, 1), 0.0, 0.5}, i % 17 == 0)
-                    .ok());
-  }
+  ReplayBuffer buffer = CheckpointTestBuffer();
   Rng rng(7);
   TransitionBatch batch;
   for (int k = 0; k < 25; ++k) {
@@ -384,15 +391,7 @@ TEST(SacAgentTest, ResumesACheckpointWrittenBeforeTheFastUpdate) {
       agent->Load(std::string(DRIFTLAB_SOURCE_DIR) + "/trainer/testdata/sac_checkpoint_v1.pt")
           .ok());
   EXPECT_EQ(agent->critic_updates(), 7);
-  ReplayBuffer buffer(1000, 3, 2);
-  Rng fill(5);
-  for (int i = 0; i < 200; ++i) {
-    const double act[2] = {fill.Uniform(-1, 1), fill.Uniform(0, 2)};
-    ASSERT_TRUE(buffer
-                    .Add({fill.Uniform(-1, 1), fill.Uniform(-1, 1), 0.5}, act, fill.Uniform(),
-                         {fill.Uniform(-1, 1), 0.0, 0.5}, i % 17 == 0)
-                    .ok());
-  }
+  ReplayBuffer buffer = CheckpointTestBuffer();
   Rng rng(7);
   TransitionBatch batch;
   for (int k = 0; k < 7; ++k) buffer.Sample(c.batch_size, &rng, &batch);

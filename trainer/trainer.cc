@@ -248,8 +248,7 @@ DriftEnv& Trainer::EnvFor(int episode) {
   }
 }
 
-void Trainer::Evaluate(double wall_time_s,
-                       const std::function<void(const std::vector<double>&, double*)>& act) {
+void Trainer::Evaluate(double wall_time_s) {
   std::vector<double> obs;
   eval_env_->Reset(config_.seed * 1000003ULL + 999999937ULL, &obs);
   EvaluationMetrics m;
@@ -257,7 +256,7 @@ void Trainer::Evaluate(double wall_time_s,
   StepResult r;
   while (!eval_env_->episode_done()) {
     double action[2];
-    act(obs, action);
+    agent_->Act(obs, /*deterministic=*/true, action);
     if (!eval_env_->Step(action, 2, &r).ok()) break;  // Actions are inside the spec.
     obs = r.observation;
     m.episode_return += r.reward;
@@ -273,8 +272,7 @@ void Trainer::Evaluate(double wall_time_s,
 }
 
 bool Trainer::EndEpisode(int episode, int stage, EpisodeMetrics* em, const StepResult& r,
-                         std::chrono::steady_clock::time_point start,
-                         const std::function<void(const std::vector<double>&, double*)>& act) {
+                         std::chrono::steady_clock::time_point start) {
   auto elapsed = [&start] {
     return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   };
@@ -290,10 +288,37 @@ bool Trainer::EndEpisode(int episode, int stage, EpisodeMetrics* em, const StepR
       PresetUsesCurriculum(config_.preset) ? config_.stage3_episode : 0;
   if (stage == 3 && config_.eval_every > 0 &&
       (episode + 1 - first_circuit_episode) % config_.eval_every == 0) {
-    Evaluate(elapsed(), act);
+    Evaluate(elapsed());
     if (config_.stop_at_first_lap && first_lap_.episode >= 0) return true;
   }
   return false;
+}
+
+DriftEnv& Trainer::BeginEpisode(int episode, int* last_stage, std::vector<double>* obs,
+                                EpisodeMetrics* em) {
+  const int stage = StageOf(episode);
+  if (stage != *last_stage) {
+    if (sink_) sink_->OnStageChange(episode, stage);
+    *last_stage = stage;
+  }
+  DriftEnv& env = EnvFor(episode);
+  env.Reset(config_.seed * 1000003ULL + static_cast<uint64_t>(episode), obs);
+  em->episode = episode;
+  em->stage = stage;
+  em->track = env.track().name();
+  return env;
+}
+
+void Trainer::ExplorationAction(const DriftEnv& env, const std::vector<double>& obs,
+                                SacPolicy* policy, double* action) {
+  if (env_steps_ < config_.warmup_steps) {
+    const BoxSpec& spec = env.action_spec();
+    for (int i = 0; i < 2; ++i) action[i] = rng_.Uniform(spec.low[i], spec.high[i]);
+  } else if (policy != nullptr) {
+    policy->Act(obs, /*deterministic=*/false, action);
+  } else {
+    agent_->Act(obs, /*deterministic=*/false, action);
+  }
 }
 
 Status Trainer::Run(const std::atomic<bool>* cancel) {
@@ -302,36 +327,20 @@ Status Trainer::Run(const std::atomic<bool>* cancel) {
 
 Status Trainer::RunSequential(const std::atomic<bool>* cancel) {
   const auto start = std::chrono::steady_clock::now();
-  const auto act = [this](const std::vector<double>& obs, double* action) {
-    agent_->Act(obs, /*deterministic=*/true, action);
-  };
   std::vector<double> obs;
   StepResult r;
   TransitionBatch batch;
   int last_stage = episodes_done_ > 0 ? StageOf(episodes_done_ - 1) : 0;
   for (int episode = episodes_done_; episode < config_.episodes; ++episode) {
-    const int stage = StageOf(episode);
-    if (stage != last_stage) {
-      if (sink_) sink_->OnStageChange(episode, stage);
-      last_stage = stage;
-    }
-    DriftEnv& env = EnvFor(episode);
-    env.Reset(config_.seed * 1000003ULL + static_cast<uint64_t>(episode), &obs);
     EpisodeMetrics em;
-    em.episode = episode;
-    em.stage = stage;
-    em.track = env.track().name();
+    DriftEnv& env = BeginEpisode(episode, &last_stage, &obs, &em);
+    const int stage = em.stage;
     // Cancellation takes effect between episodes, so that a checkpoint always lies on an episode
     // boundary and resuming reproduces the uninterrupted run.
     if (cancel && cancel->load()) return Status::Cancelled("training was cancelled");
     while (!env.episode_done()) {
       double action[2];
-      const BoxSpec& spec = env.action_spec();
-      if (env_steps_ < config_.warmup_steps) {
-        for (int i = 0; i < 2; ++i) action[i] = rng_.Uniform(spec.low[i], spec.high[i]);
-      } else {
-        agent_->Act(obs, /*deterministic=*/false, action);
-      }
+      ExplorationAction(env, obs, nullptr, action);
       if (Status s = env.Step(action, 2, &r); !s.ok()) return s;
       // Terminated stops bootstrapping; truncated (max steps) does not.
       if (Status s = buffer_->Add(obs, action, config_.reward_scale * r.reward, r.observation,
@@ -354,7 +363,7 @@ Status Trainer::RunSequential(const std::atomic<bool>* cancel) {
         }
       }
     }
-    if (EndEpisode(episode, stage, &em, r, start, act)) break;
+    if (EndEpisode(episode, stage, &em, r, start)) break;
   }
   return Status::Ok();
 }
@@ -396,36 +405,19 @@ Status Trainer::RunOverlapped(const std::atomic<bool>* cancel) {
     deliver();
     return s;
   };
-  // Evaluation laps run with the learner drained (idle): the agent's own Act.
-  const auto act = [this](const std::vector<double>& obs, double* action) {
-    agent_->Act(obs, /*deterministic=*/true, action);
-  };
 
   std::vector<double> obs;
   StepResult r;
   int last_stage = episodes_done_ > 0 ? StageOf(episodes_done_ - 1) : 0;
   for (int episode = episodes_done_; episode < config_.episodes; ++episode) {
-    const int stage = StageOf(episode);
-    if (stage != last_stage) {
-      if (sink_) sink_->OnStageChange(episode, stage);
-      last_stage = stage;
-    }
-    DriftEnv& env = EnvFor(episode);
-    env.Reset(config_.seed * 1000003ULL + static_cast<uint64_t>(episode), &obs);
     EpisodeMetrics em;
-    em.episode = episode;
-    em.stage = stage;
-    em.track = env.track().name();
+    DriftEnv& env = BeginEpisode(episode, &last_stage, &obs, &em);
+    const int stage = em.stage;
     if (cancel && cancel->load()) return finish(Status::Cancelled("training was cancelled"));
     while (!env.episode_done()) {
       learner->AwaitInsert();
       double action[2];
-      const BoxSpec& spec = env.action_spec();
-      if (env_steps_ < config_.warmup_steps) {
-        for (int i = 0; i < 2; ++i) action[i] = rng_.Uniform(spec.low[i], spec.high[i]);
-      } else {
-        learner->policy().Act(obs, /*deterministic=*/false, action);
-      }
+      ExplorationAction(env, obs, &learner->policy(), action);
       if (Status s = env.Step(action, 2, &r); !s.ok()) return finish(s);
       if (Status s = learner->Add(obs, action, config_.reward_scale * r.reward, r.observation,
                                   r.terminated);
@@ -441,7 +433,7 @@ Status Trainer::RunOverlapped(const std::atomic<bool>* cancel) {
     // With the learner idle, the episode's metrics, checkpoints and evaluation see one state.
     learner->Drain();
     deliver();
-    if (EndEpisode(episode, stage, &em, r, start, act)) break;
+    if (EndEpisode(episode, stage, &em, r, start)) break;
   }
   return finish(Status::Ok());
 }

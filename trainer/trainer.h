@@ -8,7 +8,6 @@
 #include <atomic>
 #include <chrono>
 #include <cstdint>
-#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -180,17 +179,21 @@ class Trainer {
     m.episode = -1;
     return m;
   }
-  // Runs one evaluation lap, reports it and records the first lap. `act` gives the
-  // deterministic action (the agent's own: the overlapped mode evaluates with the learner
-  // drained).
-  void Evaluate(double wall_time_s,
-                const std::function<void(const std::vector<double>&, double*)>& act);
+  // Runs one evaluation lap with the agent's deterministic actions (the overlapped mode calls it
+  // with the learner drained), reports it and records the first lap.
+  void Evaluate(double wall_time_s);
+  // Starts episode `episode`: reports a stage change, resets its env into `obs`, fills the
+  // metrics' episode, stage and track.
+  DriftEnv& BeginEpisode(int episode, int* last_stage, std::vector<double>* obs,
+                         EpisodeMetrics* em);
+  // Uniform random during warm-up, then sampled from the agent (or `policy`, when not null).
+  void ExplorationAction(const DriftEnv& env, const std::vector<double>& obs, SacPolicy* policy,
+                         double* action);
   Status RunSequential(const std::atomic<bool>* cancel);
   Status RunOverlapped(const std::atomic<bool>* cancel);
   // Reports an episode's end and evaluates when due; true when Run should stop (first lap).
   bool EndEpisode(int episode, int stage, EpisodeMetrics* em, const StepResult& r,
-                  std::chrono::steady_clock::time_point start,
-                  const std::function<void(const std::vector<double>&, double*)>& act);
+                  std::chrono::steady_clock::time_point start);
   std::unique_ptr<SacAgent> agent_;
   std::unique_ptr<ReplayBuffer> buffer_;
   Rng rng_{1};
