@@ -2,7 +2,9 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
+#include <map>
 #include <sstream>
 #include <utility>
 #include <vector>
@@ -15,6 +17,20 @@
 
 namespace driftlab {
 namespace {
+
+// 37s, 4m05s, 1h02m: an ETA for a progress line.
+std::string FormatDuration(double seconds) {
+  const long long t = std::llround(std::max(0.0, seconds));
+  char buf[32];
+  if (t < 60) {
+    std::snprintf(buf, sizeof buf, "%llds", t);
+  } else if (t < 3600) {
+    std::snprintf(buf, sizeof buf, "%lldm%02llds", t / 60, t % 60);
+  } else {
+    std::snprintf(buf, sizeof buf, "%lldh%02lldm", t / 3600, (t % 3600) / 60);
+  }
+  return buf;
+}
 
 // Why an env cannot be built on a stored reference plan: the surface mismatch names `surface`,
 // anything else the plan.
@@ -293,12 +309,33 @@ Status RunTrainJob(const TrainJobOptions& o, JobContext& ctx) {
       checkpoint_status = s;
     }
   };
+  // What the progress line and the final summary say: rates over this job's own episodes (a
+  // resumed run starts counting again), end reasons and laps over all of them.
+  struct Tally {
+    int first_episode = 0;
+    int64_t first_steps = 0;
+    double first_elapsed = 0.0;
+    int laps = 0;
+    std::map<std::string, int> ends;
+  } tally;
+  tally.first_episode = (*trainer)->episodes_done();
+  tally.first_steps = (*trainer)->env_steps();
+  tally.first_elapsed = ctx.elapsed_s();
   metrics.after_episode = [&](const EpisodeMetrics& m) {
+    ++tally.ends[m.end_reason];
+    if (m.end_reason == "goal") ++tally.laps;
+    const double spent = ctx.elapsed_s() - tally.first_elapsed;
+    const int done_here = m.episode + 1 - tally.first_episode;
     std::ostringstream os;
     os.setf(std::ios::fixed);
     os.precision(1);
     os << "episode " << m.episode + 1 << "/" << episodes << ", stage " << m.stage << " (" << m.track
        << "), " << m.end_reason << ", return " << m.episode_return << ", " << m.progress_m << " m";
+    if (spent > 0 && done_here > 0) {
+      os.precision(0);
+      os << ", " << static_cast<double>(m.env_steps - tally.first_steps) / spent
+         << " env steps/s, ETA " << FormatDuration(spent / done_here * (episodes - m.episode - 1));
+    }
     ctx.Progress(episodes > 0 ? static_cast<double>(m.episode + 1) / episodes : 1.0, os.str());
     ctx.SetResult([&](JobRecord& j) {
       j.episodes_done = m.episode + 1;
@@ -317,6 +354,28 @@ Status RunTrainJob(const TrainJobOptions& o, JobContext& ctx) {
   const Status run = (*trainer)->Run(ctx.cancel_flag());
   if (!run.ok() && run.code() != StatusCode::kCancelled) return run;
   if ((*trainer)->episodes_done() > 0) checkpoint((*trainer)->episodes_done());
+  {
+    // How the run went, in one line (driftctl prints it under the job).
+    std::ostringstream os;
+    os.setf(std::ios::fixed);
+    os.precision(0);
+    const double spent = ctx.elapsed_s() - tally.first_elapsed;
+    const int64_t steps = (*trainer)->env_steps();
+    os << (*trainer)->episodes_done() << " episodes, " << steps << " env steps";
+    if (spent > 0) os << " at " << static_cast<double>(steps - tally.first_steps) / spent << "/s";
+    os << "; " << tally.laps << " training laps";
+    const double plan_s = curriculum->circuit.reference->total_time_s();
+    if (metrics.has_first_lap()) {
+      os.precision(2);
+      os << "; best evaluation lap " << metrics.best_eval_lap_time_s() << " s ("
+         << metrics.best_eval_lap_time_s() / plan_s << " x plan " << plan_s << " s)";
+    } else {
+      os << "; no evaluation lap";
+    }
+    os << "; ends:";
+    for (const auto& [reason, count] : tally.ends) os << " " << reason << " " << count;
+    ctx.Summary(os.str());
+  }
   if (!checkpoint_status.ok()) return checkpoint_status;
   return run;
 }

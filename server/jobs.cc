@@ -73,9 +73,16 @@ struct JobRunnerImpl::Live {
   int64_t sequence = 0;
   int64_t final_sequence = 0;  // The event that carries the ended state; 0 while running.
   double last_persist_s = 0.0;
+  std::string summary;  // JobContext::Summary: the final progress text.
 };
 
 double JobContext::elapsed_s() const { return UnixNow() - start_; }
+
+void JobContext::Summary(const std::string& text) {
+  std::lock_guard<std::mutex> lock(runner_->mu_);
+  auto it = runner_->live_.find(job_id_);
+  if (it != runner_->live_.end()) it->second->summary = text;
+}
 
 void JobContext::Progress(double fraction, const std::string& text) {
   std::shared_ptr<JobRunnerImpl::Live> live;
@@ -347,13 +354,14 @@ void JobRunnerImpl::Run(const std::shared_ptr<Live>& live) {
     if (st.ok()) {
       j.state = JobState::kSucceeded;
       j.progress = 1.0;
-      j.progress_text = "done";
+      j.progress_text = live->summary.empty() ? "done" : live->summary;
     } else if (st.code() == StatusCode::kCancelled) {
       j.state = live->shutdown_cancel ? JobState::kInterrupted : JobState::kCancelled;
       j.error_code = live->shutdown_cancel ? StatusCode::kAborted : StatusCode::kCancelled;
       j.error = live->shutdown_cancel ? "the server shut down while the job ran"
                                       : "cancelled by a client";
       j.progress_text = JobStateName(j.state);
+      if (!live->summary.empty()) j.progress_text += ": " + live->summary;
     } else {
       j.state = JobState::kFailed;
       j.error_code = st.code();

@@ -41,6 +41,9 @@ class JobContext {
   double elapsed_s() const;
   // Progress in [0, 1] with a line of text; emitted as a job event (stored at most once a second).
   void Progress(double fraction, const std::string& text);
+  // The line the job's progress text becomes when it ends (succeeded, or after its state name
+  // when cancelled or interrupted): how it went. Without one: "done".
+  void Summary(const std::string& text);
   // Stores the metrics with the run and emits them as one event.
   void Metrics(std::vector<MetricPoint> points);
   // Changes the job's result fields (plan id, lap ids, ...) and emits the job.

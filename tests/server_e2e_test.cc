@@ -473,6 +473,17 @@ TEST_F(ServerTest, TrainJobStreamsMetricsIsCancelledAndItsPolicyEvaluates) {
   EXPECT_TRUE(saw_partial_result);  // Train results arrive while it runs.
   const pb::Job& end = rest.back().job();
   EXPECT_EQ(end.state(), pb::JOB_STATE_CANCELLED);
+  // The progress line while it ran had the rate and an ETA; the final one says how it went.
+  bool saw_rate = false;
+  for (const pb::JobEvent& e : rest) {
+    saw_rate |=
+        e.has_job() && e.job().progress_text().find(" env steps/s, ETA ") != std::string::npos;
+  }
+  EXPECT_TRUE(saw_rate);
+  EXPECT_EQ(end.progress_text().rfind("cancelled: ", 0), 0u) << end.progress_text();
+  EXPECT_NE(end.progress_text().find(" training laps; no evaluation lap; ends: "),
+            std::string::npos)
+      << end.progress_text();
   ASSERT_TRUE(end.has_error());
   EXPECT_EQ(end.error().code(), static_cast<int>(grpc::StatusCode::CANCELLED));
   // The checkpoint is on the run whatever the job's end.
