@@ -498,6 +498,24 @@ Status RunEvaluateJob(const EvaluateJobOptions& o, JobContext& ctx) {
                {"yaw_error_avg_deg", 0, s.yaw_error_avg_deg, t_s},
                {"offset_max_m", 0, s.offset_max_m, t_s},
                {"offset_avg_m", 0, s.offset_avg_m, t_s}});
+  // The paper's columns in one line (driftctl prints it under the job).
+  std::ostringstream os;
+  os.setf(std::ios::fixed);
+  os.precision(2);
+  os << s.completed << "/" << s.laps << " laps completed";
+  if (s.completed > 0) {
+    os << "; lap time min " << s.lap_time_min_s << " s, avg " << s.lap_time_avg_s << " s ("
+       << s.lap_time_min_s / ref->total_time_s() << " x the reference's " << ref->total_time_s()
+       << " s)";
+  }
+  os.precision(1);
+  os << "; sideslip max " << s.sideslip_max_deg << " deg, avg of lap maxima "
+     << s.sideslip_avg_of_lap_max_deg << "; speed max " << s.speed_max_mps << ", avg "
+     << s.speed_avg_mps << " m/s; yaw error max " << s.yaw_error_max_deg << ", avg "
+     << s.yaw_error_avg_deg << " deg; offset max " << std::showpos << s.offset_max_m << ", avg "
+     << s.offset_avg_m << std::noshowpos << " m; ends:";
+  for (const auto& [reason, count] : s.end_reasons) os << " " << reason << " " << count;
+  ctx.Summary(os.str());
   return Status::Ok();
 }
 

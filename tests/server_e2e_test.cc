@@ -548,6 +548,11 @@ TEST_F(ServerTest, TrainJobStreamsMetricsIsCancelledAndItsPolicyEvaluates) {
   ASSERT_TRUE(edone.has_evaluate_result());
   ASSERT_EQ(edone.evaluate_result().laps_size(), 2);
   EXPECT_EQ(edone.evaluate_result().statistics().laps(), 2);
+  // The job ends with the paper's columns in its progress line.
+  EXPECT_NE(edone.progress_text().find("/2 laps completed"), std::string::npos)
+      << edone.progress_text();
+  EXPECT_NE(edone.progress_text().find("; sideslip max "), std::string::npos);
+  EXPECT_NE(edone.progress_text().find(" deg; offset max "), std::string::npos);
   const pb::Run erun = GetRun(*stubs_, edone.run());
   EXPECT_TRUE(erun.latest_metrics().count("completion_rate"));
   EXPECT_TRUE(erun.latest_metrics().count("offset_max_m"));
