@@ -60,6 +60,8 @@ constexpr const char* kUsage = R"(usage: driftctl [--server HOST:PORT] [--json] 
   laps export LAP [--out FILE]         the lap's per-step trace as CSV
   plans list [--track T] [--surface S] | plans show PLAN
   runs list [--experiment E] [--kind K] | runs show RUN | runs compare RUN RUN...
+  runs metrics RUN KEY [--max-points N] [--csv]
+                                       a stored metric's history (step, wall time, value)
   tracks                               built-in tracks
   surfaces | surfaces show S           tyre-road surfaces (tarmac, the default, first)
   sim --track T [--csv FILE] [--surface S] [--envs N] [--seed S] [--plan-id PLAN]
@@ -922,10 +924,61 @@ class Cli {
     return Call([&](auto* c, auto& q, auto* o) { return runs_->GetRun(c, q, o); }, r, run);
   }
 
+  // runs metrics RUN KEY: the history of one stored metric, as text columns, CSV or JSON.
+  int RunMetrics(Args& a) {
+    pb::GetMetricHistoryRequest r;
+    const bool csv = a.on("csv");
+    if (auto v = a.int32("max-points")) r.set_max_points(*v);
+    a.Done();
+    if (a.positional().size() != 2) throw Usage{"runs metrics needs a run and a metric key"};
+    r.set_run(Name("runs", a.positional()[0]));
+    r.set_key(a.positional()[1]);
+    pb::GetMetricHistoryResponse h;
+    if (int rc = Call([&](auto* c, auto& q, auto* o) { return runs_->GetMetricHistory(c, q, o); },
+                      r, &h)) {
+      return rc;
+    }
+    if (h.total_points() == 0) {
+      // Name the keys the run has, so that a typo is one look away.
+      pb::Run run;
+      if (int rc = GetRun(r.run(), &run)) return rc;
+      std::string keys;
+      for (const auto& [k, v] : run.latest_metrics()) keys += (keys.empty() ? "" : ", ") + k;
+      std::cerr << "driftctl: " << r.run() << " has no metric '" << r.key() << "'"
+                << (keys.empty() ? std::string(" (it has none yet)") : " (it has: " + keys + ")")
+                << "\n";
+      return 1;
+    }
+    if (json_) {
+      std::cout << Json(h) << std::endl;
+      return 0;
+    }
+    if (csv) {
+      std::cout << "step,wall_time_s," << r.key() << "\n";
+      for (int i = 0; i < h.steps_size(); ++i) {
+        std::cout << h.steps(i) << "," << Num(h.wall_time_s(i), 9) << "," << Num(h.values(i), 9)
+                  << "\n";
+      }
+      return 0;
+    }
+    std::cout << std::left << std::setw(12) << "step" << std::setw(16) << "wall time s" << r.key()
+              << "\n";
+    for (int i = 0; i < h.steps_size(); ++i) {
+      std::cout << std::setw(12) << h.steps(i) << std::setw(16) << Num(h.wall_time_s(i))
+                << Num(h.values(i)) << "\n";
+    }
+    if (h.steps_size() < h.total_points()) {
+      std::cout << "(" << h.steps_size() << " bucket means of " << h.total_points()
+                << " points; --max-points 0 for all)\n";
+    }
+    return 0;
+  }
+
   int Runs(const std::vector<std::string>& rest) {
-    if (rest.empty()) throw Usage{"runs needs list, show or compare"};
+    if (rest.empty()) throw Usage{"runs needs list, show, compare or metrics"};
     const std::string sub = rest[0];
-    Args a(std::vector<std::string>(rest.begin() + 1, rest.end()), {});
+    Args a(std::vector<std::string>(rest.begin() + 1, rest.end()), {"csv"});
+    if (sub == "metrics") return RunMetrics(a);
     if (sub == "list") {
       pb::ListRunsRequest r;
       if (a.has("experiment")) r.set_experiment(Name("experiments", a.str("experiment")));
@@ -951,7 +1004,7 @@ class Cli {
       ShowRun(run);
       return 0;
     }
-    if (sub != "compare") throw Usage{"runs needs list, show or compare"};
+    if (sub != "compare") throw Usage{"runs needs list, show, compare or metrics"};
     a.Done();
     if (a.positional().size() < 2) throw Usage{"runs compare needs two or more runs"};
     std::vector<pb::Run> runs;

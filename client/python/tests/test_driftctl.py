@@ -396,3 +396,23 @@ def test_help_after_a_command_and_misspelt_flags(server):
     assert "unknown option --trak (did you mean --track?)" in r.stderr
     r = ctl(server, "plan", "--ds", "2")
     assert r.returncode == 2 and "--track is required" in r.stderr
+
+
+def test_runs_metrics_prints_a_metric_history(server):
+    job = ctl_json(server, "train", "--preset", "cl-rl", "--track", "straight", "--episodes", "4")
+    run = number(job["run"])
+    r = ctl(server, "runs", "metrics", run, "episode_return", "--csv")
+    assert r.returncode == 0, r.stderr
+    rows = r.stdout.splitlines()
+    assert rows[0] == "step,wall_time_s,episode_return"
+    assert [int(row.split(",")[0]) for row in rows[1:]] == [0, 1, 2, 3]
+    assert all(float(row.split(",")[2]) < 0 for row in rows[1:])  # Crashes on a short budget.
+    r = ctl(server, "runs", "metrics", run, "episode_return", "--max-points", "2")
+    assert r.returncode == 0, r.stderr
+    assert "(2 bucket means of 4 points; --max-points 0 for all)" in r.stdout
+    history = ctl_json(server, "runs", "metrics", run, "episode_return")
+    assert history["total_points"] == "4" and len(history["values"]) == 4
+    # A misspelt key names the keys the run has.
+    r = ctl(server, "runs", "metrics", run, "episode_retrun")
+    assert r.returncode == 1 and "has no metric 'episode_retrun'" in r.stderr
+    assert "episode_return" in r.stderr
