@@ -59,6 +59,7 @@ constexpr const char* kUsage = R"(usage: driftctl [--server HOST:PORT] [--json] 
   laps show LAP
   laps export LAP [--out FILE]         the lap's per-step trace as CSV
   plans list [--track T] [--surface S] | plans show PLAN
+  plans export PLAN [--out FILE]       the plan as driftlabd's plan CSV (driftlabd train --plan)
   runs list [--experiment E] [--kind K] | runs show RUN | runs compare RUN RUN...
   runs metrics RUN KEY [--max-points N] [--csv]
                                        a stored metric's history (step, wall time, value)
@@ -1057,8 +1058,68 @@ class Cli {
               << (p.closed() ? "closed" : "open") << "  " << LocalTime(p.create_time()) << "\n";
   }
 
+  // The plan in the CSV `driftlabd plan --out` writes (the header Reference::LoadPlanCsv reads:
+  // track, closedness, lap time, the surface and friction), so that `driftlabd train --plan` and
+  // `driftlabd evaluate --plan` take it.
+  int ExportPlan(const pb::Plan& plan, const std::string& out_path) {
+    const pb::Trace& t = plan.nodes();
+    static const char* kColumns[] = {"s_m",
+                                     "x_m",
+                                     "y_m",
+                                     "yaw_rad",
+                                     "speed_mps",
+                                     "sideslip_rad",
+                                     "yaw_rate_radps",
+                                     "offset_m",
+                                     "heading_error_rad",
+                                     "steer_rad",
+                                     "slip_ratio",
+                                     "time_s"};
+    std::vector<int> at;
+    for (const char* name : kColumns) {
+      int found = -1;
+      for (int c = 0; c < t.columns_size(); ++c) found = t.columns(c) == name ? c : found;
+      if (found < 0) {
+        std::cerr << "driftctl: " << plan.name() << ": the plan has no column " << name << "\n";
+        return 1;
+      }
+      at.push_back(found);
+    }
+    if (static_cast<int64_t>(t.values_size()) !=
+        static_cast<int64_t>(t.rows()) * t.columns_size()) {
+      std::cerr << "driftctl: " << plan.name() << ": the nodes have " << t.values_size()
+                << " values for " << t.rows() << " rows x " << t.columns_size() << " columns\n";
+      return 1;
+    }
+    std::ofstream file;
+    if (!out_path.empty()) {
+      file.open(out_path);
+      if (!file) {
+        std::cerr << "driftctl: cannot write " << out_path << "\n";
+        return 1;
+      }
+    }
+    std::ostream& out = out_path.empty() ? std::cout : file;
+    std::string surface = plan.surface();
+    if (surface.rfind("surfaces/", 0) == 0) surface = surface.substr(9);
+    out << std::setprecision(10) << "# driftlab plan: track " << plan.track() << ", "
+        << (plan.closed() ? "closed" : "open") << ", lap time " << plan.lap_time_s() << " s\n"
+        << "# summary: {\"plan\":\"" << plan.name() << "\",\"surface\":\"" << surface
+        << "\",\"mu\":" << plan.summary().mu()
+        << ",\"converged\":" << (plan.converged() ? "true" : "false") << "}\n# ";
+    for (size_t c = 0; c < at.size(); ++c) out << (c ? "," : "") << kColumns[c];
+    out << "\n";
+    for (int i = 0; i < t.rows(); ++i) {
+      for (size_t c = 0; c < at.size(); ++c) {
+        out << (c ? "," : "") << t.values(at[c] * t.rows() + i);
+      }
+      out << "\n";
+    }
+    return out ? 0 : 1;
+  }
+
   int Plans(const std::vector<std::string>& rest) {
-    if (rest.empty()) throw Usage{"plans needs list or show"};
+    if (rest.empty()) throw Usage{"plans needs list, show or export"};
     const std::string sub = rest[0];
     Args a(std::vector<std::string>(rest.begin() + 1, rest.end()), {});
     if (sub == "list") {
@@ -1081,9 +1142,12 @@ class Cli {
       } while (!r.page_token().empty());
       return 0;
     }
-    if (sub != "show") throw Usage{"plans needs list or show"};
+    if (sub != "show" && sub != "export") throw Usage{"plans needs list, show or export"};
+    const std::string out_path = sub == "export" ? a.str("out") : "";
     a.Done();
-    if (a.positional().size() != 1) throw Usage{"plans show needs one plan (7 or plans/7)"};
+    if (a.positional().size() != 1) {
+      throw Usage{"plans " + sub + " needs one plan (7 or plans/7)"};
+    }
     pb::GetPlanRequest r;
     r.set_name(Name("plans", a.positional()[0]));
     pb::Plan plan;
@@ -1091,6 +1155,7 @@ class Cli {
             Call([&](auto* c, auto& q, auto* o) { return plans_->GetPlan(c, q, o); }, r, &plan)) {
       return rc;
     }
+    if (sub == "export") return ExportPlan(plan, out_path);
     // The nodes are `laps export` material (the plan's lap); show prints the plan without them.
     plan.clear_nodes();
     if (json_) {

@@ -416,3 +416,27 @@ def test_runs_metrics_prints_a_metric_history(server):
     r = ctl(server, "runs", "metrics", run, "episode_retrun")
     assert r.returncode == 1 and "has no metric 'episode_retrun'" in r.stderr
     assert "episode_return" in r.stderr
+
+
+def test_plans_export_writes_a_plan_csv_that_driftlabd_reads(server, tmp_path):
+    job = ctl_json(server, "plan", "--track", "straight", "--ds", "2", "--surface", "gravel")
+    plan = job["plan_result"]["plan"]
+    out = tmp_path / "plan.csv"
+    r = ctl(server, "plans", "export", number(plan), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    lines = out.read_text().splitlines()
+    assert lines[0].startswith("# driftlab plan: track straight, open, lap time ")
+    assert '"surface":"gravel"' in lines[1] and '"plan":"' + plan + '"' in lines[1]
+    assert lines[2] == ("# s_m,x_m,y_m,yaw_rad,speed_mps,sideslip_rad,yaw_rate_radps,offset_m,"
+                        "heading_error_rad,steer_rad,slip_ratio,time_s")
+    assert all(len(line.split(",")) == 12 for line in lines[3:]) and len(lines) > 10
+    # The one-shot commands take it as a plan of its surface, and refuse it on another.
+    driftlabd = os.path.join(BIN_DIR, "driftlabd")
+    ok = subprocess.run([driftlabd, "evaluate", "--classical", "--track", "straight", "--plan",
+                         str(out), "--surface", "gravel", "--laps", "1", "--json"],
+                        capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0, ok.stderr
+    refused = subprocess.run([driftlabd, "evaluate", "--classical", "--track", "straight",
+                              "--plan", str(out), "--laps", "1"], capture_output=True, text=True,
+                             timeout=120)
+    assert refused.returncode == 1 and "planned on gravel" in refused.stderr, refused.stderr
