@@ -787,6 +787,25 @@ class Cli {
               << Fixed(s.offset_max_m(), 2) << "/" << Fixed(s.offset_avg_m(), 2) << " m\n";
   }
 
+  // Where an exported trace goes (stdout, or `path` opened into *file), after checking that the
+  // trace is whole; null with the reason on stderr otherwise.
+  static std::ostream* TraceOutput(const pb::Trace& t, const std::string& what,
+                                   const std::string& path, std::ofstream* file) {
+    if (static_cast<int64_t>(t.values_size()) !=
+        static_cast<int64_t>(t.rows()) * t.columns_size()) {
+      std::cerr << "driftctl: " << what << " has " << t.values_size() << " values for " << t.rows()
+                << " rows x " << t.columns_size() << " columns\n";
+      return nullptr;
+    }
+    if (path.empty()) return &std::cout;
+    file->open(path);
+    if (!*file) {
+      std::cerr << "driftctl: cannot write " << path << "\n";
+      return nullptr;
+    }
+    return file;
+  }
+
   int Laps(const std::vector<std::string>& rest) {
     if (rest.empty()) throw Usage{"laps needs list, show or export"};
     const std::string sub = rest[0];
@@ -838,21 +857,10 @@ class Cli {
       }
       return 0;
     }
-    if (static_cast<int64_t>(t.values_size()) !=
-        static_cast<int64_t>(t.rows()) * t.columns_size()) {
-      std::cerr << "driftctl: " << lap.name() << ": the trace has " << t.values_size()
-                << " values for " << t.rows() << " rows x " << t.columns_size() << " columns\n";
-      return 1;
-    }
     std::ofstream file;
-    if (!out_path.empty()) {
-      file.open(out_path);
-      if (!file) {
-        std::cerr << "driftctl: cannot write " << out_path << "\n";
-        return 1;
-      }
-    }
-    std::ostream& out = out_path.empty() ? std::cout : file;
+    std::ostream* sink = TraceOutput(t, lap.name() + ": the trace", out_path, &file);
+    if (sink == nullptr) return 1;
+    std::ostream& out = *sink;
     for (int c = 0; c < t.columns_size(); ++c) out << (c ? "," : "") << t.columns(c);
     out << "\n" << std::setprecision(10);
     for (int i = 0; i < t.rows(); ++i) {
@@ -1085,21 +1093,10 @@ class Cli {
       }
       at.push_back(found);
     }
-    if (static_cast<int64_t>(t.values_size()) !=
-        static_cast<int64_t>(t.rows()) * t.columns_size()) {
-      std::cerr << "driftctl: " << plan.name() << ": the nodes have " << t.values_size()
-                << " values for " << t.rows() << " rows x " << t.columns_size() << " columns\n";
-      return 1;
-    }
     std::ofstream file;
-    if (!out_path.empty()) {
-      file.open(out_path);
-      if (!file) {
-        std::cerr << "driftctl: cannot write " << out_path << "\n";
-        return 1;
-      }
-    }
-    std::ostream& out = out_path.empty() ? std::cout : file;
+    std::ostream* sink = TraceOutput(t, plan.name() + ": the nodes", out_path, &file);
+    if (sink == nullptr) return 1;
+    std::ostream& out = *sink;
     std::string surface = plan.surface();
     if (surface.rfind("surfaces/", 0) == 0) surface = surface.substr(9);
     out << std::setprecision(10) << "# driftlab plan: track " << plan.track() << ", "
