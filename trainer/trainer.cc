@@ -6,7 +6,6 @@
 #include <fstream>
 #include <mutex>
 #include <sstream>
-#include <thread>
 
 #include "trainer/overlapped_learner.h"
 
