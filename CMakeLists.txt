@@ -29,6 +29,18 @@ if(DRIFTLAB_TSAN)
   add_compile_options(-fsanitize=thread -g -O1)
   add_link_options(-fsanitize=thread)
 endif()
+# libFuzzer targets (sim/track_fuzzer.cc) under AddressSanitizer and UBSan, in their own build
+# directory with Debian's clang: -DCMAKE_CXX_COMPILER=clang++ -DDRIFTLAB_FUZZ=ON. The normal
+# build neither needs clang nor builds them.
+option(DRIFTLAB_FUZZ "Build the libFuzzer targets (clang only) with ASan and UBSan" OFF)
+if(DRIFTLAB_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "DRIFTLAB_FUZZ=ON needs clang: add -DCMAKE_CXX_COMPILER=clang++")
+  endif()
+  add_compile_options(-fsanitize=address,undefined,fuzzer-no-link
+                      -fno-sanitize-recover=undefined -g -O1)
+  add_link_options(-fsanitize=address,undefined)
+endif()
 
 list(APPEND CMAKE_MODULE_PATH "${CMAKE_SOURCE_DIR}/cmake")
 include(DriftlabHelpers)

@@ -22,31 +22,81 @@ struct Segment {
   int index;  // Start point index within it.
 };
 
+// What FirstCrossing found: a pair, or where it gave up.
+struct Hit {
+  std::optional<std::pair<const Segment*, const Segment*>> pair;
+  const Segment* dense = nullptr;
+  int dense_count = 0;
+  double cell = 0.0;
+};
+
 // Finds the first intersecting pair among `segs` for which `skip(s, t)` is false.
 template <typename Skip>
-std::optional<std::pair<const Segment*, const Segment*>> FirstCrossing(
-    const std::vector<Segment>& segs, Skip skip) {
-  if (segs.empty()) return std::nullopt;
-  double lo_x = segs[0].a.x(), lo_y = segs[0].a.y(), total = 0.0;
-  for (const Segment& s : segs) {
+Hit FirstCrossing(const std::vector<Segment>& segs, Skip skip) {
+  Hit hit;
+  if (segs.empty()) return hit;
+  double lo_x = segs[0].a.x(), lo_y = segs[0].a.y(), total = 0.0, scale = 0.0;
+  std::vector<double> lengths(segs.size());
+  for (size_t k = 0; k < segs.size(); ++k) {
+    const Segment& s = segs[k];
     lo_x = std::min({lo_x, s.a.x(), s.b.x()});
     lo_y = std::min({lo_y, s.a.y(), s.b.y()});
-    total += (s.b - s.a).norm();
+    scale = std::max({scale, s.a.cwiseAbs().maxCoeff(), s.b.cwiseAbs().maxCoeff()});
+    lengths[k] = (s.b - s.a).norm();
+    total += lengths[k];
   }
-  const double cell = std::max(2.0 * total / segs.size(), 1e-6);
+  // Cells of twice the typical (median) segment length, so that a cluster of short segments
+  // among long ones spreads over many cells; but at least total / (8 n), which bounds the cells
+  // the long ones take.
+  std::nth_element(lengths.begin(), lengths.begin() + lengths.size() / 2, lengths.end());
+  const double cell =
+      std::max({2.0 * lengths[lengths.size() / 2], total / (8.0 * segs.size()), 1e-6});
+  hit.cell = cell;
+  // Covers the rounding of the piece ends below, so that two segments that meet share a cell.
+  const double pad = 1e-15 * scale + 1e-9 * cell;
   std::unordered_map<long long, std::vector<int>> grid;
   auto key = [](long long cx, long long cy) { return cx * 1000003LL + cy; };
+  auto index = [&](double v, double lo) {
+    return static_cast<long long>(std::floor((v - lo) / cell));
+  };
   for (int k = 0; k < static_cast<int>(segs.size()); ++k) {
     const Segment& s = segs[k];
-    const long long x0 = static_cast<long long>((std::min(s.a.x(), s.b.x()) - lo_x) / cell);
-    const long long x1 = static_cast<long long>((std::max(s.a.x(), s.b.x()) - lo_x) / cell);
-    const long long y0 = static_cast<long long>((std::min(s.a.y(), s.b.y()) - lo_y) / cell);
-    const long long y1 = static_cast<long long>((std::max(s.a.y(), s.b.y()) - lo_y) / cell);
-    for (long long cx = x0; cx <= x1; ++cx) {
-      for (long long cy = y0; cy <= y1; ++cy) grid[key(cx, cy)].push_back(k);
+    // Binned in pieces no longer than a cell: a long segment takes cells in proportion to its
+    // length, not to the area of its bounding box (quadratic in n). At most 9 n pieces in all.
+    const int pieces = std::max(1, static_cast<int>(std::ceil((s.b - s.a).norm() / cell)));
+    for (int p = 0; p < pieces; ++p) {
+      const Eigen::Vector2d u =
+          p == 0 ? s.a : Eigen::Vector2d(s.a + (s.b - s.a) * (double(p) / pieces));
+      const Eigen::Vector2d v =
+          p + 1 == pieces ? s.b : Eigen::Vector2d(s.a + (s.b - s.a) * (double(p + 1) / pieces));
+      const long long x0 = index(std::min(u.x(), v.x()) - pad, lo_x);
+      const long long x1 = index(std::max(u.x(), v.x()) + pad, lo_x);
+      const long long y0 = index(std::min(u.y(), v.y()) - pad, lo_y);
+      const long long y1 = index(std::max(u.y(), v.y()) + pad, lo_y);
+      for (long long cx = x0; cx <= x1; ++cx) {
+        for (long long cy = y0; cy <= y1; ++cy) {
+          std::vector<int>& members = grid[key(cx, cy)];
+          if (members.empty() || members.back() != k) members.push_back(k);
+        }
+      }
     }
   }
-  std::optional<std::pair<const Segment*, const Segment*>> best;
+  // Bound the pairwise comparisons before making them.
+  double checks = 0.0;
+  const std::vector<int>* crowded = nullptr;
+  for (const auto& [k, members] : grid) {
+    checks += 0.5 * static_cast<double>(members.size()) * (members.size() - 1.0);
+    if (!crowded || members.size() > crowded->size() ||
+        (members.size() == crowded->size() && members.front() < crowded->front())) {
+      crowded = &members;
+    }
+  }
+  if (checks > kMaxCrossingChecks + 64.0 * segs.size()) {
+    hit.dense = &segs[crowded->front()];
+    hit.dense_count = static_cast<int>(crowded->size());
+    return hit;
+  }
+  std::optional<std::pair<const Segment*, const Segment*>>& best = hit.pair;
   for (const auto& [k, members] : grid) {
     for (size_t i = 0; i < members.size(); ++i) {
       for (size_t j = i + 1; j < members.size(); ++j) {
@@ -61,7 +111,21 @@ std::optional<std::pair<const Segment*, const Segment*>> FirstCrossing(
       }
     }
   }
-  return best;
+  return hit;
+}
+
+// The public result of a search.
+CrossingSearch ToSearch(const Hit& hit) {
+  CrossingSearch out;
+  out.cell_m = hit.cell;
+  if (hit.dense) {
+    out.dense_segment = hit.dense->index;
+    out.dense_count = hit.dense_count;
+  } else if (hit.pair) {
+    out.crossing = std::make_pair(std::min(hit.pair->first->index, hit.pair->second->index),
+                                  std::max(hit.pair->first->index, hit.pair->second->index));
+  }
+  return out;
 }
 
 std::vector<Segment> Segments(const std::vector<Eigen::Vector2d>& pts, bool closed, int poly) {
@@ -91,29 +155,21 @@ bool SegmentsIntersect(const Eigen::Vector2d& a0, const Eigen::Vector2d& a1,
          (d3 == 0 && OnSegment(a0, b0, a1)) || (d4 == 0 && OnSegment(a0, b1, a1));
 }
 
-std::optional<std::pair<int, int>> FindPolylineCrossing(const std::vector<Eigen::Vector2d>& pts,
-                                                        bool closed) {
+CrossingSearch FindPolylineCrossing(const std::vector<Eigen::Vector2d>& pts, bool closed) {
   const int n = static_cast<int>(pts.size());
   const auto segs = Segments(pts, closed, 0);
-  auto hit = FirstCrossing(
-      segs, [&](const Segment& s, const Segment& t) { return Adjacent(s, t, n, closed); });
-  if (!hit) return std::nullopt;
-  return std::make_pair(std::min(hit->first->index, hit->second->index),
-                        std::max(hit->first->index, hit->second->index));
+  return ToSearch(FirstCrossing(
+      segs, [&](const Segment& s, const Segment& t) { return Adjacent(s, t, n, closed); }));
 }
 
-std::optional<std::pair<int, int>> FindBoundaryCrossing(const std::vector<Eigen::Vector2d>& left,
-                                                        const std::vector<Eigen::Vector2d>& right,
-                                                        bool closed) {
+CrossingSearch FindBoundaryCrossing(const std::vector<Eigen::Vector2d>& left,
+                                    const std::vector<Eigen::Vector2d>& right, bool closed) {
   const int n = static_cast<int>(left.size());
   std::vector<Segment> segs = Segments(left, closed, 0);
   const std::vector<Segment> r = Segments(right, closed, 1);
   segs.insert(segs.end(), r.begin(), r.end());
-  auto hit = FirstCrossing(
-      segs, [&](const Segment& s, const Segment& t) { return Adjacent(s, t, n, closed); });
-  if (!hit) return std::nullopt;
-  return std::make_pair(std::min(hit->first->index, hit->second->index),
-                        std::max(hit->first->index, hit->second->index));
+  return ToSearch(FirstCrossing(
+      segs, [&](const Segment& s, const Segment& t) { return Adjacent(s, t, n, closed); }));
 }
 
 }  // namespace driftlab

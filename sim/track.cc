@@ -42,12 +42,23 @@ bool ParseDouble(const std::string& field, double* out) {
   return end == field.c_str() + field.size();
 }
 
+// A numeric field for a message: whole when short, else cut as QuoteInput does, so that an error
+// never echoes a huge field whole.
+std::string ShowField(const std::string& field) {
+  return field.size() <= 32 ? field : QuoteInput(field, 32);
+}
+
+// The first five comma-separated fields of `line`, trimmed. Columns after the fourth are ignored,
+// so a line of millions of commas costs its length, not a string per comma.
 std::vector<std::string> SplitFields(const std::string& line) {
   std::vector<std::string> fields;
-  std::string cur;
-  std::istringstream is(line);
-  while (std::getline(is, cur, ',')) fields.push_back(Trim(cur));
-  if (!line.empty() && line.back() == ',') fields.push_back("");
+  size_t start = 0;
+  while (fields.size() < 5) {
+    const size_t comma = line.find(',', start);
+    fields.push_back(Trim(line.substr(start, comma == std::string::npos ? comma : comma - start)));
+    if (comma == std::string::npos) break;
+    start = comma + 1;
+  }
   return fields;
 }
 
@@ -83,27 +94,31 @@ StatusOr<std::vector<TrackPoint>> ParseCsv(const std::string& text, const std::s
     for (int k = 0; k < 4; ++k) {
       if (!ParseDouble(fields[k], &v[k])) {
         return Status::InvalidArgument(where + "field " + std::to_string(k + 1) + " (" +
-                                       kColumnNames[k] + ") is not a number: '" + fields[k] + "'");
+                                       kColumnNames[k] +
+                                       ") is not a number: " + QuoteInput(fields[k]));
       }
       if (!std::isfinite(v[k])) {
         return Status::InvalidArgument(where + "field " + std::to_string(k + 1) + " (" +
-                                       kColumnNames[k] + ") is not finite: '" + fields[k] + "'");
+                                       kColumnNames[k] +
+                                       ") is not finite: " + QuoteInput(fields[k]));
       }
     }
     for (int k = 0; k < 2; ++k) {
       if (std::abs(v[k]) > kMaxCoordinateM) {
         return Status::InvalidArgument(where + "field " + std::to_string(k + 1) + " (" +
-                                       kColumnNames[k] + ") = " + fields[k] + " is beyond +-1e6 m");
+                                       kColumnNames[k] + ") = " + ShowField(fields[k]) +
+                                       " is beyond +-1e6 m");
       }
     }
     for (int k = 2; k < 4; ++k) {
       if (!(v[k] > 0.0)) {
         return Status::InvalidArgument(where + "field " + std::to_string(k + 1) + " (" +
-                                       kColumnNames[k] + ") must be > 0 m, got " + fields[k]);
+                                       kColumnNames[k] + ") must be > 0 m, got " +
+                                       ShowField(fields[k]));
       }
       if (v[k] > kMaxWidthM) {
         return Status::InvalidArgument(where + "field " + std::to_string(k + 1) + " (" +
-                                       kColumnNames[k] + ") = " + fields[k] +
+                                       kColumnNames[k] + ") = " + ShowField(fields[k]) +
                                        " m is wider than 1000 m");
       }
     }
@@ -120,7 +135,7 @@ std::string LineRef(const TrackPoint& p) {
 // periodic differences on closed curves. Equivalent to a discrete quintic smoothing spline.
 class Smoother {
  public:
-  Smoother(int n, bool closed) : n_(n), closed_(closed) {
+  Smoother(int n, bool closed) : n_(n) {
     const int rows = closed ? n : n - 3;
     std::vector<Eigen::Triplet<double>> trip;
     const double coef[4] = {-1.0, 3.0, -3.0, 1.0};
@@ -130,24 +145,32 @@ class Smoother {
     Eigen::SparseMatrix<double> d(rows, n);
     d.setFromTriplets(trip.begin(), trip.end());
     dtd_ = Eigen::SparseMatrix<double>(d.transpose() * d);
+    // The fill-reducing ordering is most of the cost of a factorisation and the same for every
+    // lambda: computed once here, not at each step of the bisection in SmoothBounded.
+    ldlt_.analyzePattern(System(1.0));
   }
 
   // Smooths x and y with weight lambda; false when the factorisation fails.
   bool Smooth(double lambda, const Eigen::VectorXd& x, const Eigen::VectorXd& y,
               Eigen::VectorXd* qx, Eigen::VectorXd* qy) {
-    Eigen::SparseMatrix<double> a = lambda * dtd_;
-    for (int i = 0; i < n_; ++i) a.coeffRef(i, i) += 1.0;
-    Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> ldlt(a);
-    if (ldlt.info() != Eigen::Success) return false;
-    *qx = ldlt.solve(x);
-    *qy = ldlt.solve(y);
+    ldlt_.factorize(System(lambda));
+    if (ldlt_.info() != Eigen::Success) return false;
+    *qx = ldlt_.solve(x);
+    *qy = ldlt_.solve(y);
     return true;
   }
 
  private:
+  // I + lambda D'D, with the same sparsity pattern for every lambda.
+  Eigen::SparseMatrix<double> System(double lambda) const {
+    Eigen::SparseMatrix<double> a = lambda * dtd_;
+    for (int i = 0; i < n_; ++i) a.coeffRef(i, i) += 1.0;
+    return a;
+  }
+
   int n_;
-  bool closed_;
   Eigen::SparseMatrix<double> dtd_;
+  Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> ldlt_;
 };
 
 // Where a message about input point `p` starts: "source:line: ", or "source: " for a generated
@@ -163,7 +186,7 @@ struct Polyline {
 };
 
 // Validates the input: enough points, finite coordinates and widths within range, no repeated
-// consecutive points, no self-crossing centreline.
+// consecutive points, at most 200 km long, no self-crossing centreline.
 StatusOr<Polyline> ValidatePoints(const std::vector<TrackPoint>& pts, bool closed,
                                   const std::string& source) {
   const int m = static_cast<int>(pts.size());
@@ -202,8 +225,24 @@ StatusOr<Polyline> ValidatePoints(const std::vector<TrackPoint>& pts, bool close
                                      ", y=" + FormatNumber(pts[i].y_m) + ")");
     }
   }
+  // Before the crossing check, which is the costliest step here.
+  double total = 0.0;
+  for (double len : poly.seg_len) total += len;
+  if (total > kMaxLengthM) {
+    return Status::InvalidArgument(source + ": the track is " + FormatNumber(total) +
+                                   " m long; at most 200 km is supported");
+  }
   // A self-crossing centreline.
-  if (auto cross = FindPolylineCrossing(xy, closed)) {
+  const CrossingSearch search = FindPolylineCrossing(xy, closed);
+  if (search.gave_up()) {
+    return Status::InvalidArgument(Where(source, pts[search.dense_segment]) +
+                                   "the centreline is too dense to check for self-crossing: " +
+                                   std::to_string(search.dense_count) + " of its " +
+                                   std::to_string(segs) + " segments lie within one " +
+                                   FormatNumber(search.cell_m) +
+                                   " m square; thin out the points there");
+  }
+  if (const auto& cross = search.crossing) {
     auto seg = [&](int i) {
       const TrackPoint &a = pts[i], &b = pts[(i + 1) % m];
       if (a.line > 0 && b.line > 0) {
@@ -229,8 +268,7 @@ struct Resampled {
 };
 
 // Resamples linearly at the spacing nearest step_m that divides the length (at least 8
-// intervals), carrying widths and source points along; refuses tracks longer than 200 km or
-// shorter than 10 step_m.
+// intervals), carrying widths and source points along; refuses tracks shorter than 10 step_m.
 StatusOr<Resampled> Resample(const std::vector<TrackPoint>& pts, const Polyline& poly, bool closed,
                              const std::string& source, double step_m) {
   const int m = static_cast<int>(pts.size());
@@ -239,11 +277,7 @@ StatusOr<Resampled> Resample(const std::vector<TrackPoint>& pts, const Polyline&
   const int segs = static_cast<int>(seg_len.size());
   std::vector<double> cum(segs + 1, 0.0);
   for (int i = 0; i < segs; ++i) cum[i + 1] = cum[i] + seg_len[i];
-  const double total = cum[segs];
-  if (total > kMaxLengthM) {
-    return Status::InvalidArgument(source + ": the track is " + FormatNumber(total) +
-                                   " m long; at most 200 km is supported");
-  }
+  const double total = cum[segs];  // At most kMaxLengthM (ValidatePoints).
   if (total < 10.0 * step_m) {
     return Status::InvalidArgument(
         source + ": the track is " + FormatNumber(total) +
@@ -427,7 +461,15 @@ Status CheckBoundaries(const Path& path, const NodeWidths& w, const std::vector<
     left[i] = path.FromFrenet(path.node_s(i), w.left[i]);
     right[i] = path.FromFrenet(path.node_s(i), -w.right[i]);
   }
-  if (auto cross = FindBoundaryCrossing(left, right, closed)) {
+  const CrossingSearch search = FindBoundaryCrossing(left, right, closed);
+  if (search.gave_up()) {
+    return Status::InvalidArgument(
+        source + ": after smoothing the track boundaries are too dense to check for crossings" +
+        near(search.dense_segment) + ": " + std::to_string(search.dense_count) +
+        " boundary segments lie within one " + FormatNumber(search.cell_m) +
+        " m square; parts of the track lie closer together than its nodes are spaced");
+  }
+  if (const auto& cross = search.crossing) {
     return Status::InvalidArgument(source + ": after smoothing the track boundaries cross" +
                                    near(cross->first) + " and" + near(cross->second));
   }
