@@ -54,6 +54,7 @@ find_package(Torch REQUIRED)
 find_package(Protobuf REQUIRED)
 find_package(gRPC CONFIG REQUIRED)
 find_package(SQLite3 REQUIRED)
+find_package(OpenSSL REQUIRED)
 
 # The code version stored with every run: the project version and the git revision at configure.
 execute_process(COMMAND git describe --always --dirty --tags
@@ -77,4 +78,5 @@ add_subdirectory(tests)
 # One benchmark binary for every component: build/bin/driftlab_bench.
 add_executable(driftlab_bench ${DRIFTLAB_BENCH_SOURCES})
 target_link_libraries(driftlab_bench PRIVATE ${DRIFTLAB_BENCH_LIBS} benchmark::benchmark_main)
+target_compile_definitions(driftlab_bench PRIVATE DRIFTLAB_BENCH_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 driftlab_prefer_system_blas(driftlab_bench)

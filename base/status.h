@@ -23,6 +23,7 @@ enum class StatusCode {
   kCancelled,           // The caller cancelled the operation.
   kAborted,             // Cut short from outside (e.g. the server stopped while a job ran).
   kInternal,            // A bug or an unexpected numerical failure.
+  kPermissionDenied,    // The caller may not do this (its scope or the resource's owner).
 };
 
 // Returns the upper-snake-case name of `code` ("INVALID_ARGUMENT").
@@ -49,6 +50,9 @@ class Status {
     return {StatusCode::kResourceExhausted, std::move(m)};
   }
   static Status Unavailable(std::string m) { return {StatusCode::kUnavailable, std::move(m)}; }
+  static Status PermissionDenied(std::string m) {
+    return {StatusCode::kPermissionDenied, std::move(m)};
+  }
 
   bool ok() const { return code_ == StatusCode::kOk; }
   StatusCode code() const { return code_; }

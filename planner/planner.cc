@@ -221,16 +221,18 @@ struct InequalityCost {
   }
 };
 
-// Aborts Ceres when the caller cancels.
-class CancelCallback : public ceres::IterationCallback {
+// Reports each inner iteration and aborts Ceres when the caller cancels.
+class ControlCallback : public ceres::IterationCallback {
  public:
-  explicit CancelCallback(const std::atomic<bool>* cancel) : cancel_(cancel) {}
-  ceres::CallbackReturnType operator()(const ceres::IterationSummary&) override {
-    return cancel_ && cancel_->load() ? ceres::SOLVER_ABORT : ceres::SOLVER_CONTINUE;
+  explicit ControlCallback(const PlannerControl& control) : control_(control) {}
+  ceres::CallbackReturnType operator()(const ceres::IterationSummary& it) override {
+    if (control_.on_inner_iteration && it.iteration > 0) control_.on_inner_iteration(it.iteration);
+    return control_.cancel && control_.cancel->load() ? ceres::SOLVER_ABORT
+                                                      : ceres::SOLVER_CONTINUE;
   }
 
  private:
-  const std::atomic<bool>* cancel_;
+  const PlannerControl& control_;
 };
 
 // Constraint residuals and lap time of a candidate, evaluated in double.
@@ -308,7 +310,7 @@ class Ocp {
 
   // One inner solve at the current multipliers and penalty.
   ceres::Solver::Summary Solve(int max_iterations, double tolerance,
-                               const std::atomic<bool>* cancel) {
+                               const PlannerControl& control) {
     ceres::Solver::Options so;
     so.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
     switch (o_.sparse_backend) {
@@ -330,7 +332,7 @@ class Ocp {
     so.num_threads = o_.num_threads;
     so.logging_type = ceres::SILENT;
     so.minimizer_progress_to_stdout = false;
-    CancelCallback cb(cancel);
+    ControlCallback cb(control);
     so.callbacks.push_back(&cb);
     ceres::Solver::Summary summary;
     ceres::Solve(so, problem_.get(), &summary);
@@ -570,7 +572,7 @@ StatusOr<LevelOutcome> RunAugmentedLagrangian(const Track& track, const PlannerO
   std::vector<double> defect, corner;
   for (int outer = 0; outer < o.max_outer_iterations; ++outer) {
     const ceres::Solver::Summary inner =
-        ocp->Solve(o.max_inner_iterations, final_level ? 1e-12 : 1e-9, control.cancel);
+        ocp->Solve(o.max_inner_iterations, final_level ? 1e-12 : 1e-9, control);
     // Ceres counts the starting point as iteration 0.
     sum->inner_iterations += std::max(0, static_cast<int>(inner.iterations.size()) - 1);
     ++sum->outer_iterations;

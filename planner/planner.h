@@ -132,7 +132,11 @@ struct PlannerProgress {
 // Cooperative cancellation and progress for long solves; both optional.
 struct PlannerControl {
   const std::atomic<bool>* cancel = nullptr;
+  // After each outer iteration.
   std::function<void(const PlannerProgress&)> on_progress;
+  // After each inner (Ceres) iteration, with its number within the current inner solve (from
+  // 1): a long inner solve still reports.
+  std::function<void(int inner_iteration)> on_inner_iteration;
 };
 
 // Solves the minimum-lap-time problem on `track`. Fails with INVALID_ARGUMENT for invalid options

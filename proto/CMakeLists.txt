@@ -28,7 +28,21 @@ add_custom_command(
           --plugin=protoc-gen-grpc=${DRIFTLAB_GRPC_CPP_PLUGIN} "${DRIFTLAB_PROTO}"
   DEPENDS "${DRIFTLAB_PROTO}"
   COMMENT "protoc driftlab/v1/driftlab.proto")
-add_library(driftlab_proto STATIC ${gen_files} ${rpc_files})
+# gRPC server reflection v1 (served by server/reflection_v1.cc; Debian's grpc++_reflection has
+# only v1alpha). In this library, but linked into a binary only where reflection_v1.cc is.
+set(reflection_proto "${CMAKE_CURRENT_SOURCE_DIR}/grpc/reflection/v1/reflection.proto")
+set(reflection_files "${gen}/grpc/reflection/v1/reflection.pb.cc"
+                     "${gen}/grpc/reflection/v1/reflection.pb.h"
+                     "${gen}/grpc/reflection/v1/reflection.grpc.pb.cc"
+                     "${gen}/grpc/reflection/v1/reflection.grpc.pb.h")
+add_custom_command(
+  OUTPUT ${reflection_files}
+  COMMAND ${CMAKE_COMMAND} -E make_directory "${gen}"
+  COMMAND ${DRIFTLAB_PROTOC} -I "${CMAKE_CURRENT_SOURCE_DIR}" --cpp_out "${gen}" --grpc_out "${gen}"
+          --plugin=protoc-gen-grpc=${DRIFTLAB_GRPC_CPP_PLUGIN} "${reflection_proto}"
+  DEPENDS "${reflection_proto}"
+  COMMENT "protoc grpc/reflection/v1/reflection.proto")
+add_library(driftlab_proto STATIC ${gen_files} ${rpc_files} ${reflection_files})
 target_include_directories(driftlab_proto PUBLIC "${gen}")
 target_link_libraries(driftlab_proto PUBLIC gRPC::grpc++ protobuf::libprotobuf)
 target_compile_options(driftlab_proto PRIVATE -Wno-error)

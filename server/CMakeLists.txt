@@ -20,11 +20,12 @@ const char* const kDriftlabVersion = \"${PROJECT_VERSION}\";
 const char* const kDriftlabBuild = \"${CMAKE_CXX_COMPILER_ID} ${CMAKE_CXX_COMPILER_VERSION} ${CMAKE_BUILD_TYPE}, git ${DRIFTLAB_GIT_REVISION}\";
 }  // namespace driftlab
 ")
-add_library(driftlab_service STATIC service.cc api.cc job_service.cc run_service.cc plan_service.cc
-            session_service.cc track_service.cc job_bodies.cc jobs.cc sessions.cc
+add_library(driftlab_service STATIC service.cc api.cc admission.cc auth.cc job_service.cc
+            run_service.cc plan_service.cc session_service.cc track_service.cc job_bodies.cc
+            jobs.cc sessions.cc reflection_v1.cc
             "${CMAKE_CURRENT_BINARY_DIR}/build_info.cc")
 target_link_libraries(driftlab_service PUBLIC driftlab_store driftlab_workflows
-  PRIVATE driftlab_proto gRPC::grpc++_reflection)
+  PRIVATE driftlab_proto gRPC::grpc++_reflection OpenSSL::Crypto)
 
 add_executable(driftlabd main.cc signals.cc track_commands.cc plan_command.cc train_commands.cc
                serve_command.cc)
@@ -32,7 +33,11 @@ target_link_libraries(driftlabd PRIVATE driftlab_sim driftlab_planner driftlab_t
                       driftlab_workflows driftlab_service)
 driftlab_prefer_system_blas(driftlabd)
 
+driftlab_add_test(NAME server_auth_test SOURCES auth_test.cc auth.cc LIBS driftlab_base
+                  OpenSSL::Crypto)
 driftlab_add_test(NAME server_store_test SOURCES store_test.cc LIBS driftlab_store)
+driftlab_add_test(NAME server_reflection_v1_test SOURCES reflection_v1_test.cc reflection_v1.cc
+                  LIBS driftlab_base driftlab_proto gRPC::grpc++_reflection)
 driftlab_add_bench(SOURCES server_bench.cc LIBS driftlab_service driftlab_proto)
 driftlab_add_test(NAME server_jobs_test SOURCES jobs_test.cc LIBS driftlab_service)
 driftlab_prefer_system_blas(server_jobs_test)

@@ -3,6 +3,7 @@
 #include <google/protobuf/struct.pb.h>
 #include <google/protobuf/util/json_util.h>
 #include <google/protobuf/util/time_util.h>
+#include <openssl/sha.h>
 
 #include <algorithm>
 #include <cmath>
@@ -60,8 +61,26 @@ StatusOr<int64_t> ParseOptionalId(const std::string& name, const char* collectio
 
 // ----- inputs ----------------------------------------------------------------------------------
 
+std::string UploadLabel(const std::string& name, const std::string& text) {
+  unsigned char digest[SHA256_DIGEST_LENGTH];
+  SHA256(reinterpret_cast<const unsigned char*>(text.data()), text.size(), digest);
+  static const char* hex = "0123456789abcdef";
+  std::string h;
+  for (int i = 0; i < 8; ++i) {
+    h += hex[digest[i] >> 4];
+    h += hex[digest[i] & 15];
+  }
+  // Only plain characters in the label: no '@' or ':' to fake another's, no bidi controls.
+  std::string plain = name;
+  for (char& c : plain) {
+    const bool ok = (c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z') || (c >= '0' && c <= '9') ||
+                    c == '.' || c == '_' || c == '-';
+    if (!ok) c = '_';
+  }
+  return "upload:" + plain + "@" + h;
+}
+
 StatusOr<TrackInput> TrackFrom(const pb::TrackSource& src, const std::string& field) {
-  constexpr size_t kMaxTrackCsvBytes = 8 << 20;
   StatusOr<Track> t = Status::InvalidArgument("give a track (tracks/NAME) or csv").WithField(field);
   std::string label;
   if (src.source_case() == pb::TrackSource::kTrack) {
@@ -83,7 +102,13 @@ StatusOr<TrackInput> TrackFrom(const pb::TrackSource& src, const std::string& fi
       return Status::InvalidArgument(QuoteInput(src.csv_name()) + " is longer than 128 bytes")
           .WithField(field + ".csv_name");
     }
-    label = src.csv_name().empty() ? std::string("upload") : src.csv_name();
+    for (char c : src.csv_name()) {
+      if (static_cast<unsigned char>(c) < 0x20 || c == 0x7f) {
+        return Status::InvalidArgument(QuoteInput(src.csv_name()) + " holds a control character")
+            .WithField(field + ".csv_name");
+      }
+    }
+    label = UploadLabel(src.csv_name().empty() ? std::string("track") : src.csv_name(), src.csv());
     t = Track::FromCsvText(src.csv(), label, label);
     if (!t.ok()) return Status(t.status().code(), t.status().message()).WithField(field + ".csv");
   } else {
@@ -150,6 +175,8 @@ grpc::StatusCode GrpcCode(StatusCode code) {
       return grpc::StatusCode::ABORTED;
     case StatusCode::kInternal:
       return grpc::StatusCode::INTERNAL;
+    case StatusCode::kPermissionDenied:
+      return grpc::StatusCode::PERMISSION_DENIED;
   }
   return grpc::StatusCode::UNKNOWN;
 }
@@ -376,6 +403,7 @@ void ToProto(const JobRecord& j, pb::Job* out) {
   if (j.finished_unix_s > 0) SetTimestamp(j.finished_unix_s, out->mutable_end_time());
   if (j.run_id != 0) out->set_run(ResourceName("runs", j.run_id));
   out->set_last_sequence(j.last_sequence);
+  out->set_principal(j.principal);
   if (j.error_code != StatusCode::kOk) {
     out->mutable_error()->set_code(static_cast<int>(GrpcCode(j.error_code)));
     out->mutable_error()->set_message(j.error);

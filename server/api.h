@@ -36,14 +36,24 @@ StatusOr<int64_t> ParseOptionalId(const std::string& name, const char* collectio
 
 // ----- inputs ----------------------------------------------------------------------------------
 
+// The largest track CSV a request may carry.
+constexpr size_t kMaxTrackCsvBytes = 8 << 20;
+// The largest planning problem (track length / ds_m nodes), checked before any work starts.
+constexpr int kMaxPlanNodes = 100000;
+
 // A track from a request: a built-in one by resource name (never a server-side path) or
-// uploaded CSV text (at most 8 MiB), with the label runs and laps store ("senato", or the CSV's
-// csv_name). Errors name `field` ("job.spec.plan.track") and its sub-fields.
+// uploaded CSV text (at most 8 MiB), with the label runs and laps store: "senato", or for an
+// upload "upload:NAME@HASH" (NAME the csv_name, default "track", with every character but
+// A-Z a-z 0-9 . _ - as '_'; HASH the first 16 hex digits of the text's SHA-256), so that an upload
+// never takes a built-in name. Errors name `field`
+// ("job.spec.plan.track") and its sub-fields.
 struct TrackInput {
   std::shared_ptr<const Track> track;
   std::string label;
 };
 StatusOr<TrackInput> TrackFrom(const pb::TrackSource& source, const std::string& field);
+// "upload:NAME@HASH" for an uploaded track's text.
+std::string UploadLabel(const std::string& name, const std::string& text);
 // A catalogue surface from its resource name ("surfaces/gravel"); `fallback` when the name is
 // empty. INVALID_ARGUMENT on `field` for a bad name or an unknown surface (naming the known).
 StatusOr<Surface> SurfaceFrom(const std::string& name, const std::string& field,

@@ -188,13 +188,27 @@ Status RunPlanJob(const PlanJobOptions& o, JobContext& ctx) {
   PlannerControl control;
   control.cancel = ctx.cancel_flag();
   int64_t step = 0;
+  // The latest outer iteration's report, refreshed with the inner iteration at most once a
+  // second so that a long inner solve still shows it is moving.
+  double frac = 0.0;
+  std::string outer_text = "level 1, outer iteration 0";
+  double last_report_s = ctx.elapsed_s();
+  ctx.Progress(0.0, "setting up " + o.track_label + " at ds_m " + FormatNumber(o.planner.ds_m));
+  control.on_inner_iteration = [&](int inner) {
+    const double now = ctx.elapsed_s();
+    if (now - last_report_s < 1.0) return;
+    last_report_s = now;
+    ctx.Progress(frac, outer_text + ", inner iteration " + std::to_string(inner));
+  };
   control.on_progress = [&](const PlannerProgress& p) {
-    const double frac =
+    frac =
         std::min(0.99, (p.level + std::min(1.0, p.outer_iteration / 10.0)) / std::max(1, p.levels));
     std::ostringstream os;
     os << "level " << p.level + 1 << "/" << p.levels << ", outer iteration " << p.outer_iteration
        << ": lap " << p.lap_time_s << " s";
-    ctx.Progress(frac, os.str());
+    outer_text = os.str();
+    last_report_s = ctx.elapsed_s();
+    ctx.Progress(frac, outer_text);
     const double t_s = ctx.elapsed_s();
     ctx.Metrics({{"lap_time_s", step, p.lap_time_s, t_s},
                  {"max_scaled_defect", step, p.max_scaled_defect, t_s},

@@ -3,8 +3,10 @@
 // watches jobs through the job runner.
 #include <google/protobuf/util/json_util.h>
 
+#include <cmath>
 #include <filesystem>
 #include <mutex>
+#include <sstream>
 
 #include "server/api.h"
 #include "server/job_bodies.h"
@@ -100,14 +102,16 @@ class JobServiceImpl final : public pb::JobService::CallbackService {
   grpc::ServerUnaryReactor* CreateJob(grpc::CallbackServerContext* ctx,
                                       const pb::CreateJobRequest* req, pb::Job* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
-    reactor->Finish(Create(*req, resp));
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
+    reactor->Finish(Create(*req, caller, resp));
     return reactor;
   }
   grpc::ServerUnaryReactor* GetJob(grpc::CallbackServerContext* ctx, const pb::GetJobRequest* req,
                                    pb::Job* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     StatusOr<int64_t> id = ParseId(req->name(), "jobs", "name");
     if (!id.ok()) return Done(reactor, ToGrpc(id.status()));
     StatusOr<JobRecord> job = env_->runner->Get(*id, /*with_request=*/true);
@@ -120,15 +124,22 @@ class JobServiceImpl final : public pb::JobService::CallbackService {
                                      const pb::ListJobsRequest* req,
                                      pb::ListJobsResponse* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     return Done(reactor, ToGrpc(List(*req, resp)));
   }
   grpc::ServerUnaryReactor* CancelJob(grpc::CallbackServerContext* ctx,
                                       const pb::CancelJobRequest* req, pb::Job* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     StatusOr<int64_t> id = ParseId(req->name(), "jobs", "name");
     if (!id.ok()) return Done(reactor, ToGrpc(id.status()));
+    StatusOr<JobRecord> owned = env_->runner->Get(*id);
+    if (!owned.ok()) return Done(reactor, ToGrpc(owned.status()));
+    if (Status s = MayActOn(caller, owned->principal, req->name(), "cancelling"); !s.ok()) {
+      return Done(reactor, ToGrpc(s));
+    }
     StatusOr<JobRecord> job = env_->runner->Cancel(*id);
     if (!job.ok()) return Done(reactor, ToGrpc(job.status()));
     StatusOr<JobRecord> now = env_->runner->Get(*id);
@@ -152,7 +163,7 @@ class JobServiceImpl final : public pb::JobService::CallbackService {
     }
   }
 
-  grpc::Status Create(const pb::CreateJobRequest& req, pb::Job* resp) {
+  grpc::Status Create(const pb::CreateJobRequest& req, const Principal& caller, pb::Job* resp) {
     const pb::Job& job = req.job();
     std::string experiment = "default";
     if (!job.experiment().empty()) {
@@ -193,6 +204,8 @@ class JobServiceImpl final : public pb::JobService::CallbackService {
     pb::Job stored;
     *stored.mutable_spec() = job.spec();
     stored.set_experiment("experiments/" + experiment);
+    stored.set_principal(caller.name);
+    sub.principal = caller.name;
     sub.request_id = job.request_id();
     sub.request = Serialized(stored);
     sub.experiment = experiment;
@@ -225,6 +238,17 @@ class JobServiceImpl final : public pb::JobService::CallbackService {
       o.planner.max_outer_iterations = spec.max_outer_iterations();
     o.planner.num_threads = spec.has_threads() ? spec.threads() : env_->options.planner_threads;
     if (Status s = o.IsValid(); !s.ok()) return s;
+    // The problem's size, before any work: memory and time grow with the nodes.
+    const double nodes = o.track->length_m() / o.planner.ds_m;
+    if (nodes > kMaxPlanNodes) {
+      std::ostringstream os;
+      os << "job.spec.plan.ds_m: " << QuoteInput(track->label, 60) << " is "
+         << FormatNumber(o.track->length_m()) << " m long, " << FormatNumber(std::ceil(nodes))
+         << " nodes at ds_m " << FormatNumber(o.planner.ds_m) << " m; the limit is "
+         << kMaxPlanNodes << " nodes (ds_m >= "
+         << FormatNumber(std::ceil(o.track->length_m() / kMaxPlanNodes * 100) / 100) << " m)";
+      return Status::InvalidArgument(os.str()).WithField("job.spec.plan.ds_m");
+    }
     Prepared p;
     p.submission.kind = JobKind::kPlan;
     p.submission.params = o.Params();
@@ -492,7 +516,8 @@ grpc::ServerWriteReactor<pb::JobEvent>* JobServiceImpl::WatchJob(grpc::CallbackS
     };
     return new Failed(std::move(s));
   };
-  if (env_->draining) return fail({grpc::StatusCode::UNAVAILABLE, "the server is shutting down"});
+  Principal caller;
+  if (grpc::Status s = Admit(*env_, *ctx, *req, &caller); !s.ok()) return fail(s);
   StatusOr<int64_t> id = ParseId(req->name(), "jobs", "name");
   if (!id.ok()) return fail(ToGrpc(id.status()));
   if (req->after_sequence() < 0) {

@@ -175,14 +175,15 @@ StatusOr<JobRecord> JobRunnerImpl::Submit(const JobSubmission& sub, JobBody body
     if (!sub.request_id.empty()) {
       std::optional<JobRecord> seen;
       for (const auto& [id, l] : live_) {
-        if (l->job.request_id == sub.request_id) {
+        if (l->job.request_id == sub.request_id && l->job.principal == sub.principal) {
           seen = l->job;
           seen->request = l->request;
           seen->last_sequence = l->sequence;
         }
       }
       if (!seen) {
-        StatusOr<std::optional<JobRecord>> found = store_->FindJobByRequestId(sub.request_id);
+        StatusOr<std::optional<JobRecord>> found =
+            store_->FindJobByRequestId(sub.principal, sub.request_id);
         if (!found.ok()) return found.status();
         seen = *found;
       }
@@ -204,6 +205,16 @@ StatusOr<JobRecord> JobRunnerImpl::Submit(const JobSubmission& sub, JobBody body
                                        std::to_string(options_.queue_limit) +
                                        " queued); retry later");
     }
+    if (options_.max_queued_per_principal > 0) {
+      int mine = 0;
+      for (const auto& q : queue_) mine += q->job.principal == sub.principal;
+      if (mine >= options_.max_queued_per_principal + idle) {
+        return Status::ResourceExhausted(
+            sub.principal + " has " + std::to_string(mine) +
+            " queued jobs, the most one principal may queue (--max-queued-per-principal " +
+            std::to_string(options_.max_queued_per_principal) + "); retry when one has started");
+      }
+    }
     RunRecord run;
     run.experiment = sub.experiment;
     run.kind = sub.kind;
@@ -222,6 +233,7 @@ StatusOr<JobRecord> JobRunnerImpl::Submit(const JobSubmission& sub, JobBody body
     job.state = JobState::kQueued;
     job.request_id = sub.request_id;
     job.request = sub.request;
+    job.principal = sub.principal;
     job.experiment = run.experiment;
     job.run_id = *run_id;
     job.created_unix_s = run.created_unix_s;
@@ -252,11 +264,8 @@ StatusOr<JobRecord> JobRunnerImpl::Get(int64_t id, bool with_request) {
       return j;
     }
   }
-  StatusOr<JobRecord> stored = store_->GetJob(id);
-  if (stored.ok()) {
-    stored->last_sequence = std::max<int64_t>(stored->last_sequence, 1);
-    if (!with_request) stored->request.clear();
-  }
+  StatusOr<JobRecord> stored = store_->GetJob(id, with_request);
+  if (stored.ok()) stored->last_sequence = std::max<int64_t>(stored->last_sequence, 1);
   return stored;
 }
 
@@ -266,7 +275,7 @@ StatusOr<JobRecord> JobRunnerImpl::Cancel(int64_t id) {
     std::lock_guard<std::mutex> lock(mu_);
     auto it = live_.find(id);
     if (it == live_.end()) {
-      StatusOr<JobRecord> stored = store_->GetJob(id);
+      StatusOr<JobRecord> stored = store_->GetJob(id, /*with_request=*/false);
       if (!stored.ok()) return stored.status();
       return Status::FailedPrecondition("jobs/" + std::to_string(id) + " has already ended (" +
                                         JobStateName(stored->state) + ")");
@@ -451,7 +460,7 @@ Status JobRunnerImpl::EventsAfter(int64_t id, int64_t after, size_t max,
       return Status::Ok();
     }
   }
-  StatusOr<JobRecord> stored = store_->GetJob(id);
+  StatusOr<JobRecord> stored = store_->GetJob(id, /*with_request=*/false);
   if (!stored.ok()) return stored.status();
   // A job of an earlier process (or retired): its final state, numbered as GetJob says
   // (last_sequence); nothing for a watcher that has seen it.
@@ -561,5 +570,8 @@ int JobRunner::Shutdown(double grace_s) { return impl_->Shutdown(grace_s); }
 bool JobRunner::has_stragglers() const { return impl_->has_stragglers(); }
 int JobRunner::workers() const { return impl_->options().workers; }
 int JobRunner::queue_limit() const { return impl_->options().queue_limit; }
+int JobRunner::max_queued_per_principal() const {
+  return impl_->options().max_queued_per_principal;
+}
 
 }  // namespace driftlab

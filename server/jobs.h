@@ -64,7 +64,8 @@ using JobBody = std::function<Status(JobContext&)>;
 
 struct JobRunnerOptions {
   int workers = 1;
-  int queue_limit = 16;  // Queued (not yet running) jobs; beyond: RESOURCE_EXHAUSTED.
+  int queue_limit = 16;              // Queued (not yet running) jobs; beyond: RESOURCE_EXHAUSTED.
+  int max_queued_per_principal = 0;  // Queued jobs of one principal; 0: only queue_limit.
   size_t max_events_per_job =
       100000;  // Older events are dropped (a watcher resumes at the oldest kept).
 };
@@ -79,6 +80,7 @@ struct JobSubmission {
   std::map<std::string, std::string> params;
   uint64_t seed = 0;
   std::string code_version;
+  std::string principal = "anonymous";  // Who submits it (JobRecord::principal).
 };
 
 class JobRunner {
@@ -90,8 +92,9 @@ class JobRunner {
   Status Start();
 
   // Queues a job; returns it at once (QUEUED). A request id seen before returns that job, or
-  // INVALID_ARGUMENT when it came with a different request. RESOURCE_EXHAUSTED when the queue is
-  // full; UNAVAILABLE after Shutdown began.
+  // INVALID_ARGUMENT when it came with a different request or principal. RESOURCE_EXHAUSTED when
+  // the queue is full or the principal has max_queued_per_principal queued; UNAVAILABLE after
+  // Shutdown began.
   StatusOr<JobRecord> Submit(const JobSubmission& submission, JobBody body);
   // The job; its `request` (the serialized request, up to the message limit) only when asked.
   StatusOr<JobRecord> Get(int64_t id, bool with_request = false);
@@ -121,6 +124,7 @@ class JobRunner {
 
   int workers() const;
   int queue_limit() const;
+  int max_queued_per_principal() const;
 
  private:
   std::unique_ptr<JobRunnerImpl> impl_;

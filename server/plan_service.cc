@@ -15,7 +15,8 @@ class PlanServiceImpl final : public pb::PlanService::CallbackService {
   grpc::ServerUnaryReactor* GetPlan(grpc::CallbackServerContext* ctx, const pb::GetPlanRequest* req,
                                     pb::Plan* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     StatusOr<int64_t> id = ParseId(req->name(), "plans", "name");
     StatusOr<PlanRecord> p =
         id.ok() ? env_->store->GetPlan(*id) : StatusOr<PlanRecord>(id.status());
@@ -27,7 +28,8 @@ class PlanServiceImpl final : public pb::PlanService::CallbackService {
                                       const pb::ListPlansRequest* req,
                                       pb::ListPlansResponse* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     reactor->Finish(ToGrpc(List(*req, resp)));
     return reactor;
   }
@@ -69,7 +71,8 @@ class LapServiceImpl final : public pb::LapService::CallbackService {
   grpc::ServerUnaryReactor* GetLap(grpc::CallbackServerContext* ctx, const pb::GetLapRequest* req,
                                    pb::Lap* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     StatusOr<int64_t> id = ParseId(req->name(), "laps", "name");
     StatusOr<LapRecord> l = id.ok() ? env_->store->GetLap(*id) : StatusOr<LapRecord>(id.status());
     if (l.ok()) ToProto(*l, resp);
@@ -80,7 +83,8 @@ class LapServiceImpl final : public pb::LapService::CallbackService {
                                      const pb::ListLapsRequest* req,
                                      pb::ListLapsResponse* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     reactor->Finish(ToGrpc(List(*req, resp)));
     return reactor;
   }

@@ -17,7 +17,8 @@ class RunServiceImpl final : public pb::RunService::CallbackService {
                                             const pb::ListExperimentsRequest* req,
                                             pb::ListExperimentsResponse* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     reactor->Finish(ToGrpc(Experiments(*req, resp)));
     return reactor;
   }
@@ -25,14 +26,16 @@ class RunServiceImpl final : public pb::RunService::CallbackService {
                                      const pb::ListRunsRequest* req,
                                      pb::ListRunsResponse* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     reactor->Finish(ToGrpc(Runs(*req, resp)));
     return reactor;
   }
   grpc::ServerUnaryReactor* GetRun(grpc::CallbackServerContext* ctx, const pb::GetRunRequest* req,
                                    pb::Run* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     reactor->Finish(ToGrpc(Get(*req, resp)));
     return reactor;
   }
@@ -40,7 +43,8 @@ class RunServiceImpl final : public pb::RunService::CallbackService {
                                              const pb::GetMetricHistoryRequest* req,
                                              pb::GetMetricHistoryResponse* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     reactor->Finish(ToGrpc(History(*req, resp)));
     return reactor;
   }

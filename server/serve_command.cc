@@ -1,11 +1,14 @@
 // `driftlabd serve`: the long-running gRPC server on the embedded SQLite store.
+#include <algorithm>
 #include <chrono>
 #include <cstdlib>
 #include <filesystem>
 #include <iostream>
+#include <memory>
 #include <ostream>
 #include <thread>
 
+#include "server/auth.h"
 #include "server/commands.h"
 #include "server/service.h"
 #include "server/signals.h"
@@ -17,7 +20,9 @@ namespace {
 constexpr const char* kServeUsage =
     "usage: driftlabd serve [--listen HOST:PORT] [--db FILE] [--data-dir DIR] [--workers N]\n"
     "       [--queue-limit N] [--max-sessions N] [--session-idle-timeout S] [--grace S]\n"
-    "       [--step-threads N]\n"
+    "       [--step-threads N] [--tls-cert FILE --tls-key FILE [--tls-client-ca FILE]]\n"
+    "       [--auth-tokens FILE] [--max-queued-per-principal N]\n"
+    "       [--max-sessions-per-principal N] [--insecure]\n"
     "  --listen                127.0.0.1:50051 (loopback; port 0 picks a free port)\n"
     "  --db                    var/driftlab.db (SQLite, created with its directory)\n"
     "  --data-dir              the db's directory; checkpoints go to DIR/runs/<run id>/\n"
@@ -26,6 +31,15 @@ constexpr const char* kServeUsage =
     "  --grace                 10 s for running jobs to stop on SIGTERM/SIGINT\n"
     "  --step-threads          threads beside the handler that step a large Step batch\n"
     "                          (default: one per core but one; 0: the handler alone)\n"
+    "  --tls-cert, --tls-key   PEM certificate chain and key: serve TLS\n"
+    "  --tls-client-ca         PEM CA: clients must show a certificate it signed (mutual TLS)\n"
+    "  --auth-tokens           lines 'name token scope' (read, run or admin): every call needs\n"
+    "                          'authorization: Bearer TOKEN' (docs/deploy.md)\n"
+    "  --max-queued-per-principal, --max-sessions-per-principal\n"
+    "                          quotas of one principal (default: the server's limits; with\n"
+    "                          --auth-tokens half of them)\n"
+    "  --insecure              allow a non-loopback --listen without TLS and tokens (refused\n"
+    "                          otherwise: exit 2)\n"
     "prints 'driftlabd: serving on HOST:PORT' on stderr when ready; exit 0 after a clean\n"
     "shutdown, 1 when it cannot start, 2 on a usage error\n";
 
@@ -39,7 +53,7 @@ bool ParseNumber(const std::string& s, double lo, double hi, double* v) {
 
 int RunServeCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err) {
   ServerOptions options;
-  std::string db = "var/driftlab.db", data_dir;
+  std::string db = "var/driftlab.db", data_dir, tokens_file;
   double grace_s = 10.0;
   for (size_t i = 0; i < args.size(); ++i) {
     const std::string& a = args[i];
@@ -78,6 +92,22 @@ int RunServeCommand(const std::vector<std::string>& args, std::ostream& out, std
     } else if (a == "--grace") {
       if (!number(0, 3600)) return 2;
       grace_s = v;
+    } else if (a == "--tls-cert" && has) {
+      options.tls_cert_file = args[++i];
+    } else if (a == "--tls-key" && has) {
+      options.tls_key_file = args[++i];
+    } else if (a == "--tls-client-ca" && has) {
+      options.tls_client_ca_file = args[++i];
+    } else if (a == "--auth-tokens" && has) {
+      tokens_file = args[++i];
+    } else if (a == "--insecure") {
+      options.insecure = true;
+    } else if (a == "--max-queued-per-principal") {
+      if (!number(1, 100000)) return 2;
+      options.jobs.max_queued_per_principal = static_cast<int>(v);
+    } else if (a == "--max-sessions-per-principal") {
+      if (!number(1, 100000)) return 2;
+      options.sessions.max_sessions_per_principal = static_cast<int>(v);
     } else if (a == "--help" || a == "-h") {
       out << kServeUsage;
       return 0;
@@ -88,6 +118,41 @@ int RunServeCommand(const std::vector<std::string>& args, std::ostream& out, std
   }
   options.data_dir = data_dir.empty() ? std::filesystem::path(db).parent_path().string() : data_dir;
   if (options.data_dir.empty()) options.data_dir = ".";
+  if (!tokens_file.empty()) {
+    std::string warning;
+    StatusOr<TokenTable> tokens = TokenTable::Load(tokens_file, &warning);
+    if (!tokens.ok()) {
+      err << "driftlabd serve: --auth-tokens: " << tokens.status().message() << "\n";
+      return 2;
+    }
+    if (!warning.empty()) err << "driftlabd serve: warning: " << warning << "\n";
+    options.tokens = std::make_shared<const TokenTable>(std::move(tokens).value());
+  }
+  // With tokens, one principal gets half the queue and half the sessions unless told otherwise.
+  if (options.tokens && options.jobs.max_queued_per_principal == 0) {
+    options.jobs.max_queued_per_principal = std::max(1, options.jobs.queue_limit / 2);
+  }
+  if (options.tokens && options.sessions.max_sessions_per_principal == 0) {
+    options.sessions.max_sessions_per_principal = std::max(1, options.sessions.max_sessions / 2);
+  }
+  if (Status valid = options.IsValid(); !valid.ok()) {
+    err << "driftlabd serve: " << valid.message() << "\n";
+    return 2;
+  }
+  if (!options.tls_cert_file.empty()) {
+    StatusOr<TlsFiles> tls =
+        LoadTlsFiles(options.tls_cert_file, options.tls_key_file, options.tls_client_ca_file);
+    if (!tls.ok()) {
+      err << "driftlabd serve: " << tls.status().message() << "\n";
+      return 2;
+    }
+  }
+  if (!IsLoopbackListen(options.listen) && (options.tls_cert_file.empty() || !options.tokens)) {
+    err << "driftlabd serve: warning: --insecure: " << options.listen << " is served without "
+        << (options.tls_cert_file.empty() ? "TLS" : "tokens")
+        << (options.tls_cert_file.empty() && !options.tokens ? " and tokens" : "")
+        << "; anyone who reaches it can run jobs and read every result\n";
+  }
   const std::atomic<bool>* stop = InstallCancelOnSignal();
   StatusOr<std::unique_ptr<SqliteStore>> store = SqliteStore::Open(db);
   if (!store.ok()) {
@@ -100,7 +165,10 @@ int RunServeCommand(const std::vector<std::string>& args, std::ostream& out, std
     return 1;
   }
   const std::string host = options.listen.substr(0, options.listen.rfind(':'));
-  err << "driftlabd: serving on " << host << ":" << (*server)->port() << " (db " << db << ")"
+  err << "driftlabd: serving on " << host << ":" << (*server)->port() << " (db " << db
+      << (options.tls_cert_file.empty() ? "" : ", TLS")
+      << (options.tls_client_ca_file.empty() ? "" : " with client certificates")
+      << (options.tokens ? ", " + std::to_string(options.tokens->size()) + " token(s)" : "") << ")"
       << std::endl;
   while (!stop->load()) std::this_thread::sleep_for(std::chrono::milliseconds(50));
   err << "driftlabd: shutting down (grace " << grace_s << " s)" << std::endl;

@@ -6,9 +6,12 @@
 #include <unistd.h>
 
 #include <filesystem>
+#include <fstream>
+#include <sstream>
 #include <thread>
 
 #include "driftlab/v1/driftlab.grpc.pb.h"
+#include "server/auth.h"
 #include "server/service.h"
 #include "server/sqlite_store.h"
 
@@ -27,9 +30,9 @@ std::string BenchDb(const char* tag) {
 // A server on loopback over a fresh SQLite file, removed with it.
 class BenchServer {
  public:
-  explicit BenchServer(const char* tag, int step_threads = -1) : db_(BenchDb(tag)) {
+  explicit BenchServer(const char* tag, int step_threads = -1, ServerOptions o = {})
+      : db_(BenchDb(tag)) {
     store_ = std::move(SqliteStore::Open(db_)).value();
-    ServerOptions o;
     o.listen = "127.0.0.1:0";
     o.data_dir = std::filesystem::path(db_).parent_path().string();
     o.sessions.step_threads = step_threads;
@@ -117,6 +120,90 @@ BENCHMARK(BM_SimStep)
     ->Args({256, 0})
     ->Args({64, 1})
     ->Args({256, 1})
+    ->UseRealTime()
+    ->Unit(benchmark::kMicrosecond);
+
+// StepSession of one env as BM_SimStep, on a server with bearer tokens (mode 1: the admission
+// gate's token lookup and scope check on every call) and with TLS as well (mode 2), against
+// mode 0 (neither). Certificates: tests/tls/make_test_certs.sh, run once.
+const std::string kBenchToken = "bench-token-0123456789abcdefghij";
+std::string Slurp(const std::filesystem::path& p) {
+  std::ifstream f(p);
+  std::ostringstream s;
+  s << f.rdbuf();
+  return s.str();
+}
+void BM_SimStepSecured(benchmark::State& state) {
+  const int mode = static_cast<int>(state.range(0));
+  const auto certs =
+      std::filesystem::temp_directory_path() / ("driftlab_bench_certs_" + std::to_string(getpid()));
+  ServerOptions o;
+  if (mode >= 1) {
+    // Four principals, as a small team has; the caller is the last one compared.
+    o.tokens = std::make_shared<const TokenTable>(
+        TokenTable::Parse("a aaaaaaaaaaaaaaaaaaaaaaaa admin\nb bbbbbbbbbbbbbbbbbbbbbbbb run\n"
+                          "c cccccccccccccccccccccccc read\nbench " +
+                              kBenchToken + " run\n",
+                          "bench")
+            .value());
+  }
+  if (mode >= 2) {
+    const std::string cmd =
+        std::string(DRIFTLAB_BENCH_SOURCE_DIR) + "/tests/tls/make_test_certs.sh " + certs.string();
+    if (std::system(cmd.c_str()) != 0) {
+      state.SkipWithError("make_test_certs.sh failed");
+      return;
+    }
+    o.tls_cert_file = (certs / "server.crt").string();
+    o.tls_key_file = (certs / "server.key").string();
+  }
+  BenchServer server("secured", 0, o);
+  std::shared_ptr<grpc::ChannelCredentials> creds = grpc::InsecureChannelCredentials();
+  if (mode >= 2) {
+    grpc::SslCredentialsOptions ssl;
+    ssl.pem_root_certs = Slurp(certs / "ca.crt");
+    creds = grpc::SslCredentials(ssl);
+  }
+  auto sessions = pb::SessionService::NewStub(grpc::CreateChannel(server.target(), creds));
+  auto authorize = [&](grpc::ClientContext* ctx) {
+    if (mode >= 1) ctx->AddMetadata("authorization", "Bearer " + kBenchToken);
+  };
+  pb::CreateSessionRequest c;
+  c.mutable_session()->mutable_config()->mutable_track()->set_track("tracks/senato");
+  c.mutable_session()->mutable_config()->set_auto_reset(true);
+  pb::Session sess;
+  grpc::ClientContext cctx;
+  authorize(&cctx);
+  grpc::Status st = sessions->CreateSession(&cctx, c, &sess);
+  pb::ResetSessionRequest r;
+  r.set_session(sess.name());
+  pb::ResetSessionResponse rr;
+  grpc::ClientContext rctx;
+  authorize(&rctx);
+  if (st.ok()) st = sessions->ResetSession(&rctx, r, &rr);
+  if (!st.ok()) {
+    state.SkipWithError(st.error_message().c_str());
+    return;
+  }
+  const pb::StepSessionRequest step = StepOf(sess.name(), 1);
+  pb::StepSessionResponse resp;
+  for (auto _ : state) {
+    grpc::ClientContext ctx;
+    authorize(&ctx);
+    st = sessions->StepSession(&ctx, step, &resp);
+    if (!st.ok()) {
+      state.SkipWithError(st.error_message().c_str());
+      break;
+    }
+  }
+  state.SetLabel(mode == 0 ? "plaintext" : mode == 1 ? "tokens" : "TLS + tokens");
+  std::filesystem::remove_all(certs);
+}
+BENCHMARK(BM_SimStepSecured)
+    ->ArgName("mode")
+    ->Arg(0)
+    ->Arg(1)
+    ->Arg(2)
     ->UseRealTime()
     ->Unit(benchmark::kMicrosecond);
 

@@ -11,6 +11,7 @@
 #include <thread>
 
 #include "server/build_info.h"
+#include "server/reflection_v1.h"
 #include "server/services.h"
 
 namespace driftlab {
@@ -19,12 +20,6 @@ const char* const kServiceNames[8] = {"driftlab.v1.JobService",     "driftlab.v1
                                       "driftlab.v1.PlanService",    "driftlab.v1.LapService",
                                       "driftlab.v1.SessionService", "driftlab.v1.TrackService",
                                       "driftlab.v1.SurfaceService", "driftlab.v1.InfoService"};
-
-bool RefuseWhileDraining(const ServiceEnv& env, grpc::ServerUnaryReactor* reactor) {
-  if (!env.draining) return false;
-  reactor->Finish({grpc::StatusCode::UNAVAILABLE, "the server is shutting down"});
-  return true;
-}
 
 Status ServerOptions::IsValid() const {
   if (listen.empty() || listen.size() > 256) {
@@ -50,8 +45,39 @@ Status ServerOptions::IsValid() const {
   if (max_message_bytes < (1 << 20)) {
     return OutOfRange("ServerOptions", "max_message_bytes", max_message_bytes, "[1 MiB, 2 GiB)");
   }
+  if (max_receive_bytes < (1 << 20) || max_receive_bytes > max_message_bytes) {
+    return OutOfRange("ServerOptions", "max_receive_bytes", max_receive_bytes,
+                      "[1 MiB, max_message_bytes]");
+  }
   if (planner_threads < 1 || planner_threads > 64) {
     return OutOfRange("ServerOptions", "planner_threads", planner_threads, "[1, 64]");
+  }
+  if (jobs.max_queued_per_principal < 0 || jobs.max_queued_per_principal > 100000) {
+    return OutOfRange("ServerOptions", "max_queued_per_principal", jobs.max_queued_per_principal,
+                      "[0, 100000]");
+  }
+  if (sessions.max_sessions_per_principal < 0 || sessions.max_sessions_per_principal > 100000) {
+    return OutOfRange("ServerOptions", "max_sessions_per_principal",
+                      sessions.max_sessions_per_principal, "[0, 100000]");
+  }
+  if (tls_cert_file.empty() != tls_key_file.empty()) {
+    return Status::InvalidArgument("give both --tls-cert and --tls-key, or neither")
+        .WithField(tls_cert_file.empty() ? "tls_cert_file" : "tls_key_file");
+  }
+  if (!tls_client_ca_file.empty() && tls_cert_file.empty()) {
+    return Status::InvalidArgument("--tls-client-ca needs --tls-cert and --tls-key")
+        .WithField("tls_client_ca_file");
+  }
+  if (!IsLoopbackListen(listen) && !insecure && (tls_cert_file.empty() || !tokens)) {
+    return Status::FailedPrecondition(
+               "--listen " + QuoteInput(listen, 64) +
+               " reaches other machines, and anyone who reaches it could run jobs and read "
+               "every result: give --tls-cert, --tls-key and --auth-tokens (docs/deploy.md), or "
+               "--insecure to serve it without " +
+               std::string(tls_cert_file.empty() && !tokens ? "TLS and tokens"
+                           : tls_cert_file.empty()          ? "TLS"
+                                                            : "tokens"))
+        .WithField("listen");
   }
   return Status::Ok();
 }
@@ -105,12 +131,34 @@ StatusOr<std::unique_ptr<DriftlabServer>> DriftlabServer::Start(Store* store,
   impl->services.push_back(NewTrackService(&env));
   impl->services.push_back(NewSurfaceService(&env));
   impl->services.push_back(NewInfoService(&env));
+  // Reflection v1 beside Debian gRPC's v1alpha plugin; both open, like health.
+  std::vector<std::string> listed(std::begin(kServiceNames), std::end(kServiceNames));
+  listed.insert(listed.end(), {"grpc.health.v1.Health", "grpc.reflection.v1.ServerReflection",
+                               "grpc.reflection.v1alpha.ServerReflection"});
+  impl->services.push_back(NewReflectionV1Service(std::move(listed)));
 
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
-  builder.AddListeningPort(options.listen, grpc::InsecureServerCredentials(), &impl->port);
-  builder.SetMaxReceiveMessageSize(options.max_message_bytes);
+  std::shared_ptr<grpc::ServerCredentials> credentials = grpc::InsecureServerCredentials();
+  if (!options.tls_cert_file.empty()) {
+    StatusOr<TlsFiles> tls =
+        LoadTlsFiles(options.tls_cert_file, options.tls_key_file, options.tls_client_ca_file);
+    if (!tls.ok()) {
+      impl->runner->Shutdown(0);
+      return tls.status();
+    }
+    grpc::SslServerCredentialsOptions ssl(
+        tls->client_ca_pem.empty() ? GRPC_SSL_DONT_REQUEST_CLIENT_CERTIFICATE
+                                   : GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY);
+    ssl.pem_root_certs = tls->client_ca_pem;
+    ssl.pem_key_cert_pairs.push_back({tls->key_pem, tls->cert_pem});
+    credentials = grpc::SslServerCredentials(ssl);
+    env.tls = true;
+  }
+  env.tokens = env.options.tokens.get();
+  builder.AddListeningPort(options.listen, credentials, &impl->port);
+  builder.SetMaxReceiveMessageSize(options.max_receive_bytes);
   builder.SetMaxSendMessageSize(options.max_message_bytes);
   for (auto& service : impl->services) builder.RegisterService(service.get());
   impl->server = builder.BuildAndStart();

@@ -9,6 +9,7 @@
 #include <string>
 
 #include "base/status.h"
+#include "server/auth.h"
 #include "server/jobs.h"
 #include "server/sessions.h"
 #include "server/store.h"
@@ -20,8 +21,18 @@ struct ServerOptions {
   std::string data_dir = "var";            // Checkpoints go to data_dir/runs/<run id>/.
   JobRunnerOptions jobs;
   SessionLimits sessions;
-  int max_message_bytes = 64 << 20;  // Traces of long laps fit.
-  int planner_threads = 1;           // Default Ceres threads of a plan job.
+  int max_message_bytes = 64 << 20;  // Responses: traces of long laps fit.
+  // Requests: an 8 MiB track CSV and its job fit. gRPC reads a whole request before the
+  // handler's admission check, so this bounds what an unauthenticated caller can make it parse.
+  int max_receive_bytes = 12 << 20;
+  int planner_threads = 1;  // Default Ceres threads of a plan job.
+  // TLS: PEM files of the server's certificate chain and key; with client_ca, clients must
+  // present a certificate it signed (mutual TLS). All empty: plaintext.
+  std::string tls_cert_file, tls_key_file, tls_client_ca_file;
+  // Bearer tokens (server/auth.h); null: none, every call runs as "anonymous" with admin scope.
+  std::shared_ptr<const TokenTable> tokens;
+  // Serve a non-loopback `listen` without TLS and tokens (refused otherwise).
+  bool insecure = false;
   // OK, or the first bad option (field() names it).
   Status IsValid() const;
 };

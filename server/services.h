@@ -4,6 +4,8 @@
 #ifndef DRIFTLAB_SERVER_SERVICES_H_
 #define DRIFTLAB_SERVER_SERVICES_H_
 
+#include <google/protobuf/descriptor.h>
+#include <google/protobuf/message.h>
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/impl/codegen/service_type.h>
 
@@ -11,6 +13,7 @@
 #include <memory>
 #include <string>
 
+#include "server/auth.h"
 #include "server/jobs.h"
 #include "server/service.h"
 #include "server/sessions.h"
@@ -26,6 +29,9 @@ struct ServiceEnv {
   std::string code_version;
   double started_unix_s = 0.0;
   std::atomic<bool> draining{false};
+  // The principals of --auth-tokens; null: no tokens, every call is AnonymousPrincipal().
+  const TokenTable* tokens = nullptr;
+  bool tls = false;
 };
 
 std::unique_ptr<grpc::Service> NewJobService(ServiceEnv* env);
@@ -40,8 +46,29 @@ std::unique_ptr<grpc::Service> NewSurfaceService(ServiceEnv* env);
 // The fully qualified names of the services above, for health checking.
 extern const char* const kServiceNames[8];
 
-// Finishes `reactor` with UNAVAILABLE and returns true while the server drains.
-bool RefuseWhileDraining(const ServiceEnv& env, grpc::ServerUnaryReactor* reactor);
+// ----- admission (server/admission.cc): the first thing every handler does ---------------------
+
+// Refuses a call while the server drains (UNAVAILABLE), without a known bearer token when the
+// server has tokens (UNAUTHENTICATED), or from a principal without the scope that the method of
+// `request_type` needs (PERMISSION_DENIED); else sets *caller.
+grpc::Status Authenticate(const ServiceEnv& env, const grpc::CallbackServerContext& ctx,
+                          const google::protobuf::Descriptor* request_type, Principal* caller);
+// Every string of `request` at most 256 bytes (a track CSV 8 MiB), every repeated field at most
+// 65536 elements: else INVALID_ARGUMENT naming the field path and its limit.
+Status CheckRequestBounds(const google::protobuf::Message& request);
+// Authenticate, then CheckRequestBounds.
+grpc::Status Admit(const ServiceEnv& env, const grpc::CallbackServerContext& ctx,
+                   const google::protobuf::Message& request, Principal* caller);
+// Admit for a unary handler: false after finishing `reactor` with the refusal.
+bool Admitted(const ServiceEnv& env, grpc::CallbackServerContext* ctx,
+              grpc::ServerUnaryReactor* reactor, const google::protobuf::Message& request,
+              Principal* caller);
+// The scope a method needs, by full name ("driftlab.v1.JobService.CreateJob").
+StatusOr<Scope> MethodScope(const std::string& full_method_name);
+// OK when `caller` is `owner` or an admin; else PERMISSION_DENIED naming the resource, its
+// owner and the action ("cancelling").
+Status MayActOn(const Principal& caller, const std::string& owner, const std::string& resource,
+                const char* action);
 
 }  // namespace driftlab
 

@@ -54,16 +54,18 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
                                           const pb::CreateSessionRequest* req,
                                           pb::Session* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     reactor->Finish(
-        ToGrpc(Create(req->session().config(), resp), "session.config", ConfigFields()));
+        ToGrpc(Create(req->session().config(), caller, resp), "session.config", ConfigFields()));
     return reactor;
   }
   grpc::ServerUnaryReactor* GetSession(grpc::CallbackServerContext* ctx,
                                        const pb::GetSessionRequest* req,
                                        pb::Session* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     StatusOr<std::string> id = ParseKey(req->name(), "sessions", "name");
     StatusOr<SessionInfo> info =
         id.ok() ? env_->sessions->Get(*id) : StatusOr<SessionInfo>(id.status());
@@ -75,7 +77,8 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
                                          const pb::ListSessionsRequest* req,
                                          pb::ListSessionsResponse* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     reactor->Finish(ToGrpc(List(*req, resp)));
     return reactor;
   }
@@ -83,8 +86,9 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
                                           const pb::DeleteSessionRequest* req,
                                           pb::DeleteSessionResponse*) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
-    StatusOr<std::string> id = ParseKey(req->name(), "sessions", "name");
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
+    StatusOr<std::string> id = OwnedSession(*env_, req->name(), "name", caller, "deleting");
     reactor->Finish(ToGrpc(id.ok() ? env_->sessions->Close(*id) : id.status()));
     return reactor;
   }
@@ -92,24 +96,39 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
                                          const pb::ResetSessionRequest* req,
                                          pb::ResetSessionResponse* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
-    reactor->Finish(ToGrpc(Reset(*env_, *req, resp), "env_indices"));
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
+    reactor->Finish(ToGrpc(Reset(*env_, *req, caller, resp), "env_indices"));
     return reactor;
   }
   grpc::ServerUnaryReactor* StepSession(grpc::CallbackServerContext* ctx,
                                         const pb::StepSessionRequest* req,
                                         pb::StepSessionResponse* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
-    reactor->Finish(ToGrpc(Step(*env_, *req, resp), "actions"));
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
+    reactor->Finish(ToGrpc(Step(*env_, *req, caller, resp), "actions"));
     return reactor;
   }
   grpc::ServerBidiReactor<pb::SessionRequest, pb::SessionResponse>* StreamSession(
       grpc::CallbackServerContext* ctx) override;
 
-  static Status Reset(ServiceEnv& env, const pb::ResetSessionRequest& req,
+  // The id of session `name` when `caller` may act on it (its creator, or an admin).
+  static StatusOr<std::string> OwnedSession(const ServiceEnv& env, const std::string& name,
+                                            const std::string& field, const Principal& caller,
+                                            const char* action) {
+    StatusOr<std::string> id = ParseKey(name, "sessions", field);
+    if (!id.ok()) return id.status();
+    if (caller.may(Scope::kAdmin)) return id;
+    StatusOr<std::string> owner = env.sessions->OwnerOf(*id);
+    if (!owner.ok()) return owner.status();
+    if (Status s = MayActOn(caller, *owner, name, action); !s.ok()) return s;
+    return id;
+  }
+
+  static Status Reset(ServiceEnv& env, const pb::ResetSessionRequest& req, const Principal& caller,
                       pb::ResetSessionResponse* resp) {
-    StatusOr<std::string> id = ParseKey(req.session(), "sessions", "session");
+    StatusOr<std::string> id = OwnedSession(env, req.session(), "session", caller, "resetting");
     if (!id.ok()) return id.status();
     std::vector<int> indices(req.env_indices().begin(), req.env_indices().end());
     std::optional<uint64_t> seed;
@@ -128,9 +147,9 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
     return s;
   }
 
-  static Status Step(ServiceEnv& env, const pb::StepSessionRequest& req,
+  static Status Step(ServiceEnv& env, const pb::StepSessionRequest& req, const Principal& caller,
                      pb::StepSessionResponse* resp) {
-    StatusOr<std::string> id = ParseKey(req.session(), "sessions", "session");
+    StatusOr<std::string> id = OwnedSession(env, req.session(), "session", caller, "stepping");
     if (!id.ok()) return id.status();
     thread_local StepBatch batch;
     Status s = env.sessions->Step(*id, req.actions().data(), req.actions_size(), UnixNow(), &batch);
@@ -177,12 +196,14 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
     out->set_reference_lap_time_s(info.reference_lap_time_s);
     out->set_track_length_m(info.track_length_m);
     out->set_surface("surfaces/" + info.surface);
+    out->set_principal(info.principal);
   }
 
-  Status Create(const pb::SessionConfig& config, pb::Session* resp) {
+  Status Create(const pb::SessionConfig& config, const Principal& caller, pb::Session* resp) {
     StatusOr<TrackInput> track = TrackFrom(config.track(), "session.config.track");
     if (!track.ok()) return track.status();
     SessionSpec spec;
+    spec.principal = caller.name;
     spec.track = track->track;
     StatusOr<Surface> surface = SurfaceFrom(config.surface(), "session.config.surface", Surface());
     if (!surface.ok()) return surface.status();
@@ -285,7 +306,15 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
 // answer their request in-band.
 class SessionStream : public grpc::ServerBidiReactor<pb::SessionRequest, pb::SessionResponse> {
  public:
-  explicit SessionStream(ServiceEnv* env) : env_(env) { StartRead(&request_); }
+  // Starts reading, or finishes at once with `refusal` (the call was not admitted).
+  SessionStream(ServiceEnv* env, Principal caller, const grpc::Status& refusal)
+      : env_(env), caller_(std::move(caller)) {
+    if (refusal.ok()) {
+      StartRead(&request_);
+    } else {
+      Finish(refusal);
+    }
+  }
 
   void OnReadDone(bool ok) override {
     if (!ok) {  // The client half-closed (or went away).
@@ -297,14 +326,19 @@ class SessionStream : public grpc::ServerBidiReactor<pb::SessionRequest, pb::Ses
       return;
     }
     response_.Clear();
-    Status s;
+    Status s = CheckRequestBounds(request_);
+    if (!s.ok()) {
+      ToRpcStatus(s, response_.mutable_error());
+      StartWrite(&response_);
+      return;
+    }
     switch (request_.request_case()) {
       case pb::SessionRequest::kReset:
-        s = SessionServiceImpl::Reset(*env_, request_.reset(), response_.mutable_reset());
+        s = SessionServiceImpl::Reset(*env_, request_.reset(), caller_, response_.mutable_reset());
         if (!s.ok()) ToRpcStatus(s, response_.mutable_error(), "env_indices");
         break;
       case pb::SessionRequest::kStep:
-        s = SessionServiceImpl::Step(*env_, request_.step(), response_.mutable_step());
+        s = SessionServiceImpl::Step(*env_, request_.step(), caller_, response_.mutable_step());
         if (!s.ok()) ToRpcStatus(s, response_.mutable_error(), "actions");
         break;
       default:
@@ -324,13 +358,17 @@ class SessionStream : public grpc::ServerBidiReactor<pb::SessionRequest, pb::Ses
 
  private:
   ServiceEnv* env_;
+  const Principal caller_;
   pb::SessionRequest request_;
   pb::SessionResponse response_;
 };
 
 grpc::ServerBidiReactor<pb::SessionRequest, pb::SessionResponse>* SessionServiceImpl::StreamSession(
-    grpc::CallbackServerContext*) {
-  return new SessionStream(env_);
+    grpc::CallbackServerContext* ctx) {
+  Principal caller;
+  const grpc::Status admitted =
+      Authenticate(*env_, *ctx, pb::SessionRequest::descriptor(), &caller);
+  return new SessionStream(env_, caller, admitted);
 }
 
 }  // namespace

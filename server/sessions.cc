@@ -48,6 +48,24 @@ struct SessionManager::Impl {
     return it->second;
   }
 
+  // OK while the server and `principal` are under their session limits. Needs mu.
+  Status CheckQuota(const std::string& principal) const {
+    if (static_cast<int>(sessions.size()) >= limits.max_sessions) {
+      return TooManySessions(sessions.size());
+    }
+    if (limits.max_sessions_per_principal > 0) {
+      int mine = 0;
+      for (const auto& [id, s] : sessions) mine += s->info.principal == principal;
+      if (mine >= limits.max_sessions_per_principal) {
+        return Status::ResourceExhausted(
+            principal + " has " + std::to_string(mine) +
+            " open sessions, the most one principal may hold (--max-sessions-per-principal " +
+            std::to_string(limits.max_sessions_per_principal) + "); close one first");
+      }
+    }
+    return Status::Ok();
+  }
+
   const SessionLimits limits;
   ParallelFor pool;  // Shared by every session's steps.
   mutable std::mutex mu;
@@ -70,9 +88,7 @@ StatusOr<SessionInfo> SessionManager::Create(const SessionSpec& spec, double now
   }
   {
     std::lock_guard<std::mutex> lock(m.mu);
-    if (static_cast<int>(m.sessions.size()) >= m.limits.max_sessions) {
-      return TooManySessions(m.sessions.size());
-    }
+    if (Status q = m.CheckQuota(spec.principal); !q.ok()) return q;
   }
   // Build the envs outside the lock; the quota is checked again before the session opens.
   VectorEnvConfig config;
@@ -91,9 +107,7 @@ StatusOr<SessionInfo> SessionManager::Create(const SessionSpec& spec, double now
   info.action_spec = s->envs->action_spec();
   info.control_period_s = s->envs->env_config().control_dt_s;
   std::lock_guard<std::mutex> lock(m.mu);
-  if (static_cast<int>(m.sessions.size()) >= m.limits.max_sessions) {
-    return TooManySessions(m.sessions.size());
-  }
+  if (Status q = m.CheckQuota(spec.principal); !q.ok()) return q;
   do {
     char id[17];
     std::snprintf(id, sizeof id, "%016llx", static_cast<unsigned long long>(m.ids()));
@@ -105,6 +119,7 @@ StatusOr<SessionInfo> SessionManager::Create(const SessionSpec& spec, double now
   info.surface = spec.env.plant.vehicle.surface.name;
   info.created_s = now_s;
   info.description = spec.description;
+  info.principal = spec.principal;
   s->info = info;
   s->last_used_s = now_s;
   m.sessions[info.id] = s;
@@ -185,6 +200,16 @@ StatusOr<SessionInfo> SessionManager::Get(const std::string& id) const {
   SessionInfo info = it->second->info;
   info.last_used_s = it->second->last_used_s;
   return info;
+}
+
+StatusOr<std::string> SessionManager::OwnerOf(const std::string& id) const {
+  std::lock_guard<std::mutex> lock(impl_->mu);
+  auto it = impl_->sessions.find(id);
+  if (it == impl_->sessions.end()) {
+    return Status::NotFound(QuoteInput("sessions/" + id, 60) +
+                            " is not open (never created, deleted, or expired)");
+  }
+  return it->second->info.principal;
 }
 
 std::vector<SessionInfo> SessionManager::List(const std::string& after_id, int limit) const {

@@ -20,6 +20,7 @@ namespace driftlab {
 
 struct SessionLimits {
   int max_sessions = 64;
+  int max_sessions_per_principal = 0;  // Open sessions of one principal; 0: only max_sessions.
   int max_envs_per_session = 1024;
   double idle_timeout_s = 600.0;
   // Threads beside the caller that step the envs of a large batch (-1: one per core but one).
@@ -33,7 +34,8 @@ struct SessionSpec {
   int num_envs = 1;   // In [1, SessionLimits::max_envs_per_session].
   uint64_t seed = 1;  // Env i's first episode uses seed + i.
   bool auto_reset = false;
-  std::string description;  // Opaque to the manager: returned with the session's info.
+  std::string description;              // Opaque to the manager: returned with the session's info.
+  std::string principal = "anonymous";  // Who creates it (counted against its quota).
 };
 
 // What a client needs to know about a new session.
@@ -48,6 +50,7 @@ struct SessionInfo {
   double track_length_m = 0.0;
   std::string surface;      // The plant's surface (a catalogue name).
   std::string description;  // SessionSpec::description.
+  std::string principal;    // SessionSpec::principal.
 };
 
 // Thread-safe: calls on different sessions run concurrently; calls on one session take turns.
@@ -58,7 +61,8 @@ class SessionManager {
   SessionManager(const SessionManager&) = delete;
   SessionManager& operator=(const SessionManager&) = delete;
 
-  // RESOURCE_EXHAUSTED when max_sessions are open; INVALID_ARGUMENT for num_envs out of range or
+  // RESOURCE_EXHAUSTED when max_sessions are open, or max_sessions_per_principal of the spec's
+  // principal; INVALID_ARGUMENT for num_envs out of range or
   // an env that cannot be built.
   StatusOr<SessionInfo> Create(const SessionSpec& spec, double now_s);
   // Resets the listed envs (all when empty; each at most once); env k of the list with seed + k
@@ -74,6 +78,8 @@ class SessionManager {
   Status Close(const std::string& id);
   // The open session `id` (NOT_FOUND otherwise), without marking it used.
   StatusOr<SessionInfo> Get(const std::string& id) const;
+  // The principal that created the open session `id` (NOT_FOUND otherwise).
+  StatusOr<std::string> OwnerOf(const std::string& id) const;
   // Open sessions with ids after `after_id` (empty: from the first), by id, at most `limit`.
   std::vector<SessionInfo> List(const std::string& after_id, int limit) const;
   // Closes sessions idle for longer than the timeout; returns how many.

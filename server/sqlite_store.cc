@@ -156,6 +156,12 @@ CREATE INDEX laps_order ON laps(completed, lap_time_s, id);
 ALTER TABLE plans ADD COLUMN surface TEXT NOT NULL DEFAULT 'tarmac';
 ALTER TABLE laps ADD COLUMN surface TEXT NOT NULL DEFAULT 'tarmac';
 )SQL",
+    // Version 4: principals. Jobs before had no authentication: "anonymous".
+    R"SQL(
+ALTER TABLE jobs ADD COLUMN principal TEXT NOT NULL DEFAULT 'anonymous';
+DROP INDEX jobs_request_id;
+CREATE UNIQUE INDEX jobs_request_id ON jobs(principal, request_id) WHERE request_id <> '';
+)SQL",
 };
 constexpr int kNumMigrations = sizeof(kMigrations) / sizeof(kMigrations[0]);
 
@@ -319,6 +325,7 @@ constexpr std::pair<StatusCode, int64_t> kStoredCodes[] = {
     {StatusCode::kAborted, 10},
     {StatusCode::kInternal, 13},
     {StatusCode::kUnavailable, 14},
+    {StatusCode::kPermissionDenied, 7},
 };
 int64_t StoredCode(StatusCode c) {
   for (const auto& [code, stored] : kStoredCodes) {
@@ -546,11 +553,16 @@ Status SqliteStore::UpdateRun(const RunRecord& run) {
 }
 
 namespace {
-constexpr const char* kRunColumns =
-    "SELECT r.id, e.name, r.kind, r.status, r.config_json, r.seed, r.code_version, "
-    "r.created_unix_s, r.started_unix_s, r.finished_unix_s, r.error, r.job_id, r.error_code "
-    "FROM runs r "
-    "JOIN experiments e ON e.id = r.experiment_id ";
+#define DRIFTLAB_RUN_COLUMNS(config)                                                        \
+  "SELECT r.id, e.name, r.kind, r.status, " config                                          \
+  ", r.seed, r.code_version, "                                                              \
+  "r.created_unix_s, r.started_unix_s, r.finished_unix_s, r.error, r.job_id, r.error_code " \
+  "FROM runs r "                                                                            \
+  "JOIN experiments e ON e.id = r.experiment_id "
+constexpr const char* kRunColumns = DRIFTLAB_RUN_COLUMNS("r.config_json");
+// Lists leave out the config (the job's spec, with an uploaded track's text).
+constexpr const char* kRunListColumns = DRIFTLAB_RUN_COLUMNS("''");
+#undef DRIFTLAB_RUN_COLUMNS
 
 RunRecord ReadRun(sqlite3_stmt* s) {
   RunRecord r;
@@ -598,7 +610,7 @@ StatusOr<RunRecord> SqliteStore::GetRun(int64_t id) {
 StatusOr<std::vector<RunRecord>> SqliteStore::ListRuns(const RunFilter& f) {
   std::lock_guard<std::mutex> lock(impl_->read_mu);
   Conn& c = impl_->reader;
-  static const std::string sql = std::string(kRunColumns) +
+  static const std::string sql = std::string(kRunListColumns) +
                                  "WHERE (?1 = '' OR e.name = ?1) AND (?2 = '' OR r.kind = ?2) "
                                  "AND (?3 = 0 OR r.id < ?3) ORDER BY r.id DESC LIMIT ?4";
   Stmt s(c.Raw(sql.c_str()));
@@ -668,8 +680,8 @@ Status SqliteStore::PutJob(const JobRecord& j) {
         "run_id, progress, progress_text, created_unix_s, started_unix_s, finished_unix_s, error, "
         "plan_id, lap_ids, has_checkpoint, lap_time_s, error_code, converged, episodes_done, "
         "env_steps, checkpoint_episode, first_lap_time_s, first_lap_episode, best_lap_time_s, "
-        "statistics, last_sequence) "
-        "VALUES(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?) "
+        "statistics, last_sequence, principal) "
+        "VALUES(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?) "
         "ON CONFLICT(id) DO UPDATE SET state=excluded.state, progress=excluded.progress, "
         "progress_text=excluded.progress_text, started_unix_s=excluded.started_unix_s, "
         "finished_unix_s=excluded.finished_unix_s, error=excluded.error, plan_id=excluded.plan_id, "
@@ -689,18 +701,23 @@ Status SqliteStore::PutJob(const JobRecord& j) {
             j.has_checkpoint)(j.lap_time_s)(StoredCode(j.error_code))(j.converged)(j.episodes_done)(
             j.env_steps)(j.checkpoint_episode)(j.first_lap_time_s)(j.first_lap_episode)(
             j.best_lap_time_s)
-        .Blob(statistics)(j.last_sequence);
+        .Blob(statistics)(j.last_sequence)(j.principal);
     return StepDone(c, s, "write job");
   });
 }
 
 namespace {
-constexpr const char* kJobColumns =
-    "SELECT number, kind, state, request_id, request, experiment, run_id, progress, "
-    "progress_text, created_unix_s, started_unix_s, finished_unix_s, error, plan_id, lap_ids, "
-    "has_checkpoint, lap_time_s, error_code, converged, episodes_done, env_steps, "
-    "checkpoint_episode, first_lap_time_s, first_lap_episode, best_lap_time_s, statistics, "
-    "last_sequence FROM jobs ";
+#define DRIFTLAB_JOB_COLUMNS(request)                                                         \
+  "SELECT number, kind, state, request_id, " request                                          \
+  ", experiment, run_id, progress, "                                                          \
+  "progress_text, created_unix_s, started_unix_s, finished_unix_s, error, plan_id, lap_ids, " \
+  "has_checkpoint, lap_time_s, error_code, converged, episodes_done, env_steps, "             \
+  "checkpoint_episode, first_lap_time_s, first_lap_episode, best_lap_time_s, statistics, "    \
+  "last_sequence, principal FROM jobs "
+constexpr const char* kJobColumns = DRIFTLAB_JOB_COLUMNS("request");
+// Lists leave out the request (it holds an uploaded track, up to 8 MiB a job).
+constexpr const char* kJobListColumns = DRIFTLAB_JOB_COLUMNS("x''");
+#undef DRIFTLAB_JOB_COLUMNS
 JobRecord ReadJob(sqlite3_stmt* s) {
   JobRecord j;
   j.id = Int(s, 0);
@@ -734,14 +751,16 @@ JobRecord ReadJob(sqlite3_stmt* s) {
     if (t.ok()) j.statistics = std::move(t).value();
   }
   j.last_sequence = Int(s, 26);
+  j.principal = Text(s, 27);
   return j;
 }
 }  // namespace
 
-StatusOr<JobRecord> SqliteStore::GetJob(int64_t id) {
+StatusOr<JobRecord> SqliteStore::GetJob(int64_t id, bool with_request) {
   std::lock_guard<std::mutex> lock(impl_->read_mu);
   static const std::string sql = std::string(kJobColumns) + "WHERE number = ?";
-  Stmt s(impl_->reader.Raw(sql.c_str()));
+  static const std::string sql_without = std::string(kJobListColumns) + "WHERE number = ?";
+  Stmt s(impl_->reader.Raw(with_request ? sql.c_str() : sql_without.c_str()));
   Binder{s}(id);
   if (sqlite3_step(s) != SQLITE_ROW) {
     return Status::NotFound("jobs/" + std::to_string(id) + " does not exist");
@@ -749,19 +768,20 @@ StatusOr<JobRecord> SqliteStore::GetJob(int64_t id) {
   return ReadJob(s);
 }
 
-StatusOr<std::optional<JobRecord>> SqliteStore::FindJobByRequestId(const std::string& request_id) {
+StatusOr<std::optional<JobRecord>> SqliteStore::FindJobByRequestId(const std::string& principal,
+                                                                   const std::string& request_id) {
   std::lock_guard<std::mutex> lock(impl_->read_mu);
   static const std::string sql =
-      std::string(kJobColumns) + "WHERE request_id = ? AND request_id <> ''";
+      std::string(kJobColumns) + "WHERE principal = ? AND request_id = ? AND request_id <> ''";
   Stmt s(impl_->reader.Raw(sql.c_str()));
-  Binder{s}(request_id);
+  Binder{s}(principal)(request_id);
   if (sqlite3_step(s) != SQLITE_ROW) return std::optional<JobRecord>();
   return std::optional<JobRecord>(ReadJob(s));
 }
 
 StatusOr<std::vector<JobRecord>> SqliteStore::ListJobs(const JobFilter& f) {
   std::lock_guard<std::mutex> lock(impl_->read_mu);
-  static const std::string sql = std::string(kJobColumns) +
+  static const std::string sql = std::string(kJobListColumns) +
                                  "WHERE (?1 = '' OR kind = ?1) AND (?2 = '' OR state = ?2) AND "
                                  "(?3 = '' OR experiment = ?3) AND (?4 = 0 OR number < ?4) "
                                  "ORDER BY number DESC LIMIT ?5";

@@ -40,8 +40,9 @@ class SqliteStore : public Store {
   void AppendMetrics(int64_t run_id, std::vector<MetricPoint> points) override;
   StatusOr<std::vector<MetricPoint>> GetMetrics(int64_t run_id, const std::string& key) override;
   Status PutJob(const JobRecord& job) override;
-  StatusOr<JobRecord> GetJob(int64_t id) override;
-  StatusOr<std::optional<JobRecord>> FindJobByRequestId(const std::string& request_id) override;
+  StatusOr<JobRecord> GetJob(int64_t id, bool with_request = true) override;
+  StatusOr<std::optional<JobRecord>> FindJobByRequestId(const std::string& principal,
+                                                        const std::string& request_id) override;
   StatusOr<std::vector<JobRecord>> ListJobs(const JobFilter& filter) override;
   StatusOr<int> MarkUnfinishedJobsInterrupted(double now_unix_s) override;
   StatusOr<int64_t> MaxJobNumber() override;

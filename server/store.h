@@ -74,11 +74,12 @@ struct JobRecord {
   bool converged = false;        // Plan jobs.
   bool has_checkpoint = false;   // Train jobs.
   int64_t episodes_done = 0, env_steps = 0, checkpoint_episode = 0;  // Train jobs.
-  double first_lap_time_s = 0.0;  // Train: the first evaluation lap (0: none yet) ...
-  int64_t first_lap_episode = 0;  // ... after this many episodes.
-  double best_lap_time_s = 0.0;   // Train: the best evaluation lap (0: none yet).
-  TraceTable statistics;          // Evaluate: the paper's columns, one row (may be empty).
-  int64_t last_sequence = 0;      // The runner's latest event number (not stored).
+  double first_lap_time_s = 0.0;        // Train: the first evaluation lap (0: none yet) ...
+  int64_t first_lap_episode = 0;        // ... after this many episodes.
+  double best_lap_time_s = 0.0;         // Train: the best evaluation lap (0: none yet).
+  TraceTable statistics;                // Evaluate: the paper's columns, one row (may be empty).
+  int64_t last_sequence = 0;            // The runner's latest event number (not stored).
+  std::string principal = "anonymous";  // Who created it (the token's name).
 };
 
 struct PlanRecord {
@@ -167,6 +168,7 @@ class Store {
   virtual StatusOr<int64_t> CreateRun(const RunRecord& run) = 0;
   virtual Status UpdateRun(const RunRecord& run) = 0;  // Status, times, error, job id.
   virtual StatusOr<RunRecord> GetRun(int64_t id) = 0;  // NOT_FOUND naming the id.
+  // Without config_json (it may hold an uploaded track): GetRun has it.
   virtual StatusOr<std::vector<RunRecord>> ListRuns(const RunFilter& filter) = 0;
   // By name, after `after_name` (empty: from the first).
   virtual StatusOr<std::vector<ExperimentRecord>> ListExperiments(
@@ -177,8 +179,12 @@ class Store {
   virtual StatusOr<std::vector<MetricPoint>> GetMetrics(int64_t run_id, const std::string& key) = 0;
 
   virtual Status PutJob(const JobRecord& job) = 0;  // Insert or replace.
-  virtual StatusOr<JobRecord> GetJob(int64_t id) = 0;
-  virtual StatusOr<std::optional<JobRecord>> FindJobByRequestId(const std::string& request_id) = 0;
+  // `with_request` false leaves the request (up to 8 MiB) unread.
+  virtual StatusOr<JobRecord> GetJob(int64_t id, bool with_request = true) = 0;
+  // The job `principal` created with `request_id` (request ids are each principal's own).
+  virtual StatusOr<std::optional<JobRecord>> FindJobByRequestId(const std::string& principal,
+                                                                const std::string& request_id) = 0;
+  // Without the request (it may hold an uploaded track): GetJob has it.
   virtual StatusOr<std::vector<JobRecord>> ListJobs(const JobFilter& filter) = 0;
   // Marks every queued or running job (and its run) interrupted; returns how many. For start-up
   // after a crash.

@@ -220,8 +220,10 @@ TEST_F(StoreTest, JobsByIdRequestIdAndFilterAndInterruption) {
   EXPECT_EQ(s->GetJob(1)->request, std::string("\x00\x01\x02", 3));
   EXPECT_EQ(s->GetJob(1)->progress, 0.5);
   EXPECT_EQ(s->GetJob(1)->lap_ids, (std::vector<int64_t>{4, 5}));
-  EXPECT_EQ((*s->FindJobByRequestId("req-a"))->id, 1);
-  EXPECT_FALSE(s->FindJobByRequestId("")->has_value());
+  EXPECT_EQ((*s->FindJobByRequestId("anonymous", "req-a"))->id, 1);
+  EXPECT_FALSE(s->FindJobByRequestId("bob", "req-a")->has_value());  // Each principal's own.
+  EXPECT_FALSE(s->FindJobByRequestId("anonymous", "")->has_value());
+  EXPECT_EQ(s->GetJob(1, /*with_request=*/false)->request, "");
   EXPECT_EQ(*s->MaxJobNumber(), 3);
   JobFilter f;
   f.kind = JobKind::kTrain;
@@ -360,10 +362,13 @@ TEST_F(StoreTest, ASchema2DatabaseReadsItsPlansAndLapsAsTarmac) {
   sqlite3* db = nullptr;
   ASSERT_EQ(sqlite3_open(path_.c_str(), &db), SQLITE_OK);
   // Down to schema 2 the way SQLite can: a table without the column, then user_version 2.
-  ASSERT_EQ(sqlite3_exec(db,
-                         "ALTER TABLE plans DROP COLUMN surface; ALTER TABLE laps DROP COLUMN "
-                         "surface; PRAGMA user_version = 2;",
-                         nullptr, nullptr, nullptr),
+  ASSERT_EQ(sqlite3_exec(
+                db,
+                "ALTER TABLE plans DROP COLUMN surface; ALTER TABLE laps DROP COLUMN "
+                "surface; DROP INDEX jobs_request_id; ALTER TABLE jobs DROP COLUMN principal; "
+                "CREATE UNIQUE INDEX jobs_request_id ON jobs(request_id) WHERE request_id <> ''; "
+                "PRAGMA user_version = 2;",
+                nullptr, nullptr, nullptr),
             SQLITE_OK)
       << sqlite3_errmsg(db);
   sqlite3_close(db);
@@ -372,6 +377,61 @@ TEST_F(StoreTest, ASchema2DatabaseReadsItsPlansAndLapsAsTarmac) {
   StatusOr<std::vector<PlanRecord>> plans = s->ListPlans(pf);
   ASSERT_EQ(plans->size(), 1u);
   EXPECT_EQ(plans->front().surface, "tarmac");
+}
+
+TEST_F(StoreTest, ASchema3DatabaseReadsItsJobsAsAnonymous) {
+  {
+    auto s = Open();
+    JobRecord j;
+    j.id = 1;
+    j.kind = JobKind::kPlan;
+    j.principal = "alice";
+    ASSERT_TRUE(s->PutJob(j).ok());
+  }
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(path_.c_str(), &db), SQLITE_OK);
+  ASSERT_EQ(sqlite3_exec(
+                db,
+                "DROP INDEX jobs_request_id; ALTER TABLE jobs DROP COLUMN principal; "
+                "CREATE UNIQUE INDEX jobs_request_id ON jobs(request_id) WHERE request_id <> ''; "
+                "PRAGMA user_version = 3;",
+                nullptr, nullptr, nullptr),
+            SQLITE_OK)
+      << sqlite3_errmsg(db);
+  sqlite3_close(db);
+  auto s = Open();  // Migrates 3 -> 4.
+  StatusOr<JobRecord> j = s->GetJob(1);
+  ASSERT_TRUE(j.ok()) << j.status().ToString();
+  EXPECT_EQ(j->principal, "anonymous");
+}
+
+TEST_F(StoreTest, ListsLeaveOutRequestsAndConfigsThatGetHas) {
+  auto s = Open();
+  const std::string big(1 << 20, 'x');  // An uploaded track's worth.
+  RunRecord r;
+  r.experiment = "e";
+  r.kind = JobKind::kPlan;
+  r.config_json = big;
+  StatusOr<int64_t> run = s->CreateRun(r);
+  ASSERT_TRUE(run.ok());
+  JobRecord j;
+  j.id = 1;
+  j.kind = JobKind::kPlan;
+  j.run_id = *run;
+  j.request = big;
+  j.principal = "bob";
+  ASSERT_TRUE(s->PutJob(j).ok());
+  StatusOr<std::vector<JobRecord>> jobs = s->ListJobs(JobFilter{});
+  ASSERT_TRUE(jobs.ok());
+  ASSERT_EQ(jobs->size(), 1u);
+  EXPECT_EQ(jobs->front().request, "");
+  EXPECT_EQ(jobs->front().principal, "bob");
+  EXPECT_EQ(s->GetJob(1)->request, big);
+  StatusOr<std::vector<RunRecord>> runs = s->ListRuns(RunFilter{});
+  ASSERT_TRUE(runs.ok());
+  ASSERT_EQ(runs->size(), 1u);
+  EXPECT_EQ(runs->front().config_json, "");
+  EXPECT_EQ(s->GetRun(*run)->config_json, big);
 }
 
 TEST_F(StoreTest, ConcurrentWritersAndReadersAllLand) {

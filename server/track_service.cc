@@ -18,7 +18,8 @@ class TrackServiceImpl final : public pb::TrackService::CallbackService {
   grpc::ServerUnaryReactor* GetTrack(grpc::CallbackServerContext* ctx,
                                      const pb::GetTrackRequest* req, pb::Track* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     StatusOr<std::string> name = ParseKey(req->name(), "tracks", "name");
     Status s = name.status();
     if (s.ok()) s = Describe(*name, resp);
@@ -29,7 +30,8 @@ class TrackServiceImpl final : public pb::TrackService::CallbackService {
                                        const pb::ListTracksRequest* req,
                                        pb::ListTracksResponse* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     reactor->Finish(ToGrpc(List(*req, resp)));
     return reactor;
   }
@@ -100,13 +102,22 @@ class InfoServiceImpl final : public pb::InfoService::CallbackService {
   explicit InfoServiceImpl(ServiceEnv* env) : env_(env) {}
 
   grpc::ServerUnaryReactor* GetServerInfo(grpc::CallbackServerContext* ctx,
-                                          const pb::GetServerInfoRequest*,
+                                          const pb::GetServerInfoRequest* req,
                                           pb::ServerInfo* resp) override {
     auto* reactor = ctx->DefaultReactor();
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     resp->set_version(kDriftlabVersion);
     resp->set_build(kDriftlabBuild);
     SetTimestamp(env_->started_unix_s, resp->mutable_start_time());
-    resp->set_database(env_->store->location());
+    // Paths tell an attacker where to look: admins only.
+    if (caller.may(Scope::kAdmin)) resp->set_database(env_->store->location());
+    resp->set_tls(env_->tls);
+    resp->set_tokens(env_->tokens != nullptr);
+    resp->set_principal(caller.name);
+    resp->set_scope(ScopeName(caller.scope));
+    resp->set_max_queued_jobs_per_principal(env_->runner->max_queued_per_principal());
+    resp->set_max_sessions_per_principal(env_->sessions->limits().max_sessions_per_principal);
     resp->set_workers(env_->runner->workers());
     resp->set_queue_limit(env_->runner->queue_limit());
     resp->set_open_sessions(env_->sessions->open());
@@ -127,7 +138,8 @@ class SurfaceServiceImpl final : public pb::SurfaceService::CallbackService {
                                        const pb::GetSurfaceRequest* req,
                                        pb::Surface* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     StatusOr<std::string> key = ParseKey(req->name(), "surfaces", "name");
     Status s = key.status();
     if (s.ok()) {
@@ -142,10 +154,11 @@ class SurfaceServiceImpl final : public pb::SurfaceService::CallbackService {
     return reactor;
   }
   grpc::ServerUnaryReactor* ListSurfaces(grpc::CallbackServerContext* ctx,
-                                         const pb::ListSurfacesRequest*,
+                                         const pb::ListSurfacesRequest* req,
                                          pb::ListSurfacesResponse* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    if (RefuseWhileDraining(*env_, reactor)) return reactor;
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     for (const SurfaceInfo& info : SurfaceCatalogue()) ToProto(info, resp->add_surfaces());
     reactor->Finish(grpc::Status::OK);
     return reactor;

@@ -15,6 +15,11 @@ driftlab_add_test(NAME server_e2e_test SOURCES server_e2e_test.cc
                   LIBS driftlab_service driftlab_proto driftlab_trainer)
 driftlab_prefer_system_blas(server_e2e_test)
 add_dependencies(server_e2e_test driftlabd)
+driftlab_add_test(NAME server_security_test SOURCES server_security_test.cc
+                  LIBS driftlab_service driftlab_proto)
+driftlab_prefer_system_blas(server_security_test)
+driftlab_add_test(NAME server_load_test SOURCES server_load_test.cc LIBS driftlab_proto)
+add_dependencies(server_load_test driftlabd)
 
 # The project's C++ follows .clang-format (scripts/check_format.sh --fix formats it).
 add_test(NAME format_check COMMAND "${CMAKE_SOURCE_DIR}/scripts/check_format.sh")

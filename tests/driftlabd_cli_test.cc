@@ -90,6 +90,29 @@ TEST(DriftlabdCliTest, UsageErrorsGetExitCodeTwo) {
   EXPECT_NE(list.output.find("willow_springs_big_willow"), std::string::npos);
 }
 
+// A server that others can reach refuses to start without TLS and tokens (exit 2, saying why);
+// bad TLS files and token files are usage errors too, each naming its file.
+TEST(DriftlabdCliTest, ServeRefusesAnExposedListenWithoutTlsAndTokens) {
+  const std::string db = "--db " + (std::filesystem::temp_directory_path() /
+                                    ("driftlabd_cli_serve_" + std::to_string(getpid())) / "x.db")
+                                       .string();
+  CommandResult r = Driftlabd("serve --listen 0.0.0.0:0 " + db);
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("reaches other machines"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("--insecure"), std::string::npos) << r.output;
+  r = Driftlabd("serve --listen [::]:0 " + db);
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  r = Driftlabd("serve --listen 127.0.0.1:0 --tls-cert /nonexistent.crt --tls-key /x.key " + db);
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("--tls-cert '/nonexistent.crt': cannot read the file"), std::string::npos)
+      << r.output;
+  r = Driftlabd("serve --listen 127.0.0.1:0 --auth-tokens /nonexistent-tokens " + db);
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("cannot read the token file '/nonexistent-tokens'"), std::string::npos)
+      << r.output;
+  EXPECT_FALSE(std::filesystem::exists(db.substr(5))) << "the store was opened before the checks";
+}
+
 TEST(DriftlabdCliTest, PlanWritesACsvAndReportsConvergenceInItsExitCode) {
   const std::string csv = ::testing::TempDir() + "/cli_plan.csv";
   CommandResult r = Driftlabd("plan --track rounded_rectangle --ds 4 --json --out " + csv);
