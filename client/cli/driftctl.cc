@@ -7,10 +7,15 @@
 // default. Text output shows times in local ISO-8601 and enums as lower-case words; --json prints
 // the API messages in the proto3 JSON mapping.
 //
+// The connection (address, TLS, the bearer token sent as metadata on every call) comes from
+// flags and environment variables: connection.h.
+//
 // Exit codes: 0 success; 1 the server refused the request (the status, and for INVALID_ARGUMENT
-// each bad field, on stderr); 2 usage; 3 the job ended failed, cancelled or interrupted; 4 the
-// server is unreachable.
+// each bad field, on stderr; a refused token or scope with what to do); 2 usage, or an unreadable
+// connection file; 3 the job ended failed, cancelled or interrupted; 4 the server is unreachable
+// or the TLS handshake failed.
 #include <google/protobuf/util/json_util.h>
+#include <grpc/support/log.h>
 #include <grpcpp/grpcpp.h>
 #include <unistd.h>
 
@@ -35,6 +40,7 @@
 #include <string>
 #include <vector>
 
+#include "client/cli/connection.h"
 #include "driftlab/v1/driftlab.grpc.pb.h"
 #include "google/rpc/error_details.pb.h"
 #include "google/rpc/status.pb.h"
@@ -44,7 +50,8 @@ namespace {
 namespace pb = ::driftlab::v1;
 namespace gp = ::google::protobuf;
 
-constexpr const char* kUsage = R"(usage: driftctl [--server HOST:PORT] [--json] <command> [args]
+constexpr const char* kUsage =
+    R"(usage: driftctl [--server HOST:PORT] [--json] [connection] <command> [args]
   plan --track T [--csv FILE] [--surface S] [--ds M] [--mu MU] [--margin M] [--max-speed V]
        [--max-iterations N] [--threads N] [--experiment E] [--request-id ID] [--detach]
   train --preset P --track T [--csv FILE] [--surface S] [--episodes N] [--stages M,P]
@@ -79,8 +86,19 @@ run's); a reference plan made on another surface is refused unless --allow-surfa
 Presets: mlt-tgrl, mlt-rl, cl-tgrl, cl-rl, cai2020. The server comes from --server, else
 $DRIFTLAB_SERVER, else 127.0.0.1:50051. plan, train and evaluate wait for the job with a
 progress bar unless --detach (then they print the job's name).
-Exit codes: 0 ok, 1 refused by the server, 2 usage, 3 job failed/cancelled/interrupted,
-4 server unreachable.
+Connection (before or after the command; each flag overrides its environment variable):
+  --ca FILE              $DRIFTLAB_CA: PEM of the CA to trust; turns TLS on
+  --tls                  $DRIFTLAB_TLS=1: TLS with the system's CA roots
+  --client-cert FILE --client-key FILE
+                         $DRIFTLAB_CLIENT_CERT, $DRIFTLAB_CLIENT_KEY: mutual TLS
+  --tls-server-name NAME $DRIFTLAB_TLS_SERVER_NAME: the name the server's certificate must
+                         hold (default: the host of --server)
+  --token-file FILE      $DRIFTLAB_TOKEN_FILE: the bearer token is the file's first line;
+                         or the token itself in $DRIFTLAB_TOKEN. There is no --token flag:
+                         a command line shows in ps.
+Exit codes: 0 ok, 1 refused by the server (also a missing or refused token), 2 usage (also
+an unreadable --ca, --client-cert, --client-key or --token-file), 3 job failed/cancelled/
+interrupted, 4 server unreachable (also a failed TLS handshake).
 )";
 
 struct Usage {
@@ -427,11 +445,13 @@ std::string ResultText(const pb::Job& j) {
 
 class Cli {
  public:
-  Cli(const std::string& target, bool json) : json_(json), target_(target) {
+  Cli(const driftctl::Connection& connection, bool json)
+      : json_(json), target_(connection.target), connection_(connection) {
     grpc::ChannelArguments args;
     args.SetMaxReceiveMessageSize(64 << 20);
     args.SetMaxSendMessageSize(64 << 20);
-    channel_ = grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args);
+    driftctl::AddChannelArguments(connection_, &args);
+    channel_ = grpc::CreateCustomChannel(target_, driftctl::ChannelCredentials(connection_), args);
     jobs_ = pb::JobService::NewStub(channel_);
     runs_ = pb::RunService::NewStub(channel_);
     laps_ = pb::LapService::NewStub(channel_);
@@ -462,6 +482,7 @@ class Cli {
   template <typename Req, typename Resp, typename Fn>
   int Call(Fn fn, const Req& req, Resp* resp, double timeout_s = 60) {
     grpc::ClientContext ctx;
+    driftctl::Authorize(connection_, &ctx);
     ctx.set_deadline(std::chrono::system_clock::now() +
                      std::chrono::milliseconds(static_cast<int64_t>(timeout_s * 1000)));
     return Failed(fn(&ctx, req, resp));
@@ -483,6 +504,8 @@ class Cli {
     std::cerr << "driftctl: " << CodeWords(code) << ": " << message;
     if (unreachable) std::cerr << " (server " << target_ << ")";
     std::cerr << "\n";
+    const std::string hint = Hint(code, message);
+    if (!hint.empty()) std::cerr << "driftctl: " << hint << "\n";
     for (const gp::Any& any : details.details()) {
       google::rpc::BadRequest bad;
       if (!any.UnpackTo(&bad)) continue;
@@ -492,6 +515,48 @@ class Cli {
     }
     return unreachable ? 4 : 1;
   }
+  // What to do about a refused token or a failed TLS handshake; "" for other failures.
+  std::string Hint(int code, const std::string& message) const {
+    const driftctl::Connection& c = connection_;
+    if (code == grpc::StatusCode::UNAUTHENTICATED) {
+      if (c.token.empty()) {
+        return "no token was sent: set DRIFTLAB_TOKEN, or give --token-file FILE (or "
+               "DRIFTLAB_TOKEN_FILE)";
+      }
+      return "the token from " + c.token_source +
+             " was refused: set DRIFTLAB_TOKEN or --token-file FILE to a valid one";
+    }
+    if (code == grpc::StatusCode::PERMISSION_DENIED) {
+      return "the token" + (c.token.empty() ? std::string() : " from " + c.token_source) +
+             " lacks the scope for this call (read < run < admin): set DRIFTLAB_TOKEN or "
+             "--token-file FILE to one with a wider scope";
+    }
+    if (code != grpc::StatusCode::UNAVAILABLE) return "";
+    std::string lower = message;
+    std::transform(lower.begin(), lower.end(), lower.begin(),
+                   [](unsigned char ch) { return static_cast<char>(std::tolower(ch)); });
+    const bool tls_failure =
+        lower.find("ssl") != std::string::npos || lower.find("handshake") != std::string::npos ||
+        lower.find("certificate") != std::string::npos || lower.find("tls") != std::string::npos;
+    // A TLS server that wants a client certificate closes the connection without a word.
+    if (c.tls && c.cert_pem.empty() && lower.find("socket closed") != std::string::npos) {
+      return "the server closed the connection during TLS: if it wants a client certificate "
+             "(mutual TLS), give --client-cert FILE and --client-key FILE";
+    }
+    if (c.tls && tls_failure) {
+      return "TLS failed: the server's certificate must be signed by " +
+             (c.ca_source.empty() ? std::string("a CA of the system's roots (--ca FILE names one)")
+                                  : "the CA of " + c.ca_source) +
+             " and name " +
+             (c.server_name.empty() ? "the host of " + c.target : "'" + c.server_name + "'") +
+             " (--tls-server-name NAME overrides the name)";
+    }
+    if (!c.tls && lower.find("refused") == std::string::npos) {
+      return "if the server uses TLS, give --ca FILE (its CA) or --tls (the system's roots)";
+    }
+    return "";
+  }
+
   // An in-band error of a StreamSession response.
   int PrintStatus(const google::rpc::Status& s) { return PrintStatus(s.code(), s.message(), s); }
 
@@ -529,7 +594,8 @@ class Cli {
       return;
     }
     std::cout << j.name() << "  " << KindWord(j.kind()) << "  " << StateWord(j.state()) << "  "
-              << Percent(j) << "%  " << LocalTime(j.create_time()) << "  " << j.run();
+              << Percent(j) << "%  " << LocalTime(j.create_time()) << "  " << j.run() << "  "
+              << Or(j.principal());
     const std::string result = ResultText(j);
     if (!result.empty()) std::cout << "  " << result;
     if (!j.progress_text().empty()) std::cout << "  " << j.progress_text();
@@ -550,6 +616,7 @@ class Cli {
     row("state", StateWord(j.state()));
     row("experiment", j.experiment());
     row("run", j.run());
+    row("principal", Or(j.principal()));
     if (const std::string surface = RunSurface(j); !surface.empty()) row("surface", surface);
     if (!j.request_id().empty()) row("request id", j.request_id());
     row("progress", std::to_string(Percent(j)) + "%" +
@@ -568,6 +635,7 @@ class Cli {
   std::string RunSurface(const pb::Job& j) {
     if (j.run().empty()) return "";
     grpc::ClientContext ctx;
+    driftctl::Authorize(connection_, &ctx);
     ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
     pb::GetRunRequest r;
     r.set_name(j.run());
@@ -606,6 +674,7 @@ class Cli {
     int64_t seq = after;
     for (int attempt = 0;; ++attempt) {
       grpc::ClientContext ctx;
+      driftctl::Authorize(connection_, &ctx);
       pb::WatchJobRequest req;
       req.set_name(name);
       req.set_after_sequence(seq);
@@ -1281,9 +1350,17 @@ class Cli {
       std::cout << Json(info) << "\n";
     } else {
       std::cout << "driftlabd " << info.version() << " (" << info.build() << ")\n"
-                << "started " << LocalTime(info.start_time()) << "\ndatabase " << info.database()
-                << "\nworkers " << info.workers() << ", queue limit " << info.queue_limit()
-                << "\nsessions " << info.open_sessions() << "/" << info.max_sessions() << "\n";
+                << "started " << LocalTime(info.start_time()) << "\ndatabase "
+                << Or(info.database()) << "\nworkers " << info.workers() << ", queue limit "
+                << info.queue_limit() << "\nsessions " << info.open_sessions() << "/"
+                << info.max_sessions() << "\n"
+                << "tls " << (info.tls() ? "on" : "off") << ", tokens "
+                << (info.tokens() ? "required" : "off") << "\nprincipal " << Or(info.principal())
+                << (info.scope().empty() ? std::string() : " (scope " + info.scope() + ")") << "\n";
+      if (info.max_queued_jobs_per_principal() > 0 || info.max_sessions_per_principal() > 0) {
+        std::cout << "per principal " << info.max_queued_jobs_per_principal() << " queued jobs, "
+                  << info.max_sessions_per_principal() << " sessions\n";
+      }
     }
     return 0;
   }
@@ -1323,6 +1400,7 @@ class Cli {
     std::cout << Json(session) << std::endl;
 
     grpc::ClientContext stream_ctx;
+    driftctl::Authorize(connection_, &stream_ctx);
     std::unique_ptr<grpc::ClientReaderWriter<pb::SessionRequest, pb::SessionResponse>> stream;
     if (!unary) stream = sessions_->StreamSession(&stream_ctx);
     bool stream_open = !unary;
@@ -1422,6 +1500,7 @@ class Cli {
 
   bool json_;
   std::string target_;
+  driftctl::Connection connection_;
   std::shared_ptr<grpc::Channel> channel_;
   std::unique_ptr<pb::JobService::Stub> jobs_;
   std::unique_ptr<pb::RunService::Stub> runs_;
@@ -1437,28 +1516,48 @@ class Cli {
 
 int main(int argc, char** argv) {
   tzset();
+  // gRPC's own log lines (a failed TLS handshake logs one) repeat what driftctl says about the
+  // failure; GRPC_VERBOSITY=ERROR (or DEBUG) brings them back.
+  if (std::getenv("GRPC_VERBOSITY") == nullptr) gpr_set_log_function([](gpr_log_func_args*) {});
   std::vector<std::string> args(argv + 1, argv + argc);
-  const char* env_server = std::getenv("DRIFTLAB_SERVER");
-  std::string server = env_server && *env_server ? env_server : "127.0.0.1:50051";
   bool json = false;
-  // --json and --server may come before or after the command.
+  driftctl::ConnectionFlags flags;
+  // The connection flags that take a value, by name.
+  const std::map<std::string, std::optional<std::string>*> valued = {
+      {"server", &flags.server},
+      {"ca", &flags.ca_file},
+      {"client-cert", &flags.client_cert_file},
+      {"client-key", &flags.client_key_file},
+      {"tls-server-name", &flags.server_name},
+      {"token-file", &flags.token_file}};
+  // --json and the connection flags may come before or after the command.
   std::vector<std::string> rest;
   for (size_t i = 0; i < args.size(); ++i) {
-    if (args[i] == "--json") {
+    const std::string& a = args[i];
+    const std::string name = a.rfind("--", 0) == 0 ? a.substr(2, a.find('=') - 2) : "";
+    const auto flag = valued.find(name);
+    if (a == "--json") {
       json = true;
-    } else if (args[i] == "--server") {
-      if (i + 1 >= args.size()) {
-        std::cerr << "driftctl: --server needs HOST:PORT\n" << kUsage;
+    } else if (a == "--tls") {
+      flags.tls = true;
+    } else if (name == "token") {
+      std::cerr << "driftctl: there is no --token flag (a command line shows in ps): put the "
+                   "token in DRIFTLAB_TOKEN, or in a file for --token-file FILE\n";
+      return 2;
+    } else if (flag != valued.end()) {
+      if (a.find('=') != std::string::npos) {
+        *flag->second = a.substr(a.find('=') + 1);
+      } else if (i + 1 < args.size()) {
+        *flag->second = args[++i];
+      } else {
+        std::cerr << "driftctl: " << a << " needs a value\n" << kUsage;
         return 2;
       }
-      server = args[++i];
-    } else if (args[i].rfind("--server=", 0) == 0) {
-      server = args[i].substr(9);
-    } else if (rest.empty() && (args[i] == "--help" || args[i] == "-h" || args[i] == "help")) {
+    } else if (rest.empty() && (a == "--help" || a == "-h" || a == "help")) {
       std::cout << kUsage;
       return 0;
     } else {
-      rest.push_back(args[i]);
+      rest.push_back(a);
     }
   }
   if (rest.empty()) {
@@ -1474,8 +1573,15 @@ int main(int argc, char** argv) {
       return 0;
     }
   }
+  driftctl::Connection connection;
+  std::string error;
+  if (!driftctl::ResolveConnection(flags, std::getenv, &connection, &error)) {
+    std::cerr << "driftctl: " << error << "\n";
+    return 2;
+  }
+  for (const std::string& w : connection.warnings) std::cerr << "driftctl: warning: " << w << "\n";
   try {
-    return Cli(server, json).Run(cmd, rest);
+    return Cli(connection, json).Run(cmd, rest);
   } catch (const Usage& u) {
     std::cerr << "driftctl " << cmd << ": " << u.message << "\n" << kUsage;
     return 2;

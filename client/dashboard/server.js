@@ -5,8 +5,19 @@
 //
 //   node server.js [--grpc 127.0.0.1:50051] [--listen 127.0.0.1:8080]
 //                  [--proto PATH] [--googleapis DIR]
+//                  [--ca FILE | --tls] [--client-cert FILE --client-key FILE]
+//                  [--tls-server-name NAME] [--token-file FILE]
 //
 // Prints "dashboard: http://HOST:PORT/" when it listens (port 0 picks a free one).
+//
+// TLS and tokens towards driftlabd (docs/clients.md, "TLS and tokens"), each flag over its
+// environment variable: --grpc ($DRIFTLAB_SERVER), --ca ($DRIFTLAB_CA: PEM of the CA to trust;
+// turns TLS on), --tls ($DRIFTLAB_TLS=1: the system's roots), --client-cert/--client-key
+// ($DRIFTLAB_CLIENT_CERT/_KEY: mutual TLS), --tls-server-name ($DRIFTLAB_TLS_SERVER_NAME),
+// --token-file ($DRIFTLAB_TOKEN_FILE; or the token itself in $DRIFTLAB_TOKEN; no --token flag:
+// argv shows in ps). The token goes as "authorization: Bearer TOKEN" metadata on every gRPC call
+// the bridge makes and never to the browser: every page user acts with the token's scope, so the
+// page stays on loopback unless --listen says otherwise (with a warning when it holds a token).
 //
 // URLs mirror resource names: GET /api/jobs/3 is GetJob("jobs/3"), GET /api/plans/2 is
 // GetPlan("plans/2"), GET /api/surfaces/gravel is GetSurface("surfaces/gravel"), so the page turns
@@ -31,8 +42,103 @@ function arg(name, def) {
   const i = process.argv.indexOf('--' + name);
   return i > 0 && i + 1 < process.argv.length ? process.argv[i + 1] : def;
 }
-const GRPC_TARGET = arg('grpc', process.env.DRIFTLAB_SERVER || '127.0.0.1:50051');
+function die(message) {
+  console.error(`dashboard: ${message}`);
+  process.exit(2);
+}
+if (process.argv.includes('--token')) {
+  die('there is no --token flag (a command line shows in ps): put the token in DRIFTLAB_TOKEN, ' +
+      'or in a file for --token-file FILE');
+}
+const env = (name) => process.env[name] || undefined;  // An empty variable is an unset one.
+const GRPC_TARGET = arg('grpc', env('DRIFTLAB_SERVER') || '127.0.0.1:50051');
 const LISTEN = arg('listen', '127.0.0.1:8080');
+
+// Whether a gRPC target or a listen address names this machine (localhost, 127/8, ::1, unix:).
+function isLoopback(target) {
+  let t = target;
+  if (/^unix(-abstract)?:/.test(t)) return true;
+  if (t.startsWith('dns://')) t = t.slice(6).split('/').slice(1).join('/');
+  else t = t.replace(/^(dns|ipv4|ipv6):/, '');
+  t = t.split(',')[0];
+  let host;
+  if (t.startsWith('[')) host = t.slice(1).split(']')[0];
+  else if ((t.match(/:/g) || []).length === 1) host = t.split(':')[0];
+  else host = t;
+  host = host.toLowerCase();
+  return host === 'localhost' || host === '::1' || host === '0:0:0:0:0:0:0:1' || host.startsWith('127.');
+}
+
+// A file named by a flag or a variable; exits naming both when it cannot be read.
+function readSetting(flag, variable, what) {
+  const file = arg(flag, env(variable));
+  if (file === undefined) return {};
+  const source = process.argv.includes('--' + flag) ? '--' + flag : variable;
+  try {
+    return {file, source, data: fs.readFileSync(file)};
+  } catch (e) {
+    return die(`${source}: cannot read the ${what} ${file}: ${e.code === 'ENOENT' ? 'no such file' : e.message}`);
+  }
+}
+
+// The connection to driftlabd: TLS credentials, the token, the channel options.
+function connection() {
+  const tlsWord = (env('DRIFTLAB_TLS') || '').toLowerCase();
+  if (!['', '0', '1', 'true', 'false', 'yes', 'no', 'on', 'off'].includes(tlsWord)) {
+    die(`DRIFTLAB_TLS: '${process.env.DRIFTLAB_TLS}' is not 1 or 0`);
+  }
+  let tls = process.argv.includes('--tls') || ['1', 'true', 'yes', 'on'].includes(tlsWord);
+  const ca = readSetting('ca', 'DRIFTLAB_CA', 'CA file');
+  if (ca.data && !ca.data.includes('-----BEGIN CERTIFICATE-----')) {
+    die(`${ca.source}: ${ca.file} holds no PEM certificate (-----BEGIN CERTIFICATE-----)`);
+  }
+  const cert = readSetting('client-cert', 'DRIFTLAB_CLIENT_CERT', 'client certificate');
+  const key = readSetting('client-key', 'DRIFTLAB_CLIENT_KEY', 'client key');
+  if (!cert.data !== !key.data) {
+    die(cert.data ? `${cert.source} needs a key as well (--client-key or DRIFTLAB_CLIENT_KEY)`
+      : `${key.source} needs a certificate as well (--client-cert or DRIFTLAB_CLIENT_CERT)`);
+  }
+  tls = tls || Boolean(ca.data) || Boolean(cert.data);
+  const serverName = arg('tls-server-name', env('DRIFTLAB_TLS_SERVER_NAME'));
+
+  // The token: --token-file, else DRIFTLAB_TOKEN, else DRIFTLAB_TOKEN_FILE.
+  let token;
+  let tokenSource;
+  const tokenFile = arg('token-file', env('DRIFTLAB_TOKEN') ? undefined : env('DRIFTLAB_TOKEN_FILE'));
+  if (tokenFile !== undefined) {
+    tokenSource = process.argv.includes('--token-file') ? '--token-file' : 'DRIFTLAB_TOKEN_FILE';
+    let text;
+    try {
+      text = fs.readFileSync(tokenFile, 'utf8');
+    } catch (e) {
+      die(`${tokenSource}: cannot read the token file ${tokenFile}: ${e.code === 'ENOENT' ? 'no such file' : e.message}`);
+    }
+    token = text.split('\n')[0].trim();
+    if (!token) die(`${tokenSource}: the first line of ${tokenFile} is empty (it holds the token)`);
+    const mode = fs.statSync(tokenFile).mode & 0o777;
+    if (mode & 0o077) {
+      console.error(`dashboard: warning: the token file ${tokenFile} is open to group or others ` +
+          `(mode ${mode.toString(8).padStart(3, '0')}); chmod 600 ${tokenFile}`);
+    }
+  } else if (env('DRIFTLAB_TOKEN')) {
+    token = process.env.DRIFTLAB_TOKEN.trim();
+    tokenSource = 'DRIFTLAB_TOKEN';
+    if (!token) die('DRIFTLAB_TOKEN holds only blanks');
+  }
+  if (token !== undefined && !/^[\x21-\x7e]+$/.test(token)) {
+    die(`${tokenSource}: the token holds a blank or a non-ASCII character`);
+  }
+  if (token && !tls && !isLoopback(GRPC_TARGET)) {
+    console.error(`dashboard: warning: the token goes to ${GRPC_TARGET} in clear text (no TLS); ` +
+        'give --ca FILE or --tls');
+  }
+  const options = {'grpc.max_receive_message_length': 64 << 20};
+  if (tls && serverName) options['grpc.ssl_target_name_override'] = serverName;
+  const credentials = tls ? grpc.credentials.createSsl(ca.data || null, key.data || null, cert.data || null)
+    : grpc.credentials.createInsecure();
+  return {tls, ca, serverName, token, tokenSource, options, credentials};
+}
+
 const PROTO = arg('proto', path.join(__dirname, '..', '..', 'proto', 'driftlab', 'v1', 'driftlab.proto'));
 // google/rpc/{status,error_details}.proto (Debian's golang-github-gogo-googleapis-dev);
 // google/protobuf/*.proto come with protobufjs.
@@ -47,8 +153,17 @@ if (!fs.existsSync(path.join(GOOGLEAPIS, 'google', 'rpc', 'status.proto'))) {
 const def = protoLoader.loadSync(PROTO, {keepCase: true, longs: Number, enums: String, defaults: true,
   oneofs: true, includeDirs: [GOOGLEAPIS]});
 const v1 = grpc.loadPackageDefinition(def).driftlab.v1;
-const opts = {'grpc.max_receive_message_length': 64 << 20};
-const creds = grpc.credentials.createInsecure();
+const CONN = connection();
+const opts = CONN.options;
+const creds = CONN.credentials;
+// The metadata of every call: the token, when there is one. Sent per call rather than as call
+// credentials, which grpc-js refuses on an insecure channel (a token to loopback over plain TCP
+// is allowed).
+function callMetadata() {
+  const md = new grpc.Metadata();
+  if (CONN.token) md.set('authorization', `Bearer ${CONN.token}`);
+  return md;
+}
 const jobs = new v1.JobService(GRPC_TARGET, creds, opts);
 const runs = new v1.RunService(GRPC_TARGET, creds, opts);
 const plans = new v1.PlanService(GRPC_TARGET, creds, opts);
@@ -69,7 +184,8 @@ const HTTP_STATUS = {1: 499, 3: 400, 4: 504, 5: 404, 6: 409, 7: 403, 8: 429, 9: 
 
 function call(client, method, req) {
   return new Promise((resolve, reject) => {
-    client[method](req, {deadline: Date.now() + 30000}, (err, resp) => (err ? reject(err) : resolve(resp)));
+    client[method](req, callMetadata(), {deadline: Date.now() + 30000},
+        (err, resp) => (err ? reject(err) : resolve(resp)));
   });
 }
 
@@ -106,9 +222,32 @@ function fieldViolations(err) {
   return out;
 }
 
+// What to do about a refused token or a failed TLS handshake (for the dashboard's operator:
+// the page shows it); '' otherwise.
+function hint(err) {
+  if (err.code === grpc.status.UNAUTHENTICATED) {
+    return CONN.token ? `the dashboard's token (${CONN.tokenSource}) was refused`
+      : 'the server wants a token: start the dashboard with DRIFTLAB_TOKEN or --token-file FILE';
+  }
+  if (err.code === grpc.status.PERMISSION_DENIED) {
+    return `the dashboard's token (${CONN.tokenSource}) lacks the scope for this (read < run < admin)`;
+  }
+  if (err.code === grpc.status.UNAVAILABLE && CONN.tls && /ssl|handshake|certificate|tls/i.test(String(err.details))) {
+    return `TLS failed: the server's certificate must be signed by ${CONN.ca.file ? 'the CA in ' + CONN.ca.file : "a CA of the system's roots"}` +
+      ` and name ${CONN.serverName || 'the host of ' + GRPC_TARGET} (--tls-server-name overrides it)`;
+  }
+  return '';
+}
+
+// An error for the browser. Never the token: a message that holds it (it should not) has it
+// blotted out.
 function errorBody(err) {
-  if (err.code === undefined) return {error: String(err.message || err), code: 2, field_violations: []};
-  return {error: err.details || String(err), code: err.code, field_violations: fieldViolations(err)};
+  const scrub = (text) => (CONN.token ? text.split(CONN.token).join('[token]') : text);
+  if (err.code === undefined) return {error: scrub(String(err.message || err)), code: 2, field_violations: []};
+  const body = {error: scrub(err.details || String(err)), code: err.code, field_violations: fieldViolations(err)};
+  const h = hint(err);
+  if (h) body.hint = h;
+  return body;
 }
 
 function fail(res, err) {
@@ -149,7 +288,7 @@ function watch(req, res, name) {
   const after = Number(req.headers['last-event-id'] || url.parse(req.url, true).query.after || 0);
   const send = sse(res);
   let closed = false;
-  const stream = jobs.WatchJob({name, after_sequence: after});
+  const stream = jobs.WatchJob({name, after_sequence: after}, callMetadata());
   stream.on('data', (e) => {
     if (e.event === 'job') send('job', e.job, e.sequence);
     else if (e.event === 'metrics') send('metrics', e.metrics.metrics, e.sequence);
@@ -282,7 +421,12 @@ async function route(req, res) {
 
 const [host, port] = [LISTEN.slice(0, LISTEN.lastIndexOf(':')), Number(LISTEN.slice(LISTEN.lastIndexOf(':') + 1))];
 const server = http.createServer((req, res) => { route(req, res).catch((err) => fail(res, err)); });
+if (CONN.token && !isLoopback(LISTEN)) {
+  console.error(`dashboard: warning: the page on ${LISTEN} acts with the token of ${CONN.tokenSource} ` +
+      'for everyone who reaches it');
+}
 server.listen(port, host, () => {
-  console.log(`dashboard: http://${host}:${server.address().port}/ (driftlab server ${GRPC_TARGET})`);
+  console.log(`dashboard: http://${host}:${server.address().port}/ (driftlab server ${GRPC_TARGET}` +
+      `${CONN.tls ? ', TLS' : ''}${CONN.token ? ', token from ' + CONN.tokenSource : ''})`);
 });
 for (const sig of ['SIGINT', 'SIGTERM']) process.on(sig, () => { server.close(); process.exit(0); });

@@ -5,6 +5,7 @@
     ./driftlab serve &
     /usr/bin/python3 client/python/bench_remote_env.py [--server HOST:PORT] [--seconds 5]
         [--transport stream,unary] [--vector 16,64,256] [--rounds 1]
+        [--ca FILE] [--token-file FILE] ...   (the connection flags of driftlab.connection)
 
 Transports (issue 10): the client's "stream" (StreamSession on one grpc-core call driven from
 the caller's thread, driftlab.env._CoreStream) and "unary" (a StepSession call per step); its
@@ -25,7 +26,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from driftlab import Client, RemoteEnv, VectorRemoteEnv  # noqa: E402
 from driftlab import env as _env  # noqa: E402
-from driftlab.client import CHANNEL_OPTIONS  # noqa: E402
+from driftlab import connection  # noqa: E402
 from driftlab.errors import from_rpc_error  # noqa: E402
 
 
@@ -38,12 +39,14 @@ class AioStream:
         self._loop = asyncio.new_event_loop()
         self._channel = None
         self._call = None
-        self._run(self._open(client.target))
+        self._run(self._open(client))
 
-    async def _open(self, target: str):
-        # The channel binds to the running loop: create it on ours.
-        self._channel = grpc.aio.insecure_channel(target, options=CHANNEL_OPTIONS)
-        self._call = self._channel.stream_stream(_env._SERVICE + "StreamSession")()  # bytes in/out
+    async def _open(self, client):
+        # The channel binds to the running loop: create it on ours. The client's TLS settings,
+        # and its token as the call's metadata.
+        self._channel = client.aio_channel()
+        self._call = self._channel.stream_stream(_env._SERVICE + "StreamSession")(
+            metadata=client.call_metadata)  # bytes in and out
 
     def _run(self, coro):
         # If the caller's thread runs a loop already (a notebook), set it aside while ours runs:
@@ -138,7 +141,7 @@ def rate(env, action, seconds):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--server", default=None)
+    connection.add_arguments(p)  # --server, --ca, --token-file, ...
     p.add_argument("--seconds", type=float, default=5.0, help="per measurement")
     p.add_argument("--transport", default="stream,unary",
                    help="comma-separated: " + ", ".join(_env.TRANSPORTS))
@@ -147,7 +150,7 @@ def main():
     p.add_argument("--rounds", type=int, default=1,
                    help="measure the transports in turn this many times; print the medians")
     a = p.parse_args()
-    client = Client(a.server)
+    client = Client(**connection.client_arguments(a))
     transports = [t for t in a.transport.split(",") if t]
     rates = {t: [] for t in transports}
     for _ in range(a.rounds):

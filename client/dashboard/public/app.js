@@ -7,14 +7,15 @@
 
 const $ = (id) => document.getElementById(id);
 
-// Fetches JSON from the bridge; a failure throws an Error with the server's message, its gRPC
-// code and the BadRequest field violations ([{field, description}]).
+// Fetches JSON from the bridge; a failure throws an Error with the server's message (and the
+// bridge's hint about a refused token or a failed TLS handshake), its gRPC code and the
+// BadRequest field violations ([{field, description}]).
 const api = async (path, init) => {
   const r = await fetch(path, init);
   let body;
   try { body = await r.json(); } catch (e) { body = {error: `${r.status} ${r.statusText}`}; }
   if (!r.ok) {
-    const err = new Error(body.error || r.statusText);
+    const err = new Error((body.error || r.statusText) + (body.hint ? ` (${body.hint})` : ''));
     err.code = body.code;
     err.violations = body.field_violations || [];
     throw err;
@@ -64,8 +65,16 @@ function renderJobs(jobs) {
 
 function connectEvents() {
   const es = new EventSource('/api/events');
-  es.addEventListener('jobs', (e) => { $('connection').className = 'badge'; renderJobs(JSON.parse(e.data)); });
-  es.addEventListener('failure', () => { $('connection').className = 'badge down'; });
+  es.addEventListener('jobs', (e) => {
+    $('connection').className = 'badge';
+    $('connection').title = '';
+    renderJobs(JSON.parse(e.data));
+  });
+  es.addEventListener('failure', (e) => {
+    const body = JSON.parse(e.data);
+    $('connection').className = 'badge down';
+    $('connection').title = `${codeName(body.code)}: ${body.error}${body.hint ? ` (${body.hint})` : ''}`;
+  });
   es.onerror = () => { $('connection').className = 'badge down'; };
 }
 
@@ -222,6 +231,7 @@ function renderJobDetail(j) {
   const start = seconds(j.start_time), end = seconds(j.end_time);
   let html = `<div><b>${esc(j.name)}</b> ${kindName(j.kind)}, <span class="state-${st}">${st}</span>, ` +
       `${esc(j.run)}, ${esc(j.experiment)}`;
+  if (j.principal) html += `, by <span class="principal">${esc(j.principal)}</span>`;
   if (selectedSurface) html += `, surface <span class="surface">${esc(id(selectedSurface))}</span>`;
   if (start) html += `, started ${clock(j.start_time)}${end ? `, took ${fmt(end - start, 1)} s` : ''}`;
   if (!ended(j)) html += ` <button id="cancel-job">cancel</button>`;

@@ -2,6 +2,7 @@
 
     from driftlab import Client, RemoteEnv
     client = Client()                       # $DRIFTLAB_SERVER or 127.0.0.1:50051
+    client = Client("db.example:50051", ca="ca.crt", token_file="token.txt")  # TLS, token
     job = client.wait(client.submit_plan(track="senato"))
     plan = client.get_plan(job.plan)        # plan.nodes["speed_mps"] is a numpy array
     env = RemoteEnv(client, track="senato", reference_plan=job.plan)
@@ -15,11 +16,12 @@ from driftlab.client import (Client, Job, JobEvent, Lap, Plan, Run, RpcStatus, S
                              View, job_state_name, resource_name)
 from driftlab.env import Box, RemoteEnv, VectorRemoteEnv
 from driftlab.errors import (DriftlabError, FailedPrecondition, FieldViolation, InvalidArgument,
-                             JobFailed, NotFound, ResourceExhausted, Unavailable)
+                             JobFailed, NotFound, PermissionDenied, ResourceExhausted,
+                             Unauthenticated, Unavailable)
 
 __all__ = [
     "Client", "Job", "JobEvent", "Plan", "Lap", "Run", "RpcStatus", "Session", "Surface", "View",
     "job_state_name", "resource_name", "Box", "RemoteEnv", "VectorRemoteEnv", "DriftlabError",
     "FieldViolation", "InvalidArgument", "NotFound", "FailedPrecondition", "ResourceExhausted",
-    "Unavailable", "JobFailed",
+    "Unavailable", "Unauthenticated", "PermissionDenied", "JobFailed",
 ]

@@ -9,6 +9,7 @@ _here = os.path.dirname(os.path.abspath(__file__))
 _candidates = [
     os.environ.get("DRIFTLAB_PY_STUBS", ""),
     os.path.join(_here, "..", "..", "..", "build", "python"),
+    os.path.join(_here, "_generated"),  # installed by the Debian package (deploy/CMakeLists.txt)
 ]
 for _dir in _candidates:
     if _dir and os.path.isfile(os.path.join(_dir, "driftlab_pb2.py")):

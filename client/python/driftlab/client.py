@@ -22,11 +22,11 @@ import grpc
 import numpy as np
 
 from driftlab._stubs import pb, rpc
-from driftlab.errors import (FieldViolation, InvalidArgument, JobFailed,
+from driftlab.connection import DEFAULT_SERVER  # noqa: F401  (re-exported)
+from driftlab.connection import MetadataInterceptor, PathLike, Settings
+from driftlab.errors import (DriftlabError, FieldViolation, InvalidArgument, JobFailed,
                              bad_request_violations, from_rpc_error, status_code)
 from driftlab.errors import job_state_name  # noqa: F401  (re-exported)
-
-DEFAULT_SERVER = "127.0.0.1:50051"
 CHANNEL_OPTIONS = [("grpc.max_receive_message_length", 64 << 20),
                    ("grpc.max_send_message_length", 64 << 20)]
 
@@ -249,8 +249,10 @@ class Job(View, message="driftlab.v1.Job"):
     "running", "succeeded", "failed", "cancelled", "interrupted"), progress, progress_text,
     create_time/start_time/end_time (datetime or None), run ("runs/5"), spec (from submit and
     get_job; else None), one of plan_result / train_result / evaluate_result / error (RpcStatus),
-    last_sequence."""
+    last_sequence, principal (who created it: the token's name, "anonymous" on a server
+    without tokens)."""
     name: str
+    principal: str
     experiment: str
     request_id: str
     kind: str
@@ -387,8 +389,10 @@ class Lap(View, message="driftlab.v1.Lap"):
 class Session(View, message="driftlab.v1.Session"):
     """A simulator session: name "sessions/ID", config, observation_spec, action_spec,
     num_envs, control_period_s, reference_lap_time_s, track_length_m, idle_timeout_s,
-    create_time, expire_time, steps, surface ("surfaces/gravel": the plant's)."""
+    create_time, expire_time, steps, surface ("surfaces/gravel": the plant's), principal (who
+    created it, as Job.principal; only it or an admin may use it)."""
     name: str
+    principal: str
     num_envs: int
     control_period_s: float
     surface: str
@@ -413,13 +417,48 @@ class Client:
 
     target: "host:port"; default $DRIFTLAB_SERVER, else 127.0.0.1:50051. timeout_s bounds each
     unary call. Every call raises a driftlab.DriftlabError subclass (InvalidArgument, NotFound,
-    ...) when the server refuses it, with the status code, message and field violations.
+    ..., Unauthenticated, PermissionDenied) when the server refuses it, with the status code,
+    message and field violations.
+
+    TLS and the bearer token (keyword-only; each None falls back to its environment variable,
+    see driftlab.connection):
+      ca           path of the PEM file of the CA to trust ($DRIFTLAB_CA); turns TLS on.
+      tls          True: TLS with the system's CA roots ($DRIFTLAB_TLS=1).
+      client_cert, client_key
+                   paths of the client certificate and its key, for mutual TLS
+                   ($DRIFTLAB_CLIENT_CERT, $DRIFTLAB_CLIENT_KEY); turn TLS on.
+      server_name  the name the server's certificate must hold, e.g. "localhost" when
+                   connecting to 127.0.0.1 ($DRIFTLAB_TLS_SERVER_NAME).
+      token        the bearer token ($DRIFTLAB_TOKEN); token_file: a file whose first line is
+                   the token ($DRIFTLAB_TOKEN_FILE; a warning when group or others may read it).
+    The token is sent as "authorization: Bearer TOKEN" on every call, over TLS or plain TCP (a
+    warning when that is to another host). An unreadable file raises OSError naming it.
     """
 
-    def __init__(self, target: Optional[str] = None, timeout_s: float = 30.0):
-        self.target = target or os.environ.get("DRIFTLAB_SERVER") or DEFAULT_SERVER
+    def __init__(self, target: Optional[str] = None, timeout_s: float = 30.0, *,
+                 ca: Optional[PathLike] = None, token: Optional[str] = None,
+                 token_file: Optional[PathLike] = None, client_cert: Optional[PathLike] = None,
+                 client_key: Optional[PathLike] = None, tls: Optional[bool] = None,
+                 server_name: Optional[str] = None):
+        self.settings = Settings(target, ca=ca, token=token, token_file=token_file,
+                                 client_cert=client_cert, client_key=client_key, tls=tls,
+                                 server_name=server_name)
+        self.target = self.settings.target
         self.timeout_s = timeout_s
-        self.channel = grpc.insecure_channel(self.target, options=CHANNEL_OPTIONS)
+        self.tls: bool = self.settings.tls
+        # Metadata every call carries (the authorization header): the interceptor adds it to the
+        # channel's calls; driftlab.env's core stream, which bypasses the channel, reads it here.
+        self.call_metadata: Tuple[Tuple[str, str], ...] = self.settings.metadata
+        credentials = self.settings.credentials()
+        options = self.settings.options(CHANNEL_OPTIONS)
+        # The channel itself (driftlab.env drives grpc-core calls on it), and the channel the
+        # stubs use: the same one with the token's interceptor.
+        self.core_channel = (grpc.secure_channel(self.target, credentials, options=options)
+                             if credentials is not None else
+                             grpc.insecure_channel(self.target, options=options))
+        self.channel = (grpc.intercept_channel(self.core_channel,
+                                               MetadataInterceptor(self.call_metadata))
+                        if self.call_metadata else self.core_channel)
         self.job_service = rpc.JobServiceStub(self.channel)
         self.run_service = rpc.RunServiceStub(self.channel)
         self.plan_service = rpc.PlanServiceStub(self.channel)
@@ -431,6 +470,27 @@ class Client:
 
     def close(self) -> None:
         self.channel.close()
+        if self.channel is not self.core_channel:
+            self.core_channel.close()
+
+    def aio_channel(self) -> "grpc.aio.Channel":
+        """A grpc.aio channel to the same server with the same TLS settings (create it on the
+        event loop that uses it). Calls on it need metadata=client.call_metadata."""
+        credentials = self.settings.credentials()
+        options = self.settings.options(CHANNEL_OPTIONS)
+        if credentials is not None:
+            return grpc.aio.secure_channel(self.target, credentials, options=options)
+        return grpc.aio.insecure_channel(self.target, options=options)
+
+    def error(self, err: grpc.RpcError) -> DriftlabError:
+        """The driftlab error for a failed call, with a hint for a refused token or a failed TLS
+        handshake."""
+        e = from_rpc_error(err)
+        hint = self.settings.hint(e.code, e.message)
+        if hint:
+            e.hint = hint
+            e.args = (f"{e.args[0]} ({hint})",)
+        return e
 
     def __enter__(self):
         return self
@@ -443,7 +503,7 @@ class Client:
         try:
             return method(request, timeout=timeout_s or self.timeout_s)
         except grpc.RpcError as err:
-            raise from_rpc_error(err) from None
+            raise self.error(err) from None
 
     def _list(self, method, request, items: str, limit: Optional[int], wrap) -> list:
         """Every item of a List method over all pages (at most `limit`)."""
@@ -585,10 +645,10 @@ class Client:
                 if err.code() == grpc.StatusCode.DEADLINE_EXCEEDED and end is not None:
                     raise TimeoutError(f"watching {name}: not ended after {timeout_s} s") from None
                 if err.code() != grpc.StatusCode.UNAVAILABLE:
-                    raise from_rpc_error(err) from None
+                    raise self.error(err) from None
                 retry_until = retry_until or time.monotonic() + reconnect_s
                 if time.monotonic() > retry_until:
-                    raise from_rpc_error(err) from None
+                    raise self.error(err) from None
                 time.sleep(0.2)
 
     def wait(self, job: Ref, timeout_s: Optional[float] = None,
@@ -704,6 +764,7 @@ class Client:
                   pb.DeleteSessionRequest(name=resource_name("sessions", session)))
 
     def server_info(self) -> View:
-        """version, build, start_time, database, workers, queue_limit, open_sessions,
-        max_sessions."""
+        """version, build, start_time, database (admins only; "" otherwise), workers,
+        queue_limit, open_sessions, max_sessions, tls, tokens, principal and scope (the caller,
+        as the server sees it), max_queued_jobs_per_principal, max_sessions_per_principal."""
         return view(self.call(self.info_service.GetServerInfo, pb.GetServerInfoRequest()))

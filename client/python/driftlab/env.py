@@ -349,10 +349,12 @@ class _CoreStream:
         self._receive_message = cy.OperationType.receive_message
         self._receive_status = cy.OperationType.receive_status_on_client
         self._status = None  # (code, details, trailing metadata) once the call has ended.
-        self._call = client.channel._channel.segregated_call(
+        # On the client's channel itself, below its interceptor: the call's metadata (the
+        # authorization header) goes in the initial metadata here.
+        self._call = client.core_channel._channel.segregated_call(
             cy.PropagationConstants.GRPC_PROPAGATE_DEFAULTS,
             (_SERVICE + "StreamSession").encode(), None, None, (), None,
-            (((cy.SendInitialMetadataOperation((), 0),), None),
+            (((cy.SendInitialMetadataOperation(tuple(client.call_metadata), 0),), None),
              ((cy.ReceiveInitialMetadataOperation(0),), None),
              ((cy.ReceiveStatusOnClientOperation(0),), None)),
             cy.build_census_context())
@@ -445,7 +447,7 @@ def _core_available() -> bool:
 
 
 def _stream(client: Client, session: str):
-    if _core_available() and hasattr(client.channel, "_channel"):
+    if _core_available() and hasattr(client.core_channel, "_channel"):
         return _CoreStream(client, session)
     return _SyncStream(client, session)
 

@@ -33,6 +33,9 @@ class DriftlabError(Exception):
         self.code = code
         self.message = message
         self.violations: List[FieldViolation] = [FieldViolation(*v) for v in violations]
+        # What to do about it, from the Client (a refused token, a failed TLS handshake); also
+        # in str(err).
+        self.hint: str = ""
 
     @property
     def fields(self) -> List[str]:
@@ -57,7 +60,16 @@ class ResourceExhausted(DriftlabError, RuntimeError):
 
 
 class Unavailable(DriftlabError, ConnectionError):
-    """The server is unreachable or draining."""
+    """The server is unreachable or draining, or the TLS handshake failed (a CA that did not
+    sign the server's certificate, a name it does not hold, a client certificate missing)."""
+
+
+class Unauthenticated(DriftlabError, PermissionError):
+    """The server wants a bearer token and got none, or one it does not know."""
+
+
+class PermissionDenied(DriftlabError, PermissionError):
+    """The token's scope (read < run < admin) does not allow the call."""
 
 
 class JobFailed(RuntimeError):
@@ -89,6 +101,8 @@ _BY_CODE = {
     grpc.StatusCode.FAILED_PRECONDITION: FailedPrecondition,
     grpc.StatusCode.RESOURCE_EXHAUSTED: ResourceExhausted,
     grpc.StatusCode.UNAVAILABLE: Unavailable,
+    grpc.StatusCode.UNAUTHENTICATED: Unauthenticated,
+    grpc.StatusCode.PERMISSION_DENIED: PermissionDenied,
 }
 
 

@@ -10,17 +10,17 @@ import os
 import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from driftlab import Client, RemoteEnv  # noqa: E402
+from driftlab import Client, RemoteEnv, connection  # noqa: E402
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--server", default=None, help="host:port (default $DRIFTLAB_SERVER or 127.0.0.1:50051)")
+    connection.add_arguments(p)  # --server, --ca, --token-file, ... (or DRIFTLAB_* variables)
     p.add_argument("--track", default="senato")
     p.add_argument("--surface", default=None, help="tarmac (default), gravel or snow")
     p.add_argument("--seed", type=int, default=1)
     a = p.parse_args()
-    env = RemoteEnv(Client(a.server), track=a.track, surface=a.surface)
+    env = RemoteEnv(Client(**connection.client_arguments(a)), track=a.track, surface=a.surface)
     env.action_space.seed(a.seed)
     obs, info = env.reset(seed=a.seed)
     total, steps = 0.0, 0

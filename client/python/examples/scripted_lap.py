@@ -14,7 +14,7 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from driftlab import Client, RemoteEnv  # noqa: E402
+from driftlab import Client, RemoteEnv, connection  # noqa: E402
 
 WHEELBASE_M = 2.8
 FULL_LOCK_RAD = math.radians(30.0)
@@ -35,7 +35,7 @@ def act(obs, names, speed_mps, low, high):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--server", default=None)
+    connection.add_arguments(p)  # --server, --ca, --token-file, ... (or DRIFTLAB_* variables)
     p.add_argument("--track", default="senato")
     p.add_argument("--plan", default=None,
                    help='a stored plan as reference, "plans/7" or 7 (default: the centreline)')
@@ -43,7 +43,7 @@ def main():
                    help="tarmac (default), gravel or snow; a --plan must be made on it")
     a = p.parse_args()
     # The classical env: throttle in [0, 1], so the controller can slow down for corners.
-    env = RemoteEnv(Client(a.server), track=a.track, reference_plan=a.plan,
+    env = RemoteEnv(Client(**connection.client_arguments(a)), track=a.track, reference_plan=a.plan,
                     classical_env=True, surface=a.surface)
     obs, _ = env.reset(seed=1)
     names = env.observation_space.names if hasattr(env.observation_space, "names") else \

@@ -21,13 +21,17 @@ BIN_DIR = os.environ.get("DRIFTLAB_BIN_DIR", os.path.join(ROOT, "build", "bin"))
 
 
 class Server:
-    def __init__(self, tmp):
-        self.db = os.path.join(tmp, "py.db")
-        self.log_path = os.path.join(tmp, "server.log")
+    """driftlabd serve on 127.0.0.1:0 with its db and log in `tmp`; extra_args go to serve
+    (--tls-cert ..., --auth-tokens ...)."""
+
+    def __init__(self, tmp, extra_args=(), name="py"):
+        self.db = os.path.join(tmp, f"{name}.db")
+        self.log_path = os.path.join(tmp, f"{name}-server.log")
         self.log = open(self.log_path, "w")
         self.proc = subprocess.Popen(
             [os.path.join(BIN_DIR, "driftlabd"), "serve", "--listen", "127.0.0.1:0", "--db",
-             self.db, "--workers", "1"], stderr=self.log, stdout=subprocess.DEVNULL)
+             self.db, "--workers", "1", *extra_args], stderr=self.log,
+            stdout=subprocess.DEVNULL)
         self.target = None
         deadline = time.monotonic() + 30
         while self.target is None and time.monotonic() < deadline:
