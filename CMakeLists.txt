@@ -80,3 +80,6 @@ add_executable(driftlab_bench ${DRIFTLAB_BENCH_SOURCES})
 target_link_libraries(driftlab_bench PRIVATE ${DRIFTLAB_BENCH_LIBS} benchmark::benchmark_main)
 target_compile_definitions(driftlab_bench PRIVATE DRIFTLAB_BENCH_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 driftlab_prefer_system_blas(driftlab_bench)
+
+# Install rules, the Debian package (CPack) and the deployment tests (docs/deploy.md).
+add_subdirectory(deploy)
