@@ -11,6 +11,7 @@
 
 #include "base/status.h"
 #include "grpc/reflection/v1/reflection.grpc.pb.h"
+#include "server/lockstep_stream.h"
 
 namespace driftlab {
 namespace {
@@ -49,8 +50,8 @@ void AnswerFile(const FileDescriptor* file, rpb::ServerReflectionResponse* r) {
 }
 
 // Fills `r` for `req`.
-void Answer(const std::vector<std::string>& services, const rpb::ServerReflectionRequest& req,
-            rpb::ServerReflectionResponse* r) {
+void AnswerRequest(const std::vector<std::string>& services,
+                   const rpb::ServerReflectionRequest& req, rpb::ServerReflectionResponse* r) {
   const DescriptorPool* pool = DescriptorPool::generated_pool();
   if (req.ByteSizeLong() > kMaxRequestBytes) {
     SetError(grpc::StatusCode::INVALID_ARGUMENT,
@@ -117,34 +118,20 @@ void Answer(const std::vector<std::string>& services, const rpb::ServerReflectio
 }
 
 class ReflectionStream
-    : public grpc::ServerBidiReactor<rpb::ServerReflectionRequest, rpb::ServerReflectionResponse> {
+    : public LockStepStream<rpb::ServerReflectionRequest, rpb::ServerReflectionResponse> {
  public:
   explicit ReflectionStream(const std::vector<std::string>* services) : services_(services) {
-    StartRead(&request_);
+    Begin();
   }
-
-  void OnReadDone(bool ok) override {
-    if (!ok) {  // The client half-closed (or went away).
-      Finish(grpc::Status::OK);
-      return;
-    }
-    response_.Clear();
-    Answer(*services_, request_, &response_);
-    StartWrite(&response_);
-  }
-  void OnWriteDone(bool ok) override {
-    if (!ok) {
-      Finish(grpc::Status(grpc::StatusCode::CANCELLED, "the stream was closed"));
-      return;
-    }
-    StartRead(&request_);
-  }
-  void OnDone() override { delete this; }
 
  private:
+  grpc::Status Answer(const rpb::ServerReflectionRequest& request,
+                      rpb::ServerReflectionResponse* response) override {
+    AnswerRequest(*services_, request, response);
+    return grpc::Status::OK;
+  }
+
   const std::vector<std::string>* services_;
-  rpb::ServerReflectionRequest request_;
-  rpb::ServerReflectionResponse response_;
 };
 
 class ReflectionV1Service final : public rpb::ServerReflection::CallbackService {

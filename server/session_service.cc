@@ -5,6 +5,7 @@
 
 #include "server/api.h"
 #include "server/job_bodies.h"
+#include "server/lockstep_stream.h"
 #include "server/services.h"
 #include "server/workflows.h"
 #include "trainer/evaluation.h"
@@ -304,63 +305,40 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
 
 // StreamSession: one request read, answered, written, then the next read (lock-step). Errors
 // answer their request in-band.
-class SessionStream : public grpc::ServerBidiReactor<pb::SessionRequest, pb::SessionResponse> {
+class SessionStream : public LockStepStream<pb::SessionRequest, pb::SessionResponse> {
  public:
   // Starts reading, or finishes at once with `refusal` (the call was not admitted).
   SessionStream(ServiceEnv* env, Principal caller, const grpc::Status& refusal)
       : env_(env), caller_(std::move(caller)) {
-    if (refusal.ok()) {
-      StartRead(&request_);
-    } else {
-      Finish(refusal);
-    }
+    Begin(refusal);
   }
 
-  void OnReadDone(bool ok) override {
-    if (!ok) {  // The client half-closed (or went away).
-      Finish(grpc::Status::OK);
-      return;
-    }
-    if (env_->draining) {
-      Finish({grpc::StatusCode::UNAVAILABLE, "the server is shutting down"});
-      return;
-    }
-    response_.Clear();
-    Status s = CheckRequestBounds(request_);
+ private:
+  grpc::Status Answer(const pb::SessionRequest& request, pb::SessionResponse* response) override {
+    if (env_->draining) return {grpc::StatusCode::UNAVAILABLE, "the server is shutting down"};
+    Status s = CheckRequestBounds(request);
     if (!s.ok()) {
-      ToRpcStatus(s, response_.mutable_error());
-      StartWrite(&response_);
-      return;
+      ToRpcStatus(s, response->mutable_error());
+      return grpc::Status::OK;
     }
-    switch (request_.request_case()) {
+    switch (request.request_case()) {
       case pb::SessionRequest::kReset:
-        s = SessionServiceImpl::Reset(*env_, request_.reset(), caller_, response_.mutable_reset());
-        if (!s.ok()) ToRpcStatus(s, response_.mutable_error(), "env_indices");
+        s = SessionServiceImpl::Reset(*env_, request.reset(), caller_, response->mutable_reset());
+        if (!s.ok()) ToRpcStatus(s, response->mutable_error(), "env_indices");
         break;
       case pb::SessionRequest::kStep:
-        s = SessionServiceImpl::Step(*env_, request_.step(), caller_, response_.mutable_step());
-        if (!s.ok()) ToRpcStatus(s, response_.mutable_error(), "actions");
+        s = SessionServiceImpl::Step(*env_, request.step(), caller_, response->mutable_step());
+        if (!s.ok()) ToRpcStatus(s, response->mutable_error(), "actions");
         break;
       default:
         ToRpcStatus(Status::InvalidArgument("give a reset or a step").WithField("request"),
-                    response_.mutable_error());
+                    response->mutable_error());
     }
-    StartWrite(&response_);
+    return grpc::Status::OK;
   }
-  void OnWriteDone(bool ok) override {
-    if (!ok) {
-      Finish(grpc::Status(grpc::StatusCode::CANCELLED, "the stream was closed"));
-      return;
-    }
-    StartRead(&request_);
-  }
-  void OnDone() override { delete this; }
 
- private:
   ServiceEnv* env_;
   const Principal caller_;
-  pb::SessionRequest request_;
-  pb::SessionResponse response_;
 };
 
 grpc::ServerBidiReactor<pb::SessionRequest, pb::SessionResponse>* SessionServiceImpl::StreamSession(
