@@ -18,6 +18,9 @@ add_dependencies(server_e2e_test driftlabd)
 driftlab_add_test(NAME server_security_test SOURCES server_security_test.cc
                   LIBS driftlab_service driftlab_proto)
 driftlab_prefer_system_blas(server_security_test)
+driftlab_add_test(NAME request_fuzz_test SOURCES request_fuzz_test.cc
+                  LIBS driftlab_service driftlab_proto)
+driftlab_prefer_system_blas(request_fuzz_test)
 driftlab_add_test(NAME server_load_test SOURCES server_load_test.cc LIBS driftlab_proto)
 add_dependencies(server_load_test driftlabd)
 

@@ -6,7 +6,6 @@
 #include <google/protobuf/descriptor.h>
 #include <google/protobuf/unknown_field_set.h>
 #include <google/protobuf/wrappers.pb.h>
-#include <grpcpp/generic/generic_stub.h>
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/impl/codegen/client_unary_call.h>
 #include <gtest/gtest.h>
@@ -26,6 +25,7 @@
 #include "server/service.h"
 #include "server/services.h"
 #include "server/sqlite_store.h"
+#include "tests/generic_call.h"
 
 namespace driftlab {
 namespace {
@@ -80,40 +80,10 @@ std::unique_ptr<grpc::ClientContext> As(const std::string& token, int deadline_s
   return ctx;
 }
 
-// Calls any method with an empty request through the generic stub (unary and streaming alike)
-// and returns its status.
+// Calls any method with an empty request (unary and streaming alike) and returns its status.
 grpc::Status CallEmpty(const std::shared_ptr<grpc::Channel>& channel, const std::string& method,
                        const std::string& token) {
-  grpc::GenericStub stub(channel);
-  grpc::CompletionQueue cq;
-  auto ctx = As(token, 30);
-  auto call = stub.PrepareCall(ctx.get(), method, &cq);
-  void* tag = nullptr;
-  bool ok = false;
-  call->StartCall(reinterpret_cast<void*>(1));
-  cq.Next(&tag, &ok);
-  grpc::ByteBuffer empty;
-  grpc::Slice slice("");
-  empty = grpc::ByteBuffer(&slice, 1);
-  call->Write(empty, reinterpret_cast<void*>(2));
-  cq.Next(&tag, &ok);
-  call->WritesDone(reinterpret_cast<void*>(3));
-  cq.Next(&tag, &ok);
-  // Finish waits for the responses to be read: read until the stream ends.
-  for (ok = true; ok;) {
-    grpc::ByteBuffer response;
-    call->Read(&response, reinterpret_cast<void*>(5));
-    cq.Next(&tag, &ok);
-  }
-  grpc::Status status;
-  call->Finish(&status, reinterpret_cast<void*>(4));
-  while (cq.Next(&tag, &ok)) {
-    if (tag == reinterpret_cast<void*>(4)) break;
-  }
-  cq.Shutdown();
-  while (cq.Next(&tag, &ok)) {
-  }
-  return status;
+  return CallRaw(channel, method, "", As(token, 30).get());
 }
 
 class SecurityTest : public ::testing::Test {
