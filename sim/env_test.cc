@@ -3,7 +3,11 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
+#include <fstream>
 #include <memory>
+#include <string>
+#include <vector>
 
 #include "base/angles.h"
 #include "base/random.h"
@@ -148,6 +152,32 @@ TEST(EnvTest, SpecsHaveThePaperShapeAndBounds) {
   EXPECT_EQ(a.high[0], 0.8);
   EXPECT_EQ(a.low[1], 0.6);
   EXPECT_EQ(a.high[1], 1.0);
+}
+
+// docs/env.md's action-space table is the one statement of the bounds: its EnvConfig() row is
+// the default env's action_spec.
+TEST(EnvTest, TheDocsActionTableStatesTheDefaultBounds) {
+  std::ifstream f(std::string(DRIFTLAB_SOURCE_DIR) + "/docs/env.md");
+  ASSERT_TRUE(f) << "docs/env.md";
+  std::string line, row;
+  while (std::getline(f, line)) {
+    if (line.rfind("| `EnvConfig()`", 0) == 0) row = line;
+  }
+  ASSERT_FALSE(row.empty()) << "no `EnvConfig()` row in docs/env.md's action table";
+  std::vector<double> bounds;
+  for (size_t at = row.find('['); at != std::string::npos; at = row.find('[', at + 1)) {
+    double lo = 0, hi = 0;
+    ASSERT_EQ(std::sscanf(row.c_str() + at, "[%lf, %lf]", &lo, &hi), 2) << row;
+    bounds.push_back(lo);
+    bounds.push_back(hi);
+  }
+  ASSERT_EQ(bounds.size(), 4u) << row;
+  EnvFixture s = Make("senato");
+  const BoxSpec& a = s.env->action_spec();
+  EXPECT_EQ(a.low[0], bounds[0]);
+  EXPECT_EQ(a.high[0], bounds[1]);
+  EXPECT_EQ(a.low[1], bounds[2]);
+  EXPECT_EQ(a.high[1], bounds[3]);
 }
 
 TEST(EnvTest, SameSeedSameTrajectory) {
