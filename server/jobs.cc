@@ -37,6 +37,8 @@ class JobRunnerImpl {
   // Appends an event (under mu_) and notifies subscribers (outside mu_).
   void Emit(const std::shared_ptr<Live>& live, JobEventRecord event);
   void EmitJob(const std::shared_ptr<Live>& live, bool persist);
+  // Numbers and logs an event of the job's current state; returns it. Needs mu_.
+  JobRecord LogJobEventLocked(const std::shared_ptr<Live>& live);
   void Notify(int64_t id);
   void Retire(int64_t id);
   RunRecord RunOf(const JobRecord& job, JobState state) const;
@@ -246,9 +248,12 @@ StatusOr<JobRecord> JobRunnerImpl::Submit(const JobSubmission& sub, JobBody body
     live->request = sub.request;
     live->body = std::move(body);
     live_[job.id] = live;
+    // The queued event is numbered before a worker can see the job: numbered after, it could
+    // follow the job's final event (a worker may run a short job to its end first).
+    LogJobEventLocked(live);
     queue_.push_back(live);
   }
-  EmitJob(live, /*persist=*/false);
+  Notify(live->job.id);
   cv_.notify_one();
   return Get(live->job.id, /*with_request=*/false);
 }
@@ -418,18 +423,23 @@ void JobRunnerImpl::EmitJob(const std::shared_ptr<Live>& live, bool persist) {
   JobRecord snapshot;
   {
     std::lock_guard<std::mutex> lock(mu_);
-    JobEventRecord e;
-    e.has_job = true;
-    e.sequence = ++live->sequence;
-    e.job = live->job;
-    e.job.last_sequence = e.sequence;
-    if (JobStateEnded(e.job.state) && live->final_sequence == 0) live->final_sequence = e.sequence;
-    snapshot = e.job;
-    live->events.push_back(std::move(e));
-    while (live->events.size() > options_.max_events_per_job) live->events.pop_front();
+    snapshot = LogJobEventLocked(live);
   }
   if (persist) store_->PutJob(snapshot);
   Notify(snapshot.id);
+}
+
+JobRecord JobRunnerImpl::LogJobEventLocked(const std::shared_ptr<Live>& live) {
+  JobEventRecord e;
+  e.has_job = true;
+  e.sequence = ++live->sequence;
+  e.job = live->job;
+  e.job.last_sequence = e.sequence;
+  if (JobStateEnded(e.job.state) && live->final_sequence == 0) live->final_sequence = e.sequence;
+  JobRecord snapshot = e.job;
+  live->events.push_back(std::move(e));
+  while (live->events.size() > options_.max_events_per_job) live->events.pop_front();
+  return snapshot;
 }
 
 void JobRunnerImpl::Notify(int64_t id) {

@@ -12,6 +12,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
+#include <ctime>
 #include <fstream>
 #include <functional>
 #include <iostream>
@@ -48,12 +49,19 @@ constexpr double kSlowdown = 1.0;
 #else
 constexpr double kSlowdown = 1.0;
 #endif
-// No single input may take longer (the longest legal tracks, near 200 km, take up to 2 s).
+// No single input may take more CPU time (the longest legal tracks, near 200 km, take up to 2 s).
 constexpr double kMaxOneInputS = 4.0 * kSlowdown;
 constexpr const char* kSource = "fuzz.csv";
 
 double Now() {
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+// This thread's CPU time: what one input costs, whatever else the machine runs (a wall-clock
+// limit failed on a loaded 2-core machine: 4.4 s of wall time for ~2 s of work).
+double ThreadCpuNow() {
+  timespec t{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+  return static_cast<double>(t.tv_sec) + 1e-9 * static_cast<double>(t.tv_nsec);
 }
 
 // Deterministic on every platform: only the engine's raw output is used (std distributions
@@ -86,9 +94,9 @@ std::string JoinLines(const std::vector<std::string>& lines, const char* eol = "
 // track was accepted). The seconds it took go to `*seconds` when given.
 Status RunOne(const std::string& text, const std::string& what, const TrackOptions& options = {},
               double* seconds = nullptr) {
-  const double t0 = Now();
+  const double t0 = ThreadCpuNow();
   StatusOr<Track> t = Track::FromCsvText(text, kSource, "fuzz", options);
-  const double dt = Now() - t0;
+  const double dt = ThreadCpuNow() - t0;
   if (seconds) *seconds = dt;
   std::string why = t.ok() ? CheckTrack(text, *t, options) : CheckError(text, t.status(), kSource);
   if (dt > kMaxOneInputS) why += "took " + std::to_string(dt) + " s; ";
