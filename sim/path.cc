@@ -314,7 +314,8 @@ FrenetPoint Path::ProjectFrom(const Eigen::Vector2d& p, int i, bool* converged) 
     *converged = at_end || std::abs(r.dot(dc)) <= 1e-9 * (1.0 + r.norm());
   }
   FrenetPoint f;
-  f.s_m = WrapS(i * h_ + t);
+  // An open path's end node is s = length exactly: (intervals - 1) * h + h can round below it.
+  f.s_m = !closed_ && i == intervals - 1 && t == h_ ? length_m_ : WrapS(i * h_ + t);
   const double cross = dc.x() * r.y() - dc.y() * r.x();
   f.l_m = cross / dc.norm();
   return f;

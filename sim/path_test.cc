@@ -5,6 +5,7 @@
 #include <cmath>
 
 #include "base/angles.h"
+#include "sim/builtin_tracks.h"
 
 namespace driftlab {
 namespace {
@@ -75,6 +76,30 @@ TEST(PathTest, OpenPathClampsAndHasNaturalEnds) {
   const FrenetPoint f = path->Project({42.5, -3.0}, 40.0);
   EXPECT_NEAR(f.s_m, 42.5, 1e-9);
   EXPECT_NEAR(f.l_m, -3.0, 1e-9);
+}
+
+// Past an open path's end the projection is the end itself, s = length exactly: the env adds
+// the distance beyond the end only from s >= length, so an s one rounding short of it froze the
+// distance and the goal was never reached (hairpin-2: "collision after ..., 167.1 m of 167.1 m").
+TEST(PathTest, OpenPathProjectsPastItsEndsOntoTheEndsExactly) {
+  for (const BuiltinTrackInfo& info : ListBuiltinTracks()) {
+    StatusOr<Track> track = LoadBuiltinTrack(info.name);
+    ASSERT_TRUE(track.ok()) << info.name << ": " << track.status().ToString();
+    if (track->closed()) continue;
+    const Path& path = track->centreline();
+    const double len = path.length_m();
+    const PathPose end = path.Evaluate(len), start = path.Evaluate(0.0);
+    const Eigen::Vector2d beyond =
+        end.position_m +
+        2.0 * Eigen::Vector2d(std::cos(end.heading_rad), std::sin(end.heading_rad));
+    const Eigen::Vector2d before =
+        start.position_m -
+        2.0 * Eigen::Vector2d(std::cos(start.heading_rad), std::sin(start.heading_rad));
+    EXPECT_EQ(path.Project(beyond, len - 1.0).s_m, len) << info.name;
+    EXPECT_EQ(path.Project(beyond).s_m, len) << info.name;
+    EXPECT_EQ(path.Project(before, 1.0).s_m, 0.0) << info.name;
+    EXPECT_EQ(path.Project(before).s_m, 0.0) << info.name;
+  }
 }
 
 TEST(PathTest, RejectsTooFewOrCoincidentPoints) {

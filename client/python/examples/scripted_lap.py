@@ -22,14 +22,28 @@ FULL_LOCK_RAD = math.radians(30.0)
 
 def act(obs, names, speed_mps, low, high):
     """Pure pursuit to the reference point about 0.55 s ahead (at least 6 m), yaw-rate damping,
-    and a throttle that holds the reference speed (e_v is speed minus reference speed)."""
+    a pull back to the reference path at low speed, and a throttle that holds the reference speed
+    (e_v is speed minus reference speed)."""
     o = dict(zip(names, obs))
-    k = int(np.clip(round(max(6.0, 0.55 * speed_mps) / 3.0), 1, 10))  # Points are 3 m apart.
+    lookahead_m = max(6.0, 0.55 * speed_mps)
+    k = int(np.clip(round(lookahead_m / 3.0), 1, 10))  # Points are 3 m apart.
     x, y = o[f"x_ref_{k}_m"], o[f"y_ref_{k}_m"]
     alpha = math.atan2(y, x)
     steer_rad = math.atan2(2.0 * WHEELBASE_M * math.sin(alpha), max(math.hypot(x, y), 1.0))
     steer_rad -= 0.1 * o["de_psi_radps"]
-    throttle = 0.35 + 0.015 * speed_mps - 0.08 * o["e_v_mps"]
+    # Pure pursuit cuts into a corner as it enters it; on senato's narrow left-hander (s = 220 m,
+    # 0.1 m to spare on the centreline) that alone leaves the track. 0.15 rad per m of lateral
+    # offset, damped by its rate (without, the car weaves on gravel), faded out between 6 and
+    # 10 m of look-ahead (11 to 18 m/s): at speed pure pursuit's own gain on the offset falls as
+    # 1 / look-ahead², and a fixed one makes the car weave.
+    fade = float(np.clip((10.0 - lookahead_m) / 4.0, 0.0, 1.0))
+    steer_rad -= 0.15 * fade * (o["e_y_m"] + 0.6 * o["de_y_mps"])
+    # Feed-forward from the reference speed (the powertrain's steady speeds: ~17 m/s at 0.6,
+    # ~30 m/s at 0.8), then 0.25 per m/s of error, as the C++ ClassicalController does. A
+    # feed-forward on the car's own speed cancels most of the error term: the car then ran 3 m/s
+    # over the reference into vendrell's corner at 200 m, spun and left the track at 233 m.
+    v_ref_mps = speed_mps - o["e_v_mps"]
+    throttle = 0.35 + 0.015 * v_ref_mps - 0.25 * o["e_v_mps"]
     return np.clip([steer_rad / FULL_LOCK_RAD, throttle], low, high)
 
 

@@ -3,6 +3,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 EXAMPLES = os.path.join(HERE, "..", "examples")
 
@@ -18,7 +20,13 @@ def test_random_rollout(server):
     assert "return" in r.stdout
 
 
-def test_scripted_controller_laps_senato(server):
-    r = run(server, "scripted_lap.py", "--track", "senato")
+# senato, and the tracks the controller did not lap before issue 15 (about 1 s each): vendrell
+# (3 m/s over the reference into the corner at 200 m, a spin, off at 233 m), handling_track,
+# lemans_alainprost_karting, norisring, and hairpin-2, whose finish the env never counted (an end
+# projection one rounding short of the track length; sim/path_test.cc).
+@pytest.mark.parametrize("track", ["senato", "vendrell", "handling_track",
+                                   "lemans_alainprost_karting", "norisring", "hairpin-2"])
+def test_scripted_controller_laps(server, track):
+    r = run(server, "scripted_lap.py", "--track", track)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert r.stdout.startswith("goal")
+    assert r.stdout.startswith("goal"), r.stdout
