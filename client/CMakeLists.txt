@@ -2,7 +2,8 @@
 add_subdirectory(cli)
 
 # Python stubs, generated at build time into build/python (client/python/driftlab finds them
-# there, or in $DRIFTLAB_PY_STUBS).
+# there, or in $DRIFTLAB_PY_STUBS; `pip install ./client/python` copies them into the package as
+# driftlab/_generated, client/python/setup.py).
 find_program(DRIFTLAB_GRPC_PYTHON_PLUGIN grpc_python_plugin)
 if(DRIFTLAB_GRPC_PYTHON_PLUGIN)
   set(py_out "${CMAKE_BINARY_DIR}/python")

@@ -40,6 +40,7 @@ const std::map<std::string, Scope>& MethodScopes() {
       {"driftlab.v1.PlanService.ListPlans", Scope::kRead},
       {"driftlab.v1.LapService.ListLaps", Scope::kRead},
       {"driftlab.v1.LapService.GetLap", Scope::kRead},
+      {"driftlab.v1.LapService.CreateLap", Scope::kRun},
       {"driftlab.v1.SessionService.CreateSession", Scope::kRun},
       {"driftlab.v1.SessionService.GetSession", Scope::kRead},
       {"driftlab.v1.SessionService.ListSessions", Scope::kRead},
@@ -87,6 +88,12 @@ const std::map<const Descriptor*, MethodInfo>& MethodsByRequest() {
 // kMaxStringBytes.
 constexpr size_t kMaxStringBytes = 256;
 constexpr int kMaxRepeated = 65536;
+// The elements a repeated field may hold: a saved lap's trace (CreateLap) up to its 20000 rows of
+// 32 columns, every other field kMaxRepeated.
+int RepeatedLimit(const FieldDescriptor* f) {
+  if (f->full_name() == "driftlab.v1.Trace.values") return 20000 * 32;
+  return kMaxRepeated;
+}
 size_t StringLimit(const FieldDescriptor* f) {
   if (f->full_name() == "driftlab.v1.TrackSource.csv") return kMaxTrackCsvBytes;
   return kMaxStringBytes;
@@ -109,9 +116,10 @@ Status CheckBounds(const Message& m, const std::string& prefix) {
     const std::string path = prefix.empty() ? f->name() : prefix + "." + f->name();
     if (f->is_repeated()) {
       const int n = r->FieldSize(m, f);
-      if (n > kMaxRepeated) {
+      if (n > RepeatedLimit(f)) {
         return Status::InvalidArgument(path + ": " + std::to_string(n) +
-                                       " elements; the limit is " + std::to_string(kMaxRepeated))
+                                       " elements; the limit is " +
+                                       std::to_string(RepeatedLimit(f)))
             .WithField(path);
       }
       if (f->cpp_type() != FieldDescriptor::CPPTYPE_STRING &&

@@ -4,6 +4,8 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <iterator>
+#include <limits>
 #include <map>
 #include <sstream>
 #include <utility>
@@ -63,6 +65,17 @@ TraceTable LapTraceTable(const LapTrace& lap) {
   col("throttle_action", [](const StepInfo& s) { return s.throttle_action; });
   col("reward", [](const StepInfo& s) { return s.reward.total; });
   return t;
+}
+
+// The paper's per-lap columns of a one-lap summary.
+void SetLapStatistics(const EvaluationSummary& s, LapRecord* rec) {
+  rec->sideslip_max_deg = s.sideslip_max_deg;
+  rec->speed_max_mps = s.speed_max_mps;
+  rec->speed_avg_mps = s.speed_avg_mps;
+  rec->yaw_error_max_deg = s.yaw_error_max_deg;
+  rec->yaw_error_avg_deg = s.yaw_error_avg_deg;
+  rec->offset_max_m = s.offset_max_m;
+  rec->offset_avg_m = s.offset_avg_m;
 }
 
 // The plan as a lap of the "mlt-plan" method, with the paper's columns from its nodes.
@@ -145,6 +158,178 @@ TraceTable PlanNodesTable(const Plan& plan) {
   col("slip_ratio", &PlanNode::slip_ratio);
   col("time_s", &PlanNode::time_s);
   return t;
+}
+
+StatusOr<LapRecord> RecordedLap(const RecordedLapInput& in) {
+  DRIFTLAB_CHECK(in.track != nullptr);
+  const Track& track = *in.track;
+  if (in.method.empty() || in.method.size() > 64) {
+    return Status::InvalidArgument("is " + std::to_string(in.method.size()) +
+                                   " bytes; give 1 to 64 (e.g. \"python:my-policy\")")
+        .WithField("lap.method");
+  }
+  for (char c : in.method) {
+    if (c < 0x21 || c > 0x7e) {
+      return Status::InvalidArgument(
+                 "holds a space, control or non-ASCII byte; give printable "
+                 "ASCII (e.g. \"python:my-policy\")")
+          .WithField("lap.method");
+    }
+  }
+  const TraceTable& t = in.trace;
+  if (t.rows < 2 || t.rows > kMaxRecordedLapRows) {
+    return OutOfRange("Lap", "trace.rows", t.rows,
+                      "[2, " + std::to_string(kMaxRecordedLapRows) + "]")
+        .WithField("lap.trace.rows");
+  }
+  if (t.values.size() != t.columns.size() * static_cast<size_t>(t.rows)) {
+    return Status::InvalidArgument("has " + std::to_string(t.values.size()) + " values; " +
+                                   std::to_string(t.columns.size()) + " columns x " +
+                                   std::to_string(t.rows) + " rows need " +
+                                   std::to_string(t.columns.size() * t.rows))
+        .WithField("lap.trace.values");
+  }
+  // The columns a lap's trace may hold (the proto's Trace comment).
+  static const char* const kKnown[] = {"s_m",
+                                       "x_m",
+                                       "y_m",
+                                       "yaw_rad",
+                                       "speed_mps",
+                                       "sideslip_rad",
+                                       "yaw_rate_radps",
+                                       "offset_m",
+                                       "heading_error_rad",
+                                       "steer_rad",
+                                       "time_s",
+                                       "progress_m",
+                                       "lateral_error_m",
+                                       "steer_action",
+                                       "throttle_action",
+                                       "reward"};
+  std::map<std::string, int> index;
+  for (size_t c = 0; c < t.columns.size(); ++c) {
+    const std::string field = "lap.trace.columns[" + std::to_string(c) + "]";
+    const std::string& name = t.columns[c];
+    if (std::find(std::begin(kKnown), std::end(kKnown), name) == std::end(kKnown)) {
+      std::string known;
+      for (const char* k : kKnown) known += known.empty() ? k : std::string(", ") + k;
+      return Status::InvalidArgument(QuoteInput(name) +
+                                     " is not a lap trace column (known: " + known + ")")
+          .WithField(field);
+    }
+    if (!index.emplace(name, static_cast<int>(c)).second) {
+      return Status::InvalidArgument("'" + name + "' is given twice").WithField(field);
+    }
+  }
+  for (const char* required : {"x_m", "y_m", "speed_mps", "sideslip_rad", "time_s"}) {
+    if (!index.count(required)) {
+      return Status::InvalidArgument(std::string("needs the column '") + required + "'")
+          .WithField("lap.trace.columns");
+    }
+  }
+  for (size_t i = 0; i < t.values.size(); ++i) {
+    if (!std::isfinite(t.values[i])) {
+      return Status::InvalidArgument("values[" + std::to_string(i) + "] (column '" +
+                                     t.columns[i / t.rows] + "', row " +
+                                     std::to_string(i % t.rows) + ") is not finite")
+          .WithField("lap.trace.values");
+    }
+  }
+  auto column = [&](const std::string& name) { return t.values.data() + index.at(name) * t.rows; };
+  const double* time = column("time_s");
+  const double* x = column("x_m");
+  const double* y = column("y_m");
+  if (time[0] < 0) {
+    return Status::InvalidArgument("time_s starts at " + FormatNumber(time[0]) + " s; give >= 0")
+        .WithField("lap.trace.values");
+  }
+  for (int i = 1; i < t.rows; ++i) {
+    if (!(time[i] > time[i - 1])) {
+      return Status::InvalidArgument("time_s is not strictly increasing at row " +
+                                     std::to_string(i) + " (" + FormatNumber(time[i - 1]) +
+                                     " then " + FormatNumber(time[i]) + " s)")
+          .WithField("lap.trace.values");
+    }
+  }
+  // Where the car was on the track: the server's s_m and offset_m, and the distance covered.
+  std::vector<double> s_m(t.rows), offset_m(t.rows);
+  double hint = std::numeric_limits<double>::quiet_NaN(), covered = 0.0;
+  const double length = track.length_m();
+  for (int i = 0; i < t.rows; ++i) {
+    const FrenetPoint f = track.centreline().Project(Eigen::Vector2d(x[i], y[i]), hint);
+    hint = f.s_m;
+    s_m[i] = f.s_m;
+    offset_m[i] = f.l_m;
+    const double edge = f.l_m >= 0 ? track.WidthLeft(f.s_m) : track.WidthRight(f.s_m);
+    if (std::abs(f.l_m) > edge + 10.0) {
+      return Status::InvalidArgument("row " + std::to_string(i) + " (x_m " + FormatNumber(x[i]) +
+                                     ", y_m " + FormatNumber(y[i]) + ") is " +
+                                     FormatNumber(std::abs(f.l_m) - edge) +
+                                     " m beyond the edge of track '" + in.track_label +
+                                     "'; is it a lap of another track?")
+          .WithField("lap.trace.values");
+    }
+    if (i > 0) {
+      double ds = s_m[i] - s_m[i - 1];
+      if (track.closed()) ds -= length * std::round(ds / length);
+      covered += ds;
+    }
+  }
+  const bool goal = in.end_reason == EndReason::kGoal;
+  if (goal) {
+    if (!(in.lap_time_s >= time[t.rows - 2] - 1e-9 && in.lap_time_s <= time[t.rows - 1] + 1e-9)) {
+      return Status::InvalidArgument(
+                 "= " + FormatNumber(in.lap_time_s) + " s is not within the last step (" +
+                 FormatNumber(time[t.rows - 2]) + ", " + FormatNumber(time[t.rows - 1]) + " s)")
+          .WithField("lap.lap_time_s");
+    }
+    const bool whole = track.closed() ? covered >= 0.97 * length : s_m.back() >= 0.97 * length;
+    if (!whole) {
+      return Status::InvalidArgument("is GOAL but the trace covers " + FormatNumber(covered) +
+                                     " m of the " + FormatNumber(length) + " m track")
+          .WithField("lap.end_reason");
+    }
+  } else if (in.lap_time_s != 0.0) {
+    return Status::InvalidArgument("= " + FormatNumber(in.lap_time_s) +
+                                   " s; a lap that did not reach the goal has 0")
+        .WithField("lap.lap_time_s");
+  }
+
+  // The statistics, as the evaluate job computes them.
+  LapTrace lap;
+  lap.end_reason = in.end_reason;
+  lap.lap_time_s = in.lap_time_s;
+  lap.steps.resize(t.rows);
+  const double* speed = column("speed_mps");
+  const double* beta = column("sideslip_rad");
+  const double* heading = index.count("heading_error_rad") ? column("heading_error_rad") : nullptr;
+  for (int i = 0; i < t.rows; ++i) {
+    StepInfo& st = lap.steps[i];
+    st.time_s = time[i];
+    st.speed_mps = speed[i];
+    st.sideslip_rad = beta[i];
+    st.heading_error_rad = heading != nullptr ? heading[i] : 0.0;
+    st.centreline_offset_m = offset_m[i];
+  }
+  LapRecord rec;
+  rec.run_id = in.run_id;
+  rec.track = in.track_label;
+  rec.method = in.method;
+  rec.surface = in.surface;
+  rec.completed = goal;
+  rec.end_reason = EndReasonName(in.end_reason);
+  rec.lap_time_s = goal ? in.lap_time_s : 0.0;
+  SetLapStatistics(SummariseLaps({lap}), &rec);
+  rec.created_unix_s = UnixNow();
+  // The trace as given, with the server's s_m and offset_m first.
+  rec.trace.AddColumn("s_m", s_m);
+  rec.trace.AddColumn("offset_m", offset_m);
+  for (size_t c = 0; c < t.columns.size(); ++c) {
+    if (t.columns[c] == "s_m" || t.columns[c] == "offset_m") continue;
+    rec.trace.AddColumn(t.columns[c], std::vector<double>(t.values.begin() + c * t.rows,
+                                                          t.values.begin() + (c + 1) * t.rows));
+  }
+  return rec;
 }
 
 StatusOr<std::shared_ptr<const Reference>> ReferenceFromStoredPlan(Store& store, int64_t plan_id) {
@@ -472,13 +657,7 @@ Status RunEvaluateJob(const EvaluateJobOptions& o, JobContext& ctx) {
     rec.completed = trace.end_reason == EndReason::kGoal;
     rec.end_reason = EndReasonName(trace.end_reason);
     rec.lap_time_s = rec.completed ? trace.lap_time_s : 0.0;
-    rec.sideslip_max_deg = s.sideslip_max_deg;
-    rec.speed_max_mps = s.speed_max_mps;
-    rec.speed_avg_mps = s.speed_avg_mps;
-    rec.yaw_error_max_deg = s.yaw_error_max_deg;
-    rec.yaw_error_avg_deg = s.yaw_error_avg_deg;
-    rec.offset_max_m = s.offset_max_m;
-    rec.offset_avg_m = s.offset_avg_m;
+    SetLapStatistics(s, &rec);
     rec.created_unix_s = UnixNow();
     rec.trace = LapTraceTable(trace);
     StatusOr<int64_t> id = ctx.store().PutLap(rec);

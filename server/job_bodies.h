@@ -66,6 +66,29 @@ Status RunPlanJob(const PlanJobOptions& options, JobContext& ctx);
 Status RunTrainJob(const TrainJobOptions& options, JobContext& ctx);
 Status RunEvaluateJob(const EvaluateJobOptions& options, JobContext& ctx);
 
+// A lap driven outside the server (LapService.CreateLap), as the client gives it.
+struct RecordedLapInput {
+  std::shared_ptr<const Track> track;       // Required.
+  std::string track_label;                  // As LapRecord::track.
+  std::string method;                       // 1 to 64 printable ASCII bytes.
+  std::string surface = "tarmac";           // A catalogue name.
+  int64_t run_id = 0;                       // 0: none.
+  EndReason end_reason = EndReason::kNone;  // kNone: the lap had not ended.
+  double lap_time_s = 0.0;                  // On kGoal: the time at the line; else 0.
+  TraceTable trace;  // Columns as the proto's Trace names for a lap; see RecordedLap.
+};
+
+// The lap as the store keeps it, its statistics computed here (as an evaluate job's laps, by
+// SummariseLaps), never taken from the client. The trace needs x_m, y_m, speed_mps, sideslip_rad
+// and time_s (strictly increasing, first >= 0), 2 to kMaxRecordedLapRows rows of finite values,
+// and no column the lap trace does not name (or named twice); s_m and offset_m are projected
+// from x_m, y_m onto the track's centreline (replacing given ones), and every row lies within
+// 10 m of the track's edges. On kGoal, lap_time_s lies within the last step and the trace
+// covers the lap (97% of a closed track's length; the last 3% of an open one reached).
+// INVALID_ARGUMENT naming the field ("lap.trace.columns[2]", "lap.lap_time_s", ...) otherwise.
+constexpr int kMaxRecordedLapRows = 20000;
+StatusOr<LapRecord> RecordedLap(const RecordedLapInput& input);
+
 // A stored plan as a tracking reference. NOT_FOUND when there is no such plan.
 StatusOr<std::shared_ptr<const Reference>> ReferenceFromStoredPlan(Store& store, int64_t plan_id);
 

@@ -3,6 +3,7 @@
 #include <cstdlib>
 
 #include "server/api.h"
+#include "server/job_bodies.h"
 #include "server/services.h"
 
 namespace driftlab {
@@ -88,8 +89,78 @@ class LapServiceImpl final : public pb::LapService::CallbackService {
     reactor->Finish(ToGrpc(List(*req, resp)));
     return reactor;
   }
+  grpc::ServerUnaryReactor* CreateLap(grpc::CallbackServerContext* ctx,
+                                      const pb::CreateLapRequest* req, pb::Lap* resp) override {
+    auto* reactor = ctx->DefaultReactor();
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
+    reactor->Finish(ToGrpc(Create(req->lap(), caller, resp), "lap"));
+    return reactor;
+  }
 
  private:
+  // Converts the request into a RecordedLapInput (the server's checks and statistics are
+  // RecordedLap's) and stores the lap.
+  Status Create(const pb::Lap& lap, const Principal& caller, pb::Lap* resp) {
+    RecordedLapInput in;
+    pb::TrackSource source;
+    source.set_track(lap.track().rfind("tracks/", 0) == 0 ? lap.track() : "tracks/" + lap.track());
+    StatusOr<TrackInput> track = TrackFrom(source, "lap");
+    if (!track.ok()) return track.status().WithField("lap.track");
+    in.track = track->track;
+    in.track_label = track->label;
+    in.method = lap.method();
+    StatusOr<Surface> surface = SurfaceFrom(lap.surface(), "lap.surface", Surface());
+    if (!surface.ok()) return surface.status();
+    in.surface = surface->name;
+    StatusOr<int64_t> run = ParseOptionalId(lap.run(), "runs", "lap.run");
+    if (!run.ok()) return run.status();
+    if (*run != 0) {
+      StatusOr<RunRecord> r = env_->store->GetRun(*run);
+      if (!r.ok()) return r.status().WithField("lap.run");
+      StatusOr<JobRecord> job = env_->store->GetJob(r->job_id, /*with_request=*/false);
+      if (!job.ok()) return job.status();
+      if (Status s = MayActOn(caller, job->principal, lap.run(), "saving a lap to"); !s.ok())
+        return s;
+      in.run_id = *run;
+    }
+    switch (lap.end_reason()) {
+      case pb::END_REASON_UNSPECIFIED:
+        in.end_reason = EndReason::kNone;
+        break;
+      case pb::END_REASON_COLLISION:
+        in.end_reason = EndReason::kCollision;
+        break;
+      case pb::END_REASON_ROLLOVER:
+        in.end_reason = EndReason::kRollover;
+        break;
+      case pb::END_REASON_U_TURN:
+        in.end_reason = EndReason::kUTurn;
+        break;
+      case pb::END_REASON_GOAL:
+        in.end_reason = EndReason::kGoal;
+        break;
+      case pb::END_REASON_MAX_STEPS:
+        in.end_reason = EndReason::kMaxSteps;
+        break;
+      default:
+        return Status::InvalidArgument("is not an end reason of a driven lap")
+            .WithField("lap.end_reason");
+    }
+    in.lap_time_s = lap.lap_time_s();
+    in.trace.columns.assign(lap.trace().columns().begin(), lap.trace().columns().end());
+    in.trace.rows = lap.trace().rows();
+    in.trace.values.assign(lap.trace().values().begin(), lap.trace().values().end());
+    StatusOr<LapRecord> rec = RecordedLap(in);
+    if (!rec.ok()) return rec.status();
+    StatusOr<int64_t> id = env_->store->PutLap(*rec);
+    if (!id.ok()) return id.status();
+    rec->id = *id;
+    rec->trace = TraceTable();
+    ToProto(*rec, resp);
+    return Status::Ok();
+  }
+
   Status List(const pb::ListLapsRequest& req, pb::ListLapsResponse* resp) {
     StatusOr<int> size = PageSize(req.page_size(), 100);
     if (!size.ok()) return size.status();

@@ -54,7 +54,8 @@ extern const char* const kServiceNames[8];
 grpc::Status Authenticate(const ServiceEnv& env, const grpc::CallbackServerContext& ctx,
                           const google::protobuf::Descriptor* request_type, Principal* caller);
 // Every string of `request` at most 256 bytes (a track CSV 8 MiB), every repeated field at most
-// 65536 elements: else INVALID_ARGUMENT naming the field path and its limit.
+// 65536 elements (a trace's values 640000): else INVALID_ARGUMENT naming the field path and its
+// limit.
 Status CheckRequestBounds(const google::protobuf::Message& request);
 // Authenticate, then CheckRequestBounds.
 grpc::Status Admit(const ServiceEnv& env, const grpc::CallbackServerContext& ctx,

@@ -167,6 +167,10 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
     copy(batch.sideslip_rad, resp->mutable_sideslip_rad());
     copy(batch.time_s, resp->mutable_time_s());
     copy(batch.final_observations, resp->mutable_final_observations());
+    copy(batch.reward_parts, resp->mutable_reward_terms());
+    copy(batch.x_m, resp->mutable_x_m());
+    copy(batch.y_m, resp->mutable_y_m());
+    copy(batch.yaw_rad, resp->mutable_yaw_rad());
     const size_t n = batch.rewards.size();
     resp->mutable_terminated()->Resize(static_cast<int>(n), false);
     resp->mutable_truncated()->Resize(static_cast<int>(n), false);
@@ -198,6 +202,7 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
     out->set_track_length_m(info.track_length_m);
     out->set_surface("surfaces/" + info.surface);
     out->set_principal(info.principal);
+    for (const char* n : kRewardPartNames) out->add_reward_term_names(n);
   }
 
   Status Create(const pb::SessionConfig& config, const Principal& caller, pb::Session* resp) {

@@ -68,6 +68,32 @@ TEST(RewardTest, Cai2020Preset) {
   EXPECT_EQ(EndReward(c, EndReason::kCollision, 3.0, 30.0), 0.0);
 }
 
+// The parts served as reward terms (StepSessionResponse.reward_terms) sum to the total, for both
+// presets, below and above their speed thresholds; Cai's has no speed part.
+TEST(RewardTest, RewardPartsSumToTheTotal) {
+  for (const RewardConfig::Preset preset :
+       {RewardConfig::Preset::kPaper, RewardConfig::Preset::kCai2020}) {
+    const RewardConfig c = RewardConfig::ForPreset(preset);
+    for (const double speed : {3.0, 10.0}) {
+      RewardTerms t = InstantReward(c, -2.0, DegToRad(20), DegToRad(10), 3.0, speed);
+      t.end = EndReward(c, EndReason::kCollision, 4.0, 30.0);
+      t.total = t.instant + t.end;
+      double parts[kRewardParts];
+      RewardParts(c, t, parts);
+      EXPECT_NEAR(parts[0] + parts[1] + parts[2] + parts[3] + parts[4], t.total, 1e-9) << speed;
+      EXPECT_EQ(parts[4], t.end);
+      if (preset == RewardConfig::Preset::kCai2020) {
+        EXPECT_EQ(parts[3], 0.0);
+        EXPECT_NEAR(parts[0], (speed < 6 ? 0.5 : 1.0) * speed * 40 * std::exp(-1.0), 1e-12);
+      } else {
+        EXPECT_NEAR(parts[0], (speed < 5 ? 0.5 : 1.0) * 20 * std::exp(-4.0 / 8), 1e-12);
+      }
+    }
+  }
+  EXPECT_STREQ(kRewardPartNames[0], "lateral");
+  EXPECT_STREQ(kRewardPartNames[4], "end");
+}
+
 TEST(RewardTest, EndRewardWorkedExampleAndPenalty) {
   RewardConfig c;
   c.k6 = 500000;  // The paper's worked example: T_total 46 s, lap 50 s.

@@ -60,6 +60,29 @@ Status RewardConfig::IsValid() const {
   return Status::Ok();
 }
 
+namespace {
+// Cai et al. 2020's weights of the lateral, heading and sideslip terms.
+constexpr double kCaiWeights[3] = {40.0, 40.0, 20.0};
+}  // namespace
+
+const char* const kRewardPartNames[kRewardParts] = {"lateral", "heading", "sideslip", "speed",
+                                                    "end"};
+
+void RewardParts(const RewardConfig& c, const RewardTerms& t, double* parts) {
+  if (c.preset == RewardConfig::Preset::kCai2020) {
+    parts[0] = t.scale * kCaiWeights[0] * t.lateral;
+    parts[1] = t.scale * kCaiWeights[1] * t.heading;
+    parts[2] = t.scale * kCaiWeights[2] * t.sideslip;
+    parts[3] = 0.0;
+  } else {
+    parts[0] = t.scale * c.weight_lateral * t.lateral;
+    parts[1] = t.scale * c.weight_heading * t.heading;
+    parts[2] = t.scale * c.weight_sideslip * t.sideslip;
+    parts[3] = t.scale * c.weight_speed * t.speed;
+  }
+  parts[4] = t.end;
+}
+
 RewardTerms InstantReward(const RewardConfig& c, double e_y, double e_psi, double e_beta,
                           double e_v, double speed) {
   RewardTerms t;
@@ -69,8 +92,13 @@ RewardTerms InstantReward(const RewardConfig& c, double e_y, double e_psi, doubl
     t.lateral = std::exp(-0.5 * std::abs(e_y));
     t.heading = std::exp(-0.1 * std::abs(psi_deg));
     t.sideslip = std::exp(-0.1 * std::abs(beta_deg));
-    t.instant = speed * (40 * t.lateral + 40 * t.heading + 20 * t.sideslip);
-    if (speed < c.cai_half_speed_mps) t.instant *= 0.5;
+    t.instant = speed * (kCaiWeights[0] * t.lateral + kCaiWeights[1] * t.heading +
+                         kCaiWeights[2] * t.sideslip);
+    t.scale = speed;
+    if (speed < c.cai_half_speed_mps) {
+      t.instant *= 0.5;
+      t.scale *= 0.5;
+    }
   } else {
     t.lateral = std::exp(-e_y * e_y / c.k1_m2);
     t.heading = 2 * std::exp(-psi_deg * psi_deg / c.k2_deg2) - 1;
@@ -78,7 +106,10 @@ RewardTerms InstantReward(const RewardConfig& c, double e_y, double e_psi, doubl
     t.speed = std::exp(-e_v * e_v / c.k3_m2ps2);
     t.instant = c.weight_lateral * t.lateral + c.weight_heading * t.heading +
                 c.weight_sideslip * t.sideslip + c.weight_speed * t.speed;
-    if (std::abs(speed) < c.speed_threshold_mps) t.instant *= c.speed_discount;
+    if (std::abs(speed) < c.speed_threshold_mps) {
+      t.instant *= c.speed_discount;
+      t.scale = c.speed_discount;
+    }
   }
   t.total = t.instant;
   return t;

@@ -76,7 +76,17 @@ struct RewardTerms {
   double instant = 0.0;   // R*_instant after the speed discount (or Cai's reward).
   double end = 0.0;       // R_end, non-zero on the last step only.
   double total = 0.0;     // instant + end.
+  // The factor on the weighted terms: K below the speed threshold, else 1 (paper); the speed v,
+  // halved below cai_half_speed_mps (Cai).
+  double scale = 1.0;
 };
+
+// A step's reward in parts, in reward units, that sum to RewardTerms::total (up to rounding):
+// each instant term times its weight and RewardTerms::scale, then the end reward. Names, in
+// order, are kRewardPartNames (Cai's reward has no speed term: its part is 0).
+constexpr int kRewardParts = 5;
+extern const char* const kRewardPartNames[kRewardParts];  // lateral heading sideslip speed end
+void RewardParts(const RewardConfig& config, const RewardTerms& terms, double* parts);
 
 // Instant reward for tracking errors e_y (m), e_psi, e_beta (rad, any range: wrapped), e_v (m/s)
 // at `speed_mps`.

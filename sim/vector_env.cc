@@ -135,10 +135,12 @@ Status VectorEnv::Step(const double* actions, size_t count, StepBatch* out) {
   const size_t obs_dim = static_cast<size_t>(observation_spec().size());
   out->obs_dim = static_cast<int>(obs_dim);
   out->observations.resize(n * obs_dim);
-  for (std::vector<double>* v : {&out->rewards, &out->lap_time_s, &out->progress_m, &out->speed_mps,
-                                 &out->sideslip_rad, &out->time_s}) {
+  for (std::vector<double>* v :
+       {&out->rewards, &out->lap_time_s, &out->progress_m, &out->speed_mps, &out->sideslip_rad,
+        &out->time_s, &out->x_m, &out->y_m, &out->yaw_rad}) {
     v->resize(n);
   }
+  out->reward_parts.resize(n * kRewardParts);
   out->terminated.resize(n);
   out->truncated.resize(n);
   out->end_reasons.resize(n);
@@ -161,6 +163,10 @@ Status VectorEnv::Step(const double* actions, size_t count, StepBatch* out) {
     out->speed_mps[e] = r.info.speed_mps;
     out->sideslip_rad[e] = r.info.sideslip_rad;
     out->time_s[e] = r.info.time_s;
+    out->x_m[e] = r.info.x_m;
+    out->y_m[e] = r.info.y_m;
+    out->yaw_rad[e] = r.info.yaw_rad;
+    RewardParts(env.config().reward, r.info.reward, out->reward_parts.data() + e * kRewardParts);
     const std::vector<double>* next = &r.observation;
     if (r.terminated || r.truncated) {
       if (s.auto_reset) {

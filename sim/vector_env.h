@@ -38,6 +38,9 @@ struct StepBatch {
   int obs_dim = 0;
   std::vector<double> observations;  // After the step; with auto-reset, the new episode's first.
   std::vector<double> rewards, lap_time_s, progress_m, speed_mps, sideslip_rad, time_s;
+  std::vector<double> x_m, y_m, yaw_rad;  // The car's pose after the step (track frame).
+  // Each env's RewardParts (sim/reward.h), row-major [num_envs][kRewardParts].
+  std::vector<double> reward_parts;
   std::vector<uint8_t> terminated, truncated;  // 0 or 1.
   std::vector<EndReason> end_reasons;
   // With auto_reset: the last observation of each env whose episode ended in this step, in env

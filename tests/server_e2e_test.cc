@@ -701,6 +701,230 @@ TEST_F(ServerTest, SessionStepsMatchALocalEnvAndBatchesWork) {
   }
 }
 
+// The reward terms of a step: recomputed here from the observation's tracking errors and the
+// speed with the paper's weights (docs/env.md), and summing to the step's reward; the end term
+// is the paper's failure penalty on a crash.
+TEST_F(ServerTest, StepRewardTermsRecomputeAndSumToTheReward) {
+  StartServer();
+  pb::CreateSessionRequest c = SessionOn("tracks/senato");
+  c.mutable_session()->mutable_config()->set_num_envs(2);
+  pb::Session sess;
+  ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::CreateSession, c, &sess).ok());
+  const std::vector<std::string> names(sess.reward_term_names().begin(),
+                                       sess.reward_term_names().end());
+  ASSERT_EQ(names, (std::vector<std::string>{"lateral", "heading", "sideslip", "speed", "end"}));
+  pb::ResetSessionRequest reset;
+  reset.set_session(sess.name());
+  pb::ResetSessionResponse rr;
+  ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::ResetSession, reset, &rr).ok());
+  const double kDeg = 180.0 / M_PI;
+  bool ended = false;
+  for (int step = 0; step < 400 && !ended; ++step) {
+    pb::StepSessionRequest s;
+    s.set_session(sess.name());
+    // Env 0 drives straight on; env 1 steers hard left at full throttle and crashes.
+    s.add_actions(0.0);
+    s.add_actions(0.7);
+    s.add_actions(0.8);
+    s.add_actions(1.0);
+    pb::StepSessionResponse r;
+    grpc::Status st = Call(*stubs_->sessions, &SessionStub::StepSession, s, &r);
+    ASSERT_TRUE(st.ok()) << st.error_message();
+    ASSERT_EQ(r.reward_terms_size(), 2 * 5);
+    ASSERT_EQ(r.x_m_size(), 2);
+    for (int e = 0; e < 2; ++e) {
+      const double* o = r.observations().data() + e * r.obs_dim();
+      const double* t = r.reward_terms().data() + e * 5;
+      const double k = std::abs(r.speed_mps(e)) < 5.0 ? 0.5 : 1.0;  // K below 5 m/s.
+      const double psi = o[2] * kDeg, beta = o[4] * kDeg;
+      EXPECT_NEAR(t[0], k * 20 * std::exp(-o[0] * o[0] / 8.0), 1e-9) << step;
+      EXPECT_NEAR(t[1], k * 40 * (2 * std::exp(-psi * psi / 3200.0) - 1), 1e-9) << step;
+      EXPECT_NEAR(t[2], k * 20 * (2 * std::exp(-beta * beta / 3200.0) - 1), 1e-9) << step;
+      EXPECT_NEAR(t[3], k * 40 * std::exp(-o[6] * o[6] / 5.0), 1e-9) << step;
+      const bool failed = r.end_reasons(e) == pb::END_REASON_COLLISION ||
+                          r.end_reasons(e) == pb::END_REASON_ROLLOVER ||
+                          r.end_reasons(e) == pb::END_REASON_U_TURN;
+      EXPECT_NEAR(t[4], failed ? -1e5 * std::exp(-0.05 * r.time_s(e)) : 0.0, 1e-6) << step;
+      EXPECT_NEAR(t[0] + t[1] + t[2] + t[3] + t[4], r.rewards(e),
+                  1e-9 * (1 + std::abs(r.rewards(e))))
+          << step;
+      if (r.terminated(e) || r.truncated(e)) {
+        EXPECT_EQ(e, 1) << "the straight-on env ended at step " << step;
+        EXPECT_TRUE(failed) << r.end_reasons(e);
+        ended = true;
+      }
+    }
+  }
+  EXPECT_TRUE(ended) << "the hard-left env never crashed";
+}
+
+// A lap driven in a session and saved with CreateLap: its statistics are the server's,
+// recomputed here from a local twin env's step infos; it lists and reads back with the server's
+// s_m and offset_m; bad traces name their field; the call needs the run scope (security test).
+TEST_F(ServerTest, ALapDrivenInASessionIsSavedWithTheServersStatistics) {
+  StartServer();
+  pb::Session sess;
+  ASSERT_TRUE(
+      Call(*stubs_->sessions, &SessionStub::CreateSession, SessionOn("tracks/senato"), &sess).ok());
+  pb::ResetSessionRequest reset;
+  reset.set_session(sess.name());
+  pb::ResetSessionResponse rr;
+  ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::ResetSession, reset, &rr).ok());
+  StatusOr<Track> track = LoadBuiltinTrack("senato");
+  ASSERT_TRUE(track.ok());
+  auto tr = std::make_shared<Track>(std::move(track).value());
+  auto ref = std::make_shared<Reference>(*Reference::Centreline(*tr, SpeedProfileOptions()));
+  EnvConfig local_config = TrainerConfig::ForPreset(TrainingPreset::kMltTgrl).env;
+  local_config.random_start = false;
+  auto local = DriftEnv::Create(tr, ref, local_config);
+  ASSERT_TRUE(local.ok());
+  std::vector<double> obs;
+  (*local)->Reset(1, &obs);
+  std::vector<StepInfo> infos;
+  std::vector<double> x, y, speed, beta, time, heading, yaw;
+  pb::EndReason end = pb::END_REASON_UNSPECIFIED;
+  for (int step = 0; step < 120; ++step) {
+    const double a[2] = {0.05 * std::sin(0.1 * step), 0.8};
+    pb::StepSessionRequest s;
+    s.set_session(sess.name());
+    s.add_actions(a[0]);
+    s.add_actions(a[1]);
+    pb::StepSessionResponse r;
+    ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::StepSession, s, &r).ok());
+    StepResult lr;
+    ASSERT_TRUE((*local)->Step(a, 2, &lr).ok());
+    infos.push_back(lr.info);
+    ASSERT_EQ(r.x_m(0), lr.info.x_m);
+    ASSERT_EQ(r.y_m(0), lr.info.y_m);
+    ASSERT_EQ(r.yaw_rad(0), lr.info.yaw_rad);
+    x.push_back(r.x_m(0));
+    y.push_back(r.y_m(0));
+    yaw.push_back(r.yaw_rad(0));
+    speed.push_back(r.speed_mps(0));
+    beta.push_back(r.sideslip_rad(0));
+    time.push_back(r.time_s(0));
+    heading.push_back(r.observations(2));  // e_psi_rad.
+    end = r.end_reasons(0);
+    if (r.terminated(0) || r.truncated(0)) break;
+  }
+  ASSERT_GT(infos.size(), 10u);
+  pb::CreateLapRequest req;
+  pb::Lap* lap = req.mutable_lap();
+  lap->set_track("tracks/senato");
+  lap->set_method("python:e2e-test");
+  lap->set_end_reason(end);
+  pb::Trace* trace = lap->mutable_trace();
+  trace->set_rows(static_cast<int>(x.size()));
+  auto add = [&](const char* name, const std::vector<double>& v) {
+    trace->add_columns(name);
+    trace->mutable_values()->Add(v.begin(), v.end());
+  };
+  add("time_s", time);
+  add("x_m", x);
+  add("y_m", y);
+  add("yaw_rad", yaw);
+  add("speed_mps", speed);
+  add("sideslip_rad", beta);
+  add("heading_error_rad", heading);
+  pb::Lap made;
+  {
+    grpc::Status st = Call(*stubs_->laps, &LapStub::CreateLap, req, &made);
+    ASSERT_TRUE(st.ok()) << st.error_message();
+  }
+  EXPECT_EQ(made.name().rfind("laps/", 0), 0u);
+  EXPECT_EQ(made.method(), "python:e2e-test");
+  EXPECT_EQ(made.track(), "senato");
+  EXPECT_EQ(made.surface(), "surfaces/tarmac");
+  EXPECT_FALSE(made.completed());
+  EXPECT_EQ(made.trace().rows(), 0);  // Without its trace.
+  // The paper's columns from the local env's infos (row 0 carries no duration).
+  double speed_max = 0, beta_max = 0, yaw_max = 0, off_max = 0, t_sum = 0, v_int = 0, yaw_int = 0,
+         off_int = 0;
+  for (size_t i = 0; i < infos.size(); ++i) {
+    const StepInfo& st = infos[i];
+    speed_max = std::max(speed_max, st.speed_mps);
+    beta_max = std::max(beta_max, std::abs(st.sideslip_rad) * 180 / M_PI);
+    yaw_max = std::max(yaw_max, std::abs(st.heading_error_rad) * 180 / M_PI);
+    if (std::abs(st.centreline_offset_m) > std::abs(off_max)) off_max = st.centreline_offset_m;
+    if (i == 0) continue;
+    const double dt = st.time_s - infos[i - 1].time_s;
+    t_sum += dt;
+    v_int += dt * st.speed_mps;
+    yaw_int += dt * std::abs(st.heading_error_rad) * 180 / M_PI;
+    off_int += dt * st.centreline_offset_m;
+  }
+  const pb::LapStatistics& got = made.statistics();
+  EXPECT_NEAR(got.speed_max_mps(), speed_max, 1e-9);
+  EXPECT_NEAR(got.speed_avg_mps(), v_int / t_sum, 1e-9);
+  EXPECT_NEAR(got.sideslip_max_deg(), beta_max, 1e-9);
+  EXPECT_NEAR(got.yaw_error_max_deg(), yaw_max, 1e-6);
+  EXPECT_NEAR(got.yaw_error_avg_deg(), yaw_int / t_sum, 1e-6);
+  EXPECT_NEAR(got.offset_max_m(), off_max, 1e-6);
+  EXPECT_NEAR(got.offset_avg_m(), off_int / t_sum, 1e-6);
+  {
+    pb::ListLapsRequest l;
+    l.set_method("python:e2e-test");
+    pb::ListLapsResponse list;
+    ASSERT_TRUE(Call(*stubs_->laps, &LapStub::ListLaps, l, &list).ok());
+    ASSERT_EQ(list.laps_size(), 1);
+    EXPECT_EQ(list.laps(0).name(), made.name());
+    pb::GetLapRequest g;
+    g.set_name(made.name());
+    pb::Lap full;
+    ASSERT_TRUE(Call(*stubs_->laps, &LapStub::GetLap, g, &full).ok());
+    ASSERT_EQ(full.trace().rows(), static_cast<int>(infos.size()));
+    ASSERT_EQ(full.trace().columns(0), "s_m");
+    ASSERT_EQ(full.trace().columns(1), "offset_m");
+    const int rows = full.trace().rows();
+    for (int i = 0; i < rows; ++i) {
+      EXPECT_NEAR(full.trace().values(i), infos[i].track_s_m, 1e-6) << i;
+      EXPECT_NEAR(full.trace().values(rows + i), infos[i].centreline_offset_m, 1e-6) << i;
+    }
+  }
+  // Bad laps name their field.
+  auto refused = [&](const std::function<void(pb::Lap*)>& spoil, const std::string& field) {
+    pb::CreateLapRequest bad = req;
+    spoil(bad.mutable_lap());
+    pb::Lap out;
+    ExpectBadField(Call(*stubs_->laps, &LapStub::CreateLap, bad, &out), field, field);
+  };
+  refused([](pb::Lap* l) { l->set_method(""); }, "lap.method");
+  refused([](pb::Lap* l) { l->set_method(std::string(65, 'm')); }, "lap.method");
+  refused([](pb::Lap* l) { l->set_track(""); }, "lap.track");
+  refused([](pb::Lap* l) { l->mutable_trace()->set_columns(3, "wobble"); }, "lap.trace.columns[3]");
+  refused([](pb::Lap* l) { l->mutable_trace()->set_columns(3, "x_m"); }, "lap.trace.columns[3]");
+  refused([](pb::Lap* l) { l->mutable_trace()->set_values(5, std::nan("")); }, "lap.trace.values");
+  refused([](pb::Lap* l) { l->mutable_trace()->set_values(1, -1.0); }, "lap.trace.values");
+  refused([](pb::Lap* l) { l->mutable_trace()->set_rows(1); }, "lap.trace.rows");
+  refused([](pb::Lap* l) { l->mutable_trace()->mutable_values()->RemoveLast(); },
+          "lap.trace.values");
+  refused(
+      [&](pb::Lap* l) {  // x_m moved 1 km off the track.
+        for (size_t i = 0; i < x.size(); ++i)
+          l->mutable_trace()->set_values(static_cast<int>(x.size() + i), x[i] + 1000);
+      },
+      "lap.trace.values");
+  refused(
+      [](pb::Lap* l) {  // A GOAL that covers a few metres.
+        l->set_end_reason(pb::END_REASON_GOAL);
+        l->set_lap_time_s(l->trace().values(l->trace().rows() - 1));
+      },
+      "lap.end_reason");
+  refused([](pb::Lap* l) { l->set_lap_time_s(30); }, "lap.lap_time_s");
+  refused([](pb::Lap* l) { l->set_end_reason(pb::END_REASON_NOT_CONVERGED); }, "lap.end_reason");
+  refused([](pb::Lap* l) { l->set_run("runs/x"); }, "lap.run");
+  for (const char* missing : {"tracks/nowhere", "runs/999"}) {
+    pb::CreateLapRequest bad = req;
+    if (missing[0] == 't')
+      bad.mutable_lap()->set_track(missing);
+    else
+      bad.mutable_lap()->set_run(missing);
+    pb::Lap out;
+    EXPECT_EQ(Call(*stubs_->laps, &LapStub::CreateLap, bad, &out).error_code(), kNotFound)
+        << missing;
+  }
+}
+
 // StreamSession: the same resets and steps over one stream give bit-identical answers to the unary
 // calls on a twin session; a bad request is answered in-band and the stream goes on.
 TEST_F(ServerTest, StreamSessionMatchesUnaryCallsAndErrorsAreInBand) {

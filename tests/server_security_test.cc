@@ -578,6 +578,19 @@ TEST(ServerOptionsTest, ANonLoopbackListenWantsTlsAndTokensOrInsecure) {
   EXPECT_NE(o.IsValid().message().find("both --tls-cert and --tls-key"), std::string::npos);
 }
 
+// A saved lap's trace may be long (CreateLap: up to 20000 rows): its values have their own limit.
+TEST(RequestBoundsTest, ATraceMayHoldALongLapButNotMore) {
+  pb::CreateLapRequest lap;
+  lap.mutable_lap()->mutable_trace()->mutable_values()->Resize(20000 * 6, 0.0);
+  EXPECT_TRUE(CheckRequestBounds(lap).ok()) << CheckRequestBounds(lap).message();
+  lap.mutable_lap()->mutable_trace()->mutable_values()->Resize(20000 * 32 + 1, 0.0);
+  Status s = CheckRequestBounds(lap);
+  EXPECT_EQ(s.message(), "lap.trace.values: 640001 elements; the limit is 640000");
+  pb::StepSessionRequest step;
+  step.mutable_actions()->Resize(65537, 0.0);
+  EXPECT_EQ(CheckRequestBounds(step).message(), "actions: 65537 elements; the limit is 65536");
+}
+
 TEST(TlsFilesTest, ErrorsNameTheFlagAndTheFile) {
   const auto& d = CertDir();
   EXPECT_TRUE(LoadTlsFiles((d / "server.crt").string(), (d / "server.key").string(), "").ok());

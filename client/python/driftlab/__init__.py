@@ -15,6 +15,7 @@ python3-numpy.
 from driftlab.client import (Client, Job, JobEvent, Lap, Plan, Run, RpcStatus, Session, Surface,
                              View, job_state_name, resource_name)
 from driftlab.env import Box, RemoteEnv, VectorRemoteEnv
+from driftlab.adapters import register_gymnasium as _register_gymnasium
 from driftlab.errors import (DriftlabError, FailedPrecondition, FieldViolation, InvalidArgument,
                              JobFailed, NotFound, PermissionDenied, ResourceExhausted,
                              Unauthenticated, Unavailable)
@@ -25,3 +26,6 @@ __all__ = [
     "FieldViolation", "InvalidArgument", "NotFound", "FailedPrecondition", "ResourceExhausted",
     "Unavailable", "Unauthenticated", "PermissionDenied", "JobFailed",
 ]
+
+# gymnasium.make("driftlab/Drift-v0", ...) when gymnasium is importable (driftlab.adapters).
+_register_gymnasium()

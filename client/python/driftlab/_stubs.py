@@ -8,8 +8,9 @@ import sys
 _here = os.path.dirname(os.path.abspath(__file__))
 _candidates = [
     os.environ.get("DRIFTLAB_PY_STUBS", ""),
-    os.path.join(_here, "..", "..", "..", "build", "python"),
-    os.path.join(_here, "_generated"),  # installed by the Debian package (deploy/CMakeLists.txt)
+    # Installed: by pip (client/python/setup.py) or the Debian package (deploy/CMakeLists.txt).
+    os.path.join(_here, "_generated"),
+    os.path.join(_here, "..", "..", "..", "build", "python"),  # The source tree, after a build.
 ]
 for _dir in _candidates:
     if _dir and os.path.isfile(os.path.join(_dir, "driftlab_pb2.py")):

@@ -726,6 +726,42 @@ class Client:
         _set_optional(req, max_lap_time_s=max_lap_time_s)
         return self._list(self.lap_service.ListLaps, req, "laps", limit, Lap)
 
+    def save_lap(self, trace, track: Optional[str] = None, method: str = "python",
+                 end_reason: Optional[Union[str, int]] = None,
+                 lap_time_s: Optional[float] = None, run: Optional[Ref] = None,
+                 surface: Optional[Ref] = None) -> Lap:
+        """Stores a lap driven here (LapService.CreateLap) and returns it, without its trace;
+        it lists with list_laps like the server's own. trace: a LapRecord (env.record_lap,
+        env.LapRecorder), whose track, surface, end_reason and lap_time_s are the defaults, or
+        {column: values} with at least x_m, y_m, speed_mps, sideslip_rad, time_s (the columns
+        Trace names for a lap). track: a built-in track ("senato"). method: how it was driven,
+        1 to 64 printable bytes ("python:my-policy"). end_reason: "goal", "collision", ...
+        (None: the lap had not ended); lap_time_s: the time at the line on "goal". The server
+        computes s_m, offset_m, completed and the statistics itself (docs/server.md)."""
+        columns = trace
+        if hasattr(trace, "columns") and not isinstance(trace, dict):
+            columns = trace.columns
+            track = track if track is not None else trace.track
+            surface = surface if surface is not None else trace.surface
+            end_reason = end_reason if end_reason is not None else trace.end_reason
+            lap_time_s = lap_time_s if lap_time_s is not None else trace.lap_time_s
+        if not track:
+            raise ValueError("save_lap needs a track (a built-in track's name, e.g. 'senato')")
+        arrays = {str(k): np.asarray(v, dtype=np.float64).ravel() for k, v in columns.items()}
+        rows = {len(v) for v in arrays.values()}
+        if len(rows) > 1:
+            raise ValueError("save_lap: the trace's columns differ in length: " +
+                             ", ".join(f"{k} {len(v)}" for k, v in arrays.items()))
+        msg = pb.Trace(columns=list(arrays), rows=rows.pop() if rows else 0)
+        msg.values.extend(np.concatenate(list(arrays.values())).tolist() if arrays else [])
+        lap = pb.Lap(track=bare_name(track), method=method, trace=msg,
+                     run=resource_name("runs", run), surface=resource_name("surfaces", surface),
+                     lap_time_s=float(lap_time_s or 0.0),
+                     end_reason=enum_number(pb.EndReason.DESCRIPTOR,
+                                            end_reason if end_reason not in (None, "none")
+                                            else 0, "lap.end_reason"))
+        return Lap(self.call(self.lap_service.CreateLap, pb.CreateLapRequest(lap=lap)))
+
     # ----- tracks, sessions, the server ---------------------------------------------------------
 
     def get_track(self, track: Ref) -> View:

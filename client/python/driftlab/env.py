@@ -205,7 +205,7 @@ class StepBatch:
 
     __slots__ = ("observations", "rewards", "terminated", "truncated", "end_reasons",
                  "lap_time_s", "progress_m", "speed_mps", "sideslip_rad", "time_s",
-                 "final_observations")
+                 "final_observations", "reward_terms", "x_m", "y_m", "yaw_rad")
 
     def __init__(self, buf, obs_dim: int):
         f = _fields(buf)
@@ -221,6 +221,12 @@ class StepBatch:
         self.sideslip_rad = _doubles(buf, get(9, ()))
         self.time_s = _doubles(buf, get(10, ()))
         self.final_observations = _doubles(buf, get(11, ())).reshape(-1, obs_dim)
+        # [num_envs, len(Session.reward_term_names)]: each env's reward in parts.
+        n = len(self.rewards)
+        self.reward_terms = _doubles(buf, get(13, ())).reshape(n, -1) if n else np.zeros((0, 0))
+        self.x_m = _doubles(buf, get(14, ()))
+        self.y_m = _doubles(buf, get(15, ()))
+        self.yaw_rad = _doubles(buf, get(16, ()))
 
 
 _F64 = struct.Struct("<d")
@@ -233,12 +239,54 @@ _INFO_DOUBLES = {6: "lap_time_s", 7: "progress_m", 8: "speed_mps", 9: "sideslip_
 _ONE_ENV_TAIL = struct.Struct("<2sd2s?2s?2sB2sd2sd2sd2sd2sd")
 _ONE_ENV_TAGS = (b"\x12\x08", b"\x1a\x01", b"\x22\x01", b"\x2a\x01", b"\x32\x08", b"\x3a\x08",
                  b"\x42\x08", b"\x4a\x08", b"\x52\x08")
+# Field number -> info key of the one-env step's pose.
+_POSE_DOUBLES = {14: "x_m", 15: "y_m", 16: "yaw_rad"}
+# After that tail (without final_observations: RemoteEnv has no auto reset): obs_dim (a one-byte
+# varint), reward_terms (n doubles, packed), x_m, y_m, yaw_rad. By n: (struct, tags).
+_ONE_ENV_RESTS: Dict[int, Tuple[struct.Struct, tuple]] = {}
 
 
-def _decode_one(buf) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
+def _one_env_rest(n: int) -> Tuple[struct.Struct, tuple]:
+    rest = _ONE_ENV_RESTS.get(n)
+    if rest is None:
+        terms = f"2s{n}d" if n else ""
+        tags = ((b"\x6a" + bytes([8 * n]),) if n else ()) + (b"\x72\x08", b"\x7a\x08",
+                                                           b"\x82\x01\x08")
+        rest = struct.Struct(f"<BB{terms}2sd2sd3sd"), tags
+        _ONE_ENV_RESTS[n] = rest
+    return rest
+
+
+def _one_env_extras(buf, start: int, names, info: Dict[str, Any]) -> None:
+    """Adds reward_terms ({name: value}) and x_m, y_m, yaw_rad from the fields after time_s."""
+    n = len(names)
+    if n < 16:
+        rest, tags = _one_env_rest(n)
+        if len(buf) == start + rest.size:
+            # (0x60, obs_dim, [terms tag, *terms], x tag, x, y tag, y, yaw tag, yaw)
+            t = rest.unpack_from(buf, start)
+            k = 3 + n if n else 2  # The x_m tag.
+            if t[0] == 0x60 and t[1] < 0x80 and (not n or t[2] == tags[0]) \
+                    and t[k::2] == tags[-3:]:
+                info["reward_terms"] = dict(zip(names, t[3:3 + n]))
+                info["x_m"], info["y_m"], info["yaw_rad"] = t[k + 1], t[k + 3], t[k + 5]
+                return
+    _extras_from_fields(buf, _fields(buf, start), names, info)
+
+
+def _extras_from_fields(buf, fields, names, info: Dict[str, Any]) -> None:
+    terms = _doubles(buf, fields.get(13, ()))
+    info["reward_terms"] = dict(zip(names, terms.tolist())) if len(terms) == len(names) else {}
+    for number, key in _POSE_DOUBLES.items():
+        items = fields.get(number, ())
+        info[key] = float(_doubles(buf, items)[0]) if items else 0.0
+
+
+def _decode_one(buf, term_names=()) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
     """(obs, reward, terminated, truncated, info) of a one-env StepSessionResponse, read from
-    the wire bytes: one struct.unpack when the bytes have the layout the server writes, else a
-    general walk over the fields (_decode_one_fields)."""
+    the wire bytes: struct.unpack when the bytes have the layout the server writes, else a
+    general walk over the fields (_decode_one_fields). term_names: the session's
+    reward_term_names, the keys of info["reward_terms"]."""
     if buf and buf[0] == 0x0A:
         length, i = _varint(buf, 1)
         end = i + length
@@ -246,21 +294,24 @@ def _decode_one(buf) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
             t = _ONE_ENV_TAIL.unpack_from(buf, end)
             if t[0::2] == _ONE_ENV_TAGS:
                 obs = np.frombuffer(buf, dtype="<f8", count=length // 8, offset=i).copy()
-                return obs, t[1], t[3], t[5], {
-                    "end_reason": END_REASONS.get(t[7], "none"), "lap_time_s": t[9],
-                    "progress_m": t[11], "speed_mps": t[13], "sideslip_rad": t[15],
-                    "time_s": t[17]}
-    return _decode_one_fields(buf)
+                info = {"end_reason": END_REASONS.get(t[7], "none"), "lap_time_s": t[9],
+                        "progress_m": t[11], "speed_mps": t[13], "sideslip_rad": t[15],
+                        "time_s": t[17]}
+                _one_env_extras(buf, end + _ONE_ENV_TAIL.size, term_names, info)
+                return obs, t[1], t[3], t[5], info
+    return _decode_one_fields(buf, term_names)
 
 
-def _decode_one_fields(buf) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
+def _decode_one_fields(buf, term_names=()) -> Tuple[np.ndarray, float, bool, bool,
+                                                    Dict[str, Any]]:
     """_decode_one for any valid encoding (fields in any order, packed or not)."""
     obs = None
     reward = 0.0
     terminated = truncated = False
     info: Dict[str, Any] = {"end_reason": "none", "lap_time_s": 0.0, "progress_m": 0.0,
                             "speed_mps": 0.0, "sideslip_rad": 0.0, "time_s": 0.0}
-    for field, items in _fields(buf).items():
+    fields = _fields(buf)
+    for field, items in fields.items():
         if field == 1:
             obs = _doubles(buf, items)
         elif field == 2:
@@ -273,6 +324,7 @@ def _decode_one_fields(buf) -> Tuple[np.ndarray, float, bool, bool, Dict[str, An
             truncated = bool(_varints(buf, items)[0])
         elif field == 5:
             info["end_reason"] = END_REASONS.get(int(_varints(buf, items)[0]), "none")
+    _extras_from_fields(buf, fields, term_names, info)
     return (obs if obs is not None else np.zeros(0)), reward, terminated, truncated, info
 
 
@@ -484,6 +536,7 @@ class _Session:
         self.name = self.spec.name
         self.num_envs = self.spec.num_envs
         self.obs_dim = len(self.spec.observation_spec.low)
+        self.reward_term_names = tuple(self.spec.reward_term_names)
         self.closed = False
         try:
             self._transport = TRANSPORTS[transport](self.client, self.name)
@@ -578,8 +631,10 @@ class RemoteEnv(_gym.Env if _gym is not None else object):
     def step(self, action):
         """(obs float64 (obs_dim,), reward, terminated, truncated, info) with info end_reason
         ("none" while running, "goal", "collision", ...), lap_time_s, progress_m, speed_mps,
-        sideslip_rad, time_s."""
-        return _decode_one(self._s.step(action))
+        sideslip_rad, time_s, x_m, y_m, yaw_rad (the car's pose) and reward_terms: the reward
+        in parts, {"lateral", "heading", "sideslip", "speed", "end": value}, summing to the
+        reward (docs/env.md, "Reward terms")."""
+        return _decode_one(self._s.step(action), self._s.reward_term_names)
 
     def close(self):
         self._s.close()
@@ -632,7 +687,12 @@ class VectorRemoteEnv:
         ended = b.terminated | b.truncated
         info = {"end_reason": _end_reason_labels(b.end_reasons),
                 "lap_time_s": b.lap_time_s, "progress_m": b.progress_m,
-                "speed_mps": b.speed_mps, "sideslip_rad": b.sideslip_rad, "time_s": b.time_s}
+                "speed_mps": b.speed_mps, "sideslip_rad": b.sideslip_rad, "time_s": b.time_s,
+                "x_m": b.x_m, "y_m": b.y_m, "yaw_rad": b.yaw_rad}
+        names = self._s.reward_term_names
+        if b.reward_terms.shape[1:] == (len(names),):
+            # {name: [num_envs]}; an env's parts sum to its reward.
+            info["reward_terms"] = {n: b.reward_terms[:, k] for k, n in enumerate(names)}
         if ended.any():
             final = np.empty(self.num_envs, dtype=object)
             for k, i in enumerate(np.flatnonzero(ended)):
@@ -649,3 +709,82 @@ class VectorRemoteEnv:
             self._s.close()
         except Exception:
             pass
+
+
+# ----- laps driven from Python ------------------------------------------------------------------
+
+class LapRecord:
+    """A RemoteEnv episode as a lap for Client.save_lap: columns {name: float64 array} (time_s,
+    x_m, y_m, yaw_rad, speed_mps, sideslip_rad, progress_m, heading_error_rad, lateral_error_m,
+    reward; one row per step), track ("tracks/senato"; "" for an uploaded CSV, which the store
+    does not take), surface, end_reason ("none" while running, "goal", ...), lap_time_s (on
+    "goal") and episode_return."""
+
+    def __init__(self, columns, track, surface, end_reason, lap_time_s):
+        self.columns: Dict[str, np.ndarray] = columns
+        self.track: str = track
+        self.surface: str = surface
+        self.end_reason: str = end_reason
+        self.lap_time_s: float = lap_time_s
+        self.episode_return = float(columns["reward"].sum()) if "reward" in columns else 0.0
+
+    def __repr__(self):
+        rows = len(self.columns.get("time_s", ()))
+        return (f"LapRecord(track={self.track!r}, rows={rows}, end_reason={self.end_reason!r}, "
+                f"lap_time_s={self.lap_time_s:.3f})")
+
+
+class LapRecorder:
+    """Records a RemoteEnv's steps, from its observation and info, into a LapRecord:
+
+        rec = LapRecorder(env)
+        obs, info = env.reset(seed=1)
+        while True:
+            obs, reward, terminated, truncated, info = env.step(policy(obs))
+            rec.add(obs, reward, info)
+            if terminated or truncated:
+                break
+        client.save_lap(rec.record(), method="python:my-policy")
+    """
+
+    _INFO = ("time_s", "x_m", "y_m", "yaw_rad", "speed_mps", "sideslip_rad", "progress_m")
+
+    def __init__(self, env: "RemoteEnv"):
+        names = list(env.session.observation_spec.names)
+        self._psi = names.index("e_psi_rad")
+        self._ey = names.index("e_y_m")
+        config = env.session.message.config
+        self._track = config.track.track if config.track.WhichOneof("source") == "track" else ""
+        self._surface = env.surface
+        self._rows: Dict[str, list] = {k: [] for k in self._INFO + (
+            "heading_error_rad", "lateral_error_m", "reward")}
+        self._end_reason = "none"
+        self._lap_time_s = 0.0
+
+    def add(self, obs, reward: float, info: Dict[str, Any]) -> None:
+        """One step: what RemoteEnv.step returned."""
+        rows = self._rows
+        for key in self._INFO:
+            rows[key].append(float(info[key]))
+        rows["heading_error_rad"].append(float(obs[self._psi]))
+        rows["lateral_error_m"].append(float(obs[self._ey]))
+        rows["reward"].append(float(reward))
+        self._end_reason = info["end_reason"]
+        self._lap_time_s = float(info["lap_time_s"]) if self._end_reason == "goal" else 0.0
+
+    def record(self) -> LapRecord:
+        return LapRecord({k: np.asarray(v, dtype=np.float64) for k, v in self._rows.items()},
+                         self._track, self._surface, self._end_reason, self._lap_time_s)
+
+
+def record_lap(env: "RemoteEnv", policy, seed: Optional[int] = None,
+               max_steps: int = 100000) -> LapRecord:
+    """Drives one episode of `env` with policy(obs) -> action and records it (LapRecorder)."""
+    rec = LapRecorder(env)
+    obs, _ = env.reset(seed=seed)
+    for _ in range(max_steps):
+        obs, reward, terminated, truncated, info = env.step(policy(obs))
+        rec.add(obs, reward, info)
+        if terminated or truncated:
+            break
+    return rec.record()

@@ -116,6 +116,9 @@ def test_stream_and_unary_give_identical_results(client):
         for key in a[4]:
             if key == "final_observation":
                 assert all(np.array_equal(x, y) for x, y in zip(a[4][key], b[4][key]))
+            elif key == "reward_terms":  # {name: [num_envs]}
+                assert a[4][key].keys() == b[4][key].keys()
+                assert all(np.array_equal(a[4][key][k], b[4][key][k]) for k in a[4][key])
             else:
                 assert np.array_equal(a[4][key], b[4][key])
     vs.close()

@@ -23,13 +23,21 @@ def step_response(n, obs_dim=38, seed=0, ended=()):
     for field in ("lap_time_s", "progress_m", "speed_mps", "sideslip_rad", "time_s"):
         getattr(m, field).extend(rng.normal(size=n).tolist())
     m.final_observations.extend(rng.normal(size=len(ended) * obs_dim).tolist())
+    m.reward_terms.extend(rng.normal(size=n * len(TERMS)).tolist())
+    for field in ("x_m", "y_m", "yaw_rad"):
+        getattr(m, field).extend(rng.normal(size=n).tolist())
     return m
 
 
-def expected_one(m):
+TERMS = ("lateral", "heading", "sideslip", "speed", "end")
+
+
+def expected_one(m, names=TERMS):
     info = {"end_reason": E.END_REASONS[m.end_reasons[0]], "lap_time_s": m.lap_time_s[0],
             "progress_m": m.progress_m[0], "speed_mps": m.speed_mps[0],
-            "sideslip_rad": m.sideslip_rad[0], "time_s": m.time_s[0]}
+            "sideslip_rad": m.sideslip_rad[0], "time_s": m.time_s[0],
+            "reward_terms": dict(zip(names, m.reward_terms)) if names else {},
+            "x_m": m.x_m[0], "y_m": m.y_m[0], "yaw_rad": m.yaw_rad[0]}
     return np.asarray(m.observations), m.rewards[0], m.terminated[0], m.truncated[0], info
 
 
@@ -42,9 +50,21 @@ def assert_same_step(got, want):
 @pytest.mark.parametrize("ended", [(), (0,)])
 def test_one_env_step_decodes_as_protobuf_does(ended):
     m = step_response(1, ended=ended)
-    assert_same_step(E._decode_one(m.SerializeToString()), expected_one(m))
+    assert_same_step(E._decode_one(m.SerializeToString(), TERMS), expected_one(m))
     # The general walk (any field order, unpacked fields) gives the same.
-    assert_same_step(E._decode_one_fields(m.SerializeToString()), expected_one(m))
+    assert_same_step(E._decode_one_fields(m.SerializeToString(), TERMS), expected_one(m))
+
+
+def test_one_env_step_without_term_names_or_pose_still_decodes():
+    # An older server's answer (no reward_terms, no pose), and a session whose names are unknown.
+    m = step_response(1)
+    old = pb.StepSessionResponse()
+    old.CopyFrom(m)
+    for field in ("reward_terms", "x_m", "y_m", "yaw_rad"):
+        old.ClearField(field)
+    got = E._decode_one(old.SerializeToString(), TERMS)
+    assert got[4]["reward_terms"] == {} and got[4]["x_m"] == 0.0
+    assert_same_step(E._decode_one(m.SerializeToString()), expected_one(m, names=()))
 
 
 def test_one_env_step_in_another_encoding_takes_the_general_path():
@@ -59,13 +79,13 @@ def test_one_env_step_in_another_encoding_takes_the_general_path():
                 chunks.append(bytes([(2 << 3) | 1]) + raw[value[0]:value[0] + 8])
             elif wire == 2:
                 offset, length = value
-                chunks.append(bytes([(number << 3) | 2]) + E._encode_varint(length)
+                chunks.append(E._encode_varint((number << 3) | 2) + E._encode_varint(length)
                               + raw[offset:offset + length])
             else:
                 chunks.append(bytes([number << 3]) + E._encode_varint(value))
     odd = b"".join(chunks)
     assert pb.StepSessionResponse.FromString(odd) == m
-    assert_same_step(E._decode_one(odd), expected_one(m))
+    assert_same_step(E._decode_one(odd, TERMS), expected_one(m))
 
 
 def test_batch_step_decodes_as_protobuf_does():
@@ -79,8 +99,10 @@ def test_batch_step_decodes_as_protobuf_does():
     assert E._end_reason_labels(b.end_reasons).tolist() == \
         [E.END_REASONS[e] for e in m.end_reasons]
     assert E._end_reason_labels(np.array([4, 99])).tolist() == ["goal", "none"]
-    for field in ("rewards", "lap_time_s", "progress_m", "speed_mps", "sideslip_rad", "time_s"):
+    for field in ("rewards", "lap_time_s", "progress_m", "speed_mps", "sideslip_rad", "time_s",
+                  "x_m", "y_m", "yaw_rad"):
         assert np.array_equal(getattr(b, field), np.asarray(getattr(m, field)))
+    assert np.array_equal(b.reward_terms, np.asarray(m.reward_terms).reshape(5, len(TERMS)))
     empty = E.StepBatch(pb.StepSessionResponse().SerializeToString(), 38)
     assert empty.observations.shape == (0, 38) and empty.rewards.size == 0
 
