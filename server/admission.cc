@@ -99,6 +99,13 @@ size_t StringLimit(const FieldDescriptor* f) {
   return kMaxStringBytes;
 }
 
+Status StringTooLong(const std::string& path, size_t size, size_t limit) {
+  return Status::InvalidArgument(path + ": " + std::to_string(size) + " bytes; the limit is " +
+                                 (limit >= (1 << 20) ? std::to_string(limit >> 20) + " MiB"
+                                                     : std::to_string(limit) + " bytes"))
+      .WithField(path);
+}
+
 Status CheckBounds(const Message& m, const std::string& prefix) {
   const Reflection* r = m.GetReflection();
   const google::protobuf::UnknownFieldSet& unknown = r->GetUnknownFields(m);
@@ -127,30 +134,19 @@ Status CheckBounds(const Message& m, const std::string& prefix) {
         continue;  // Numbers: the count is all (the step's hot path makes no strings).
       }
       for (int i = 0; i < n; ++i) {
-        const std::string item = path + "[" + std::to_string(i) + "]";
+        auto item = [&] { return path + "[" + std::to_string(i) + "]"; };
         if (f->cpp_type() == FieldDescriptor::CPPTYPE_STRING) {
           std::string scratch;
           const std::string& v = r->GetRepeatedStringReference(m, f, i, &scratch);
-          if (v.size() > StringLimit(f)) {
-            return Status::InvalidArgument(item + ": " + std::to_string(v.size()) +
-                                           " bytes; the limit is " + std::to_string(StringLimit(f)))
-                .WithField(item);
-          }
-        } else if (f->cpp_type() == FieldDescriptor::CPPTYPE_MESSAGE) {
-          if (Status s = CheckBounds(r->GetRepeatedMessage(m, f, i), item); !s.ok()) return s;
+          if (v.size() > StringLimit(f)) return StringTooLong(item(), v.size(), StringLimit(f));
+        } else if (Status s = CheckBounds(r->GetRepeatedMessage(m, f, i), item()); !s.ok()) {
+          return s;
         }
       }
     } else if (f->cpp_type() == FieldDescriptor::CPPTYPE_STRING) {
       std::string scratch;
       const std::string& v = r->GetStringReference(m, f, &scratch);
-      if (v.size() > StringLimit(f)) {
-        const size_t limit = StringLimit(f);
-        return Status::InvalidArgument(path + ": " + std::to_string(v.size()) +
-                                       " bytes; the limit is " +
-                                       (limit >= (1 << 20) ? std::to_string(limit >> 20) + " MiB"
-                                                           : std::to_string(limit) + " bytes"))
-            .WithField(path);
-      }
+      if (v.size() > StringLimit(f)) return StringTooLong(path, v.size(), StringLimit(f));
     } else if (f->cpp_type() == FieldDescriptor::CPPTYPE_MESSAGE) {
       if (Status s = CheckBounds(r->GetMessage(m, f), path); !s.ok()) return s;
     }
@@ -190,13 +186,14 @@ grpc::Status Authenticate(const ServiceEnv& env, const grpc::CallbackServerConte
   const MethodInfo method = it == MethodsByRequest().end()
                                 ? MethodInfo{request_type->full_name(), Scope::kAdmin}
                                 : it->second;
-  if (!env.tokens) {
+  const TokenTable* tokens = env.options.tokens.get();  // Null: no tokens (loopback, --insecure).
+  if (!tokens) {
     *caller = AnonymousPrincipal();
     return grpc::Status::OK;
   }
   bool present = false;
   const std::string token = BearerToken(ctx, &present);
-  const Principal* who = token.empty() ? nullptr : env.tokens->Find(token);
+  const Principal* who = token.empty() ? nullptr : tokens->Find(token);
   if (!who) {
     return {grpc::StatusCode::UNAUTHENTICATED,
             present ? "the bearer token is not one of this server's (metadata 'authorization: "

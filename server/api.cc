@@ -367,6 +367,35 @@ JobState FromProto(pb::JobState s) {
 static_assert(static_cast<int>(JobState::kInterrupted) == pb::JOB_STATE_INTERRUPTED,
               "JobState and the proto's JobState share their numbers");
 
+pb::EndReason ToProto(EndReason r) {
+  switch (r) {
+    case EndReason::kNone:
+      return pb::END_REASON_UNSPECIFIED;
+    case EndReason::kCollision:
+      return pb::END_REASON_COLLISION;
+    case EndReason::kRollover:
+      return pb::END_REASON_ROLLOVER;
+    case EndReason::kUTurn:
+      return pb::END_REASON_U_TURN;
+    case EndReason::kGoal:
+      return pb::END_REASON_GOAL;
+    case EndReason::kMaxSteps:
+      return pb::END_REASON_MAX_STEPS;
+  }
+  return pb::END_REASON_UNSPECIFIED;
+}
+
+bool FromProto(pb::EndReason r, EndReason* out) {
+  for (EndReason e : {EndReason::kNone, EndReason::kCollision, EndReason::kRollover,
+                      EndReason::kUTurn, EndReason::kGoal, EndReason::kMaxSteps}) {
+    if (ToProto(e) == r) {
+      *out = e;
+      return true;
+    }
+  }
+  return false;
+}
+
 pb::EndReason EndReasonFromName(const std::string& n) {
   if (n == "collision") return pb::END_REASON_COLLISION;
   if (n == "rollover") return pb::END_REASON_ROLLOVER;

@@ -14,6 +14,7 @@
 #include "base/status.h"
 #include "driftlab/v1/driftlab.grpc.pb.h"
 #include "server/store.h"
+#include "sim/reward.h"
 #include "sim/surface.h"
 #include "sim/track.h"
 
@@ -103,6 +104,10 @@ JobKind FromProto(pb::JobKind k);
 pb::JobState ToProto(JobState s);
 JobState FromProto(pb::JobState s);
 pb::EndReason EndReasonFromName(const std::string& name);
+pb::EndReason ToProto(EndReason r);
+// The plant's end reason of `r`; false for one no driven episode ends with (NOT_CONVERGED, an
+// unknown number).
+bool FromProto(pb::EndReason r, EndReason* out);
 void ToProto(const TraceTable& t, pb::Trace* out);
 // Without the spec (the service adds it where the API returns it).
 void ToProto(const JobRecord& j, pb::Job* out);

@@ -408,9 +408,11 @@ class JobServiceImpl final : public pb::JobService::CallbackService {
     StatusOr<std::vector<JobRecord>> jobs = env_->store->ListJobs(f);
     if (!jobs.ok()) return jobs.status();
     for (int i = 0; i < static_cast<int>(jobs->size()) && i < *size; ++i) {
-      // Live jobs have fresher progress than their stored row.
-      StatusOr<JobRecord> live = env_->runner->Get((*jobs)[i].id);
-      ToProto(live.ok() ? *live : (*jobs)[i], resp->add_jobs());
+      // Live jobs have fresher progress than their stored row (read once, by the list).
+      std::optional<JobRecord> live = env_->runner->GetLive((*jobs)[i].id);
+      JobRecord& stored = (*jobs)[i];
+      stored.last_sequence = std::max<int64_t>(stored.last_sequence, 1);  // As GetJob says.
+      ToProto(live ? *live : stored, resp->add_jobs());
     }
     if (static_cast<int>(jobs->size()) > *size) {
       resp->set_next_page_token(EncodePageToken(filter, std::to_string((*jobs)[*size - 1].id)));

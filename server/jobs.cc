@@ -20,6 +20,7 @@ class JobRunnerImpl {
   Status Start();
   StatusOr<JobRecord> Submit(const JobSubmission& submission, JobBody body);
   StatusOr<JobRecord> Get(int64_t id, bool with_request);
+  std::optional<JobRecord> GetLive(int64_t id, bool with_request);
   StatusOr<JobRecord> Cancel(int64_t id);
   Status EventsAfter(int64_t id, int64_t after_sequence, size_t max,
                      std::vector<JobEventRecord>* events, bool* ended);
@@ -258,17 +259,18 @@ StatusOr<JobRecord> JobRunnerImpl::Submit(const JobSubmission& sub, JobBody body
   return Get(live->job.id, /*with_request=*/false);
 }
 
+std::optional<JobRecord> JobRunnerImpl::GetLive(int64_t id, bool with_request) {
+  std::lock_guard<std::mutex> lock(mu_);
+  auto it = live_.find(id);
+  if (it == live_.end()) return std::nullopt;
+  JobRecord j = it->second->job;
+  if (with_request) j.request = it->second->request;
+  j.last_sequence = it->second->sequence;
+  return j;
+}
+
 StatusOr<JobRecord> JobRunnerImpl::Get(int64_t id, bool with_request) {
-  {
-    std::lock_guard<std::mutex> lock(mu_);
-    auto it = live_.find(id);
-    if (it != live_.end()) {
-      JobRecord j = it->second->job;
-      if (with_request) j.request = it->second->request;
-      j.last_sequence = it->second->sequence;
-      return j;
-    }
-  }
+  if (std::optional<JobRecord> live = GetLive(id, with_request)) return *live;
   StatusOr<JobRecord> stored = store_->GetJob(id, with_request);
   if (stored.ok()) stored->last_sequence = std::max<int64_t>(stored->last_sequence, 1);
   return stored;
@@ -566,6 +568,9 @@ StatusOr<JobRecord> JobRunner::Submit(const JobSubmission& submission, JobBody b
 }
 StatusOr<JobRecord> JobRunner::Get(int64_t id, bool with_request) {
   return impl_->Get(id, with_request);
+}
+std::optional<JobRecord> JobRunner::GetLive(int64_t id) {
+  return impl_->GetLive(id, /*with_request=*/false);
 }
 StatusOr<JobRecord> JobRunner::Cancel(int64_t id) { return impl_->Cancel(id); }
 Status JobRunner::EventsAfter(int64_t id, int64_t after_sequence, size_t max,

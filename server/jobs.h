@@ -12,6 +12,7 @@
 #include <functional>
 #include <map>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -98,6 +99,9 @@ class JobRunner {
   StatusOr<JobRecord> Submit(const JobSubmission& submission, JobBody body);
   // The job; its `request` (the serialized request, up to the message limit) only when asked.
   StatusOr<JobRecord> Get(int64_t id, bool with_request = false);
+  // The job while this runner holds it in memory (queued, running, or recently ended), without
+  // its request; nullopt otherwise (no store read).
+  std::optional<JobRecord> GetLive(int64_t id);
   // A queued job is cancelled at once; a running one is asked to stop. FAILED_PRECONDITION for a
   // job that has ended.
   StatusOr<JobRecord> Cancel(int64_t id);

@@ -124,28 +124,9 @@ class LapServiceImpl final : public pb::LapService::CallbackService {
         return s;
       in.run_id = *run;
     }
-    switch (lap.end_reason()) {
-      case pb::END_REASON_UNSPECIFIED:
-        in.end_reason = EndReason::kNone;
-        break;
-      case pb::END_REASON_COLLISION:
-        in.end_reason = EndReason::kCollision;
-        break;
-      case pb::END_REASON_ROLLOVER:
-        in.end_reason = EndReason::kRollover;
-        break;
-      case pb::END_REASON_U_TURN:
-        in.end_reason = EndReason::kUTurn;
-        break;
-      case pb::END_REASON_GOAL:
-        in.end_reason = EndReason::kGoal;
-        break;
-      case pb::END_REASON_MAX_STEPS:
-        in.end_reason = EndReason::kMaxSteps;
-        break;
-      default:
-        return Status::InvalidArgument("is not an end reason of a driven lap")
-            .WithField("lap.end_reason");
+    if (!FromProto(lap.end_reason(), &in.end_reason)) {
+      return Status::InvalidArgument("is not an end reason of a driven lap")
+          .WithField("lap.end_reason");
     }
     in.lap_time_s = lap.lap_time_s();
     in.trace.columns.assign(lap.trace().columns().begin(), lap.trace().columns().end());

@@ -154,9 +154,7 @@ StatusOr<std::unique_ptr<DriftlabServer>> DriftlabServer::Start(Store* store,
     ssl.pem_root_certs = tls->client_ca_pem;
     ssl.pem_key_cert_pairs.push_back({tls->key_pem, tls->cert_pem});
     credentials = grpc::SslServerCredentials(ssl);
-    env.tls = true;
   }
-  env.tokens = env.options.tokens.get();
   builder.AddListeningPort(options.listen, credentials, &impl->port);
   builder.SetMaxReceiveMessageSize(options.max_receive_bytes);
   builder.SetMaxSendMessageSize(options.max_message_bytes);

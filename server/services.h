@@ -29,9 +29,6 @@ struct ServiceEnv {
   std::string code_version;
   double started_unix_s = 0.0;
   std::atomic<bool> draining{false};
-  // The principals of --auth-tokens; null: no tokens, every call is AnonymousPrincipal().
-  const TokenTable* tokens = nullptr;
-  bool tls = false;
 };
 
 std::unique_ptr<grpc::Service> NewJobService(ServiceEnv* env);

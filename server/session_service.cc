@@ -13,24 +13,6 @@
 namespace driftlab {
 namespace {
 
-pb::EndReason EndReasonToProto(EndReason r) {
-  switch (r) {
-    case EndReason::kNone:
-      return pb::END_REASON_UNSPECIFIED;
-    case EndReason::kCollision:
-      return pb::END_REASON_COLLISION;
-    case EndReason::kRollover:
-      return pb::END_REASON_ROLLOVER;
-    case EndReason::kUTurn:
-      return pb::END_REASON_U_TURN;
-    case EndReason::kGoal:
-      return pb::END_REASON_GOAL;
-    case EndReason::kMaxSteps:
-      return pb::END_REASON_MAX_STEPS;
-  }
-  return pb::END_REASON_UNSPECIFIED;
-}
-
 // Fields of SessionConfig by the name the env's and the manager's checks use.
 const std::map<std::string, std::string>& ConfigFields() {
   static const auto* m =
@@ -179,7 +161,7 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
     for (size_t e = 0; e < n; ++e) {
       resp->mutable_terminated()->Set(static_cast<int>(e), batch.terminated[e] != 0);
       resp->mutable_truncated()->Set(static_cast<int>(e), batch.truncated[e] != 0);
-      resp->add_end_reasons(EndReasonToProto(batch.end_reasons[e]));
+      resp->add_end_reasons(ToProto(batch.end_reasons[e]));
     }
     resp->set_obs_dim(batch.obs_dim);
     return Status::Ok();

@@ -112,8 +112,8 @@ class InfoServiceImpl final : public pb::InfoService::CallbackService {
     SetTimestamp(env_->started_unix_s, resp->mutable_start_time());
     // Paths tell an attacker where to look: admins only.
     if (caller.may(Scope::kAdmin)) resp->set_database(env_->store->location());
-    resp->set_tls(env_->tls);
-    resp->set_tokens(env_->tokens != nullptr);
+    resp->set_tls(!env_->options.tls_cert_file.empty());
+    resp->set_tokens(env_->options.tokens != nullptr);
     resp->set_principal(caller.name);
     resp->set_scope(ScopeName(caller.scope));
     resp->set_max_queued_jobs_per_principal(env_->runner->max_queued_per_principal());

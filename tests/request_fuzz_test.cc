@@ -47,12 +47,8 @@ class RandomRequests {
     for (int i = 0; i < d->field_count(); ++i) {
       const FieldDescriptor* f = d->field(i);
       if (!Chance(0.6)) continue;
-      if (f->is_repeated()) {
-        const int n = Pick({0, 1, 2, 3, 7, 40, 300});
-        for (int k = 0; k < n; ++k) Add(m, r, f, depth);
-      } else {
-        Set(m, r, f, depth);
-      }
+      const int n = f->is_repeated() ? Pick({0, 1, 2, 3, 7, 40, 300}) : 1;
+      for (int k = 0; k < n; ++k) Put(m, r, f, depth);
     }
   }
 
@@ -119,71 +115,47 @@ class RandomRequests {
     return e->value(std::uniform_int_distribution<int>(0, e->value_count() - 1)(rng_))->number();
   }
 
-  void Set(Message* m, const Reflection* r, const FieldDescriptor* f, int depth) {
+  // Sets `f` to a random value, or adds one when it is repeated.
+  void Put(Message* m, const Reflection* r, const FieldDescriptor* f, int depth) {
+    const bool add = f->is_repeated();
     switch (f->cpp_type()) {
       case FieldDescriptor::CPPTYPE_DOUBLE:
-        r->SetDouble(m, f, Number());
+        add ? r->AddDouble(m, f, Number()) : r->SetDouble(m, f, Number());
         break;
-      case FieldDescriptor::CPPTYPE_FLOAT:
-        r->SetFloat(m, f, static_cast<float>(Number()));
+      case FieldDescriptor::CPPTYPE_FLOAT: {
+        const float v = static_cast<float>(Number());
+        add ? r->AddFloat(m, f, v) : r->SetFloat(m, f, v);
         break;
-      case FieldDescriptor::CPPTYPE_INT32:
-        r->SetInt32(m, f, static_cast<int32_t>(Integer()));
+      }
+      case FieldDescriptor::CPPTYPE_INT32: {
+        const auto v = static_cast<int32_t>(Integer());
+        add ? r->AddInt32(m, f, v) : r->SetInt32(m, f, v);
         break;
+      }
       case FieldDescriptor::CPPTYPE_INT64:
-        r->SetInt64(m, f, Integer());
+        add ? r->AddInt64(m, f, Integer()) : r->SetInt64(m, f, Integer());
         break;
-      case FieldDescriptor::CPPTYPE_UINT32:
-        r->SetUInt32(m, f, static_cast<uint32_t>(Integer()));
+      case FieldDescriptor::CPPTYPE_UINT32: {
+        const auto v = static_cast<uint32_t>(Integer());
+        add ? r->AddUInt32(m, f, v) : r->SetUInt32(m, f, v);
         break;
-      case FieldDescriptor::CPPTYPE_UINT64:
-        r->SetUInt64(m, f, static_cast<uint64_t>(Integer()));
+      }
+      case FieldDescriptor::CPPTYPE_UINT64: {
+        const auto v = static_cast<uint64_t>(Integer());
+        add ? r->AddUInt64(m, f, v) : r->SetUInt64(m, f, v);
         break;
+      }
       case FieldDescriptor::CPPTYPE_BOOL:
-        r->SetBool(m, f, Chance(0.5));
+        add ? r->AddBool(m, f, Chance(0.5)) : r->SetBool(m, f, Chance(0.5));
         break;
       case FieldDescriptor::CPPTYPE_ENUM:
-        r->SetEnumValue(m, f, EnumValue(f));
+        add ? r->AddEnumValue(m, f, EnumValue(f)) : r->SetEnumValue(m, f, EnumValue(f));
         break;
       case FieldDescriptor::CPPTYPE_STRING:
-        r->SetString(m, f, String());
+        add ? r->AddString(m, f, String()) : r->SetString(m, f, String());
         break;
       case FieldDescriptor::CPPTYPE_MESSAGE:
-        if (depth < 4) Fill(r->MutableMessage(m, f), depth + 1);
-        break;
-    }
-  }
-  void Add(Message* m, const Reflection* r, const FieldDescriptor* f, int depth) {
-    switch (f->cpp_type()) {
-      case FieldDescriptor::CPPTYPE_DOUBLE:
-        r->AddDouble(m, f, Number());
-        break;
-      case FieldDescriptor::CPPTYPE_FLOAT:
-        r->AddFloat(m, f, static_cast<float>(Number()));
-        break;
-      case FieldDescriptor::CPPTYPE_INT32:
-        r->AddInt32(m, f, static_cast<int32_t>(Integer()));
-        break;
-      case FieldDescriptor::CPPTYPE_INT64:
-        r->AddInt64(m, f, Integer());
-        break;
-      case FieldDescriptor::CPPTYPE_UINT32:
-        r->AddUInt32(m, f, static_cast<uint32_t>(Integer()));
-        break;
-      case FieldDescriptor::CPPTYPE_UINT64:
-        r->AddUInt64(m, f, static_cast<uint64_t>(Integer()));
-        break;
-      case FieldDescriptor::CPPTYPE_BOOL:
-        r->AddBool(m, f, Chance(0.5));
-        break;
-      case FieldDescriptor::CPPTYPE_ENUM:
-        r->AddEnumValue(m, f, EnumValue(f));
-        break;
-      case FieldDescriptor::CPPTYPE_STRING:
-        r->AddString(m, f, String());
-        break;
-      case FieldDescriptor::CPPTYPE_MESSAGE:
-        if (depth < 4) Fill(r->AddMessage(m, f), depth + 1);
+        if (depth < 4) Fill(add ? r->AddMessage(m, f) : r->MutableMessage(m, f), depth + 1);
         break;
     }
   }
