@@ -22,15 +22,16 @@ const char* const kDriftlabBuild = \"${CMAKE_CXX_COMPILER_ID} ${CMAKE_CXX_COMPIL
 ")
 add_library(driftlab_service STATIC service.cc api.cc admission.cc auth.cc job_service.cc
             run_service.cc plan_service.cc session_service.cc track_service.cc job_bodies.cc
-            jobs.cc sessions.cc reflection_v1.cc
+            jobs.cc sessions.cc reflection_v1.cc job_specs.cc executor.cc slurm_executor.cc
+            worker_service.cc worker_wire.cc
             "${CMAKE_CURRENT_BINARY_DIR}/build_info.cc")
 target_link_libraries(driftlab_service PUBLIC driftlab_store driftlab_workflows
   PRIVATE driftlab_proto gRPC::grpc++_reflection OpenSSL::Crypto)
 
 add_executable(driftlabd main.cc signals.cc track_commands.cc plan_command.cc train_commands.cc
-               serve_command.cc)
+               serve_command.cc worker_command.cc)
 target_link_libraries(driftlabd PRIVATE driftlab_sim driftlab_planner driftlab_trainer
-                      driftlab_workflows driftlab_service)
+                      driftlab_workflows driftlab_service driftlab_proto)
 driftlab_prefer_system_blas(driftlabd)
 
 driftlab_add_test(NAME server_auth_test SOURCES auth_test.cc auth.cc LIBS driftlab_base

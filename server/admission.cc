@@ -173,6 +173,11 @@ std::string BearerToken(const grpc::CallbackServerContext& ctx, bool* present) {
 
 Status CheckRequestBounds(const Message& request) { return CheckBounds(request, ""); }
 
+std::string BearerToken(const grpc::CallbackServerContext& ctx) {
+  bool present = false;
+  return BearerToken(ctx, &present);
+}
+
 StatusOr<Scope> MethodScope(const std::string& full_method_name) {
   auto it = MethodScopes().find(full_method_name);
   if (it == MethodScopes().end()) return Status::NotFound(full_method_name + " has no scope");

@@ -181,6 +181,16 @@ grpc::StatusCode GrpcCode(StatusCode code) {
   return grpc::StatusCode::UNKNOWN;
 }
 
+StatusCode FromGrpcCode(int grpc_code) {
+  for (StatusCode c : {StatusCode::kOk, StatusCode::kInvalidArgument, StatusCode::kNotFound,
+                       StatusCode::kFailedPrecondition, StatusCode::kResourceExhausted,
+                       StatusCode::kUnavailable, StatusCode::kCancelled, StatusCode::kAborted,
+                       StatusCode::kInternal, StatusCode::kPermissionDenied}) {
+    if (static_cast<int>(GrpcCode(c)) == grpc_code) return c;
+  }
+  return StatusCode::kInternal;
+}
+
 namespace {
 
 // The field path of a failure and its message with the path in place of the component's name.
@@ -433,6 +443,16 @@ void ToProto(const JobRecord& j, pb::Job* out) {
   if (j.run_id != 0) out->set_run(ResourceName("runs", j.run_id));
   out->set_last_sequence(j.last_sequence);
   out->set_principal(j.principal);
+  pb::Execution* x = out->mutable_execution();
+  x->set_executor(j.executor);
+  x->set_slurm_job_id(j.slurm_job_id);
+  x->set_slurm_state(j.slurm_state);
+  x->set_slurm_reason(j.slurm_reason);
+  x->set_node(j.node);
+  if (j.last_heartbeat_unix_s > 0) {
+    SetTimestamp(j.last_heartbeat_unix_s, x->mutable_last_heartbeat_time());
+  }
+  x->set_attempt(j.attempt);
   if (j.error_code != StatusCode::kOk) {
     out->mutable_error()->set_code(static_cast<int>(GrpcCode(j.error_code)));
     out->mutable_error()->set_message(j.error);

@@ -78,8 +78,9 @@ grpc::Status ToGrpc(const Status& s, const std::string& default_field = "",
 // The same error as a google.rpc.Status message (for in-band errors and job results).
 void ToRpcStatus(const Status& s, google::rpc::Status* out, const std::string& default_field = "",
                  const std::map<std::string, std::string>& field_of = {});
-// A StatusCode as gRPC's.
+// A StatusCode as gRPC's, and back (codes this project does not use become kInternal).
 grpc::StatusCode GrpcCode(StatusCode code);
+StatusCode FromGrpcCode(int grpc_code);
 
 // ----- time ------------------------------------------------------------------------------------
 

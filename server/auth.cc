@@ -4,6 +4,8 @@
 #include <netinet/in.h>
 #include <openssl/err.h>
 #include <openssl/pem.h>
+#include <openssl/rand.h>
+#include <openssl/sha.h>
 #include <openssl/x509.h>
 #include <sys/stat.h>
 
@@ -30,6 +32,30 @@ const char* ScopeName(Scope s) {
 }
 
 Principal AnonymousPrincipal() { return {"anonymous", Scope::kAdmin}; }
+
+std::string Sha256Hex(const std::string& data) {
+  unsigned char digest[SHA256_DIGEST_LENGTH];
+  SHA256(reinterpret_cast<const unsigned char*>(data.data()), data.size(), digest);
+  static const char* hex = "0123456789abcdef";
+  std::string out;
+  for (unsigned char c : digest) {
+    out += hex[c >> 4];
+    out += hex[c & 15];
+  }
+  return out;
+}
+
+std::string RandomToken() {
+  unsigned char bytes[32];
+  DRIFTLAB_CHECK(RAND_bytes(bytes, sizeof bytes) == 1);
+  static const char* hex = "0123456789abcdef";
+  std::string out;
+  for (unsigned char c : bytes) {
+    out += hex[c >> 4];
+    out += hex[c & 15];
+  }
+  return out;
+}
 
 bool ConstantTimeEquals(const std::string& a, const std::string& b) {
   // Walks b whatever a holds; a's bytes are read modulo its length so that a short `a` costs the

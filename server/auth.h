@@ -52,6 +52,11 @@ class TokenTable {
   std::vector<Entry> entries_;
 };
 
+// SHA-256 of `data` as 64 lowercase hex digits.
+std::string Sha256Hex(const std::string& data);
+// 32 bytes from the system's CSPRNG as 64 hex digits: a worker token.
+std::string RandomToken();
+
 // Whether two strings are equal, in time that depends only on their lengths.
 bool ConstantTimeEquals(const std::string& a, const std::string& b);
 

@@ -29,6 +29,10 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out, 
 // `driftlabd serve [--listen HOST:PORT] [--db FILE] ...`: the gRPC server, until SIGTERM/SIGINT.
 int RunServeCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
 
+// `driftlabd worker --server ADDR --job ID`: one job of a cluster executor, on a node
+// (server/worker_command.cc, docs/cluster.md).
+int RunWorkerCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
+
 }  // namespace driftlab
 
 #endif  // DRIFTLAB_SERVER_COMMANDS_H_

@@ -495,6 +495,20 @@ Status RunTrainJob(const TrainJobOptions& o, JobContext& ctx) {
       [&ctx] { return ctx.elapsed_s(); });
   StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(*curriculum, o.config, &metrics);
   if (!trainer.ok()) return trainer.status();
+  if (!o.resume_checkpoint.empty()) {
+    if (Status s = (*trainer)->LoadCheckpoint(o.resume_checkpoint); !s.ok()) {
+      return Status::FailedPrecondition("cannot resume from " + o.resume_checkpoint + ": " +
+                                        s.message());
+    }
+    ctx.Progress(static_cast<double>((*trainer)->episodes_done()) / std::max(1, o.config.episodes),
+                 "resuming after episode " + std::to_string((*trainer)->episodes_done()));
+    ctx.SetResult([&](JobRecord& j) {
+      j.episodes_done = (*trainer)->episodes_done();
+      j.env_steps = (*trainer)->env_steps();
+      j.has_checkpoint = true;
+      j.checkpoint_episode = (*trainer)->episodes_done();
+    });
+  }
   Status checkpoint_status;
   auto checkpoint = [&](int episodes_done) {
     Status s = SaveCheckpointAtomically(**trainer, dir);

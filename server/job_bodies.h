@@ -40,6 +40,9 @@ struct TrainJobOptions {
   TrainerConfig config;  // The preset's (TrainerConfig::ForPreset) with the request's settings.
   int checkpoint_every = 50;  // Episodes, [1, 10000000].
   std::string runs_dir;       // Checkpoints go to runs_dir/<run id>/.
+  // A checkpoint to continue from (TrainJobSpec.resume_run: the run's latest); empty: start
+  // afresh.
+  std::string resume_checkpoint;
   Status IsValid() const;
   std::map<std::string, std::string> Params() const;
 };

@@ -19,6 +19,7 @@ class JobRunnerImpl {
   ~JobRunnerImpl();
   Status Start();
   StatusOr<JobRecord> Submit(const JobSubmission& submission, JobBody body);
+  Status Adopt(const JobRecord& job, JobBody body);
   StatusOr<JobRecord> Get(int64_t id, bool with_request);
   std::optional<JobRecord> GetLive(int64_t id, bool with_request);
   StatusOr<JobRecord> Cancel(int64_t id);
@@ -31,8 +32,8 @@ class JobRunnerImpl {
   const JobRunnerOptions& options() const { return options_; }
 
  private:
-  friend class JobContext;
   struct Live;
+  class Sink;
   void WorkerLoop();
   void Run(const std::shared_ptr<Live>& live);
   // Appends an event (under mu_) and notifies subscribers (outside mu_).
@@ -71,7 +72,9 @@ struct JobRunnerImpl::Live {
   std::string request;  // The serialized request, for idempotency checks.
   JobBody body;
   std::atomic<bool> cancel{false};
-  bool shutdown_cancel = false;
+  std::atomic<bool> shutdown_cancel{false};
+  bool adopted = false;   // Taken over from an earlier process (Adopt): already running.
+  bool detached = false;  // The body returned, the work goes on elsewhere (JobSink::Detach).
   std::deque<JobEventRecord> events;
   int64_t sequence = 0;
   int64_t final_sequence = 0;  // The event that carries the ended state; 0 while running.
@@ -81,57 +84,60 @@ struct JobRunnerImpl::Live {
 
 double JobContext::elapsed_s() const { return UnixNow() - start_; }
 
-void JobContext::Summary(const std::string& text) {
-  std::lock_guard<std::mutex> lock(runner_->mu_);
-  auto it = runner_->live_.find(job_id_);
-  if (it != runner_->live_.end()) it->second->summary = text;
-}
+// A job body's reports in this process: into the job's event log and the store.
+class JobRunnerImpl::Sink final : public JobSink {
+ public:
+  Sink(JobRunnerImpl* runner, std::shared_ptr<Live> live, int64_t run_id)
+      : runner_(runner), live_(std::move(live)), run_id_(run_id) {}
 
-void JobContext::Progress(double fraction, const std::string& text) {
-  std::shared_ptr<JobRunnerImpl::Live> live;
-  bool persist = false;
-  {
+  void Summary(const std::string& text) override {
     std::lock_guard<std::mutex> lock(runner_->mu_);
-    auto it = runner_->live_.find(job_id_);
-    if (it == runner_->live_.end()) return;
-    live = it->second;
-    live->job.progress = std::min(1.0, std::max(0.0, fraction));
-    live->job.progress_text = text;
-    const double now = UnixNow();
-    if (now - live->last_persist_s >= 1.0) {
-      live->last_persist_s = now;
-      persist = true;
+    live_->summary = text;
+  }
+
+  void Progress(double fraction, const std::string& text) override {
+    bool persist = false;
+    {
+      std::lock_guard<std::mutex> lock(runner_->mu_);
+      live_->job.progress = std::min(1.0, std::max(0.0, fraction));
+      live_->job.progress_text = text;
+      const double now = UnixNow();
+      if (now - live_->last_persist_s >= 1.0) {
+        live_->last_persist_s = now;
+        persist = true;
+      }
     }
+    runner_->EmitJob(live_, persist);
   }
-  runner_->EmitJob(live, persist);
-}
 
-void JobContext::Metrics(std::vector<MetricPoint> points) {
-  if (points.empty()) return;
-  std::shared_ptr<JobRunnerImpl::Live> live;
-  {
-    std::lock_guard<std::mutex> lock(runner_->mu_);
-    auto it = runner_->live_.find(job_id_);
-    if (it == runner_->live_.end()) return;
-    live = it->second;
+  void Metrics(std::vector<MetricPoint> points) override {
+    if (points.empty()) return;
+    runner_->store_->AppendMetrics(run_id_, points);
+    JobEventRecord e;
+    e.metrics = std::move(points);
+    runner_->Emit(live_, std::move(e));
   }
-  store_->AppendMetrics(run_id_, points);
-  JobEventRecord e;
-  e.metrics = std::move(points);
-  runner_->Emit(live, std::move(e));
-}
 
-void JobContext::SetResult(const std::function<void(JobRecord&)>& update) {
-  std::shared_ptr<JobRunnerImpl::Live> live;
-  {
-    std::lock_guard<std::mutex> lock(runner_->mu_);
-    auto it = runner_->live_.find(job_id_);
-    if (it == runner_->live_.end()) return;
-    live = it->second;
-    update(live->job);
+  void SetResult(const std::function<void(JobRecord&)>& update) override {
+    {
+      std::lock_guard<std::mutex> lock(runner_->mu_);
+      update(live_->job);
+    }
+    runner_->EmitJob(live_, /*persist=*/true);
   }
-  runner_->EmitJob(live, /*persist=*/true);
-}
+
+  bool ShuttingDown() const override { return live_->shutdown_cancel.load(); }
+
+  void Detach() override {
+    std::lock_guard<std::mutex> lock(runner_->mu_);
+    live_->detached = true;
+  }
+
+ private:
+  JobRunnerImpl* runner_;
+  std::shared_ptr<Live> live_;
+  int64_t run_id_;
+};
 
 JobRunnerImpl::JobRunnerImpl(Store* store, const JobRunnerOptions& options)
     : store_(store), options_(options) {}
@@ -230,13 +236,21 @@ StatusOr<JobRecord> JobRunnerImpl::Submit(const JobSubmission& sub, JobBody body
     JobRecord job;
     job.id = next_number_;
     run.job_id = job.id;
-    StatusOr<int64_t> run_id = store_->CreateRun(run);
-    if (!run_id.ok()) return run_id.status();
+    StatusOr<int64_t> run_id = sub.resume_run_id;
+    if (sub.resume_run_id != 0) {
+      // The run continues under this job: queued again, its earlier end cleared.
+      run.id = sub.resume_run_id;
+      if (Status s = store_->UpdateRun(run); !s.ok()) return s;
+    } else {
+      run_id = store_->CreateRun(run);
+      if (!run_id.ok()) return run_id.status();
+    }
     job.kind = sub.kind;
     job.state = JobState::kQueued;
     job.request_id = sub.request_id;
     job.request = sub.request;
     job.principal = sub.principal;
+    job.executor = sub.executor;
     job.experiment = run.experiment;
     job.run_id = *run_id;
     job.created_unix_s = run.created_unix_s;
@@ -257,6 +271,34 @@ StatusOr<JobRecord> JobRunnerImpl::Submit(const JobSubmission& sub, JobBody body
   Notify(live->job.id);
   cv_.notify_one();
   return Get(live->job.id, /*with_request=*/false);
+}
+
+Status JobRunnerImpl::Adopt(const JobRecord& job, JobBody body) {
+  std::shared_ptr<Live> live = std::make_shared<Live>();
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (!accepting_) return Status::Unavailable("the server is shutting down");
+    if (live_.count(job.id)) {
+      return Status::FailedPrecondition("jobs/" + std::to_string(job.id) + " is already held");
+    }
+    live->job = job;
+    live->request = job.request;
+    live->job.request.clear();
+    live->job.state = JobState::kRunning;
+    if (live->job.started_unix_s == 0) live->job.started_unix_s = UnixNow();
+    live->adopted = true;
+    live->body = std::move(body);
+    // The earlier process may have numbered metric events past its last stored row (as
+    // MarkUnfinishedJobsInterrupted): number on past any of them.
+    live->sequence = std::max<int64_t>(job.last_sequence, 1) + 1000000;
+    live_[job.id] = live;
+    next_number_ = std::max(next_number_, job.id + 1);
+    LogJobEventLocked(live);
+    queue_.push_front(live);  // Its work is already under way: first in line for a thread.
+  }
+  Notify(job.id);
+  cv_.notify_one();
+  return Status::Ok();
 }
 
 std::optional<JobRecord> JobRunnerImpl::GetLive(int64_t id, bool with_request) {
@@ -324,9 +366,11 @@ void JobRunnerImpl::WorkerLoop() {
       if (stopping_) return;
       live = queue_.front();
       queue_.pop_front();
-      live->job.state = JobState::kRunning;
-      live->job.started_unix_s = UnixNow();
-      live->job.progress_text = "running";
+      if (!live->adopted) {
+        live->job.state = JobState::kRunning;
+        live->job.started_unix_s = UnixNow();
+        live->job.progress_text = "running";
+      }
       ++running_;
     }
     Run(live);
@@ -346,13 +390,8 @@ void JobRunnerImpl::Run(const std::shared_ptr<Live>& live) {
   }
   store_->UpdateRun(RunOf(started, JobState::kRunning));
   EmitJob(live, /*persist=*/true);
-  JobContext ctx;
-  ctx.runner_ = this;
-  ctx.store_ = store_;
-  ctx.cancel_ = &live->cancel;
-  ctx.job_id_ = live->job.id;
-  ctx.run_id_ = live->job.run_id;
-  ctx.start_ = live->job.started_unix_s;
+  Sink sink(this, live, started.run_id);
+  JobContext ctx(&sink, store_, &live->cancel, started.id, started.run_id, started.started_unix_s);
   Status st;
   try {
     st = live->body(ctx);
@@ -366,6 +405,8 @@ void JobRunnerImpl::Run(const std::shared_ptr<Live>& live) {
     live->body = nullptr;
     // Past the shutdown grace period the job was already marked INTERRUPTED and published.
     if (JobStateEnded(j.state)) return;
+    // Its batch job runs on: the stored row stays as it is (running), for the next server.
+    if (live->detached) return;
     j.finished_unix_s = UnixNow();
     if (st.ok()) {
       j.state = JobState::kSucceeded;
@@ -377,6 +418,13 @@ void JobRunnerImpl::Run(const std::shared_ptr<Live>& live) {
       j.error = live->shutdown_cancel ? "the server shut down while the job ran"
                                       : "cancelled by a client";
       j.progress_text = JobStateName(j.state);
+      if (!live->summary.empty()) j.progress_text += ": " + live->summary;
+    } else if (st.code() == StatusCode::kAborted) {
+      // Its process was lost (a batch job that died): a train job keeps its checkpoint.
+      j.state = JobState::kInterrupted;
+      j.error_code = StatusCode::kAborted;
+      j.error = st.message();
+      j.progress_text = "interrupted";
       if (!live->summary.empty()) j.progress_text += ": " + live->summary;
     } else {
       j.state = JobState::kFailed;
@@ -509,6 +557,10 @@ int JobRunnerImpl::Shutdown(double grace_s) {
     std::lock_guard<std::mutex> lock(mu_);
     accepting_ = false;
     for (auto& l : queue_) {
+      if (l->adopted) {  // Its batch job runs on; the next server adopts it again.
+        l->detached = true;
+        continue;
+      }
       l->job.state = JobState::kInterrupted;
       l->job.error_code = StatusCode::kAborted;
       l->job.error = "the server shut down before the job ran";
@@ -535,7 +587,7 @@ int JobRunnerImpl::Shutdown(double grace_s) {
     stopping_ = true;
     for (auto& [id, l] : live_) {
       if (l->shutdown_cancel && l->job.state == JobState::kInterrupted) ++interrupted;
-      if (l->job.state == JobState::kRunning) {
+      if (l->job.state == JobState::kRunning && !l->detached) {
         l->job.state = JobState::kInterrupted;
         l->job.error_code = StatusCode::kAborted;
         l->job.error = "the server shut down while the job ran (grace period over)";
@@ -565,6 +617,9 @@ JobRunner::~JobRunner() = default;
 Status JobRunner::Start() { return impl_->Start(); }
 StatusOr<JobRecord> JobRunner::Submit(const JobSubmission& submission, JobBody body) {
   return impl_->Submit(submission, std::move(body));
+}
+Status JobRunner::Adopt(const JobRecord& job, JobBody body) {
+  return impl_->Adopt(job, std::move(body));
 }
 StatusOr<JobRecord> JobRunner::Get(int64_t id, bool with_request) {
   return impl_->Get(id, with_request);

@@ -30,37 +30,67 @@ struct JobEventRecord {
 
 class JobRunnerImpl;
 
+// Where a job body's reports go: the runner's event log and store for a job in this process, or
+// the worker RPC for a job run on a cluster node (server/worker.h).
+class JobSink {
+ public:
+  virtual ~JobSink() = default;
+  virtual void Progress(double fraction, const std::string& text) = 0;
+  virtual void Summary(const std::string& text) = 0;
+  virtual void Metrics(std::vector<MetricPoint> points) = 0;
+  virtual void SetResult(const std::function<void(JobRecord&)>& update) = 0;
+  // Whether the cancel flag was set because the server is shutting down.
+  virtual bool ShuttingDown() const { return false; }
+  // The job keeps running elsewhere after the body returns: leave its stored state as it is.
+  virtual void Detach() {}
+};
+
 // What a running job body sees.
 class JobContext {
  public:
+  JobContext(JobSink* sink, Store* store, const std::atomic<bool>* cancel, int64_t job_id,
+             int64_t run_id, double start_unix_s)
+      : sink_(sink),
+        store_(store),
+        cancel_(cancel),
+        job_id_(job_id),
+        run_id_(run_id),
+        start_(start_unix_s) {}
   // Set by CancelJob or by shutdown; the body should return soon after (CANCELLED).
   const std::atomic<bool>* cancel_flag() const { return cancel_; }
   bool cancelled() const { return cancel_->load(); }
+  // Whether cancelled() comes from the server's shutdown rather than a client.
+  bool shutting_down() const { return sink_->ShuttingDown(); }
   int64_t run_id() const { return run_id_; }
   int64_t job_id() const { return job_id_; }
   // Seconds since the job started.
   double elapsed_s() const;
   // Progress in [0, 1] with a line of text; emitted as a job event (stored at most once a second).
-  void Progress(double fraction, const std::string& text);
+  void Progress(double fraction, const std::string& text) { sink_->Progress(fraction, text); }
   // The line the job's progress text becomes when it ends (succeeded, or after its state name
   // when cancelled or interrupted): how it went. Without one: "done".
-  void Summary(const std::string& text);
+  void Summary(const std::string& text) { sink_->Summary(text); }
   // Stores the metrics with the run and emits them as one event.
-  void Metrics(std::vector<MetricPoint> points);
+  void Metrics(std::vector<MetricPoint> points) { sink_->Metrics(std::move(points)); }
   // Changes the job's result fields (plan id, lap ids, ...) and emits the job.
-  void SetResult(const std::function<void(JobRecord&)>& update);
+  void SetResult(const std::function<void(JobRecord&)>& update) { sink_->SetResult(update); }
+  // For an executor whose job outlives this process (a batch job): the runner leaves the job's
+  // stored state (running) for a later server to re-attach to.
+  void Detach() { sink_->Detach(); }
   Store& store() { return *store_; }
 
  private:
-  friend class JobRunnerImpl;
-  JobRunnerImpl* runner_ = nullptr;
-  Store* store_ = nullptr;
-  const std::atomic<bool>* cancel_ = nullptr;
+  JobSink* sink_;
+  Store* store_;
+  const std::atomic<bool>* cancel_;
   int64_t job_id_ = 0;
   int64_t run_id_ = 0;
   double start_ = 0.0;
 };
 
+// A body's status decides the job's end: OK succeeded; CANCELLED cancelled (interrupted when the
+// server was shutting down); ABORTED interrupted (its process was lost: a dead batch job);
+// anything else failed.
 using JobBody = std::function<Status(JobContext&)>;
 
 struct JobRunnerOptions {
@@ -82,6 +112,8 @@ struct JobSubmission {
   uint64_t seed = 0;
   std::string code_version;
   std::string principal = "anonymous";  // Who submits it (JobRecord::principal).
+  std::string executor = "local";       // JobRecord::executor.
+  int64_t resume_run_id = 0;            // Continue this run (its job moves here); 0: a new run.
 };
 
 class JobRunner {
@@ -97,6 +129,11 @@ class JobRunner {
   // the queue is full or the principal has max_queued_per_principal queued; UNAVAILABLE after
   // Shutdown began.
   StatusOr<JobRecord> Submit(const JobSubmission& submission, JobBody body);
+  // A queued or running job of an earlier server process whose work still goes on elsewhere
+  // (JobRecord::remote()), taken over as running: `body` watches it to its end. Its events are
+  // numbered on from the stored last_sequence (past any an earlier process numbered). Call
+  // after Start.
+  Status Adopt(const JobRecord& job, JobBody body);
   // The job; its `request` (the serialized request, up to the message limit) only when asked.
   StatusOr<JobRecord> Get(int64_t id, bool with_request = false);
   // The job while this runner holds it in memory (queued, running, or recently ended), without

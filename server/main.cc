@@ -14,6 +14,7 @@ constexpr const char* kUsage =
     "commands:\n"
     "  serve [--listen 127.0.0.1:50051] [--db var/driftlab.db]   the gRPC server (see serve "
     "--help)\n"
+    "  worker --server HOST:PORT --job ID           one job of a cluster executor, on a node\n"
     "  track info <file|name> [--json] [--step M]   length, closure, widths, curvature, smoothing\n"
     "  track list [--json]                          built-in track names\n"
     "  surfaces [--json]                            the tyre-road surfaces and their curves\n"
@@ -35,6 +36,7 @@ int main(int argc, char** argv) {
   const std::string cmd = args[0];
   args.erase(args.begin());
   if (cmd == "serve") return driftlab::RunServeCommand(args, std::cout, std::cerr);
+  if (cmd == "worker") return driftlab::RunWorkerCommand(args, std::cout, std::cerr);
   if (cmd == "track") return driftlab::RunTrackCommand(args, std::cout, std::cerr);
   if (cmd == "surfaces") return driftlab::RunSurfacesCommand(args, std::cout, std::cerr);
   if (cmd == "plan") return driftlab::RunPlanCommand(args, std::cout, std::cerr);

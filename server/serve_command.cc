@@ -23,6 +23,10 @@ constexpr const char* kServeUsage =
     "       [--step-threads N] [--tls-cert FILE --tls-key FILE [--tls-client-ca FILE]]\n"
     "       [--auth-tokens FILE] [--max-queued-per-principal N]\n"
     "       [--max-sessions-per-principal N] [--insecure]\n"
+    "       [--executor local|slurm --advertise HOST:PORT [--shared-dir DIR]\n"
+    "        [--slurm-partition P] [--slurm-account A] [--slurm-option ARG]...\n"
+    "        [--worker-command PATH] [--worker-heartbeat S] [--worker-timeout S]\n"
+    "        [--slurm-poll S] [--worker-ca FILE] [--worker-tls-name NAME]]\n"
     "  --listen                127.0.0.1:50051 (loopback; port 0 picks a free port)\n"
     "  --db                    var/driftlab.db (SQLite, created with its directory)\n"
     "  --data-dir              the db's directory; checkpoints go to DIR/runs/<run id>/\n"
@@ -40,6 +44,20 @@ constexpr const char* kServeUsage =
     "                          --auth-tokens half of them)\n"
     "  --insecure              allow a non-loopback --listen without TLS and tokens (refused\n"
     "                          otherwise: exit 2)\n"
+    "  --executor              local: jobs run in --workers threads here (default); slurm: each\n"
+    "                          job is a batch job running 'driftlabd worker' (docs/cluster.md);\n"
+    "                          --workers is then how many may be submitted at once (256)\n"
+    "  --advertise             the address at which the nodes reach this server\n"
+    "  --shared-dir            a directory every node sees at the same path: checkpoints,\n"
+    "                          batch output, worker tokens (default DATA-DIR/shared)\n"
+    "  --slurm-partition, --slurm-account, --slurm-option ARG (repeatable): passed to sbatch\n"
+    "  --worker-command        driftlabd on the nodes (default: this executable)\n"
+    "  --worker-heartbeat      5 s between a worker's reports at the latest; --worker-timeout\n"
+    "                          30 s of silence from a running worker marks its job interrupted\n"
+    "  --slurm-poll            2 s between squeue calls\n"
+    "  --worker-ca             with TLS: the CA file the workers verify this server with;\n"
+    "                          --worker-tls-name the name they expect (default: --advertise's "
+    "host)\n"
     "prints 'driftlabd: serving on HOST:PORT' on stderr when ready; exit 0 after a clean\n"
     "shutdown, 1 when it cannot start, 2 on a usage error\n";
 
@@ -55,6 +73,7 @@ int RunServeCommand(const std::vector<std::string>& args, std::ostream& out, std
   ServerOptions options;
   std::string db = "var/driftlab.db", data_dir, tokens_file;
   double grace_s = 10.0;
+  bool workers_given = false;
   for (size_t i = 0; i < args.size(); ++i) {
     const std::string& a = args[i];
     const bool has = i + 1 < args.size();
@@ -75,8 +94,9 @@ int RunServeCommand(const std::vector<std::string>& args, std::ostream& out, std
     } else if (a == "--data-dir" && has) {
       data_dir = args[++i];
     } else if (a == "--workers") {
-      if (!number(1, 64)) return 2;
+      if (!number(1, 4096)) return 2;
       options.jobs.workers = static_cast<int>(v);
+      workers_given = true;
     } else if (a == "--queue-limit") {
       if (!number(0, 100000)) return 2;
       options.jobs.queue_limit = static_cast<int>(v);
@@ -102,6 +122,35 @@ int RunServeCommand(const std::vector<std::string>& args, std::ostream& out, std
       tokens_file = args[++i];
     } else if (a == "--insecure") {
       options.insecure = true;
+    } else if (a == "--executor" && has) {
+      options.executor = args[++i];
+    } else if (a == "--advertise" && has) {
+      options.slurm.advertise = args[++i];
+    } else if (a == "--shared-dir" && has) {
+      options.slurm.shared_dir = args[++i];
+    } else if (a == "--slurm-partition" && has) {
+      options.slurm.partition = args[++i];
+    } else if (a == "--slurm-account" && has) {
+      options.slurm.account = args[++i];
+    } else if (a == "--slurm-option" && has) {
+      options.slurm.sbatch_options.push_back(args[++i]);
+    } else if (a.rfind("--slurm-option=", 0) == 0) {
+      options.slurm.sbatch_options.push_back(a.substr(std::string("--slurm-option=").size()));
+    } else if (a == "--worker-command" && has) {
+      options.slurm.worker_command = args[++i];
+    } else if (a == "--worker-heartbeat") {
+      if (!number(0.05, 3600)) return 2;
+      options.slurm.heartbeat_s = v;
+    } else if (a == "--worker-timeout") {
+      if (!number(0.1, 86400)) return 2;
+      options.slurm.heartbeat_timeout_s = v;
+    } else if (a == "--slurm-poll") {
+      if (!number(0.05, 600)) return 2;
+      options.slurm.poll_s = v;
+    } else if (a == "--worker-ca" && has) {
+      options.slurm.worker_ca_file = args[++i];
+    } else if (a == "--worker-tls-name" && has) {
+      options.slurm.tls_server_name = args[++i];
     } else if (a == "--max-queued-per-principal") {
       if (!number(1, 100000)) return 2;
       options.jobs.max_queued_per_principal = static_cast<int>(v);
@@ -118,6 +167,13 @@ int RunServeCommand(const std::vector<std::string>& args, std::ostream& out, std
   }
   options.data_dir = data_dir.empty() ? std::filesystem::path(db).parent_path().string() : data_dir;
   if (options.data_dir.empty()) options.data_dir = ".";
+  if (options.executor == "slurm") {
+    if (!workers_given) options.jobs.workers = 256;
+    if (options.slurm.shared_dir.empty()) {
+      options.slurm.shared_dir = (std::filesystem::path(options.data_dir) / "shared").string();
+    }
+    options.slurm.shared_dir = std::filesystem::absolute(options.slurm.shared_dir).string();
+  }
   if (!tokens_file.empty()) {
     std::string warning;
     StatusOr<TokenTable> tokens = TokenTable::Load(tokens_file, &warning);
@@ -168,8 +224,10 @@ int RunServeCommand(const std::vector<std::string>& args, std::ostream& out, std
   err << "driftlabd: serving on " << host << ":" << (*server)->port() << " (db " << db
       << (options.tls_cert_file.empty() ? "" : ", TLS")
       << (options.tls_client_ca_file.empty() ? "" : " with client certificates")
-      << (options.tokens ? ", " + std::to_string(options.tokens->size()) + " token(s)" : "") << ")"
-      << std::endl;
+      << (options.tokens ? ", " + std::to_string(options.tokens->size()) + " token(s)" : "")
+      << (options.executor == "slurm" ? ", Slurm executor advertising " + options.slurm.advertise
+                                      : "")
+      << ")" << std::endl;
   while (!stop->load()) std::this_thread::sleep_for(std::chrono::milliseconds(50));
   err << "driftlabd: shutting down (grace " << grace_s << " s)" << std::endl;
   const int interrupted = (*server)->Shutdown(grace_s);

@@ -8,11 +8,13 @@
 
 #include <chrono>
 #include <condition_variable>
+#include <filesystem>
 #include <thread>
 
 #include "server/build_info.h"
 #include "server/reflection_v1.h"
 #include "server/services.h"
+#include "server/slurm_executor.h"
 
 namespace driftlab {
 
@@ -26,8 +28,31 @@ Status ServerOptions::IsValid() const {
     return Status::InvalidArgument("listen: give host:port").WithField("listen");
   }
   if (data_dir.empty()) return Status::InvalidArgument("data_dir is empty").WithField("data_dir");
-  if (jobs.workers < 1 || jobs.workers > 64) {
-    return OutOfRange("ServerOptions", "workers", jobs.workers, "[1, 64]");
+  if (executor != "local" && executor != "slurm") {
+    return Status::InvalidArgument("--executor " + QuoteInput(executor, 32) +
+                                   ": give local or slurm")
+        .WithField("executor");
+  }
+  // Local workers are threads that run jobs; Slurm's mostly wait for their batch jobs.
+  const int max_workers = executor == "slurm" ? 4096 : 64;
+  if (jobs.workers < 1 || jobs.workers > max_workers) {
+    return OutOfRange("ServerOptions", "workers", jobs.workers,
+                      "[1, " + std::to_string(max_workers) + "]");
+  }
+  if (executor == "slurm") {
+    if (Status s = slurm.IsValid(); !s.ok()) return s;
+    if (!tls_client_ca_file.empty()) {
+      return Status::InvalidArgument(
+                 "--executor slurm with --tls-client-ca: workers present no client "
+                 "certificate; their per-job tokens authenticate them (docs/cluster.md)")
+          .WithField("tls_client_ca_file");
+    }
+    if (!tls_cert_file.empty() && slurm.worker_ca_file.empty()) {
+      return Status::InvalidArgument(
+                 "--executor slurm with TLS needs --worker-ca FILE: the CA the workers verify "
+                 "this server's certificate with")
+          .WithField("worker_ca_file");
+    }
   }
   if (jobs.queue_limit < 0 || jobs.queue_limit > 100000) {
     return OutOfRange("ServerOptions", "queue_limit", jobs.queue_limit, "[0, 100000]");
@@ -82,9 +107,16 @@ Status ServerOptions::IsValid() const {
   return Status::Ok();
 }
 
+std::string ServerOptions::runs_dir() const {
+  return ((std::filesystem::path(executor == "slurm" ? slurm.shared_dir : data_dir)) / "runs")
+      .string();
+}
+
 class DriftlabServer::Impl {
  public:
   ServiceEnv env;
+  std::unique_ptr<WorkerHub> hub;
+  std::unique_ptr<Executor> executor;  // Outlives the runner, whose threads call it.
   std::unique_ptr<JobRunner> runner;
   std::unique_ptr<SessionManager> sessions;
   std::vector<std::unique_ptr<grpc::Service>> services;  // Outlive the grpc::Server.
@@ -110,14 +142,41 @@ StatusOr<std::unique_ptr<DriftlabServer>> DriftlabServer::Start(Store* store,
                                                                 const ServerOptions& options) {
   if (Status s = options.IsValid(); !s.ok()) return s;
   auto impl = std::make_unique<Impl>();
-  StatusOr<int> interrupted = store->MarkUnfinishedJobsInterrupted(UnixNow());
+  const bool slurm = options.executor == "slurm";
+  if (slurm) {
+    impl->hub = std::make_unique<WorkerHub>();
+    impl->hub->runs_dir = options.runs_dir();
+    impl->hub->planner_threads = options.planner_threads;
+    impl->executor = std::make_unique<SlurmExecutor>(
+        options.slurm, options.slurm_commands ? (*options.slurm_commands)() : NewSlurmCommands(),
+        impl->hub.get());
+  } else {
+    impl->executor = NewLocalExecutor();
+  }
+  if (Status s = impl->executor->Start(); !s.ok()) return s;
+  // Batch jobs of an earlier process may still run: the Slurm executor re-attaches to them.
+  StatusOr<int> interrupted = store->MarkUnfinishedJobsInterrupted(UnixNow(), slurm);
   if (!interrupted.ok()) return interrupted.status();
   impl->runner = std::make_unique<JobRunner>(store, options.jobs);
   if (Status s = impl->runner->Start(); !s.ok()) return s;
+  if (slurm) {
+    StatusOr<std::vector<JobRecord>> remote = store->ListUnfinishedRemoteJobs();
+    if (!remote.ok()) return remote.status();
+    Executor* executor = impl->executor.get();
+    for (const JobRecord& job : *remote) {
+      if (Status s = impl->runner->Adopt(
+              job, [executor, job](JobContext& ctx) { return executor->Reattach(job, ctx); });
+          !s.ok()) {
+        return s;
+      }
+    }
+  }
   impl->sessions = std::make_unique<SessionManager>(options.sessions);
   ServiceEnv& env = impl->env;
   env.store = store;
   env.runner = impl->runner.get();
+  env.executor = impl->executor.get();
+  env.workers = impl->hub.get();
   env.sessions = impl->sessions.get();
   env.options = options;
   env.code_version = std::string(kDriftlabVersion) + " (" + kDriftlabBuild + ")";
@@ -131,9 +190,11 @@ StatusOr<std::unique_ptr<DriftlabServer>> DriftlabServer::Start(Store* store,
   impl->services.push_back(NewTrackService(&env));
   impl->services.push_back(NewSurfaceService(&env));
   impl->services.push_back(NewInfoService(&env));
+  impl->services.push_back(NewWorkerService(&env));
   // Reflection v1 beside Debian gRPC's v1alpha plugin; both open, like health.
   std::vector<std::string> listed(std::begin(kServiceNames), std::end(kServiceNames));
-  listed.insert(listed.end(), {"grpc.health.v1.Health", "grpc.reflection.v1.ServerReflection",
+  listed.insert(listed.end(), {"driftlab.v1.WorkerService", "grpc.health.v1.Health",
+                               "grpc.reflection.v1.ServerReflection",
                                "grpc.reflection.v1alpha.ServerReflection"});
   impl->services.push_back(NewReflectionV1Service(std::move(listed)));
 
@@ -188,6 +249,7 @@ int DriftlabServer::Shutdown(double grace_s) {
   health->SetServingStatus(false);
   for (const char* name : kServiceNames) health->SetServingStatus(name, false);
   const int interrupted = impl_->runner->Shutdown(grace_s);
+  impl_->executor->Stop();
   // Watch streams end with their jobs; give in-flight calls a moment, then cancel the rest.
   impl_->server->Shutdown(std::chrono::system_clock::now() + std::chrono::milliseconds(500));
   impl_->server->Wait();

@@ -5,6 +5,7 @@
 #ifndef DRIFTLAB_SERVER_SERVICE_H_
 #define DRIFTLAB_SERVER_SERVICE_H_
 
+#include <functional>
 #include <memory>
 #include <string>
 
@@ -12,6 +13,7 @@
 #include "server/auth.h"
 #include "server/jobs.h"
 #include "server/sessions.h"
+#include "server/slurm_executor.h"
 #include "server/store.h"
 
 namespace driftlab {
@@ -33,6 +35,13 @@ struct ServerOptions {
   std::shared_ptr<const TokenTable> tokens;
   // Serve a non-loopback `listen` without TLS and tokens (refused otherwise).
   bool insecure = false;
+  // Where jobs run: "local" (threads of this process) or "slurm" (batch jobs; docs/cluster.md).
+  std::string executor = "local";
+  SlurmExecutorOptions slurm;
+  // Stands in for sbatch, scancel and squeue (tests); null: the real commands.
+  std::shared_ptr<std::function<std::unique_ptr<SlurmCommands>()>> slurm_commands;
+  // Where train jobs write checkpoints: data_dir/runs, or the shared directory's runs/.
+  std::string runs_dir() const;
   // OK, or the first bad option (field() names it).
   Status IsValid() const;
 };

@@ -14,6 +14,7 @@
 #include <string>
 
 #include "server/auth.h"
+#include "server/executor.h"
 #include "server/jobs.h"
 #include "server/service.h"
 #include "server/sessions.h"
@@ -21,9 +22,13 @@
 
 namespace driftlab {
 
+class WorkerHub;
+
 struct ServiceEnv {
   Store* store = nullptr;
   JobRunner* runner = nullptr;
+  Executor* executor = nullptr;
+  WorkerHub* workers = nullptr;  // The Slurm executor's; null with the local executor.
   SessionManager* sessions = nullptr;
   ServerOptions options;
   std::string code_version;
@@ -39,6 +44,8 @@ std::unique_ptr<grpc::Service> NewSessionService(ServiceEnv* env);
 std::unique_ptr<grpc::Service> NewTrackService(ServiceEnv* env);
 std::unique_ptr<grpc::Service> NewInfoService(ServiceEnv* env);
 std::unique_ptr<grpc::Service> NewSurfaceService(ServiceEnv* env);
+// Internal: the workers of a cluster executor (server/worker_service.cc).
+std::unique_ptr<grpc::Service> NewWorkerService(ServiceEnv* env);
 
 // The fully qualified names of the services above, for health checking.
 extern const char* const kServiceNames[8];
@@ -61,6 +68,8 @@ grpc::Status Admit(const ServiceEnv& env, const grpc::CallbackServerContext& ctx
 bool Admitted(const ServiceEnv& env, grpc::CallbackServerContext* ctx,
               grpc::ServerUnaryReactor* reactor, const google::protobuf::Message& request,
               Principal* caller);
+// The bearer token of the call's `authorization` metadata; empty when there is none.
+std::string BearerToken(const grpc::CallbackServerContext& ctx);
 // The scope a method needs, by full name ("driftlab.v1.JobService.CreateJob").
 StatusOr<Scope> MethodScope(const std::string& full_method_name);
 // OK when `caller` is `owner` or an admin; else PERMISSION_DENIED naming the resource, its

@@ -162,6 +162,17 @@ ALTER TABLE jobs ADD COLUMN principal TEXT NOT NULL DEFAULT 'anonymous';
 DROP INDEX jobs_request_id;
 CREATE UNIQUE INDEX jobs_request_id ON jobs(principal, request_id) WHERE request_id <> '';
 )SQL",
+    // Version 5: executors. Jobs before ran in a thread of the server.
+    R"SQL(
+ALTER TABLE jobs ADD COLUMN executor TEXT NOT NULL DEFAULT 'local';
+ALTER TABLE jobs ADD COLUMN slurm_job_id TEXT NOT NULL DEFAULT '';
+ALTER TABLE jobs ADD COLUMN slurm_state TEXT NOT NULL DEFAULT '';
+ALTER TABLE jobs ADD COLUMN slurm_reason TEXT NOT NULL DEFAULT '';
+ALTER TABLE jobs ADD COLUMN node TEXT NOT NULL DEFAULT '';
+ALTER TABLE jobs ADD COLUMN last_heartbeat_unix_s REAL NOT NULL DEFAULT 0;
+ALTER TABLE jobs ADD COLUMN attempt INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE jobs ADD COLUMN worker_token_sha256 TEXT NOT NULL DEFAULT '';
+)SQL",
 };
 constexpr int kNumMigrations = sizeof(kMigrations) / sizeof(kMigrations[0]);
 
@@ -680,8 +691,9 @@ Status SqliteStore::PutJob(const JobRecord& j) {
         "run_id, progress, progress_text, created_unix_s, started_unix_s, finished_unix_s, error, "
         "plan_id, lap_ids, has_checkpoint, lap_time_s, error_code, converged, episodes_done, "
         "env_steps, checkpoint_episode, first_lap_time_s, first_lap_episode, best_lap_time_s, "
-        "statistics, last_sequence, principal) "
-        "VALUES(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?) "
+        "statistics, last_sequence, principal, executor, slurm_job_id, slurm_state, "
+        "slurm_reason, node, last_heartbeat_unix_s, attempt, worker_token_sha256) "
+        "VALUES(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?) "
         "ON CONFLICT(id) DO UPDATE SET state=excluded.state, progress=excluded.progress, "
         "progress_text=excluded.progress_text, started_unix_s=excluded.started_unix_s, "
         "finished_unix_s=excluded.finished_unix_s, error=excluded.error, plan_id=excluded.plan_id, "
@@ -691,7 +703,11 @@ Status SqliteStore::PutJob(const JobRecord& j) {
         "env_steps=excluded.env_steps, checkpoint_episode=excluded.checkpoint_episode, "
         "first_lap_time_s=excluded.first_lap_time_s, first_lap_episode=excluded.first_lap_episode, "
         "best_lap_time_s=excluded.best_lap_time_s, statistics=excluded.statistics, "
-        "last_sequence=excluded.last_sequence "
+        "last_sequence=excluded.last_sequence, executor=excluded.executor, "
+        "slurm_job_id=excluded.slurm_job_id, slurm_state=excluded.slurm_state, "
+        "slurm_reason=excluded.slurm_reason, node=excluded.node, "
+        "last_heartbeat_unix_s=excluded.last_heartbeat_unix_s, attempt=excluded.attempt, "
+        "worker_token_sha256=excluded.worker_token_sha256 "
         // Rows are written outside the runner's lock: an older snapshot never overwrites a newer.
         "WHERE excluded.last_sequence >= jobs.last_sequence"));
     Binder b{s};
@@ -701,7 +717,8 @@ Status SqliteStore::PutJob(const JobRecord& j) {
             j.has_checkpoint)(j.lap_time_s)(StoredCode(j.error_code))(j.converged)(j.episodes_done)(
             j.env_steps)(j.checkpoint_episode)(j.first_lap_time_s)(j.first_lap_episode)(
             j.best_lap_time_s)
-        .Blob(statistics)(j.last_sequence)(j.principal);
+        .Blob(statistics)(j.last_sequence)(j.principal)(j.executor)(j.slurm_job_id)(j.slurm_state)(
+            j.slurm_reason)(j.node)(j.last_heartbeat_unix_s)(j.attempt)(j.worker_token_sha256);
     return StepDone(c, s, "write job");
   });
 }
@@ -713,7 +730,8 @@ namespace {
   "progress_text, created_unix_s, started_unix_s, finished_unix_s, error, plan_id, lap_ids, " \
   "has_checkpoint, lap_time_s, error_code, converged, episodes_done, env_steps, "             \
   "checkpoint_episode, first_lap_time_s, first_lap_episode, best_lap_time_s, statistics, "    \
-  "last_sequence, principal FROM jobs "
+  "last_sequence, principal, executor, slurm_job_id, slurm_state, slurm_reason, node, "       \
+  "last_heartbeat_unix_s, attempt, worker_token_sha256 FROM jobs "
 constexpr const char* kJobColumns = DRIFTLAB_JOB_COLUMNS("request");
 // Lists leave out the request (it holds an uploaded track, up to 8 MiB a job).
 constexpr const char* kJobListColumns = DRIFTLAB_JOB_COLUMNS("x''");
@@ -752,6 +770,14 @@ JobRecord ReadJob(sqlite3_stmt* s) {
   }
   j.last_sequence = Int(s, 26);
   j.principal = Text(s, 27);
+  j.executor = Text(s, 28);
+  j.slurm_job_id = Text(s, 29);
+  j.slurm_state = Text(s, 30);
+  j.slurm_reason = Text(s, 31);
+  j.node = Text(s, 32);
+  j.last_heartbeat_unix_s = Real(s, 33);
+  j.attempt = static_cast<int>(Int(s, 34));
+  j.worker_token_sha256 = Text(s, 35);
   return j;
 }
 }  // namespace
@@ -792,24 +818,31 @@ StatusOr<std::vector<JobRecord>> SqliteStore::ListJobs(const JobFilter& f) {
   return out;
 }
 
-StatusOr<int> SqliteStore::MarkUnfinishedJobsInterrupted(double now) {
+StatusOr<int> SqliteStore::MarkUnfinishedJobsInterrupted(double now, bool keep_remote) {
   int n = 0;
+  // Statements are cached by their text's address: one static string per variant.
+  static const std::string runs_sql[2] = {
+      "UPDATE runs SET status='interrupted', error_code=10, finished_unix_s=?, error=? "
+      "WHERE status IN ('queued','running')",
+      // JobRecord::remote(): a batch job that may still run.
+      "UPDATE runs SET status='interrupted', error_code=10, finished_unix_s=?, error=? "
+      "WHERE status IN ('queued','running') AND id NOT IN (SELECT run_id FROM jobs WHERE "
+      "state IN ('queued','running') AND executor <> 'local' AND slurm_job_id <> '')"};
+  // The crashed process may have numbered events past its last stored row (metric events are
+  // not stored with a number; rows are written at least once a second): the interrupted state
+  // is numbered past any of them, so watchers that saw them get it.
+  static const std::string jobs_sql[2] = {
+      "UPDATE jobs SET state='interrupted', error_code=10, last_sequence=last_sequence+1000000, "
+      "finished_unix_s=?, error=? WHERE state IN ('queued','running')",
+      "UPDATE jobs SET state='interrupted', error_code=10, last_sequence=last_sequence+1000000, "
+      "finished_unix_s=?, error=? WHERE state IN ('queued','running') AND NOT "
+      "(executor <> 'local' AND slurm_job_id <> '')"};
   Status st = impl_->Write([&](Conn& c) {
     const char* msg = "the server stopped while the job ran";
-    Stmt r(
-        c.Raw("UPDATE runs SET status='interrupted', error_code=10, finished_unix_s=?, error=? "
-              "WHERE status IN "
-              "('queued','running')"));
+    Stmt r(c.Raw(runs_sql[keep_remote].c_str()));
     Binder{r}(now)(msg);
     if (Status e = StepDone(c, r, "mark runs"); !e.ok()) return e;
-    Stmt s(
-        c.Raw("UPDATE jobs SET state='interrupted', error_code=10, "
-              // The crashed process may have numbered events past its last stored row (metric
-              // events are not stored with a number; rows are written at least once a second): the
-              // interrupted state is numbered past any of them, so watchers that saw them get it.
-              "last_sequence=last_sequence+1000000, "
-              "finished_unix_s=?, error=? WHERE state IN "
-              "('queued','running')"));
+    Stmt s(c.Raw(jobs_sql[keep_remote].c_str()));
     Binder{s}(now)(msg);
     if (Status e = StepDone(c, s, "mark jobs"); !e.ok()) return e;
     n = sqlite3_changes(c.db());
@@ -817,6 +850,17 @@ StatusOr<int> SqliteStore::MarkUnfinishedJobsInterrupted(double now) {
   });
   if (!st.ok()) return st;
   return n;
+}
+
+StatusOr<std::vector<JobRecord>> SqliteStore::ListUnfinishedRemoteJobs() {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  static const std::string sql = std::string(kJobColumns) +
+                                 "WHERE state IN ('queued','running') AND executor <> 'local' "
+                                 "AND slurm_job_id <> '' ORDER BY number";
+  Stmt s(impl_->reader.Raw(sql.c_str()));
+  std::vector<JobRecord> out;
+  while (sqlite3_step(s) == SQLITE_ROW) out.push_back(ReadJob(s));
+  return out;
 }
 
 StatusOr<int64_t> SqliteStore::MaxJobNumber() {

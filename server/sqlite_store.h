@@ -44,7 +44,8 @@ class SqliteStore : public Store {
   StatusOr<std::optional<JobRecord>> FindJobByRequestId(const std::string& principal,
                                                         const std::string& request_id) override;
   StatusOr<std::vector<JobRecord>> ListJobs(const JobFilter& filter) override;
-  StatusOr<int> MarkUnfinishedJobsInterrupted(double now_unix_s) override;
+  StatusOr<int> MarkUnfinishedJobsInterrupted(double now_unix_s, bool keep_remote = false) override;
+  StatusOr<std::vector<JobRecord>> ListUnfinishedRemoteJobs() override;
   StatusOr<int64_t> MaxJobNumber() override;
   StatusOr<int64_t> PutPlan(const PlanRecord& plan) override;
   StatusOr<PlanRecord> GetPlan(int64_t id) override;

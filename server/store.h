@@ -80,6 +80,16 @@ struct JobRecord {
   TraceTable statistics;                // Evaluate: the paper's columns, one row (may be empty).
   int64_t last_sequence = 0;            // The runner's latest event number (not stored).
   std::string principal = "anonymous";  // Who created it (the token's name).
+  // Where it runs (server/executor.h): "local" (a thread of the server) or "slurm".
+  std::string executor = "local";
+  std::string slurm_job_id;  // The batch job of the current attempt; empty before sbatch.
+  std::string slurm_state, slurm_reason;  // As squeue last reported them.
+  std::string node;                       // The node it runs on (the server's host when local).
+  double last_heartbeat_unix_s = 0.0;     // The worker's latest report; 0: none yet.
+  int attempt = 0;                        // Batch jobs submitted for it.
+  std::string worker_token_sha256;        // The attempt's worker token, hashed; not in the API.
+  // Whether the job runs outside the server (a batch job a restarted server can re-attach to).
+  bool remote() const { return executor != "local" && !slurm_job_id.empty(); }
 };
 
 struct PlanRecord {
@@ -187,8 +197,13 @@ class Store {
   // Without the request (it may hold an uploaded track): GetJob has it.
   virtual StatusOr<std::vector<JobRecord>> ListJobs(const JobFilter& filter) = 0;
   // Marks every queued or running job (and its run) interrupted; returns how many. For start-up
-  // after a crash.
-  virtual StatusOr<int> MarkUnfinishedJobsInterrupted(double now_unix_s) = 0;
+  // after a crash. With `keep_remote`, jobs whose batch job may still run elsewhere
+  // (JobRecord::remote()) are left as they are, for the executor to re-attach.
+  virtual StatusOr<int> MarkUnfinishedJobsInterrupted(double now_unix_s,
+                                                      bool keep_remote = false) = 0;
+  // Queued or running jobs that run elsewhere (JobRecord::remote()), with their requests, oldest
+  // first.
+  virtual StatusOr<std::vector<JobRecord>> ListUnfinishedRemoteJobs() = 0;
   // The largest job id, for continuing the numbering.
   virtual StatusOr<int64_t> MaxJobNumber() = 0;
 

@@ -13,6 +13,13 @@
 namespace driftlab {
 namespace {
 
+// What schema 5 added (executors), as SQLite can take it away: for the older-schema tests.
+constexpr const char* kUndoSchema5 =
+    "ALTER TABLE jobs DROP COLUMN executor; ALTER TABLE jobs DROP COLUMN slurm_job_id; "
+    "ALTER TABLE jobs DROP COLUMN slurm_state; ALTER TABLE jobs DROP COLUMN slurm_reason; "
+    "ALTER TABLE jobs DROP COLUMN node; ALTER TABLE jobs DROP COLUMN last_heartbeat_unix_s; "
+    "ALTER TABLE jobs DROP COLUMN attempt; ALTER TABLE jobs DROP COLUMN worker_token_sha256; ";
+
 class StoreTest : public ::testing::Test {
  protected:
   void SetUp() override {
@@ -240,6 +247,56 @@ TEST_F(StoreTest, JobsByIdRequestIdAndFilterAndInterruption) {
   EXPECT_EQ(s->GetJob(9).status().code(), StatusCode::kNotFound);
 }
 
+// A batch job may still run after the server stops: a restart with keep_remote leaves its job
+// and run running (with the executor fields it stored) for the executor to re-attach.
+TEST_F(StoreTest, RemoteJobsSurviveARestartMarking) {
+  auto s = Open();
+  const int64_t local_run = NewRun(*s), remote_run = NewRun(*s);
+  JobRecord local;
+  local.id = 1;
+  local.kind = JobKind::kPlan;
+  local.state = JobState::kRunning;
+  local.run_id = local_run;
+  local.experiment = "e1";
+  ASSERT_TRUE(s->PutJob(local).ok());
+  JobRecord remote = local;
+  remote.id = 2;
+  remote.run_id = remote_run;
+  remote.executor = "slurm";
+  remote.slurm_job_id = "4711";
+  remote.slurm_state = "RUNNING";
+  remote.node = "node7";
+  remote.attempt = 2;
+  remote.last_heartbeat_unix_s = 123.5;
+  remote.worker_token_sha256 = std::string(64, 'a');
+  ASSERT_TRUE(s->PutJob(remote).ok());
+  JobRecord submitting = remote;  // Before sbatch answered: nothing to re-attach to.
+  submitting.id = 3;
+  submitting.run_id = NewRun(*s);
+  submitting.slurm_job_id.clear();
+  ASSERT_TRUE(s->PutJob(submitting).ok());
+  StatusOr<JobRecord> got = s->GetJob(2);
+  ASSERT_TRUE(got.ok());
+  EXPECT_TRUE(got->remote());
+  EXPECT_EQ(got->slurm_job_id, "4711");
+  EXPECT_EQ(got->node, "node7");
+  EXPECT_EQ(got->attempt, 2);
+  EXPECT_EQ(got->last_heartbeat_unix_s, 123.5);
+  EXPECT_EQ(got->worker_token_sha256, std::string(64, 'a'));
+  ASSERT_EQ(s->ListUnfinishedRemoteJobs()->size(), 1u);
+  EXPECT_EQ(s->ListUnfinishedRemoteJobs()->front().id, 2);
+  EXPECT_EQ(*s->MarkUnfinishedJobsInterrupted(300, /*keep_remote=*/true), 2);
+  EXPECT_EQ(s->GetJob(1)->state, JobState::kInterrupted);
+  EXPECT_EQ(s->GetJob(3)->state, JobState::kInterrupted);
+  EXPECT_EQ(s->GetJob(2)->state, JobState::kRunning);
+  EXPECT_EQ(s->GetRun(local_run)->state, JobState::kInterrupted);
+  EXPECT_NE(s->GetRun(remote_run)->state, JobState::kInterrupted);
+  // Without keep_remote (a server restarted with the local executor) it is interrupted too.
+  EXPECT_EQ(*s->MarkUnfinishedJobsInterrupted(400), 1);
+  EXPECT_EQ(s->GetJob(2)->state, JobState::kInterrupted);
+  EXPECT_TRUE(s->ListUnfinishedRemoteJobs()->empty());
+}
+
 TEST_F(StoreTest, PlansLapsAndCheckpoints) {
   auto s = Open();
   const int64_t run = NewRun(*s);
@@ -364,10 +421,12 @@ TEST_F(StoreTest, ASchema2DatabaseReadsItsPlansAndLapsAsTarmac) {
   // Down to schema 2 the way SQLite can: a table without the column, then user_version 2.
   ASSERT_EQ(sqlite3_exec(
                 db,
-                "ALTER TABLE plans DROP COLUMN surface; ALTER TABLE laps DROP COLUMN "
-                "surface; DROP INDEX jobs_request_id; ALTER TABLE jobs DROP COLUMN principal; "
-                "CREATE UNIQUE INDEX jobs_request_id ON jobs(request_id) WHERE request_id <> ''; "
-                "PRAGMA user_version = 2;",
+                (std::string(kUndoSchema5) +
+                 "ALTER TABLE plans DROP COLUMN surface; ALTER TABLE laps DROP COLUMN "
+                 "surface; DROP INDEX jobs_request_id; ALTER TABLE jobs DROP COLUMN principal; "
+                 "CREATE UNIQUE INDEX jobs_request_id ON jobs(request_id) WHERE request_id <> ''; "
+                 "PRAGMA user_version = 2;")
+                    .c_str(),
                 nullptr, nullptr, nullptr),
             SQLITE_OK)
       << sqlite3_errmsg(db);
@@ -392,9 +451,11 @@ TEST_F(StoreTest, ASchema3DatabaseReadsItsJobsAsAnonymous) {
   ASSERT_EQ(sqlite3_open(path_.c_str(), &db), SQLITE_OK);
   ASSERT_EQ(sqlite3_exec(
                 db,
-                "DROP INDEX jobs_request_id; ALTER TABLE jobs DROP COLUMN principal; "
-                "CREATE UNIQUE INDEX jobs_request_id ON jobs(request_id) WHERE request_id <> ''; "
-                "PRAGMA user_version = 3;",
+                (std::string(kUndoSchema5) +
+                 "DROP INDEX jobs_request_id; ALTER TABLE jobs DROP COLUMN principal; "
+                 "CREATE UNIQUE INDEX jobs_request_id ON jobs(request_id) WHERE request_id <> ''; "
+                 "PRAGMA user_version = 3;")
+                    .c_str(),
                 nullptr, nullptr, nullptr),
             SQLITE_OK)
       << sqlite3_errmsg(db);

@@ -119,6 +119,7 @@ class InfoServiceImpl final : public pb::InfoService::CallbackService {
     resp->set_max_queued_jobs_per_principal(env_->runner->max_queued_per_principal());
     resp->set_max_sessions_per_principal(env_->sessions->limits().max_sessions_per_principal);
     resp->set_workers(env_->runner->workers());
+    resp->set_executor(env_->executor ? env_->executor->name() : "local");
     resp->set_queue_limit(env_->runner->queue_limit());
     resp->set_open_sessions(env_->sessions->open());
     resp->set_max_sessions(env_->sessions->limits().max_sessions);

@@ -21,6 +21,11 @@ driftlab_prefer_system_blas(server_security_test)
 driftlab_add_test(NAME request_fuzz_test SOURCES request_fuzz_test.cc
                   LIBS driftlab_service driftlab_proto)
 driftlab_prefer_system_blas(request_fuzz_test)
+# The Slurm executor with sbatch, squeue and scancel stood in for (the batch script runs here).
+driftlab_add_test(NAME slurm_executor_test SOURCES slurm_executor_test.cc
+                  LIBS driftlab_service driftlab_proto)
+driftlab_prefer_system_blas(slurm_executor_test)
+add_dependencies(slurm_executor_test driftlabd)
 driftlab_add_test(NAME server_load_test SOURCES server_load_test.cc LIBS driftlab_proto)
 add_dependencies(server_load_test driftlabd)
 

@@ -164,8 +164,10 @@ std::vector<const google::protobuf::MethodDescriptor*> AllMethods() {
   const google::protobuf::FileDescriptor* file = pool->FindFileByName("driftlab/v1/driftlab.proto");
   EXPECT_NE(file, nullptr);
   if (!file) return out;
-  EXPECT_EQ(file->service_count(), 8) << "a service was added: add it to kServiceNames";
+  EXPECT_EQ(file->service_count(), 9) << "a service was added: add it to kServiceNames";
   for (int s = 0; s < file->service_count(); ++s) {
+    // Internal: opened by per-job worker tokens only (WorkerMethodsOpenToNoUserToken).
+    if (file->service(s)->full_name() == "driftlab.v1.WorkerService") continue;
     bool listed = false;
     for (const char* name : kServiceNames) listed |= file->service(s)->full_name() == name;
     EXPECT_TRUE(listed) << file->service(s)->full_name() << " is not in kServiceNames";
@@ -178,6 +180,24 @@ std::vector<const google::protobuf::MethodDescriptor*> AllMethods() {
 
 std::string Path(const google::protobuf::MethodDescriptor* m) {
   return "/" + m->service()->full_name() + "/" + m->name();
+}
+
+// The worker RPC takes no principal's token, whatever its scope: only a job's own worker token
+// (tests/slurm_executor_test.cc checks those); on this server, which runs jobs locally, nothing.
+TEST_F(SecurityTest, WorkerMethodsOpenToNoUserToken) {
+  StartServer();
+  const auto* service = google::protobuf::DescriptorPool::generated_pool()->FindServiceByName(
+      "driftlab.v1.WorkerService");
+  ASSERT_NE(service, nullptr);
+  ASSERT_EQ(service->method_count(), 2);
+  for (int i = 0; i < service->method_count(); ++i) {
+    const std::string path = Path(service->method(i));
+    for (const std::string& token : {std::string(), kAliceToken, kReaderToken}) {
+      grpc::Status s = CallEmpty(channel_, path, token);
+      EXPECT_FALSE(s.ok()) << path;
+      EXPECT_NE(s.error_code(), StatusCode::UNIMPLEMENTED) << path;
+    }
+  }
 }
 
 TEST_F(SecurityTest, EveryMethodHasAScopeAndWantsAKnownToken) {

@@ -53,15 +53,30 @@ namespace gp = ::google::protobuf;
 constexpr const char* kUsage =
     R"(usage: driftctl [--server HOST:PORT] [--json] [connection] <command> [args]
   plan --track T [--csv FILE] [--surface S] [--ds M] [--mu MU] [--margin M] [--max-speed V]
-       [--max-iterations N] [--threads N] [--experiment E] [--request-id ID] [--detach]
+       [--max-iterations N] [--threads N] [resources] [--experiment E] [--request-id ID]
+       [--detach]
   train --preset P --track T [--csv FILE] [--surface S] [--episodes N] [--stages M,P]
         [--seed S] [--checkpoint-every N] [--plan-id PLAN] [--allow-surface-mismatch]
-        [--until-lap] [--overlap] [--experiment E] [--request-id ID] [--detach]
+        [--until-lap] [--overlap] [resources] [--experiment E] [--request-id ID] [--detach]
+  train --resume RUN [--episodes N] [--checkpoint-every N] [--until-lap] [resources]
+        [--experiment E] [--request-id ID] [--detach]
+                                       continues an ended train run (3 or runs/3) from its
+                                       latest checkpoint, in that run, with its own preset,
+                                       track, plan, seed, surface and stages; --episodes is
+                                       the new total (default: the run's)
   evaluate (--run RUN | --classical) --track T [--csv FILE] [--surface S] [--laps K]
            [--seed S] [--plan-id PLAN | --centreline] [--allow-surface-mismatch]
-           [--experiment E] [--request-id ID] [--detach]
+           [resources] [--experiment E] [--request-id ID] [--detach]
+  resources: [--cpus N] [--memory-mib N] [--time-limit T]
+                                       what a cluster executor (Slurm; `info` names the
+                                       server's) asks for the job: CPUs, memory in MiB, and
+                                       wall time in seconds or as 90m, 2h, 1h30m, 1d; each
+                                       unset one is derived from the job; the local executor
+                                       ignores them
   jobs list [--kind K] [--state S] [--experiment E] | jobs show JOB | jobs watch JOB [--after N]
-  jobs cancel JOB
+  jobs cancel JOB                      (show, list and watch say where a job runs: local on
+                                       HOST, or its Slurm batch job, state, why it is pending,
+                                       node, attempt and last heartbeat)
   laps list [--track T] [--surface S] [--method M] [--run RUN] [--max-time S] [--completed]
   laps show LAP
   laps export LAP [--out FILE]         the lap's per-step trace as CSV
@@ -79,7 +94,7 @@ constexpr const char* kUsage =
                                        envs x 2 numbers (steer throttle ...), or "reset"; prints
                                        the session, then one JSON line per reset or step (over
                                        one stream; --unary: one call each)
-  info                                 server version, build, limits
+  info                                 server version, build, limits, executor (local, slurm)
 Names are bare (senato, gravel, 3, foo) or full (tracks/senato, surfaces/gravel, jobs/3,
 runs/5, plans/7, laps/9, experiments/foo). --surface defaults to tarmac (evaluate: the policy
 run's); a reference plan made on another surface is refused unless --allow-surface-mismatch.
@@ -443,6 +458,87 @@ std::string ResultText(const pb::Job& j) {
   return os.str();
 }
 
+// How long before `now` a Timestamp was, in words: "3 s ago", "4 min ago", "2 h ago"; a time
+// ahead of this machine's clock (skew) reads "0 s ago".
+std::string Ago(const gp::Timestamp& t, time_t now) {
+  const long long s = std::max<long long>(0, static_cast<long long>(now) - t.seconds());
+  if (s < 120) return std::to_string(s) + " s ago";
+  if (s < 120 * 60) return std::to_string(s / 60) + " min ago";
+  return std::to_string(s / 3600) + " h ago";
+}
+
+// Slurm's state with its reason when it gives one: "RUNNING", "PENDING: Resources". squeue says
+// "None" when it has no reason.
+std::string SlurmStateText(const pb::Execution& e) {
+  std::string s = Or(e.slurm_state());
+  if (!e.slurm_reason().empty() && e.slurm_reason() != "None") s += ": " + e.slurm_reason();
+  return s;
+}
+
+// Where a job runs, in full (jobs show): "local on HOST", "slurm, batch job 1234 (RUNNING) on
+// node1, attempt 1, last heartbeat 3 s ago", "slurm, batch job 1234 (PENDING: Priority),
+// attempt 1", "slurm, not submitted yet". "" when the server says nothing (an older one).
+std::string ExecutionText(const pb::Execution& e, time_t now) {
+  if (e.executor().empty()) return "";
+  std::string s = e.executor();
+  if (e.executor() == "local") return e.node().empty() ? s : s + " on " + e.node();
+  if (e.slurm_job_id().empty()) {
+    s += ", not submitted yet";
+  } else {
+    s += ", batch job " + e.slurm_job_id() + " (" + SlurmStateText(e) + ")";
+  }
+  if (!e.node().empty()) s += " on " + e.node();
+  if (e.attempt() > 0) s += ", attempt " + std::to_string(e.attempt());
+  if (e.has_last_heartbeat_time()) s += ", last heartbeat " + Ago(e.last_heartbeat_time(), now);
+  return s;
+}
+
+// Where a job runs, in a column (jobs list): "local", "slurm:1234 RUNNING node1",
+// "slurm:1234 PENDING (Resources)", "slurm" before sbatch; "-" when the server says nothing.
+std::string ExecutionColumn(const pb::Execution& e) {
+  if (e.executor().empty()) return "-";
+  if (e.executor() == "local" || e.slurm_job_id().empty()) return e.executor();
+  std::string s = e.executor() + ":" + e.slurm_job_id() + " " + Or(e.slurm_state());
+  if (!e.slurm_reason().empty() && e.slurm_reason() != "None") s += " (" + e.slurm_reason() + ")";
+  if (!e.node().empty()) s += " " + e.node();
+  return s;
+}
+
+// A --time-limit value in seconds: a whole number of seconds ("5400", also negative or zero,
+// which the server refuses with its range), or a duration of whole numbers with units d, h, m, s
+// ("90m", "2h", "1h30m", "1d"). Throws Usage naming the flag.
+int64_t DurationSeconds(const std::string& flag, const std::string& v) {
+  const Usage bad{"--" + flag + " needs seconds or a duration such as 90m, 2h, 1h30m or 1d, not '" +
+                  v + "'"};
+  char* end = nullptr;
+  errno = 0;
+  const long long plain = std::strtoll(v.c_str(), &end, 10);
+  if (!v.empty() && *end == '\0') {
+    if (errno == ERANGE) throw Usage{"--" + flag + " is out of range: " + v};
+    return plain;
+  }
+  long long total = 0;
+  size_t i = 0;
+  std::string units = "dhms";  // Each at most once, largest first.
+  while (i < v.size()) {
+    size_t j = i;
+    while (j < v.size() && std::isdigit(static_cast<unsigned char>(v[j]))) ++j;
+    if (j == i || j == v.size()) throw bad;
+    const size_t unit = units.find(v[j]);
+    if (unit == std::string::npos) throw bad;
+    units = units.substr(unit + 1);
+    const long long per = v[j] == 'd' ? 86400 : v[j] == 'h' ? 3600 : v[j] == 'm' ? 60 : 1;
+    const long long n = j - i > 12 ? -1 : std::stoll(v.substr(i, j - i));
+    if (n < 0 || n > (std::numeric_limits<int64_t>::max() - total) / per) {
+      throw Usage{"--" + flag + " is out of range: " + v};
+    }
+    total += n * per;
+    i = j + 1;
+  }
+  if (v.empty()) throw bad;
+  return total;
+}
+
 class Cli {
  public:
   Cli(const driftctl::Connection& connection, bool json)
@@ -587,7 +683,8 @@ class Cli {
     return pb::JobKind(ParseWord(pb::JobKind_descriptor(), "JOB_KIND_", "kind", a.str("kind")));
   }
 
-  // One line per job (ListJobs, watch ends).
+  // One line per job (ListJobs): "jobs/3  train  running  42%  CREATED  runs/5  alice
+  // slurm:1234 RUNNING node1  RESULT  PROGRESS".
   void PrintJob(const pb::Job& j) {
     if (json_) {
       std::cout << Json(j) << "\n";
@@ -595,7 +692,7 @@ class Cli {
     }
     std::cout << j.name() << "  " << KindWord(j.kind()) << "  " << StateWord(j.state()) << "  "
               << Percent(j) << "%  " << LocalTime(j.create_time()) << "  " << j.run() << "  "
-              << Or(j.principal());
+              << Or(j.principal()) << "  " << ExecutionColumn(j.execution());
     const std::string result = ResultText(j);
     if (!result.empty()) std::cout << "  " << result;
     if (!j.progress_text().empty()) std::cout << "  " << j.progress_text();
@@ -617,6 +714,10 @@ class Cli {
     row("experiment", j.experiment());
     row("run", j.run());
     row("principal", Or(j.principal()));
+    if (const std::string where = ExecutionText(j.execution(), std::time(nullptr));
+        !where.empty()) {
+      row("executor", where);
+    }
     if (const std::string surface = RunSurface(j); !surface.empty()) row("surface", surface);
     if (!j.request_id().empty()) row("request id", j.request_id());
     row("progress", std::to_string(Percent(j)) + "%" +
@@ -643,9 +744,22 @@ class Cli {
     return runs_->GetRun(&ctx, r, &run).ok() ? run.surface() : "";
   }
 
-  // Creates the job with the flags every submit takes (--experiment, --request-id, --detach), then
-  // prints its name (detached) or waits for it with a progress bar and prints its end.
+  // --cpus N, --memory-mib N, --time-limit T into the spec's resources, each when given (a zero
+  // too: the server checks the ranges).
+  static void Resources(Args& a, pb::JobSpec* spec) {
+    if (auto v = a.int32("cpus")) spec->mutable_resources()->set_cpus(*v);
+    if (auto v = a.int64("memory-mib")) spec->mutable_resources()->set_memory_mib(*v);
+    if (a.has("time-limit")) {
+      spec->mutable_resources()->set_time_limit_s(
+          DurationSeconds("time-limit", a.str("time-limit")));
+    }
+  }
+
+  // Creates the job with the flags every submit takes (--experiment, --request-id, the resources,
+  // --detach), then prints its name (detached) or waits for it with a progress bar and prints its
+  // end.
   int Submit(Args& a, pb::CreateJobRequest& r) {
+    Resources(a, r.mutable_job()->mutable_spec());
     if (a.has("experiment"))
       r.mutable_job()->set_experiment(Name("experiments", a.str("experiment")));
     if (a.has("request-id")) r.mutable_job()->set_request_id(a.str("request-id"));
@@ -667,11 +781,13 @@ class Cli {
     return Watch(job.name(), 0, /*print_events=*/false);
   }
 
-  // Follows a job to its end: the events (print_events) or a progress bar on a terminal, then
-  // the final job. Returns 3 unless it succeeded.
+  // Follows a job to its end: the events (print_events; a line "#SEQ executor slurm:1234 RUNNING
+  // node1" each time a cluster job's batch job, state or node changes) or a progress bar on a
+  // terminal, then the final job. Returns 3 unless it succeeded.
   int Watch(const std::string& name, int64_t after, bool print_events) {
     const bool tty = isatty(STDERR_FILENO);
     int64_t seq = after;
+    std::string where;  // The executor column last printed.
     for (int attempt = 0;; ++attempt) {
       grpc::ClientContext ctx;
       driftctl::Authorize(connection_, &ctx);
@@ -687,13 +803,23 @@ class Cli {
         if (!e.has_job()) continue;
         const pb::Job& j = e.job();
         if (print_events && !json_) {
+          const std::string now_where = ExecutionColumn(j.execution());
+          if (now_where != where && j.execution().executor() != "local" && now_where != "-") {
+            std::cout << "#" << e.sequence() << " executor " << now_where << std::endl;
+          }
+          where = now_where;
           std::cout << "#" << e.sequence() << " " << StateWord(j.state()) << " " << Percent(j)
                     << "% " << j.progress_text() << std::endl;
         } else if (!print_events && tty) {
           const int width = 30;
           const int filled = Percent(j) * width / 100;
+          // Before the body reports progress, a cluster job's batch job and state ("slurm:1234
+          // PENDING (Priority)").
+          const std::string text = !j.progress_text().empty() || j.execution().executor() == "local"
+                                       ? j.progress_text()
+                                       : ExecutionColumn(j.execution());
           std::cerr << "\r[" << std::string(filled, '#') << std::string(width - filled, '.') << "] "
-                    << std::setw(3) << Percent(j) << "% " << j.progress_text().substr(0, 60)
+                    << std::setw(3) << Percent(j) << "% " << (text == "-" ? "" : text.substr(0, 60))
                     << "\033[K" << std::flush;
         }
       }
@@ -743,9 +869,15 @@ class Cli {
     Args a(rest, {"detach", "until-lap", "overlap", "allow-surface-mismatch"});
     pb::CreateJobRequest r;
     pb::TrainJobSpec* t = r.mutable_job()->mutable_spec()->mutable_train();
-    t->set_preset(
-        pb::Preset(ParseWord(pb::Preset_descriptor(), "PRESET_", "preset", a.required("preset"))));
-    Track(a, t->mutable_track());
+    // A resumed run keeps its own preset and track (and the rest of its spec): they may be left
+    // out, and the server refuses them when they differ.
+    const bool resume = a.has("resume");
+    if (resume) t->set_resume_run(Name("runs", a.str("resume")));
+    if (!resume || a.has("preset")) {
+      t->set_preset(pb::Preset(
+          ParseWord(pb::Preset_descriptor(), "PRESET_", "preset", a.required("preset"))));
+    }
+    if (!resume || a.has("track") || a.has("csv")) Track(a, t->mutable_track());
     Surface(a, t->mutable_surface());
     if (a.has("plan-id")) t->set_reference_plan(Name("plans", a.str("plan-id")));
     t->set_allow_surface_mismatch(a.on("allow-surface-mismatch"));
@@ -1352,8 +1484,9 @@ class Cli {
       std::cout << "driftlabd " << info.version() << " (" << info.build() << ")\n"
                 << "started " << LocalTime(info.start_time()) << "\ndatabase "
                 << Or(info.database()) << "\nworkers " << info.workers() << ", queue limit "
-                << info.queue_limit() << "\nsessions " << info.open_sessions() << "/"
-                << info.max_sessions() << "\n"
+                << info.queue_limit()
+                << (info.executor().empty() ? std::string() : "\nexecutor " + info.executor())
+                << "\nsessions " << info.open_sessions() << "/" << info.max_sessions() << "\n"
                 << "tls " << (info.tls() ? "on" : "off") << ", tokens "
                 << (info.tokens() ? "required" : "off") << "\nprincipal " << Or(info.principal())
                 << (info.scope().empty() ? std::string() : " (scope " + info.scope() + ")") << "\n";

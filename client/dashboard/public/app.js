@@ -39,6 +39,37 @@ const CODES = ['OK', 'CANCELLED', 'UNKNOWN', 'INVALID_ARGUMENT', 'DEADLINE_EXCEE
   'INTERNAL', 'UNAVAILABLE', 'DATA_LOSS', 'UNAUTHENTICATED'];
 const codeName = (c) => CODES[c] || `code ${c}`;
 const ended = (j) => !['queued', 'running', 'unspecified'].includes(stateName(j.state));
+// "3 s ago", "4 min ago", "2 h ago" for a Timestamp; a time ahead of this clock reads "0 s ago".
+const ago = (t) => {
+  const s = Math.max(0, Math.round(Date.now() / 1000 - seconds(t)));
+  return s < 120 ? `${s} s ago` : s < 7200 ? `${Math.floor(s / 60)} min ago` : `${Math.floor(s / 3600)} h ago`;
+};
+// Slurm's reason for a state, when it gives one (squeue says "None" when it has none).
+const slurmReason = (e) => (e.slurm_reason && e.slurm_reason !== 'None' ? e.slurm_reason : '');
+
+// Where a job runs, for the jobs table: "local", "slurm 1234 RUNNING node1",
+// "slurm 1234 PENDING (Priority)", "slurm" before sbatch; '' when the server does not say.
+function executionText(e) {
+  if (!e || !e.executor) return '';
+  if (e.executor === 'local' || !e.slurm_job_id) return e.executor;
+  const reason = slurmReason(e);
+  return [e.executor, e.slurm_job_id, e.slurm_state || '–', reason ? `(${reason})` : '', e.node]
+      .filter(Boolean).join(' ');
+}
+
+// Where a job runs, in full: "local on HOST", "slurm batch job 1234 (RUNNING) on node1, attempt
+// 1, last heartbeat 3 s ago", "slurm batch job 1235 (PENDING: Priority), attempt 2".
+function executionDetail(e) {
+  if (!e || !e.executor) return '';
+  if (e.executor === 'local') return e.node ? `local on ${e.node}` : 'local';
+  const reason = slurmReason(e);
+  let s = e.slurm_job_id ? `${e.executor} batch job ${e.slurm_job_id} (${e.slurm_state || '–'}${reason ? `: ${reason}` : ''})`
+    : `${e.executor}, not submitted yet`;
+  if (e.node) s += ` on ${e.node}`;
+  if (e.attempt) s += `, attempt ${e.attempt}`;
+  if (seconds(e.last_heartbeat_time)) s += `, last heartbeat ${ago(e.last_heartbeat_time)}`;
+  return s;
+}
 
 // ----- jobs -----------------------------------------------------------------------------------
 
@@ -56,10 +87,11 @@ function renderJobs(jobs) {
     const st = stateName(j.state);
     return `<tr data-job="${esc(j.name)}" class="${j.name === selectedJob ? 'selected' : ''}">
       <td>${esc(id(j.name))}</td><td>${kindName(j.kind)}</td><td class="state-${st}">${st}</td>
+      <td><span class="executor" title="${esc(executionDetail(j.execution))}">${esc(executionText(j.execution))}</span></td>
       <td><span class="bar"><span style="width:${Math.round(100 * j.progress)}%"></span></span></td>
       <td>${esc(j.progress_text.slice(0, 60))}</td><td>${clock(j.create_time)}</td></tr>`;
   });
-  $('jobs').tBodies[0].innerHTML = rows.join('') || '<tr class="empty"><td colspan="6">no jobs yet</td></tr>';
+  $('jobs').tBodies[0].innerHTML = rows.join('') || '<tr class="empty"><td colspan="7">no jobs yet</td></tr>';
   if (selectedJob && jobsByName[selectedJob]) renderJobDetail(jobsByName[selectedJob]);
 }
 
@@ -233,6 +265,8 @@ function renderJobDetail(j) {
       `${esc(j.run)}, ${esc(j.experiment)}`;
   if (j.principal) html += `, by <span class="principal">${esc(j.principal)}</span>`;
   if (selectedSurface) html += `, surface <span class="surface">${esc(id(selectedSurface))}</span>`;
+  const where = executionDetail(j.execution);
+  if (where) html += `, <span class="executor">${esc(where)}</span>`;
   if (start) html += `, started ${clock(j.start_time)}${end ? `, took ${fmt(end - start, 1)} s` : ''}`;
   if (!ended(j)) html += ` <button id="cancel-job">cancel</button>`;
   html += '</div>';
@@ -655,7 +689,7 @@ async function start() {
   try {
     const info = await api('/api/info');
     $('server-info').textContent = `driftlabd ${info.version} · ${info.database} · ${info.workers} worker(s) · ` +
-        `sessions ${info.open_sessions}/${info.max_sessions}`;
+        `${info.executor ? `${info.executor} executor · ` : ''}sessions ${info.open_sessions}/${info.max_sessions}`;
   } catch (e) {
     $('server-info').textContent = `server unreachable: ${e.message}`;
   }

@@ -7,7 +7,9 @@
 // its curriculum stages, and cancel shows it cancelled; the laps table lists the plan's lap with
 // its surface, draws it, and filters; a plan on gravel chosen in the form shows gravel in the
 // job, the map, the laps and the runs, and the surface filter tells the two apart; selected runs
-// compare, surfaces included. And the bridge's job stream resumes from Last-Event-ID.
+// compare, surfaces included. The jobs table's executor column shows where a job runs (local, or
+// Slurm's batch job, state and node) and cuts a long pending reason to its width. And the bridge's
+// job stream resumes from Last-Event-ID.
 //
 //   DRIFTLAB_BIN_DIR=build/bin node client/dashboard/test/browser_test.js
 //
@@ -106,6 +108,48 @@ async function main() {
     await page.waitForFunction(() => document.getElementById('server-info').textContent.startsWith('driftlabd'));
     console.log('page loaded:', await text(page, '#server-info'));
     await page.waitForFunction(() => /no jobs yet/.test(document.getElementById('jobs').textContent));
+
+    // Where a job runs, in the executor column: constructed jobs (a local one, Slurm ones running,
+    // pending with a long reason, not yet submitted, and one from a server that does not say)
+    // rendered as the job stream would, read back, then the real (empty) list again.
+    const headers = await page.$$eval('#jobs thead th', (ths) => ths.map((th) => th.textContent.trim()));
+    check(headers.join('|') === 'job|kind|state|executor|progress||created', `the jobs table's columns: ${headers}`);
+    const longReason = 'ReqNodeNotAvail, UnavailableNodes:node[001-128],gpu[01-64] (the cluster is in maintenance)';
+    const cells = await page.evaluate((reason) => {
+      const job = (n, execution) => ({name: `jobs/${n}`, kind: 'JOB_KIND_TRAIN', state: 'JOB_STATE_QUEUED', progress: 0,
+        progress_text: '', create_time: null, execution});
+      const real = jobOrder.map((n) => jobsByName[n]);
+      renderJobs([
+        job(901, {executor: 'local', node: 'host-a', slurm_job_id: '', slurm_state: '', slurm_reason: '', attempt: 0,
+          last_heartbeat_time: null}),
+        job(902, {executor: 'slurm', slurm_job_id: '1234', slurm_state: 'RUNNING', slurm_reason: 'None', node: 'node1',
+          attempt: 1, last_heartbeat_time: {seconds: Math.floor(Date.now() / 1000) - 3, nanos: 0}}),
+        job(903, {executor: 'slurm', slurm_job_id: '1235', slurm_state: 'PENDING', slurm_reason: reason, node: '',
+          attempt: 2, last_heartbeat_time: null}),
+        job(904, {executor: 'slurm', slurm_job_id: '', slurm_state: '', slurm_reason: '', node: '', attempt: 0,
+          last_heartbeat_time: null}),
+        job(905, null),
+      ]);
+      const out = [...document.querySelectorAll('#jobs tbody tr')].map((tr) => {
+        const span = tr.cells[3].querySelector('span.executor');
+        return {text: span.textContent, title: span.title, width: span.getBoundingClientRect().width,
+          cut: span.scrollWidth > span.clientWidth,
+          em: parseFloat(getComputedStyle(span).fontSize)};
+      });
+      renderJobs(real);
+      return out;
+    }, longReason);
+    console.log('executor cells:', JSON.stringify(cells.map((c) => c.text)));
+    check(cells.map((c) => c.text).join('|') === `local|slurm 1234 RUNNING node1|slurm 1235 PENDING (${longReason})|slurm|`,
+      `the executor cells: ${JSON.stringify(cells)}`);
+    check(cells[0].title === 'local on host-a', `the local job's title: ${cells[0].title}`);
+    check(/^slurm batch job 1234 \(RUNNING\) on node1, attempt 1, last heartbeat \d+ s ago$/.test(cells[1].title),
+      `the running job's title: ${cells[1].title}`);
+    check(cells[2].title === `slurm batch job 1235 (PENDING: ${longReason}), attempt 2`, `the pending job's title: ${cells[2].title}`);
+    check(cells[2].cut && cells[2].width <= 18 * cells[2].em + 1,
+      `the long pending reason is not cut to its column (${cells[2].width} px): ${JSON.stringify(cells[2])}`);
+    check(!cells[1].cut, `a short Slurm state is cut: ${JSON.stringify(cells[1])}`);
+    check(/no jobs yet/.test(await text(page, '#jobs')), 'the real job list is not back');
     // The surfaces come from the server, tarmac (the default) first, in the form and the lap filter.
     await page.waitForFunction(() => document.querySelectorAll('#lap-surface option').length > 1);
     const options = async (sel) => page.$$eval(`${sel} option`, (os) => os.map((o) => o.textContent.trim()));
@@ -153,6 +197,14 @@ async function main() {
     // The bridge's stream resumes after Last-Event-ID: an ended job replays only what followed.
     const planName = await page.$eval('#jobs tbody tr', (tr) => tr.dataset.job);
     const planJob = await page.evaluate((n) => fetch(`/api/${n}`).then((r) => r.json()), planName);
+    // The server's local executor: the job's execution comes through the bridge, and its cell
+    // reads "local" (its tooltip names the host); the header names the executor.
+    check(planJob.execution && planJob.execution.executor === 'local' && planJob.execution.node === os.hostname(),
+      `the bridge's job has no local execution: ${JSON.stringify(planJob.execution)}`);
+    const planCell = await page.$eval('#jobs tbody tr span.executor', (s) => ({text: s.textContent, title: s.title}));
+    check(planCell.text === 'local' && planCell.title === `local on ${os.hostname()}`,
+      `the plan job's executor cell: ${JSON.stringify(planCell)}`);
+    check(/ · local executor · /.test(await text(page, '#server-info')), `the header: ${await text(page, '#server-info')}`);
     const resumed = await readEvents(`${url}api/${planName}/watch`, planJob.last_sequence - 1);
     console.log(`watch ${planName} after ${planJob.last_sequence - 1}:`, JSON.stringify(resumed));
     check(resumed.length === 2 && Number(resumed[0].id) === planJob.last_sequence && resumed[1].event === 'end',

@@ -134,6 +134,42 @@ def track_source(track: TrackLike, csv_name: Optional[str] = None):
     return src
 
 
+_RESOURCE_FIELDS = ("cpus", "memory_mib", "time_limit_s")
+# What a job may use where it runs: {"cpus": 4, "memory_mib": 8192, "time_limit_s": 7200} (any
+# subset; time_limit_s may be a datetime.timedelta), or a Resources message.
+ResourcesLike = Union[Dict[str, Any], Any]
+
+
+def job_resources(resources: Optional[ResourcesLike] = None, **fields) -> Optional[Any]:
+    """A Resources message (JobSpec.resources) from `resources` (a dict with keys cpus,
+    memory_mib, time_limit_s, or a Resources message) and the keyword arguments of the same names;
+    None when nothing is set. A zero is sent as a zero (the server checks the ranges: cpus
+    [1, 1024], memory_mib [64, 16777216], time_limit_s [60, 31536000]). Raises TypeError for an
+    unknown key or one given both ways."""
+    given = {k: v for k, v in fields.items() if v is not None}
+    if isinstance(resources, pb.Resources):
+        from_resources = {f.name: v for f, v in resources.ListFields()}
+    else:
+        from_resources = {k: v for k, v in dict(resources or {}).items() if v is not None}
+    unknown = sorted(set(from_resources) - set(_RESOURCE_FIELDS))
+    if unknown:
+        raise TypeError(f"resources: unknown key(s) {', '.join(unknown)}; "
+                        f"the keys are {', '.join(_RESOURCE_FIELDS)}")
+    twice = sorted(set(from_resources) & set(given))
+    if twice:
+        raise TypeError(f"resources: {', '.join(twice)} given both in resources= and as a "
+                        "keyword argument")
+    values = {**from_resources, **given}
+    if not values:
+        return None
+    limit = values.get("time_limit_s")
+    if isinstance(limit, datetime.timedelta):
+        values["time_limit_s"] = int(limit.total_seconds())
+    msg = pb.Resources()
+    _set_optional(msg, **values)
+    return msg
+
+
 def _set_optional(msg, **values) -> None:
     """Sets each field whose value is not None (an `optional` field then has presence)."""
     for field, value in values.items():
@@ -250,7 +286,10 @@ class Job(View, message="driftlab.v1.Job"):
     create_time/start_time/end_time (datetime or None), run ("runs/5"), spec (from submit and
     get_job; else None), one of plan_result / train_result / evaluate_result / error (RpcStatus),
     last_sequence, principal (who created it: the token's name, "anonymous" on a server
-    without tokens)."""
+    without tokens), execution (where it runs: executor "local" or "slurm", slurm_job_id,
+    slurm_state ("PENDING", "RUNNING", ... as squeue names it), slurm_reason (why it is
+    pending), node, last_heartbeat_time (datetime or None), attempt; None from a server that
+    does not say)."""
     name: str
     principal: str
     experiment: str
@@ -265,6 +304,7 @@ class Job(View, message="driftlab.v1.Job"):
     run: str
     error: Optional[RpcStatus]
     last_sequence: int
+    execution: Optional[View]
 
     @property
     def id(self) -> int:
@@ -524,9 +564,10 @@ class Client:
 
     # ----- jobs ---------------------------------------------------------------------------------
 
-    def _create_job(self, request_id: str, experiment: Optional[str], **spec) -> Job:
+    def _create_job(self, request_id: str, experiment: Optional[str], resources=None,
+                    **spec) -> Job:
         job = pb.Job(experiment=resource_name("experiments", experiment), request_id=request_id,
-                     spec=pb.JobSpec(**spec))
+                     spec=pb.JobSpec(resources=resources, **spec))
         return Job(self.call(self.job_service.CreateJob, pb.CreateJobRequest(job=job)))
 
     def submit_plan(self, track: TrackLike, ds_m: Optional[float] = None,
@@ -534,55 +575,82 @@ class Client:
                     boundary_margin_m: Optional[float] = None,
                     max_outer_iterations: Optional[int] = None, threads: Optional[int] = None,
                     request_id: str = "", experiment: Optional[str] = None,
-                    surface: Optional[Ref] = None) -> Job:
+                    surface: Optional[Ref] = None, resources: Optional[ResourcesLike] = None, *,
+                    cpus: Optional[int] = None, memory_mib: Optional[int] = None,
+                    time_limit_s: Optional[Union[int, datetime.timedelta]] = None) -> Job:
         """Queues a minimum-lap-time plan of `track` and returns the Job (queued). Settings left
         None take the server's defaults (surface tarmac, ds_m 1 m, mu the surface's,
         boundary_margin_m 0.05 m, ...). surface: "gravel", "surfaces/gravel" or a Surface.
-        A repeated request_id returns the same job."""
+        A repeated request_id returns the same job.
+
+        resources, or cpus / memory_mib / time_limit_s: what a cluster executor (Slurm) asks for
+        the job, each unset one derived from the job; the local executor ignores them (see
+        job_resources; server_info().executor names the server's executor). The same three
+        arguments go with submit_train and submit_evaluate."""
         spec = pb.PlanJobSpec(track=track_source(track),
                               surface=resource_name("surfaces", surface))
         _set_optional(spec, ds_m=ds_m, mu=mu, max_speed_mps=max_speed_mps,
                       boundary_margin_m=boundary_margin_m,
                       max_outer_iterations=max_outer_iterations, threads=threads)
-        return self._create_job(request_id, experiment, plan=spec)
+        return self._create_job(request_id, experiment,
+                                job_resources(resources, cpus=cpus, memory_mib=memory_mib,
+                                              time_limit_s=time_limit_s), plan=spec)
 
-    def submit_train(self, preset: Union[str, int], track: TrackLike,
-                     episodes: Optional[int] = None,
+    def submit_train(self, preset: Optional[Union[str, int]] = None,
+                     track: Optional[TrackLike] = None, episodes: Optional[int] = None,
                      stages: Optional[Tuple[Optional[int], Optional[int]]] = None,
                      seed: Optional[int] = None, reference_plan: Optional[Ref] = None,
                      checkpoint_every: Optional[int] = None, until_lap: bool = False,
                      request_id: str = "", experiment: Optional[str] = None,
                      surface: Optional[Ref] = None,
-                     allow_surface_mismatch: bool = False, overlap: bool = False) -> Job:
+                     allow_surface_mismatch: bool = False, overlap: bool = False,
+                     resume_run: Optional[Ref] = None,
+                     resources: Optional[ResourcesLike] = None, *, cpus: Optional[int] = None,
+                     memory_mib: Optional[int] = None,
+                     time_limit_s: Optional[Union[int, datetime.timedelta]] = None) -> Job:
         """Queues SAC training with a preset ("mlt-tgrl", "mlt-rl", "cl-tgrl", "cl-rl",
-        "cai2020"). stages=(M, P) sets the curriculum boundaries (default 100, 200; either may be
-        None); reference_plan a stored plan of the track (default: planned, for mlt-* presets);
-        until_lap stops at the first deterministic evaluation lap that reaches the goal.
-        surface: the plant's (and a planned reference's) surface, default tarmac; a
+        "cai2020") on a track. stages=(M, P) sets the curriculum boundaries (default 100, 200;
+        either may be None); reference_plan a stored plan of the track (default: planned, for
+        mlt-* presets); until_lap stops at the first deterministic evaluation lap that reaches
+        the goal. surface: the plant's (and a planned reference's) surface, default tarmac; a
         reference_plan made on another surface is refused (InvalidArgument on
         job.spec.train.surface) unless allow_surface_mismatch. overlap collects on one thread
-        while another updates (same update ratio, not bit-reproducible)."""
+        while another updates (same update ratio, not bit-reproducible).
+
+        resume_run ("runs/5", 5, or the train Job): continue that ended train run from its
+        latest checkpoint, in the same run. preset and track may then be left None: the run's
+        own preset, track, reference plan, seed, surface, stages and overlap apply (the server
+        refuses different ones); episodes is the new total (default: the run's).
+        resources, cpus, memory_mib, time_limit_s: as for submit_plan."""
         spec = pb.TrainJobSpec(preset=enum_number(pb.Preset.DESCRIPTOR, preset,
                                                   "job.spec.train.preset"),
-                               track=track_source(track),
                                reference_plan=resource_name("plans", reference_plan),
                                until_lap=until_lap, surface=resource_name("surfaces", surface),
-                               allow_surface_mismatch=allow_surface_mismatch, overlap=overlap)
+                               allow_surface_mismatch=allow_surface_mismatch, overlap=overlap,
+                               resume_run=resource_name("runs", resume_run))
+        if track is not None:
+            spec.track.CopyFrom(track_source(track))
         m, p = stages if stages is not None else (None, None)
         _set_optional(spec, episodes=episodes, stage2_episode=m, stage3_episode=p, seed=seed,
                       checkpoint_every=checkpoint_every)
-        return self._create_job(request_id, experiment, train=spec)
+        return self._create_job(request_id, experiment,
+                                job_resources(resources, cpus=cpus, memory_mib=memory_mib,
+                                              time_limit_s=time_limit_s), train=spec)
 
     def submit_evaluate(self, track: TrackLike, policy_run: Optional[Ref] = None,
                         classical: bool = False, laps: Optional[int] = None,
                         seed: Optional[int] = None, reference_plan: Optional[Ref] = None,
                         centreline: bool = False, request_id: str = "",
                         experiment: Optional[str] = None, surface: Optional[Ref] = None,
-                        allow_surface_mismatch: bool = False) -> Job:
+                        allow_surface_mismatch: bool = False,
+                        resources: Optional[ResourcesLike] = None, *, cpus: Optional[int] = None,
+                        memory_mib: Optional[int] = None,
+                        time_limit_s: Optional[Union[int, datetime.timedelta]] = None) -> Job:
         """Queues laps of `track` driven by a train run's policy (policy_run: "runs/5", 5, or
         the train Job) or by the classical controller (classical=True). surface: the plant's,
         default the policy run's (tarmac for the classical controller); a reference plan, or a
-        policy trained, on another surface is refused unless allow_surface_mismatch."""
+        policy trained, on another surface is refused unless allow_surface_mismatch.
+        resources, cpus, memory_mib, time_limit_s: as for submit_plan."""
         spec = pb.EvaluateJobSpec(track=track_source(track),
                                   reference_plan=resource_name("plans", reference_plan),
                                   centreline=centreline,
@@ -593,7 +661,9 @@ class Client:
         elif policy_run is not None:
             spec.policy_run = resource_name("runs", policy_run)
         _set_optional(spec, laps=laps, seed=seed)
-        return self._create_job(request_id, experiment, evaluate=spec)
+        return self._create_job(request_id, experiment,
+                                job_resources(resources, cpus=cpus, memory_mib=memory_mib,
+                                              time_limit_s=time_limit_s), evaluate=spec)
 
     def get_job(self, job: Ref) -> Job:
         """The job with its spec."""
@@ -802,5 +872,6 @@ class Client:
     def server_info(self) -> View:
         """version, build, start_time, database (admins only; "" otherwise), workers,
         queue_limit, open_sessions, max_sessions, tls, tokens, principal and scope (the caller,
-        as the server sees it), max_queued_jobs_per_principal, max_sessions_per_principal."""
+        as the server sees it), max_queued_jobs_per_principal, max_sessions_per_principal,
+        executor (where jobs run: "local" or "slurm")."""
         return view(self.call(self.info_service.GetServerInfo, pb.GetServerInfoRequest()))

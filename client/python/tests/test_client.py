@@ -1,5 +1,6 @@
 """The client API against a real server."""
 import datetime
+import socket
 
 import grpc
 import numpy as np
@@ -131,6 +132,20 @@ def test_server_keeps_the_contract_details(client, senato_plan):
     field, description = e.value.violations[0]
     assert e.value.message == f"{field}: {description}"
     assert not description.startswith(field)
+
+
+def test_resources_reach_the_server_and_local_jobs_say_where_they_run(client, senato_plan):
+    assert client.server_info().executor == "local"
+    where = senato_plan.execution
+    assert where.executor == "local" and where.node == socket.gethostname()
+    assert where.slurm_job_id == "" and where.last_heartbeat_time is None
+    job = client.submit_plan("straight", ds_m=2.0, cpus=2, time_limit_s=datetime.timedelta(hours=2))
+    assert job.spec.resources.cpus == 2 and job.spec.resources.time_limit_s == 7200
+    assert job.spec.resources.memory_mib is None
+    client.wait(job, timeout_s=60)
+    with pytest.raises(InvalidArgument) as e:  # The server checks the range; the client sends 0.
+        client.submit_plan("straight", resources={"memory_mib": 0})
+    assert e.value.fields == ["job.spec.resources.memory_mib"]
 
 
 def test_idempotent_submit_and_listing(client):

@@ -3,6 +3,7 @@ import datetime
 import json
 import os
 import re
+import socket
 import subprocess
 import sys
 
@@ -440,3 +441,43 @@ def test_plans_export_writes_a_plan_csv_that_driftlabd_reads(server, tmp_path):
                               "--plan", str(out), "--laps", "1"], capture_output=True, text=True,
                              timeout=120)
     assert refused.returncode == 1 and "planned on gravel" in refused.stderr, refused.stderr
+
+
+def test_local_jobs_say_where_they_run_and_resources_reach_the_server(server):
+    """On the local executor: `info` names it, a job runs "local on HOST" (`jobs show`) and
+    "local" (`jobs list`, the column after the principal); --cpus, --memory-mib and --time-limit
+    reach the spec as given, and the server checks their ranges."""
+    r = ctl(server, "info")
+    assert r.returncode == 0 and re.search(r"^executor local$", r.stdout, re.M), r.stdout
+    job = ctl_json(server, "plan", "--track", "straight", "--ds", "2", "--cpus", "2",
+                   "--memory-mib", "512", "--time-limit", "2h")
+    assert job["state"] == "JOB_STATE_SUCCEEDED", job
+    assert job["spec"]["resources"] == {"cpus": 2, "memory_mib": "512", "time_limit_s": "7200"}
+    assert job["execution"]["executor"] == "local"
+    assert job["execution"]["node"] == socket.gethostname()
+    r = ctl(server, "jobs", "show", number(job["name"]))
+    assert re.search(r"^executor +local on " + re.escape(socket.gethostname()) + "$", r.stdout,
+                     re.M), r.stdout
+    r = ctl(server, "jobs", "list", "--kind", "plan")
+    rows = {line.split("  ")[0]: line.split("  ") for line in r.stdout.splitlines()}
+    assert rows[job["name"]][6:8] == ["anonymous", "local"], r.stdout
+    r = ctl(server, "plan", "--track", "straight", "--cpus", "0")
+    assert r.returncode == 1 and "\n  job.spec.resources.cpus: " in r.stderr, r.stderr
+
+
+def test_train_resume_continues_the_run(server):
+    """`train --resume RUN` without --preset or --track: the run goes on from its checkpoint to
+    the new --episodes total, in the same run."""
+    first = ctl_json(server, "train", "--preset", "cl-rl", "--track", "straight", "--episodes",
+                     "2", "--checkpoint-every", "1")
+    assert first["state"] == "JOB_STATE_SUCCEEDED", first
+    resumed = ctl_json(server, "train", "--resume", number(first["run"]), "--episodes", "4")
+    assert resumed["state"] == "JOB_STATE_SUCCEEDED", resumed
+    train = resumed["spec"]["train"]
+    assert train["resume_run"] == first["run"] and train["preset"] == "PRESET_UNSPECIFIED"
+    assert "track" not in train
+    assert resumed["run"] == first["run"]
+    assert resumed["train_result"]["episodes_done"] == 4
+    assert resumed["train_result"]["checkpoint_episode"] == 4
+    r = ctl(server, "train", "--resume", "999999", "--detach")
+    assert r.returncode == 1 and "runs/999999" in r.stderr, r.stderr
