@@ -16,6 +16,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -23,6 +24,7 @@
 #include <thread>
 
 #include "driftlab/v1/driftlab.grpc.pb.h"
+#include "server/auth.h"
 #include "server/service.h"
 #include "server/sqlite_store.h"
 
@@ -183,7 +185,7 @@ class SlurmExecutorTest : public ::testing::Test {
     std::filesystem::remove_all(dir_);
   }
 
-  void StartServer(double heartbeat_timeout_s = 20) {
+  void StartServer(double heartbeat_timeout_s = 20, bool tls = false) {
     StatusOr<std::unique_ptr<SqliteStore>> store = SqliteStore::Open((dir_ / "d.db").string());
     ASSERT_TRUE(store.ok()) << store.status().ToString();
     store_ = std::move(store).value();
@@ -199,13 +201,38 @@ class SlurmExecutorTest : public ::testing::Test {
     o.slurm.heartbeat_s = 0.5;
     o.slurm.heartbeat_timeout_s = heartbeat_timeout_s;
     o.slurm.end_grace_s = 1.0;
+    std::shared_ptr<grpc::ChannelCredentials> creds = grpc::InsecureChannelCredentials();
+    if (tls) {
+      // TLS and tokens, as an exposed server has: the workers verify it with the CA and
+      // authenticate with their job's token; users with theirs.
+      const std::filesystem::path certs = dir_ / "certs";
+      ASSERT_EQ(std::system((std::string(DRIFTLAB_SOURCE_DIR) + "/tests/tls/make_test_certs.sh " +
+                             certs.string())
+                                .c_str()),
+                0);
+      o.tls_cert_file = (certs / "server.crt").string();
+      o.tls_key_file = (certs / "server.key").string();
+      o.slurm.worker_ca_file = (certs / "ca.crt").string();
+      o.slurm.tls_server_name = "localhost";
+      StatusOr<TokenTable> tokens = TokenTable::Parse("alice " + kUserToken + " run\n", "tokens");
+      ASSERT_TRUE(tokens.ok());
+      o.tokens = std::make_shared<const TokenTable>(std::move(tokens).value());
+      std::ifstream in(certs / "ca.crt");
+      grpc::SslCredentialsOptions ssl;
+      ssl.pem_root_certs.assign(std::istreambuf_iterator<char>(in),
+                                std::istreambuf_iterator<char>());
+      creds = grpc::SslCredentials(ssl);
+      token_ = kUserToken;
+    }
     auto slurm = slurm_;
     o.slurm_commands = std::make_shared<std::function<std::unique_ptr<SlurmCommands>()>>(
         [slurm] { return std::make_unique<FakeCommands>(slurm); });
     StatusOr<std::unique_ptr<DriftlabServer>> server = DriftlabServer::Start(store_.get(), o);
     ASSERT_TRUE(server.ok()) << server.status().ToString();
     server_ = std::move(server).value();
-    channel_ = grpc::CreateChannel(o.listen, grpc::InsecureChannelCredentials());
+    grpc::ChannelArguments args;
+    if (tls) args.SetSslTargetNameOverride("localhost");
+    channel_ = grpc::CreateCustomChannel(o.listen, creds, args);
     jobs_ = pb::JobService::NewStub(channel_);
     runs_ = pb::RunService::NewStub(channel_);
     workers_ = pb::WorkerService::NewStub(channel_);
@@ -220,6 +247,7 @@ class SlurmExecutorTest : public ::testing::Test {
     pb::CreateJobRequest req;
     *req.mutable_job()->mutable_spec() = spec;
     grpc::ClientContext ctx;
+    if (!token_.empty()) ctx.AddMetadata("authorization", "Bearer " + token_);
     pb::Job job;
     const grpc::Status s = jobs_->CreateJob(&ctx, req, &job);
     EXPECT_TRUE(s.ok()) << s.error_message();
@@ -229,6 +257,7 @@ class SlurmExecutorTest : public ::testing::Test {
     pb::GetJobRequest req;
     req.set_name(name);
     grpc::ClientContext ctx;
+    if (!token_.empty()) ctx.AddMetadata("authorization", "Bearer " + token_);
     pb::Job job;
     EXPECT_TRUE(jobs_->GetJob(&ctx, req, &job).ok());
     return job;
@@ -275,6 +304,8 @@ class SlurmExecutorTest : public ::testing::Test {
     return s;
   }
 
+  const std::string kUserToken = "alice-token-0123456789abcdef";
+  std::string token_;  // The user's, on a server with tokens.
   std::filesystem::path dir_;
   std::shared_ptr<FakeSlurm> slurm_;
   int port_ = 0;
@@ -320,6 +351,14 @@ TEST_F(SlurmExecutorTest, APlanJobRunsInABatchJobAndItsResultsReachTheStore) {
   EXPECT_TRUE(has("--job-name=driftlab-1"));
   // The attempt is over: its token opens nothing, and its file is gone.
   EXPECT_FALSE(std::filesystem::exists(dir_ / "shared" / "jobs" / "1" / "worker-token"));
+}
+
+TEST_F(SlurmExecutorTest, WorkersReachATlsServerWithTokens) {
+  StartServer(/*heartbeat_timeout_s=*/20, /*tls=*/true);
+  const pb::Job j = WaitFor(Create(PlanSpec()).name(), Ended);
+  EXPECT_EQ(j.state(), pb::JOB_STATE_SUCCEEDED) << j.ShortDebugString();
+  EXPECT_EQ(j.principal(), "alice");
+  EXPECT_TRUE(j.has_plan_result());
 }
 
 TEST_F(SlurmExecutorTest, TheWorkerServiceOpensOnlyWithTheJobsOwnToken) {
