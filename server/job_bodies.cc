@@ -510,9 +510,22 @@ Status RunTrainJob(const TrainJobOptions& o, JobContext& ctx) {
     });
   }
   Status checkpoint_status;
+  // One directory per checkpoint, the older ones removed once the store has the newer: a
+  // process killed between writing a checkpoint and recording it leaves the recorded one intact,
+  // so a resume starts where the store (and its metrics) say.
   auto checkpoint = [&](int episodes_done) {
-    Status s = SaveCheckpointAtomically(**trainer, dir);
-    if (s.ok()) s = ctx.store().PutCheckpoint(ctx.run_id(), episodes_done, dir + "/checkpoint");
+    const std::string name = "checkpoint-" + std::to_string(episodes_done);
+    Status s = SaveCheckpointAtomically(**trainer, dir, name);
+    if (s.ok()) s = ctx.store().PutCheckpoint(ctx.run_id(), episodes_done, dir + "/" + name);
+    if (s.ok()) {
+      std::error_code ec;
+      for (const auto& e : std::filesystem::directory_iterator(dir, ec)) {
+        const std::string n = e.path().filename().string();
+        if (n != name && n.rfind("checkpoint", 0) == 0 && e.is_directory()) {
+          std::filesystem::remove_all(e.path(), ec);
+        }
+      }
+    }
     if (s.ok()) {
       ctx.SetResult([&](JobRecord& j) {
         j.has_checkpoint = true;

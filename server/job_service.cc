@@ -123,6 +123,18 @@ class JobServiceImpl final : public pb::JobService::CallbackService {
     PreparedJob prepared;
     if (grpc::Status s = PrepareJobSpec(job.spec(), spec_env, &prepared); !s.ok()) return s;
     JobSubmission& sub = prepared.submission;
+    if (sub.resume_run_id != 0) {
+      // Resuming writes into the run (checkpoints, metrics): its owner's, or an admin's.
+      StatusOr<RunRecord> run = env_->store->GetRun(sub.resume_run_id);
+      if (!run.ok()) return ToGrpc(run.status());
+      StatusOr<JobRecord> owner = env_->runner->Get(run->job_id);
+      if (!owner.ok()) return ToGrpc(owner.status());
+      if (Status s = MayActOn(caller, owner->principal, "runs/" + std::to_string(sub.resume_run_id),
+                              "resuming");
+          !s.ok()) {
+        return ToGrpc(s);
+      }
+    }
     pb::Job stored;
     *stored.mutable_spec() = job.spec();
     stored.set_experiment("experiments/" + experiment);

@@ -305,7 +305,6 @@ StatusOr<PreparedJob> PrepareTrain(const pb::TrainJobSpec& spec, const JobSpecEn
         .WithField("job.spec.train.episodes");
   }
   p->submission.resume_run_id = *run_id;
-  p->submission.params["resumed_from_episode"] = std::to_string(ckpt->episode);
   return p;
 }
 

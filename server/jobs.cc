@@ -75,6 +75,9 @@ struct JobRunnerImpl::Live {
   std::atomic<bool> shutdown_cancel{false};
   bool adopted = false;   // Taken over from an earlier process (Adopt): already running.
   bool detached = false;  // The body returned, the work goes on elsewhere (JobSink::Detach).
+  // Its batch job ran when the server began to shut down: whatever the grace period, it is
+  // left running in the store (for the next server) unless its body returns its end.
+  bool remote_at_shutdown = false;
   std::deque<JobEventRecord> events;
   int64_t sequence = 0;
   int64_t final_sequence = 0;  // The event that carries the ended state; 0 while running.
@@ -181,6 +184,16 @@ StatusOr<JobRecord> JobRunnerImpl::Submit(const JobSubmission& sub, JobBody body
   {
     std::lock_guard<std::mutex> lock(mu_);
     if (!accepting_) return Status::Unavailable("the server is shutting down; no new jobs");
+    if (sub.resume_run_id != 0) {
+      for (const auto& [id, l] : live_) {
+        if (l->job.run_id == sub.resume_run_id && !JobStateEnded(l->job.state)) {
+          return Status::FailedPrecondition("runs/" + std::to_string(sub.resume_run_id) +
+                                            " is already being resumed by jobs/" +
+                                            std::to_string(id))
+              .WithField("resume_run");
+        }
+      }
+    }
     if (!sub.request_id.empty()) {
       std::optional<JobRecord> seen;
       for (const auto& [id, l] : live_) {
@@ -241,6 +254,8 @@ StatusOr<JobRecord> JobRunnerImpl::Submit(const JobSubmission& sub, JobBody body
       // The run continues under this job: queued again, its earlier end cleared.
       run.id = sub.resume_run_id;
       if (Status s = store_->UpdateRun(run); !s.ok()) return s;
+      // What the run reported after its checkpoint comes again from the resumed training.
+      if (Status s = store_->DropMetricsAfterLatestCheckpoint(run.id); !s.ok()) return s;
     } else {
       run_id = store_->CreateRun(run);
       if (!run_id.ok()) return run_id.status();
@@ -570,6 +585,7 @@ int JobRunnerImpl::Shutdown(double grace_s) {
     queue_.clear();
     for (auto& [id, l] : live_) {
       if (l->job.state == JobState::kRunning) {
+        l->remote_at_shutdown = l->job.remote();
         l->shutdown_cancel = true;
         l->cancel = true;
       }
@@ -587,7 +603,7 @@ int JobRunnerImpl::Shutdown(double grace_s) {
     stopping_ = true;
     for (auto& [id, l] : live_) {
       if (l->shutdown_cancel && l->job.state == JobState::kInterrupted) ++interrupted;
-      if (l->job.state == JobState::kRunning && !l->detached) {
+      if (l->job.state == JobState::kRunning && !l->detached && !l->remote_at_shutdown) {
         l->job.state = JobState::kInterrupted;
         l->job.error_code = StatusCode::kAborted;
         l->job.error = "the server shut down while the job ran (grace period over)";

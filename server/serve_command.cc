@@ -1,6 +1,7 @@
 // `driftlabd serve`: the long-running gRPC server on the embedded SQLite store.
 #include <algorithm>
 #include <chrono>
+#include <csignal>
 #include <cstdlib>
 #include <filesystem>
 #include <iostream>
@@ -210,6 +211,8 @@ int RunServeCommand(const std::vector<std::string>& args, std::ostream& out, std
         << "; anyone who reaches it can run jobs and read every result\n";
   }
   const std::atomic<bool>* stop = InstallCancelOnSignal();
+  // A child (sbatch) that exits before reading its stdin must not take the server with it.
+  std::signal(SIGPIPE, SIG_IGN);
   StatusOr<std::unique_ptr<SqliteStore>> store = SqliteStore::Open(db);
   if (!store.ok()) {
     err << "driftlabd serve: " << store.status().message() << "\n";

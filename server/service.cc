@@ -159,18 +159,6 @@ StatusOr<std::unique_ptr<DriftlabServer>> DriftlabServer::Start(Store* store,
   if (!interrupted.ok()) return interrupted.status();
   impl->runner = std::make_unique<JobRunner>(store, options.jobs);
   if (Status s = impl->runner->Start(); !s.ok()) return s;
-  if (slurm) {
-    StatusOr<std::vector<JobRecord>> remote = store->ListUnfinishedRemoteJobs();
-    if (!remote.ok()) return remote.status();
-    Executor* executor = impl->executor.get();
-    for (const JobRecord& job : *remote) {
-      if (Status s = impl->runner->Adopt(
-              job, [executor, job](JobContext& ctx) { return executor->Reattach(job, ctx); });
-          !s.ok()) {
-        return s;
-      }
-    }
-  }
   impl->sessions = std::make_unique<SessionManager>(options.sessions);
   ServiceEnv& env = impl->env;
   env.store = store;
@@ -226,6 +214,21 @@ StatusOr<std::unique_ptr<DriftlabServer>> DriftlabServer::Start(Store* store,
     return Status::InvalidArgument("cannot listen on " + QuoteInput(options.listen) +
                                    " (in use, or not host:port)")
         .WithField("listen");
+  }
+  if (slurm) {
+    // Once serving (a start that fails before leaves them as they are, for the next try).
+    StatusOr<std::vector<JobRecord>> remote = store->ListUnfinishedRemoteJobs();
+    if (!remote.ok()) return remote.status();
+    Executor* executor = impl->executor.get();
+    // Adopt queues each in front: the newest first, so that the oldest is taken first.
+    for (auto it = remote->rbegin(); it != remote->rend(); ++it) {
+      const JobRecord job = *it;
+      if (Status s = impl->runner->Adopt(
+              job, [executor, job](JobContext& ctx) { return executor->Reattach(job, ctx); });
+          !s.ok()) {
+        return s;
+      }
+    }
   }
   grpc::HealthCheckServiceInterface* health = impl->server->GetHealthCheckService();
   health->SetServingStatus(true);

@@ -398,7 +398,10 @@ std::vector<std::string> SlurmExecutor::SbatchArgs(const ExecutableJob& job, int
   const JobResources r = DeriveResources(job);
   std::vector<std::string> args = {
       "--parsable", "--job-name=driftlab-" + std::to_string(job_id),
-      "--cpus-per-task=" + std::to_string(r.cpus), "--mem=" + std::to_string(r.memory_mib) + "M",
+      // A node failure ends the job (interrupted, resumable) instead of starting the same batch
+      // script again behind the executor's back.
+      "--no-requeue", "--cpus-per-task=" + std::to_string(r.cpus),
+      "--mem=" + std::to_string(r.memory_mib) + "M",
       // Slurm's minutes, rounded up.
       "--time=" + std::to_string((r.time_limit_s + 59) / 60),
       "--output=" + job_dir + "/slurm-%j.out", "--chdir=" + job_dir, "--comment=" + job.label};
@@ -427,6 +430,9 @@ Status SlurmExecutor::Execute(const ExecutableJob& job, JobContext& ctx) {
   std::error_code ec;
   std::filesystem::create_directories(job_dir, ec);
   if (ec) return Status::Internal(job_dir + ": cannot create: " + ec.message());
+  // Only this user (whom the batch jobs run as) looks inside: the token and the output.
+  std::filesystem::permissions(job_dir, std::filesystem::perms::owner_all,
+                               std::filesystem::perm_options::replace, ec);
   // The worker's token: a file only this user reads, on the shared directory (sbatch's
   // environment may not be exported to the job, and a command line is visible to all).
   const std::string token = RandomToken();
@@ -456,6 +462,7 @@ Status SlurmExecutor::Execute(const ExecutableJob& job, JobContext& ctx) {
   if (!slurm_id.ok()) {
     hub_->Unregister(id, attempt);
     std::filesystem::remove(token_file, ec);
+    ctx.SetResult([](JobRecord& j) { j.slurm_state.clear(); });
     return slurm_id.status();
   }
   ctx.SetResult([&](JobRecord& j) {
@@ -484,15 +491,24 @@ Status SlurmExecutor::Watch(const std::string& slurm_id,
   const std::string token_file =
       (std::filesystem::path(options_.shared_dir) / "jobs" / std::to_string(id) / "worker-token")
           .string();
+  // Every way out, an exception's too, ends the attempt: no report reaches ctx after it.
+  struct Attempt {
+    SlurmExecutor* self;
+    const std::string& slurm_id;
+    const std::shared_ptr<WorkerAttempt>& attempt;
+    ~Attempt() {
+      self->Untrack(slurm_id);
+      self->hub_->Unregister(attempt->job_id, attempt);
+    }
+  } guard{this, slurm_id, attempt};
   auto done = [&](Status st) {
-    Untrack(slurm_id);
-    hub_->Unregister(id, attempt);
     std::error_code ec;
     std::filesystem::remove(token_file, ec);
     return st;
   };
   SlurmCommands::JobInfo shown;
   double running_since = 0, ended_at = 0, cancelled_at = 0, persisted_heartbeat = 0;
+  double last_poll_ok = UnixNow();
   bool scancelled = false;
   for (;;) {
     double last_report = 0;
@@ -504,11 +520,12 @@ Status SlurmExecutor::Watch(const std::string& slurm_id,
         const double last = attempt->last_report_unix_s;
         lock.unlock();
         // The worker exits right after its last report: show the batch job's own end
-        // (COMPLETED, or FAILED when the worker failed), waiting a poll or two for it.
+        // (COMPLETED, or FAILED when the worker failed), waiting a poll or two for it (not
+        // while the server shuts down: the end is recorded first).
         const double until = UnixNow() + 2 * options_.poll_s + 1.0;
         SlurmCommands::JobInfo info;
         bool known = true;
-        while (UnixNow() < until) {
+        while (UnixNow() < until && !ctx.shutting_down()) {
           if (Polled(slurm_id, &info, &known) && (!known || SlurmStateEnded(info.state))) break;
           std::this_thread::sleep_for(std::chrono::milliseconds(100));
         }
@@ -529,8 +546,6 @@ Status SlurmExecutor::Watch(const std::string& slurm_id,
     if (ctx.cancelled()) {
       if (ctx.shutting_down()) {
         // The batch job runs on; the next server re-attaches (its worker retries meanwhile).
-        Untrack(slurm_id);
-        hub_->Unregister(id, attempt);
         ctx.Detach();
         return Status::Cancelled("detached at shutdown");
       }
@@ -546,10 +561,23 @@ Status SlurmExecutor::Watch(const std::string& slurm_id,
         cancelled_at = now;
       }
     }
+    // A worker that has reported and then fell silent is lost, whatever squeue says (or
+    // whether it answers at all).
+    auto lost = [&](double heard, const std::string& node) {
+      (void)commands_->Cancel(slurm_id);
+      return done(Status::Aborted("no report from the worker of Slurm batch job " + slurm_id +
+                                  (node.empty() ? "" : " on " + node) + " for " +
+                                  FormatNumber(std::round(now - heard)) + " s (--worker-timeout " +
+                                  FormatNumber(options_.heartbeat_timeout_s) +
+                                  " s); cancelled it"));
+    };
     SlurmCommands::JobInfo info;
     bool known = true;
+    const std::string poll_error = PollError();
+    if (poll_error.empty()) last_poll_ok = now;
     if (Polled(slurm_id, &info, &known)) {
       if (!known) info.state = "GONE";
+      if (!poll_error.empty()) info.reason = "squeue: " + poll_error;
       if (info.state != shown.state || info.reason != shown.reason || info.node != shown.node ||
           last_report - persisted_heartbeat >= options_.heartbeat_s) {
         shown = info;
@@ -565,8 +593,9 @@ Status SlurmExecutor::Watch(const std::string& slurm_id,
       if (ended) {
         if (ended_at == 0) ended_at = now;
         if (now - ended_at >= options_.end_grace_s) {
-          if (scancelled)
+          if (scancelled) {
             return done(Status::Cancelled("cancelled by a client (scancel " + slurm_id + ")"));
+          }
           return done(Status::Aborted("Slurm batch job " + slurm_id + " ended (" +
                                       (known ? info.state : "no longer known") +
                                       (shown.node.empty() ? "" : " on " + shown.node) +
@@ -577,21 +606,30 @@ Status SlurmExecutor::Watch(const std::string& slurm_id,
       } else if (info.state == "RUNNING") {
         if (running_since == 0) running_since = now;
         const double heard = std::max(last_report, running_since);
-        if (now - heard > options_.heartbeat_timeout_s) {
-          (void)commands_->Cancel(slurm_id);
-          return done(
-              Status::Aborted("no report from the worker of Slurm batch job " + slurm_id +
-                              (info.node.empty() ? "" : " on " + info.node) + " for " +
-                              FormatNumber(std::round(now - heard)) + " s (--worker-timeout " +
-                              FormatNumber(options_.heartbeat_timeout_s) + " s); cancelled it"));
-        }
+        if (now - heard > options_.heartbeat_timeout_s) return lost(heard, info.node);
+      } else {
+        running_since = 0;  // Suspended, requeued, ...: the clock starts again when it runs.
       }
+    } else if (last_report > 0 && now - last_report > options_.heartbeat_timeout_s) {
+      return lost(last_report, shown.node);
+    }
+    // Slurm has not answered for long and the worker not at all: nothing says it still runs.
+    if (now - last_poll_ok > std::max(600.0, 10 * options_.heartbeat_timeout_s) &&
+        (last_report == 0 || now - last_report > options_.heartbeat_timeout_s)) {
+      return done(Status::Aborted(
+          "squeue has failed for " + FormatNumber(std::round(now - last_poll_ok)) + " s (" +
+          poll_error + ") and the worker of Slurm batch job " + slurm_id + " does not report"));
     }
     if (scancelled && now - cancelled_at > 120.0) {
       return done(Status::Cancelled("cancelled by a client; Slurm batch job " + slurm_id +
                                     " did not end within 120 s of scancel"));
     }
   }
+}
+
+std::string SlurmExecutor::PollError() {
+  std::lock_guard<std::mutex> lock(poll_mu_);
+  return poll_error_;
 }
 
 }  // namespace driftlab

@@ -130,6 +130,7 @@ class SlurmExecutor final : public Executor {
   void Untrack(const std::string& id);
   // The latest squeue answer for `id`; false until a poll after Track has seen it or not.
   bool Polled(const std::string& id, SlurmCommands::JobInfo* info, bool* known);
+  std::string PollError();  // The latest squeue failure; empty after a good poll.
 
   SlurmExecutorOptions options_;
   std::unique_ptr<SlurmCommands> commands_;

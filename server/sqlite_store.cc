@@ -172,6 +172,7 @@ ALTER TABLE jobs ADD COLUMN node TEXT NOT NULL DEFAULT '';
 ALTER TABLE jobs ADD COLUMN last_heartbeat_unix_s REAL NOT NULL DEFAULT 0;
 ALTER TABLE jobs ADD COLUMN attempt INTEGER NOT NULL DEFAULT 0;
 ALTER TABLE jobs ADD COLUMN worker_token_sha256 TEXT NOT NULL DEFAULT '';
+ALTER TABLE checkpoints ADD COLUMN metrics_rowid INTEGER NOT NULL DEFAULT 0;
 )SQL",
 };
 constexpr int kNumMigrations = sizeof(kMigrations) / sizeof(kMigrations[0]);
@@ -1033,9 +1034,43 @@ StatusOr<std::vector<LapRecord>> SqliteStore::ListLaps(const LapFilter& f) {
 Status SqliteStore::PutCheckpoint(int64_t run_id, int episode, const std::string& path) {
   const double now = static_cast<double>(time(nullptr));
   return impl_->Write([=](Conn& c) {
-    Stmt s(c.Raw("INSERT INTO checkpoints(run_id, episode, path, created_unix_s) VALUES(?,?,?,?)"));
+    // The metrics stored so far (writes are ordered): a resume drops the ones after.
+    Stmt s(
+        c.Raw("INSERT INTO checkpoints(run_id, episode, path, created_unix_s, metrics_rowid) "
+              "VALUES(?,?,?,?,(SELECT COALESCE(MAX(rowid), 0) FROM metrics))"));
     Binder{s}(run_id)(episode)(path)(now);
     return StepDone(c, s, "insert checkpoint");
+  });
+}
+
+Status SqliteStore::DropMetricsAfterLatestCheckpoint(int64_t run_id) {
+  return impl_->Write([=](Conn& c) {
+    Stmt mark(c.Raw(
+        "SELECT metrics_rowid FROM checkpoints WHERE run_id = ? ORDER BY episode DESC, rowid DESC "
+        "LIMIT 1"));
+    Binder{mark}(run_id);
+    if (sqlite3_step(mark) != SQLITE_ROW) return Status::Ok();
+    const int64_t last = Int(mark, 0);
+    if (last <= 0) return Status::Ok();  // Stored before schema 5: unknown.
+    sqlite3_reset(mark);
+    // Inside the writer's transaction, in a savepoint of its own (all or nothing).
+    Stmt d(c.Raw("DELETE FROM metrics WHERE run_id = ? AND rowid > ?"));
+    Binder{d}(run_id)(last);
+    Status st = StepDone(c, d, "drop metrics");
+    if (st.ok()) {
+      Stmt l(c.Raw("DELETE FROM latest_metrics WHERE run_id = ?"));
+      Binder{l}(run_id);
+      st = StepDone(c, l, "drop latest metrics");
+    }
+    if (st.ok()) {
+      Stmt r(c.Raw(
+          "INSERT INTO latest_metrics(run_id, key, step, value) SELECT run_id, key, step, value "
+          "FROM (SELECT run_id, key, step, value, ROW_NUMBER() OVER (PARTITION BY key ORDER BY "
+          "step DESC, rowid DESC) AS n FROM metrics WHERE run_id = ?) WHERE n = 1"));
+      Binder{r}(run_id);
+      st = StepDone(c, r, "rebuild latest metrics");
+    }
+    return st;
   });
 }
 

@@ -44,6 +44,7 @@ class SqliteStore : public Store {
   StatusOr<std::optional<JobRecord>> FindJobByRequestId(const std::string& principal,
                                                         const std::string& request_id) override;
   StatusOr<std::vector<JobRecord>> ListJobs(const JobFilter& filter) override;
+  Status DropMetricsAfterLatestCheckpoint(int64_t run_id) override;
   StatusOr<int> MarkUnfinishedJobsInterrupted(double now_unix_s, bool keep_remote = false) override;
   StatusOr<std::vector<JobRecord>> ListUnfinishedRemoteJobs() override;
   StatusOr<int64_t> MaxJobNumber() override;

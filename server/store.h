@@ -187,6 +187,10 @@ class Store {
   // Batched: durable after Flush (or the flush interval).
   virtual void AppendMetrics(int64_t run_id, std::vector<MetricPoint> points) = 0;
   virtual StatusOr<std::vector<MetricPoint>> GetMetrics(int64_t run_id, const std::string& key) = 0;
+  // Deletes the run's metrics stored after its latest checkpoint (and makes its latest metrics
+  // those before), for a run resumed from that checkpoint: the resumed training reports them
+  // again. Nothing when the run has no checkpoint, or one stored before schema 5.
+  virtual Status DropMetricsAfterLatestCheckpoint(int64_t run_id) = 0;
 
   virtual Status PutJob(const JobRecord& job) = 0;  // Insert or replace.
   // `with_request` false leaves the request (up to 8 MiB) unread.

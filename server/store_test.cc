@@ -18,7 +18,8 @@ constexpr const char* kUndoSchema5 =
     "ALTER TABLE jobs DROP COLUMN executor; ALTER TABLE jobs DROP COLUMN slurm_job_id; "
     "ALTER TABLE jobs DROP COLUMN slurm_state; ALTER TABLE jobs DROP COLUMN slurm_reason; "
     "ALTER TABLE jobs DROP COLUMN node; ALTER TABLE jobs DROP COLUMN last_heartbeat_unix_s; "
-    "ALTER TABLE jobs DROP COLUMN attempt; ALTER TABLE jobs DROP COLUMN worker_token_sha256; ";
+    "ALTER TABLE jobs DROP COLUMN attempt; ALTER TABLE jobs DROP COLUMN worker_token_sha256; "
+    "ALTER TABLE checkpoints DROP COLUMN metrics_rowid; ";
 
 class StoreTest : public ::testing::Test {
  protected:
@@ -295,6 +296,30 @@ TEST_F(StoreTest, RemoteJobsSurviveARestartMarking) {
   EXPECT_EQ(*s->MarkUnfinishedJobsInterrupted(400), 1);
   EXPECT_EQ(s->GetJob(2)->state, JobState::kInterrupted);
   EXPECT_TRUE(s->ListUnfinishedRemoteJobs()->empty());
+}
+
+// A run resumed from its checkpoint reports the episodes after it again: the rows stored after
+// the checkpoint go, and the latest values are those before it.
+TEST_F(StoreTest, DropMetricsAfterTheLatestCheckpoint) {
+  auto s = Open();
+  const int64_t run = NewRun(*s), other = NewRun(*s);
+  EXPECT_TRUE(s->DropMetricsAfterLatestCheckpoint(run).ok());  // No checkpoint: nothing.
+  s->AppendMetrics(run, {{"episode_return", 0, 1.0, 0}, {"episode_return", 1, 2.0, 0}});
+  s->AppendMetrics(other, {{"episode_return", 0, 9.0, 0}});
+  ASSERT_TRUE(s->PutCheckpoint(run, 2, "/ckpt").ok());
+  s->AppendMetrics(run, {{"episode_return", 2, 3.0, 0}, {"critic_loss", 100, 0.5, 0}});
+  s->AppendMetrics(other, {{"episode_return", 1, 8.0, 0}});
+  ASSERT_TRUE(s->Flush().ok());
+  EXPECT_EQ(s->GetRun(run)->latest_metrics.at("episode_return"), 3.0);
+  ASSERT_TRUE(s->DropMetricsAfterLatestCheckpoint(run).ok());
+  StatusOr<std::vector<MetricPoint>> kept = s->GetMetrics(run, "episode_return");
+  ASSERT_TRUE(kept.ok());
+  ASSERT_EQ(kept->size(), 2u);
+  EXPECT_EQ(kept->back().step, 1);
+  EXPECT_TRUE(s->GetMetrics(run, "critic_loss")->empty());
+  EXPECT_EQ(s->GetRun(run)->latest_metrics.at("episode_return"), 2.0);
+  EXPECT_EQ(s->GetRun(run)->latest_metrics.count("critic_loss"), 0u);
+  EXPECT_EQ(s->GetMetrics(other, "episode_return")->size(), 2u);  // Another run's stay.
 }
 
 TEST_F(StoreTest, PlansLapsAndCheckpoints) {

@@ -9,6 +9,7 @@
 
 #include <chrono>
 #include <condition_variable>
+#include <csignal>
 #include <fstream>
 #include <iostream>
 #include <mutex>
@@ -34,11 +35,12 @@ constexpr const char* kWorkerUsage =
     "exit 0 when the job succeeded, 1 when it failed, 2 on a usage error, 3 when it was\n"
     "cancelled, 4 when the server could not be reached or refused the worker\n";
 
-// The server is away or busy: a restart (its shutdown cancels calls in flight), a network
-// break, a full queue. The worker never cancels a call itself.
+// The server is away: a restart (its shutdown cancels calls in flight) or a network break. The
+// worker never cancels a call itself. (RESOURCE_EXHAUSTED is a message over the size limit
+// here, which no retry mends.)
 bool Retryable(grpc::StatusCode c) {
   return c == grpc::StatusCode::UNAVAILABLE || c == grpc::StatusCode::DEADLINE_EXCEEDED ||
-         c == grpc::StatusCode::RESOURCE_EXHAUSTED || c == grpc::StatusCode::CANCELLED;
+         c == grpc::StatusCode::CANCELLED;
 }
 
 class WorkerClient {
@@ -296,6 +298,7 @@ class WorkerStore final : public Store {
   StatusOr<std::vector<JobRecord>> ListJobs(const JobFilter&) override { return No("ListJobs"); }
   StatusOr<int> MarkUnfinishedJobsInterrupted(double, bool) override { return No("Mark"); }
   StatusOr<std::vector<JobRecord>> ListUnfinishedRemoteJobs() override { return No("List"); }
+  Status DropMetricsAfterLatestCheckpoint(int64_t) override { return No("DropMetrics"); }
   StatusOr<int64_t> MaxJobNumber() override { return No("MaxJobNumber"); }
   StatusOr<int64_t> PutPlan(const PlanRecord& plan) override {
     pb::WorkerReport r;
@@ -440,6 +443,7 @@ int RunWorkerCommand(const std::vector<std::string>& args, std::ostream& out, st
       << std::endl;
   std::atomic<bool> cancel{false};
   const std::atomic<bool>* signalled = InstallCancelOnSignal();
+  std::signal(SIGPIPE, SIG_IGN);
   Reporter reporter(&client, name, job.heartbeat_s() > 0 ? job.heartbeat_s() : 5.0, &cancel);
   WorkerStore store(job, &reporter, "the store of " + server + " (as a worker of " + name + ")");
   JobSpecEnv env;
@@ -449,22 +453,22 @@ int RunWorkerCommand(const std::vector<std::string>& args, std::ostream& out, st
   env.job_id = job_id;
   PreparedJob prepared;
   Status end;
+  reporter.StartHeartbeat(signalled);  // From here: preparing may take a while.
   if (grpc::Status s = PrepareJobSpec(job.job().spec(), env, &prepared); !s.ok()) {
     end = Status(FromGrpcCode(static_cast<int>(s.error_code())),
                  "the worker on " + HostName() + " cannot prepare the job: " + s.error_message());
   } else {
-    reporter.StartHeartbeat(signalled);
     JobContext ctx(&reporter, &store, &cancel, job_id, job.run_id(), UnixNow());
     try {
       end = prepared.body(ctx);
     } catch (const std::exception& e) {
       end = Status::Internal(std::string("the job failed with an exception: ") + e.what());
     }
-    reporter.StopHeartbeat();
     if (signalled->load() && end.code() == StatusCode::kCancelled) {
       end = Status::Cancelled("the worker got SIGTERM or SIGINT");
     }
   }
+  reporter.StopHeartbeat();
   if (Status refused = reporter.refused(); !refused.ok()) {
     err << "driftlabd worker: " << refused.message() << "\n";
     return 4;

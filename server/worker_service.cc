@@ -21,6 +21,11 @@ class WorkerServiceImpl final : public pb::WorkerService::CallbackService {
     auto* reactor = ctx->DefaultReactor();
     std::shared_ptr<WorkerAttempt> attempt;
     grpc::Status s = Find(*ctx, req->name(), &attempt);
+    if (s.ok()) {
+      // Contact: the worker's silence is counted from here (its set-up may take a while).
+      std::lock_guard<std::mutex> lock(attempt->mu);
+      attempt->last_report_unix_s = UnixNow();
+    }
     if (s.ok()) s = Describe(*attempt, resp);
     reactor->Finish(s);
     return reactor;
@@ -137,6 +142,17 @@ class WorkerServiceImpl final : public pb::WorkerService::CallbackService {
       return grpc::Status::OK;
     }
     JobContext& ctx = *a->ctx;
+    // A store that refuses a record ends the job with the store's error (FAILED), and the
+    // worker stops: its work can no longer be kept.
+    auto store_failed = [&](const Status& s) {
+      a->finished = true;
+      a->final_status =
+          Status(s.code() == StatusCode::kCancelled ? StatusCode::kInternal : s.code(),
+                 "the store refused the worker's report: " + s.message());
+      a->stop = true;
+      a->cv.notify_all();
+      return ToGrpc(a->final_status);
+    };
     for (const pb::WorkerReport& r : req.reports()) {
       switch (r.report_case()) {
         case pb::WorkerReport::kProgress:
@@ -163,7 +179,7 @@ class WorkerServiceImpl final : public pb::WorkerService::CallbackService {
           p.run_id = ctx.run_id();
           p.created_unix_s = UnixNow();
           StatusOr<int64_t> id = ctx.store().PutPlan(p);
-          if (!id.ok()) return ToGrpc(id.status());
+          if (!id.ok()) return store_failed(id.status());
           resp->add_created_ids(*id);
           break;
         }
@@ -172,7 +188,7 @@ class WorkerServiceImpl final : public pb::WorkerService::CallbackService {
           l.run_id = ctx.run_id();
           l.created_unix_s = UnixNow();
           StatusOr<int64_t> id = ctx.store().PutLap(l);
-          if (!id.ok()) return ToGrpc(id.status());
+          if (!id.ok()) return store_failed(id.status());
           resp->add_created_ids(*id);
           break;
         }
@@ -180,7 +196,7 @@ class WorkerServiceImpl final : public pb::WorkerService::CallbackService {
           if (Status s = ctx.store().PutCheckpoint(ctx.run_id(), r.checkpoint().episode(),
                                                    r.checkpoint().path());
               !s.ok()) {
-            return ToGrpc(s);
+            return store_failed(s);
           }
           break;
         default:

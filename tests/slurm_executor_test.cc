@@ -439,8 +439,11 @@ TEST_F(SlurmExecutorTest, AWorkerKilledOnItsNodeMakesTheJobInterruptedAndResumeC
   // Episode metrics go on after the checkpoint's episode, in the same run.
   StatusOr<std::vector<MetricPoint>> returns = store_->GetMetrics(run_id, "episode_return");
   ASSERT_TRUE(returns.ok());
-  ASSERT_FALSE(returns->empty());
-  EXPECT_EQ(returns->back().step, resumed_at + 2);
+  // Once each: what the killed worker reported after its checkpoint was dropped at the resume.
+  EXPECT_EQ(returns->size(), static_cast<size_t>(resumed_at + 3));
+  for (size_t i = 0; i < returns->size(); ++i) {
+    EXPECT_EQ((*returns)[i].step, static_cast<int64_t>(i)) << "resumed at " << resumed_at;
+  }
   // A field that differs from the run's own is refused, naming it.
   pb::JobSpec wrong = resume;
   wrong.mutable_train()->set_preset(pb::PRESET_MLT_TGRL);

@@ -8,10 +8,11 @@
 
 namespace driftlab {
 
-Status SaveCheckpointAtomically(const Trainer& trainer, const std::string& dir) {
+Status SaveCheckpointAtomically(const Trainer& trainer, const std::string& dir,
+                                const std::string& name) {
   namespace fs = std::filesystem;
-  const fs::path tmp = fs::path(dir) / "checkpoint.tmp", final_dir = fs::path(dir) / "checkpoint";
-  const fs::path old = fs::path(dir) / "checkpoint.old";
+  const fs::path tmp = fs::path(dir) / (name + ".tmp"), final_dir = fs::path(dir) / name;
+  const fs::path old = fs::path(dir) / (name + ".old");
   std::error_code ec;
   fs::remove_all(tmp, ec);
   fs::create_directories(tmp, ec);

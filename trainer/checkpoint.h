@@ -14,7 +14,8 @@ class Trainer;  // trainer/trainer.h
 // Writes the trainer's checkpoint to DIR/checkpoint atomically (via DIR/checkpoint.tmp and a
 // rename), so that a kill at any moment leaves a whole checkpoint. INTERNAL naming the directory
 // when it cannot be created or replaced; the trainer's own error when saving fails.
-Status SaveCheckpointAtomically(const Trainer& trainer, const std::string& dir);
+Status SaveCheckpointAtomically(const Trainer& trainer, const std::string& dir,
+                                const std::string& name = "checkpoint");
 
 // Resolves a policy given as a run directory, its checkpoint directory or the .pt file to the
 // .pt path, and reads the run's preset from its trainer.txt (empty when unknown).
