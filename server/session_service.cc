@@ -23,6 +23,17 @@ const std::map<std::string, std::string>& ConfigFields() {
   return *m;
 }
 
+// Fields of ResetSessionRequest.options by the name the env's and the manager's checks use.
+const std::map<std::string, std::string>& ResetFields() {
+  static const auto* m =
+      new std::map<std::string, std::string>{{"start_s_m", "options.start_s_m"},
+                                             {"start_fraction", "options.start_fraction"},
+                                             {"random_start", "options.random_start"},
+                                             {"reference", "options.reference"},
+                                             {"surface", "options.surface"}};
+  return *m;
+}
+
 void ToProto(const BoxSpec& b, pb::BoxSpec* out) {
   out->mutable_low()->Add(b.low.begin(), b.low.end());
   out->mutable_high()->Add(b.high.begin(), b.high.end());
@@ -81,7 +92,7 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
     auto* reactor = ctx->DefaultReactor();
     Principal caller;
     if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
-    reactor->Finish(ToGrpc(Reset(*env_, *req, caller, resp), "env_indices"));
+    reactor->Finish(ToGrpc(Reset(*env_, *req, caller, resp), "env_indices", ResetFields()));
     return reactor;
   }
   grpc::ServerUnaryReactor* StepSession(grpc::CallbackServerContext* ctx,
@@ -109,6 +120,65 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
     return id;
   }
 
+  // ResetSessionRequest.options as the manager's SessionResetOptions: the start, and, when the
+  // reference or surface changes, the new reference and the session's new description.
+  static Status ResetOptionsFrom(ServiceEnv& env, const std::string& id, const pb::ResetOptions& o,
+                                 SessionResetOptions* out) {
+    if (o.has_start_s_m()) out->start.track_s_m = o.start_s_m();
+    if (o.has_start_fraction()) out->start.lap_fraction = o.start_fraction();
+    if (o.has_random_start()) out->start.random_start = o.random_start();
+    if (o.reference().empty() && o.surface().empty()) return Status::Ok();
+    StatusOr<SessionInfo> info = env.sessions->Get(id);
+    if (!info.ok()) return info.status();
+    pb::SessionConfig config;
+    (void)config.ParseFromString(info->description);
+    StatusOr<Surface> current = SurfaceFrom("surfaces/" + info->surface, "surface", Surface());
+    if (!current.ok()) return current.status();
+    StatusOr<Surface> surface = SurfaceFrom(o.surface(), "options.surface", *current);
+    if (!surface.ok()) return surface.status();
+    const bool new_surface = surface->name != current->name;
+    const bool on_centreline = config.reference_plan().empty();
+    std::shared_ptr<const Reference> reference;
+    if (o.reference() == "centreline") {
+      if (!on_centreline || new_surface) {
+        StatusOr<std::shared_ptr<const Reference>> r =
+            CentrelineReference(*info->track, *surface, config.classical_env());
+        if (!r.ok()) return r.status().WithField("options.reference");
+        reference = *r;
+      }
+      config.clear_reference_plan();
+    } else if (!o.reference().empty()) {
+      if (o.reference().compare(0, 6, "plans/") != 0) {
+        return Status::InvalidArgument(QuoteInput(o.reference()) +
+                                       " is neither \"centreline\" nor a stored plan (\"plans/7\")")
+            .WithField("options.reference");
+      }
+      StatusOr<int64_t> plan_id = ParseId(o.reference(), "plans", "options.reference");
+      if (!plan_id.ok()) return plan_id.status();
+      const std::string name = ResourceName("plans", *plan_id);
+      if (name != config.reference_plan()) {
+        StatusOr<std::shared_ptr<const Reference>> r =
+            ReferenceFromStoredPlan(*env.store, *plan_id);
+        if (!r.ok()) return r.status().WithField("options.reference");
+        reference = *r;
+      }
+      config.set_reference_plan(name);
+    } else if (on_centreline && new_surface) {
+      // The centreline's speed profile is the surface's: re-profile it.
+      StatusOr<std::shared_ptr<const Reference>> r =
+          CentrelineReference(*info->track, *surface, config.classical_env());
+      if (!r.ok()) return r.status().WithField("options.surface");
+      reference = *r;
+    }
+    if (new_surface) {
+      out->surface = *surface;
+      config.set_surface("surfaces/" + surface->name);
+    }
+    out->reference = std::move(reference);
+    out->description = config.SerializeAsString();
+    return Status::Ok();
+  }
+
   static Status Reset(ServiceEnv& env, const pb::ResetSessionRequest& req, const Principal& caller,
                       pb::ResetSessionResponse* resp) {
     StatusOr<std::string> id = OwnedSession(env, req.session(), "session", caller, "resetting");
@@ -116,9 +186,14 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
     std::vector<int> indices(req.env_indices().begin(), req.env_indices().end());
     std::optional<uint64_t> seed;
     if (req.has_seed()) seed = req.seed();
+    SessionResetOptions options;
+    if (req.has_options()) {
+      if (Status s = ResetOptionsFrom(env, *id, req.options(), &options); !s.ok()) return s;
+    }
     thread_local std::vector<double> obs;
+    thread_local std::vector<StepInfo> infos;
     int dim = 0;
-    Status s = env.sessions->Reset(*id, indices, seed, UnixNow(), &obs, &dim);
+    Status s = env.sessions->Reset(*id, indices, seed, options, UnixNow(), &obs, &dim, &infos);
     if (s.ok()) {
       resp->mutable_observations()->Resize(static_cast<int>(obs.size()), 0.0);
       if (!obs.empty()) {
@@ -126,6 +201,14 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
                     obs.size() * sizeof(double));
       }
       resp->set_obs_dim(dim);
+      for (const StepInfo& i : infos) {
+        resp->add_track_s_m(i.track_s_m);
+        resp->add_centreline_offset_m(i.centreline_offset_m);
+        resp->add_x_m(i.x_m);
+        resp->add_y_m(i.y_m);
+        resp->add_yaw_rad(i.yaw_rad);
+        resp->add_speed_mps(i.speed_mps);
+      }
     }
     return s;
   }
@@ -135,7 +218,10 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
     StatusOr<std::string> id = OwnedSession(env, req.session(), "session", caller, "stepping");
     if (!id.ok()) return id.status();
     thread_local StepBatch batch;
-    Status s = env.sessions->Step(*id, req.actions().data(), req.actions_size(), UnixNow(), &batch);
+    thread_local std::vector<int> resets;
+    resets.assign(req.reset_env_indices().begin(), req.reset_env_indices().end());
+    Status s = env.sessions->Step(*id, req.actions().data(), req.actions_size(), resets, UnixNow(),
+                                  &batch);
     if (!s.ok()) return s;
     auto copy = [](const std::vector<double>& v, google::protobuf::RepeatedField<double>* f) {
       f->Resize(static_cast<int>(v.size()), 0.0);
@@ -311,7 +397,7 @@ class SessionStream : public LockStepStream<pb::SessionRequest, pb::SessionRespo
     switch (request.request_case()) {
       case pb::SessionRequest::kReset:
         s = SessionServiceImpl::Reset(*env_, request.reset(), caller_, response->mutable_reset());
-        if (!s.ok()) ToRpcStatus(s, response->mutable_error(), "env_indices");
+        if (!s.ok()) ToRpcStatus(s, response->mutable_error(), "env_indices", ResetFields());
         break;
       case pb::SessionRequest::kStep:
         s = SessionServiceImpl::Step(*env_, request.step(), caller_, response->mutable_step());

@@ -28,6 +28,7 @@ struct SessionManager::Impl {
   struct Session {
     std::mutex mu;  // One call on the session at a time.
     std::unique_ptr<VectorEnv> envs;
+    std::shared_ptr<const Reference> reference;  // The envs' reference; guarded by mu.
     SessionInfo info;          // Its id, specs and description; last_used_s and steps are
                                // guarded by Impl::mu.
     double last_used_s = 0.0;  // Guarded by Impl::mu.
@@ -102,6 +103,7 @@ StatusOr<SessionInfo> SessionManager::Create(const SessionSpec& spec, double now
   if (!envs.ok()) return envs.status();
   auto s = std::make_shared<Impl::Session>();
   s->envs = std::move(envs).value();
+  s->reference = spec.reference;
   SessionInfo info;
   info.observation_spec = s->envs->observation_spec();
   info.action_spec = s->envs->action_spec();
@@ -120,6 +122,7 @@ StatusOr<SessionInfo> SessionManager::Create(const SessionSpec& spec, double now
   info.created_s = now_s;
   info.description = spec.description;
   info.principal = spec.principal;
+  info.track = spec.track;
   s->info = info;
   s->last_used_s = now_s;
   m.sessions[info.id] = s;
@@ -128,26 +131,58 @@ StatusOr<SessionInfo> SessionManager::Create(const SessionSpec& spec, double now
 }
 
 Status SessionManager::Reset(const std::string& id, const std::vector<int>& env_indices,
-                             std::optional<uint64_t> seed, double now_s,
-                             std::vector<double>* observations, int* obs_dim) {
+                             std::optional<uint64_t> seed, const SessionResetOptions& options,
+                             double now_s, std::vector<double>* observations, int* obs_dim,
+                             std::vector<StepInfo>* infos) {
   StatusOr<std::shared_ptr<Impl::Session>> found = impl_->Find(id, now_s);
   if (!found.ok()) return found.status();
   Impl::Session& s = **found;
   std::lock_guard<std::mutex> lock(s.mu);
   if (s.closed) return Status::NotFound("sessions/" + id + " is deleted");
-  if (Status st = s.envs->Reset(env_indices, seed, observations); !st.ok()) return st;
+  if (options.reference || options.surface) {
+    // Rebuild every env, after checking what the reset will then check, so that an error
+    // leaves the session as it was.
+    const std::string field = options.surface ? "surface" : "reference";
+    const int n = s.envs->num_envs();
+    std::vector<int> sorted = env_indices;
+    std::sort(sorted.begin(), sorted.end());
+    bool all = sorted.empty() || static_cast<int>(sorted.size()) == n;
+    for (int k = 0; all && k < static_cast<int>(sorted.size()); ++k) all = sorted[k] == k;
+    if (!all) {
+      return Status::InvalidArgument(
+                 "a new reference or surface is every env's, so the reset must reset them all "
+                 "(leave env_indices empty); it lists " +
+                 std::to_string(env_indices.size()) + " of " + std::to_string(n))
+          .WithField(field);
+    }
+    std::shared_ptr<const Reference> reference =
+        options.reference ? options.reference : s.reference;
+    if (Status st = options.start.IsValid(*s.info.track, *reference); !st.ok()) return st;
+    EnvConfig config = s.envs->env_config();
+    if (options.surface) config.plant.vehicle.surface = *options.surface;
+    if (Status st = s.envs->Rebuild(reference, config); !st.ok()) {
+      return st.field().empty() ? st.WithField(options.reference ? "reference" : field) : st;
+    }
+    s.reference = reference;
+    std::lock_guard<std::mutex> lock_m(impl_->mu);
+    s.info.surface = config.plant.vehicle.surface.name;
+    s.info.reference_lap_time_s = reference->total_time_s();
+    s.info.description = options.description;
+  }
+  if (Status st = s.envs->Reset(env_indices, seed, options.start, observations, infos); !st.ok())
+    return st;
   *obs_dim = s.envs->observation_spec().size();
   return Status::Ok();
 }
 
 Status SessionManager::Step(const std::string& id, const double* actions, size_t count,
-                            double now_s, StepBatch* out) {
+                            const std::vector<int>& reset_envs, double now_s, StepBatch* out) {
   StatusOr<std::shared_ptr<Impl::Session>> found = impl_->Find(id, now_s);
   if (!found.ok()) return found.status();
   Impl::Session& s = **found;
   std::lock_guard<std::mutex> lock(s.mu);
   if (s.closed) return Status::NotFound("sessions/" + id + " is deleted");
-  Status st = s.envs->Step(actions, count, out);
+  Status st = s.envs->Step(actions, count, reset_envs, out);
   if (st.ok()) {
     std::lock_guard<std::mutex> lock_m(impl_->mu);
     ++s.info.steps;

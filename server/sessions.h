@@ -38,6 +38,16 @@ struct SessionSpec {
   std::string principal = "anonymous";  // Who creates it (counted against its quota).
 };
 
+// A reset's choices beside the seed (ResetSessionRequest.options, converted by the service).
+struct SessionResetOptions {
+  EpisodeStart start;  // This reset's start; later resets start as the session's config says.
+  // A new reference and/or plant surface for every env (the reset must then list them all): the
+  // envs are rebuilt on it and keep it. Null / unset: keep the current one.
+  std::shared_ptr<const Reference> reference;
+  std::optional<Surface> surface;
+  std::string description;  // With a rebuild: the session's new SessionSpec::description.
+};
+
 // What a client needs to know about a new session.
 struct SessionInfo {
   std::string id;  // 16 hex digits, unguessable.
@@ -48,9 +58,10 @@ struct SessionInfo {
   int64_t steps = 0;                          // Step calls so far.
   double reference_lap_time_s = 0.0;          // The reference's total time.
   double track_length_m = 0.0;
-  std::string surface;      // The plant's surface (a catalogue name).
-  std::string description;  // SessionSpec::description.
-  std::string principal;    // SessionSpec::principal.
+  std::string surface;                 // The plant's surface (a catalogue name).
+  std::string description;             // SessionSpec::description.
+  std::string principal;               // SessionSpec::principal.
+  std::shared_ptr<const Track> track;  // The envs' track.
 };
 
 // Thread-safe: calls on different sessions run concurrently; calls on one session take turns.
@@ -66,15 +77,21 @@ class SessionManager {
   // an env that cannot be built.
   StatusOr<SessionInfo> Create(const SessionSpec& spec, double now_s);
   // Resets the listed envs (all when empty; each at most once); env k of the list with seed + k
-  // when given, else with its own next seed. Writes their observations, row-major.
+  // when given, else with its own next seed, starting where options.start says. With a new
+  // reference or surface, first rebuilds every env on it (VectorEnv::Rebuild): the list must
+  // then be empty or hold every env, and the session's surface, reference lap time and
+  // description follow. Writes their observations, row-major, and each one's StepInfo at the
+  // start. INVALID_ARGUMENT naming the field ("env_indices[k]", "start_s_m", "reference",
+  // "surface", ...); on error no env is reset or rebuilt.
   Status Reset(const std::string& id, const std::vector<int>& env_indices,
-               std::optional<uint64_t> seed, double now_s, std::vector<double>* observations,
-               int* obs_dim);
-  // Steps every env with actions [num_envs][2] (VectorEnv::Step). Every action is validated before
-  // any env moves: INVALID_ARGUMENT naming actions[i] (env, element and range). FAILED_PRECONDITION
-  // for an env that was never reset or whose episode ended (without auto_reset).
-  Status Step(const std::string& id, const double* actions, size_t count, double now_s,
-              StepBatch* out);
+               std::optional<uint64_t> seed, const SessionResetOptions& options, double now_s,
+               std::vector<double>* observations, int* obs_dim, std::vector<StepInfo>* infos);
+  // Steps every env with actions [num_envs][2] (VectorEnv::Step), but resets those in
+  // `reset_envs` instead (next-step autoreset). Every action is validated before any env moves:
+  // INVALID_ARGUMENT naming actions[i] (env, element and range). FAILED_PRECONDITION for an env
+  // that was never reset or whose episode ended (without auto_reset) and is not in reset_envs.
+  Status Step(const std::string& id, const double* actions, size_t count,
+              const std::vector<int>& reset_envs, double now_s, StepBatch* out);
   Status Close(const std::string& id);
   // The open session `id` (NOT_FOUND otherwise), without marking it used.
   StatusOr<SessionInfo> Get(const std::string& id) const;

@@ -1,7 +1,10 @@
 // TrackService, SurfaceService and InfoService: the built-in tracks, the surface catalogue, and
 // the server's own description.
+#include <algorithm>
+#include <cmath>
 #include <map>
 #include <mutex>
+#include <vector>
 
 #include "server/api.h"
 #include "server/build_info.h"
@@ -22,7 +25,7 @@ class TrackServiceImpl final : public pb::TrackService::CallbackService {
     if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
     StatusOr<std::string> name = ParseKey(req->name(), "tracks", "name");
     Status s = name.status();
-    if (s.ok()) s = Describe(*name, resp);
+    if (s.ok()) s = Describe(*name, resp, /*with_centreline=*/true);
     reactor->Finish(ToGrpc(s, "name"));
     return reactor;
   }
@@ -60,13 +63,37 @@ class TrackServiceImpl final : public pb::TrackService::CallbackService {
     return Status::Ok();
   }
 
-  Status Describe(const std::string& name, pb::Track* out) {
+  Status Describe(const std::string& name, pb::Track* out, bool with_centreline = false) {
     StatusOr<std::shared_ptr<const Track>> track = Cached(name);
     if (!track.ok())
       return Status(track.status().code(), QuoteInput(name) + ": " + track.status().message());
     out->set_name("tracks/" + name);
     out->set_length_m((*track)->length_m());
     out->set_closed((*track)->closed());
+    if (with_centreline) {
+      const Track& t = **track;
+      const double length = t.length_m();
+      const int rows = std::max(2, std::min(20000, static_cast<int>(std::ceil(length)) + 1));
+      TraceTable table;
+      std::vector<double> s(rows), x(rows), y(rows), heading(rows), left(rows), right(rows);
+      for (int i = 0; i < rows; ++i) {
+        // An open track's last row at its end; a closed one's just before the start again.
+        s[i] = length * i / (t.closed() ? rows : rows - 1);
+        const PathPose p = t.centreline().Evaluate(s[i]);
+        x[i] = p.position_m.x();
+        y[i] = p.position_m.y();
+        heading[i] = p.heading_rad;
+        left[i] = t.WidthLeft(s[i]);
+        right[i] = t.WidthRight(s[i]);
+      }
+      table.AddColumn("s_m", s);
+      table.AddColumn("x_m", x);
+      table.AddColumn("y_m", y);
+      table.AddColumn("heading_rad", heading);
+      table.AddColumn("width_left_m", left);
+      table.AddColumn("width_right_m", right);
+      ToProto(table, out->mutable_centreline());
+    }
     return Status::Ok();
   }
 

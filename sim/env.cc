@@ -207,10 +207,49 @@ void DriftEnv::FillInfo(StepInfo* info) const {
   info->lap_time_s = lap_time_;
 }
 
+Status EpisodeStart::IsValid(const Track& track, const Reference& reference) const {
+  const int given = track_s_m.has_value() + lap_fraction.has_value() +
+                    (random_start.has_value() && *random_start);
+  if (given > 1) {
+    return Status::InvalidArgument(
+               "give one start: start_s_m, start_fraction or random_start, not several")
+        .WithField(random_start.value_or(false) ? "random_start" : "start_fraction");
+  }
+  const double length = track.length_m();
+  if (track_s_m && !(*track_s_m >= 0.0 && *track_s_m < length)) {
+    const std::string range = "[0, " + FormatNumber(length) + ") m";
+    return Status::InvalidArgument(
+               *track_s_m >= length
+                   ? "start_s_m = " + FormatNumber(*track_s_m) + " is beyond the track's " +
+                         FormatNumber(length) + " m (" + track.name() + "); give " + range
+                   : "start_s_m = " + FormatNumber(*track_s_m) + " is out of range " + range)
+        .WithField("start_s_m");
+  }
+  if (lap_fraction && !(*lap_fraction >= 0.0 && *lap_fraction < 1.0)) {
+    return OutOfRange("EpisodeStart", "start_fraction", *lap_fraction, "[0, 1)");
+  }
+  if (random_start.value_or(false) && !reference.closed()) {
+    return Status::InvalidArgument("the reference on track '" + track.name() +
+                                   "' is open, and random starts need a closed one; give "
+                                   "start_s_m or start_fraction instead")
+        .WithField("random_start");
+  }
+  return Status::Ok();
+}
+
 void DriftEnv::Reset(uint64_t seed, std::vector<double>* observation, StepInfo* info) {
+  Reset(seed, EpisodeStart(), observation, info);
+}
+
+void DriftEnv::Reset(uint64_t seed, const EpisodeStart& start, std::vector<double>* observation,
+                     StepInfo* info) {
   const Reference& ref = *reference_;
   start_sigma_ = 0.0;
-  if (config_.random_start && ref.closed()) {
+  if (start.track_s_m || start.lap_fraction) {
+    // The reference's point nearest the centreline's point at that arc length.
+    const double s = start.track_s_m ? *start.track_s_m : *start.lap_fraction * track_->length_m();
+    start_sigma_ = ref.path().Project(track_->centreline().Position(s)).s_m;
+  } else if (start.random_start.value_or(config_.random_start) && ref.closed()) {
     Rng rng(seed ^ 0xA5A5A5A5DEADBEEFULL);
     start_sigma_ = rng.Uniform(0.0, ref.path().length_m());
   }

@@ -13,6 +13,7 @@
 
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -101,6 +102,22 @@ struct StepInfo {
   RewardTerms reward;
 };
 
+// Where one episode starts (DriftEnv::Reset): at most one of the three; none set starts as
+// EnvConfig::random_start says.
+struct EpisodeStart {
+  // On the reference, at its point nearest the track's centreline at this arc length, in
+  // [0, track length) m.
+  std::optional<double> track_s_m;
+  // The same at lap_fraction x the track's length, lap_fraction in [0, 1).
+  std::optional<double> lap_fraction;
+  // true: at a point of a closed reference drawn from the seed; false: at the reference's start.
+  std::optional<bool> random_start;
+
+  // INVALID_ARGUMENT naming the field ("start_s_m", "start_fraction", "random_start") for a
+  // value out of range, more than one given, or a random start on an open reference.
+  Status IsValid(const Track& track, const Reference& reference) const;
+};
+
 struct StepResult {
   std::vector<double> observation;
   double reward = 0.0;
@@ -127,6 +144,9 @@ class DriftEnv {
   // Starts an episode; `seed` draws the plant's friction and mass (and the start point when
   // random_start). Writes the first observation.
   void Reset(uint64_t seed, std::vector<double>* observation, StepInfo* info = nullptr);
+  // The same, starting where `start` says; `start` must be valid (EpisodeStart::IsValid).
+  void Reset(uint64_t seed, const EpisodeStart& start, std::vector<double>* observation,
+             StepInfo* info = nullptr);
   // Advances one control step. Fails with INVALID_ARGUMENT (naming the element, its value and
   // the allowed range) for a wrong size, NaN or out-of-range action, and FAILED_PRECONDITION
   // before Reset or after the episode ended.

@@ -559,6 +559,66 @@ namespace {
 
 // A policy's float32 output at the bound (float32 0.8 = 0.800000012) is the bound; beyond a
 // float32 rounding it is refused, and the message shows the value with the digits that differ.
+// An EpisodeStart at a track arc length (or lap fraction) puts the car on the centreline
+// reference there, heading along it with no progress; a random start differs by seed; a start
+// out of range, several starts and a random start on an open track name their field.
+TEST(EnvStartTest, AStartPositionLandsWhereAskedAndBadOnesNameTheirField) {
+  EnvFixture f = Make("senato");
+  const double length = f.track->length_m();
+  std::vector<double> obs;
+  StepInfo info;
+  for (double s : {0.0, 120.0, 0.5 * length, length - 1.0}) {
+    EpisodeStart start;
+    start.track_s_m = s;
+    ASSERT_TRUE(start.IsValid(*f.track, *f.reference).ok());
+    f.env->Reset(1, start, &obs, &info);
+    const Eigen::Vector2d want = f.track->centreline().Position(s);
+    EXPECT_NEAR(info.track_s_m, s, 0.05) << s;
+    EXPECT_NEAR(info.x_m, want.x(), 0.05) << s;
+    EXPECT_NEAR(info.y_m, want.y(), 0.05) << s;
+    EXPECT_NEAR(WrapAngle(info.yaw_rad - f.track->centreline().Heading(s)), 0.0, 1e-3) << s;
+    EXPECT_EQ(info.progress_m, 0.0);
+    EXPECT_NEAR(obs[0], 0.0, 1e-6);  // On the reference.
+  }
+  EpisodeStart fraction;
+  fraction.lap_fraction = 0.25;
+  f.env->Reset(1, fraction, &obs, &info);
+  EXPECT_NEAR(info.track_s_m, 0.25 * length, 0.05);
+  // A random start for this reset only, on an env whose config starts at the line.
+  EpisodeStart random;
+  random.random_start = true;
+  StepInfo a, b;
+  f.env->Reset(1, random, &obs, &a);
+  f.env->Reset(2, random, &obs, &b);
+  EXPECT_GT(std::abs(a.track_s_m - b.track_s_m), 1.0);
+  f.env->Reset(2, &obs, &info);
+  EXPECT_NEAR(info.track_s_m, 0.0, 0.05);
+
+  auto error = [&](const EpisodeStart& start, const Track& track, const Reference& ref) {
+    Status s = start.IsValid(track, ref);
+    EXPECT_EQ(s.code(), StatusCode::kInvalidArgument);
+    return s.field() + " | " + s.message();
+  };
+  EpisodeStart beyond;
+  beyond.track_s_m = 5000;
+  EXPECT_EQ(error(beyond, *f.track, *f.reference),
+            "start_s_m | start_s_m = 5000 is beyond the track's " + FormatNumber(length) +
+                " m (senato); give [0, " + FormatNumber(length) + ") m");
+  beyond.track_s_m = -1;
+  EXPECT_EQ(error(beyond, *f.track, *f.reference).substr(0, 42),
+            "start_s_m | start_s_m = -1 is out of range");
+  EpisodeStart bad_fraction;
+  bad_fraction.lap_fraction = 1.0;
+  EXPECT_EQ(error(bad_fraction, *f.track, *f.reference),
+            "start_fraction | EpisodeStart.start_fraction = 1 is out of range [0, 1)");
+  EpisodeStart two;
+  two.track_s_m = 1.0;
+  two.random_start = true;
+  EXPECT_EQ(error(two, *f.track, *f.reference).substr(0, 30), "random_start | give one start:");
+  EnvFixture open = Make("straight");
+  EXPECT_NE(error(random, *open.track, *open.reference).find("is open"), std::string::npos);
+}
+
 TEST(EnvActionTest, Float32BoundsAreAcceptedAndNearMissesNamedExactly) {
   EnvFixture s = Make("senato");
   std::vector<double> obs;

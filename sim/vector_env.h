@@ -72,12 +72,29 @@ class VectorEnv {
   // env_indices[k] for an index out of range or listed twice; then no env is reset.
   Status Reset(const std::vector<int>& env_indices, std::optional<uint64_t> seed,
                std::vector<double>* observations);
+  // The same, each listed env starting where `start` says (INVALID_ARGUMENT from
+  // EpisodeStart::IsValid, then no env is reset), and, when `infos` is not null, each one's
+  // StepInfo at the start (in list order).
+  Status Reset(const std::vector<int>& env_indices, std::optional<uint64_t> seed,
+               const EpisodeStart& start, std::vector<double>* observations,
+               std::vector<StepInfo>* infos);
+  // Rebuilds every env on `reference` with `env` (the observation and action specs must stay
+  // those of the current envs); each env keeps its seed sequence and has no episode until its
+  // next Reset. On error (DriftEnv::Create's) the envs are unchanged.
+  Status Rebuild(std::shared_ptr<const Reference> reference, const EnvConfig& env);
   // Steps every env with `actions`, row-major [num_envs][2]. Every action is validated before
   // any env moves: INVALID_ARGUMENT for a wrong count, or naming actions[i] (its env, element
   // and allowed range) for a NaN or out-of-range value; FAILED_PRECONDITION for an env that was
   // never reset or whose episode ended (without auto_reset). On error no env has moved and
   // `out` is unchanged.
   Status Step(const double* actions, size_t count, StepBatch* out);
+  // The same, but the envs in `reset_envs` (each at most once) are reset, with their own next
+  // seed, instead of stepped: their actions are ignored (not validated), their observation is
+  // the new episode's first, with reward and reward parts 0, not terminated or truncated, end
+  // reason kNone and the start's progress, time and pose (Gymnasium 1.0's next-step autoreset).
+  // INVALID_ARGUMENT naming reset_env_indices[k] for an index out of range or listed twice.
+  Status Step(const double* actions, size_t count, const std::vector<int>& reset_envs,
+              StepBatch* out);
 
  private:
   struct Impl;

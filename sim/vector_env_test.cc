@@ -182,6 +182,72 @@ TEST(VectorEnvTest, WithoutAutoResetAnEndedEnvNeedsReset) {
   EXPECT_TRUE(venv->Step(actions.data(), actions.size(), &batch).ok());
 }
 
+// Next-step autoreset: an env listed in reset_envs is reset with its own next seed instead of
+// stepped (its action ignored, even out of range), reporting reward 0, no end and the new
+// episode's first observation, bit for bit a separate env's reset; the others step as usual.
+TEST(VectorEnvTest, ResetEnvsAreResetInsteadOfStepped) {
+  const VectorEnvConfig config = MakeConfig(3, /*auto_reset=*/false, /*max_steps=*/3);
+  std::unique_ptr<VectorEnv> venv = VectorEnv::Create(config).value();
+  std::vector<double> obs;
+  ASSERT_TRUE(venv->Reset({}, std::nullopt, &obs).ok());
+  std::vector<double> actions = {0.0, 0.8, 0.0, 0.8, 0.0, 0.8};
+  StepBatch batch;
+  for (int k = 0; k < 3; ++k) ASSERT_TRUE(venv->Step(actions.data(), 6, &batch).ok());
+  ASSERT_EQ(batch.truncated[1], 1);
+  actions[2] = 99.0;  // Env 1's action: ignored.
+  ASSERT_TRUE(venv->Step(actions.data(), 6, {1, 0, 2}, &batch).ok());
+  const int obs_dim = venv->observation_spec().size();
+  std::unique_ptr<DriftEnv> twin = MakeEnv(config);
+  StepInfo info;
+  twin->Reset(config.seed + 1 + 3, &obs, &info);  // Env 1's second episode: seed + 1 + N.
+  EXPECT_TRUE(SameBits(batch.observations.data() + obs_dim, obs.data(), obs_dim));
+  EXPECT_EQ(batch.rewards[1], 0.0);
+  EXPECT_EQ(batch.terminated[1] + batch.truncated[1], 0);
+  EXPECT_EQ(batch.end_reasons[1], EndReason::kNone);
+  EXPECT_EQ(batch.x_m[1], info.x_m);
+  EXPECT_EQ(batch.progress_m[1], 0.0);
+  for (int p = 0; p < kRewardParts; ++p) EXPECT_EQ(batch.reward_parts[kRewardParts + p], 0.0);
+  // Every env runs a new episode now.
+  actions[2] = 0.0;
+  ASSERT_TRUE(venv->Step(actions.data(), 6, &batch).ok());
+  EXPECT_GT(batch.time_s[1], 0.0);
+  Status s = venv->Step(actions.data(), 6, {2, 2}, &batch);
+  EXPECT_EQ(s.field(), "reset_env_indices[1]");
+  EXPECT_EQ(s.message(), "reset_env_indices[1] = 2 is listed twice");
+  s = venv->Step(actions.data(), 6, {3}, &batch);
+  EXPECT_EQ(s.message(), "reset_env_indices[0] = 3 is out of range [0, 2]");
+}
+
+// Rebuild puts every env on a new config (here another surface) and reference; the envs keep
+// their seed sequences and need a reset; a config that cannot be built changes nothing.
+TEST(VectorEnvTest, RebuildChangesEveryEnvAndAFailureNone) {
+  VectorEnvConfig config = MakeConfig(2, /*auto_reset=*/false);
+  config.env.random_start = false;
+  std::unique_ptr<VectorEnv> venv = VectorEnv::Create(config).value();
+  std::vector<double> obs;
+  ASSERT_TRUE(venv->Reset({}, std::nullopt, &obs).ok());
+  EnvConfig gravel = config.env;
+  gravel.plant.vehicle.surface = SurfaceByName("gravel").value();
+  auto straight = std::make_shared<Track>(LoadBuiltinTrack("straight").value());
+  auto elsewhere = std::make_shared<Reference>(Reference::Centreline(*straight, {}).value());
+  EXPECT_FALSE(venv->Rebuild(elsewhere, gravel).ok());  // Off senato.
+  EXPECT_EQ(venv->env(0).config().plant.vehicle.surface.name, "tarmac");
+  EXPECT_TRUE(venv->env(0).episode_done() == false);
+  SpeedProfileOptions slow;
+  slow.mu = 0.3;
+  auto reference = std::make_shared<Reference>(Reference::Centreline(*config.track, slow).value());
+  ASSERT_TRUE(venv->Rebuild(reference, gravel).ok());
+  for (int i = 0; i < 2; ++i) {
+    EXPECT_EQ(venv->env(i).config().plant.vehicle.surface.name, "gravel");
+    EXPECT_EQ(&venv->env(i).reference(), reference.get());
+  }
+  const std::vector<double> actions = {0.0, 0.8, 0.0, 0.8};
+  StepBatch batch;
+  EXPECT_EQ(venv->Step(actions.data(), 4, &batch).code(), StatusCode::kFailedPrecondition);
+  ASSERT_TRUE(venv->Reset({}, std::nullopt, &obs).ok());
+  EXPECT_TRUE(venv->Step(actions.data(), 4, &batch).ok());
+}
+
 TEST(VectorEnvTest, ABadActionAnywhereLeavesEveryEnvUnmoved) {
   const int n = 4;
   const VectorEnvConfig config = MakeConfig(n, /*auto_reset=*/false, /*max_steps=*/100);

@@ -758,6 +758,115 @@ TEST_F(ServerTest, StepRewardTermsRecomputeAndSumToTheReward) {
   EXPECT_TRUE(ended) << "the hard-left env never crashed";
 }
 
+// ResetSessionRequest.options (issue 15): a start position lands where asked for this reset
+// only; a new surface rebuilds every env (the session reports it, the centreline is re-profiled)
+// and is refused for a subset of envs; bad options name their field, over the unary call and
+// in-band on a stream. StepSessionRequest.reset_env_indices resets an ended env in the next step
+// (reward 0, its action ignored) instead of stepping it.
+TEST_F(ServerTest, ResetOptionsAndNextStepResets) {
+  StartServer();
+  pb::CreateSessionRequest c = SessionOn("tracks/senato");
+  c.mutable_session()->mutable_config()->set_num_envs(2);
+  c.mutable_session()->mutable_config()->set_max_steps(2);
+  pb::Session sess;
+  ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::CreateSession, c, &sess).ok());
+  pb::ResetSessionRequest reset;
+  reset.set_session(sess.name());
+  reset.mutable_options()->set_start_s_m(120.0);
+  pb::ResetSessionResponse rr;
+  ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::ResetSession, reset, &rr).ok());
+  ASSERT_EQ(rr.track_s_m_size(), 2);
+  for (int e = 0; e < 2; ++e) {
+    EXPECT_NEAR(rr.track_s_m(e), 120.0, 0.05);
+    EXPECT_NEAR(rr.centreline_offset_m(e), 0.0, 0.05);
+    EXPECT_GT(rr.speed_mps(e), 0.0);
+  }
+  reset.clear_options();
+  ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::ResetSession, reset, &rr).ok());
+  EXPECT_NEAR(rr.track_s_m(0), 0.0, 0.05);  // The start was that reset's only.
+  const double lap_tarmac = sess.reference_lap_time_s();
+
+  reset.mutable_options()->set_surface("surfaces/snow");
+  ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::ResetSession, reset, &rr).ok());
+  pb::GetSessionRequest get;
+  get.set_name(sess.name());
+  pb::Session now;
+  ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::GetSession, get, &now).ok());
+  EXPECT_EQ(now.surface(), "surfaces/snow");
+  EXPECT_EQ(now.config().surface(), "surfaces/snow");
+  EXPECT_GT(now.reference_lap_time_s(), 1.2 * lap_tarmac);  // Snow's centreline profile.
+
+  pb::ResetSessionResponse bad;
+  reset.add_env_indices(0);
+  reset.mutable_options()->set_surface("surfaces/gravel");
+  ExpectBadField(Call(*stubs_->sessions, &SessionStub::ResetSession, reset, &bad),
+                 "options.surface", "a surface for one env of two");
+  reset.clear_env_indices();
+  reset.mutable_options()->set_surface("surfaces/lava");
+  ExpectBadField(Call(*stubs_->sessions, &SessionStub::ResetSession, reset, &bad),
+                 "options.surface", "an unknown surface");
+  reset.clear_options();
+  reset.mutable_options()->set_start_s_m(5000);
+  grpc::Status st = Call(*stubs_->sessions, &SessionStub::ResetSession, reset, &bad);
+  ExpectBadField(st, "options.start_s_m", "a start beyond the track");
+  EXPECT_EQ(st.error_message().rfind("options.start_s_m: 5000 is beyond the track's " +
+                                         FormatNumber(sess.track_length_m()) + " m",
+                                     0),
+            0u)
+      << st.error_message();
+  reset.clear_options();
+  reset.mutable_options()->set_reference("fast");
+  ExpectBadField(Call(*stubs_->sessions, &SessionStub::ResetSession, reset, &bad),
+                 "options.reference", "a reference that is no plan");
+  reset.clear_options();
+  reset.mutable_options()->set_start_fraction(1.5);
+  {
+    grpc::ClientContext ctx;
+    auto stream = stubs_->sessions->StreamSession(&ctx);
+    pb::SessionRequest req;
+    *req.mutable_reset() = reset;
+    pb::SessionResponse resp;
+    ASSERT_TRUE(stream->Write(req) && stream->Read(&resp));
+    ASSERT_TRUE(resp.has_error());
+    EXPECT_EQ(resp.error().message(), "options.start_fraction: 1.5 is out of range [0, 1)");
+    stream->WritesDone();
+    EXPECT_TRUE(stream->Finish().ok());
+  }
+  // Still snow: no refusal changed the session.
+  ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::GetSession, get, &now).ok());
+  EXPECT_EQ(now.surface(), "surfaces/snow");
+
+  // Next-step resets: both envs end at max_steps 2; the next step resets env 1 instead of
+  // stepping it (its out-of-range action ignored) and env 0 stays ended, so it must be listed.
+  reset.clear_options();
+  ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::ResetSession, reset, &rr).ok());
+  pb::StepSessionRequest step;
+  step.set_session(sess.name());
+  for (double a : {0.0, 0.7, 0.0, 0.7}) step.add_actions(a);
+  pb::StepSessionResponse r;
+  for (int k = 0; k < 2; ++k) {
+    ASSERT_TRUE(Call(*stubs_->sessions, &SessionStub::StepSession, step, &r).ok());
+  }
+  EXPECT_TRUE(r.truncated(0) && r.truncated(1));
+  EXPECT_EQ(r.final_observations_size(), 0);  // No auto_reset.
+  step.set_actions(2, 9.0);
+  step.add_reset_env_indices(1);
+  EXPECT_EQ(Call(*stubs_->sessions, &SessionStub::StepSession, step, &r).error_code(),
+            grpc::StatusCode::FAILED_PRECONDITION);  // Env 0 ended and is not listed.
+  step.add_reset_env_indices(0);
+  st = Call(*stubs_->sessions, &SessionStub::StepSession, step, &r);
+  ASSERT_TRUE(st.ok()) << st.error_message();
+  for (int e = 0; e < 2; ++e) {
+    EXPECT_EQ(r.rewards(e), 0.0);
+    EXPECT_FALSE(r.terminated(e) || r.truncated(e));
+    EXPECT_EQ(r.end_reasons(e), pb::END_REASON_UNSPECIFIED);
+    EXPECT_EQ(r.time_s(e), 0.0);
+  }
+  step.set_reset_env_indices(1, 1);
+  ExpectBadField(Call(*stubs_->sessions, &SessionStub::StepSession, step, &r),
+                 "reset_env_indices[1]", "an env listed twice");
+}
+
 // A lap driven in a session and saved with CreateLap: its statistics are the server's,
 // recomputed here from a local twin env's step infos; it lists and reads back with the server's
 // s_m and offset_m; bad traces name their field; the call needs the run scope (security test).
@@ -1761,6 +1870,33 @@ TEST_F(ServerTest, EveryListMethodPages) {
   EXPECT_EQ(senato.name(), "tracks/senato");
   EXPECT_TRUE(senato.closed());
   EXPECT_GT(senato.length_m(), 100);
+  // Its centreline, as the server uses it: against the track loaded here (positions on the
+  // path, widths), rows a metre or so apart, and the edges the widths give inside 10 m.
+  const pb::Trace& c = senato.centreline();
+  ASSERT_EQ(c.columns_size(), 6);
+  EXPECT_EQ(c.columns(0), "s_m");
+  EXPECT_EQ(c.columns(4), "width_left_m");
+  const int rows = c.rows();
+  ASSERT_GE(rows, static_cast<int>(senato.length_m()));
+  ASSERT_EQ(c.values_size(), 6 * rows);
+  const Track local = LoadBuiltinTrack("senato").value();
+  for (int i = 0; i < rows; i += 37) {
+    const double s_m = c.values(i), x = c.values(rows + i), y = c.values(2 * rows + i);
+    const Eigen::Vector2d p = local.centreline().Position(s_m);
+    EXPECT_NEAR(x, p.x(), 1e-9);
+    EXPECT_NEAR(y, p.y(), 1e-9);
+    EXPECT_NEAR(c.values(4 * rows + i), local.WidthLeft(s_m), 1e-12);
+    EXPECT_GT(c.values(5 * rows + i), 0.5);
+    if (i > 0) {
+      const double step = std::hypot(x - c.values(rows + i - 1), y - c.values(2 * rows + i - 1));
+      EXPECT_NEAR(step, senato.length_m() / rows, 0.05);
+    }
+  }
+  // ListTracks leaves it out.
+  pb::ListTracksResponse listed;
+  ASSERT_TRUE(Call(*s.tracks, &TrackStub::ListTracks, pb::ListTracksRequest(), &listed).ok());
+  ASSERT_GT(listed.tracks_size(), 0);
+  EXPECT_EQ(listed.tracks(0).centreline().rows(), 0);
 }
 
 // grpc.health.v1.Health/Check. No C++ stub of health.proto ships with Debian's gRPC, so the call

@@ -338,13 +338,28 @@ const STATIC = {
   '/uPlot.iife.min.js': ['node_modules/uplot/dist/uPlot.iife.min.js', 'application/javascript'],
   '/uPlot.min.css': ['node_modules/uplot/dist/uPlot.min.css', 'text/css'],
 };
+// The page's views (public/views/NAME.js), by a name of word characters only.
+const staticFile = (p) => {
+  if (STATIC[p]) return STATIC[p];
+  const m = p.match(/^\/views\/(\w+)\.js$/);
+  return m ? [`public/views/${m[1]}.js`, 'application/javascript'] : null;
+};
+
+// A track's centreline and free widths as the server uses them (Track.centreline: resampled and
+// smoothed), {s_m, x_m, y_m, heading_rad, width_left_m, width_right_m}; null when the server
+// sends none (an uploaded track: the page draws the centreline it derives from a trace).
+function trackGeometry(track) {
+  const c = traceColumns(track.centreline);
+  if (c.x_m && c.x_m.length) return {geometry: c, geometry_source: 'the server'};
+  return {geometry: null, geometry_source: null};
+}
 
 async function route(req, res) {
   const u = url.parse(req.url, true);
   const q = u.query;
   const p = u.pathname;
-  if (req.method === 'GET' && STATIC[p]) {
-    const [file, type] = STATIC[p];
+  if (req.method === 'GET' && staticFile(p)) {
+    const [file, type] = staticFile(p);
     fs.readFile(path.join(__dirname, file), (err, data) => {
       if (err) { res.writeHead(500); res.end(String(err)); return; }
       res.writeHead(200, {'Content-Type': type});
@@ -402,6 +417,20 @@ async function route(req, res) {
       const plan = await call(plans, 'GetPlan', {name: `plans/${m[1]}`});
       plan.nodes = traceColumns(plan.nodes);
       return sendJson(res, 200, plan);
+    }
+    // GET /api/tracks/NAME (NAME as a plan or lap names its track, URL-encoded): GetTrack with
+    // its geometry (trackGeometry).
+    if ((m = p.match(/^\/api\/tracks\/(.+)$/))) {
+      const bare = decodeURIComponent(m[1]).replace(/^tracks\//, '');
+      let track = {name: `tracks/${bare}`, length_m: null, closed: null};
+      try {
+        track = await call(tracks, 'GetTrack', {name: `tracks/${bare}`});
+      } catch (err) {
+        if (err.code !== grpc.status.NOT_FOUND && err.code !== grpc.status.INVALID_ARGUMENT) throw err;
+        // An uploaded track ("upload:NAME@HASH") is no built-in: its name alone, without geometry.
+        return sendJson(res, 200, {...track, geometry: null, geometry_source: null});
+      }
+      return sendJson(res, 200, {...track, ...trackGeometry(track)});
     }
     if (p === '/api/tracks') return sendJson(res, 200, await listAll(tracks, 'ListTracks', {page_size: 1000}, 'tracks'));
     // The surfaces, tarmac (the default) first; one by name ("gravel" or "surfaces/gravel").

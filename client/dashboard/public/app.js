@@ -5,45 +5,6 @@
 // uPlot.
 'use strict';
 
-const $ = (id) => document.getElementById(id);
-
-// Fetches JSON from the bridge; a failure throws an Error with the server's message (and the
-// bridge's hint about a refused token or a failed TLS handshake), its gRPC code and the
-// BadRequest field violations ([{field, description}]).
-const api = async (path, init) => {
-  const r = await fetch(path, init);
-  let body;
-  try { body = await r.json(); } catch (e) { body = {error: `${r.status} ${r.statusText}`}; }
-  if (!r.ok) {
-    const err = new Error((body.error || r.statusText) + (body.hint ? ` (${body.hint})` : ''));
-    err.code = body.code;
-    err.violations = body.field_violations || [];
-    throw err;
-  }
-  return body;
-};
-const esc = (s) => String(s === undefined || s === null ? '' : s)
-    .replace(/[&<>"]/g, (c) => ({'&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;'}[c]));
-const fmt = (v, d = 2) => (v === null || v === undefined || Number.isNaN(v) ? '–' : Number(v).toFixed(d));
-const id = (name) => String(name || '').split('/').pop();  // "jobs/3" -> "3".
-const enumName = (v, prefix) => String(v || '').replace(prefix, '').toLowerCase();
-const stateName = (s) => enumName(s, 'JOB_STATE_');
-const kindName = (k) => enumName(k, 'JOB_KIND_');
-const endReason = (r) => enumName(r, 'END_REASON_').replace(/_/g, ' ');
-const presetName = (p) => enumName(p, 'PRESET_').replace(/_/g, '-');
-const presetEnum = (name) => 'PRESET_' + name.toUpperCase().replace(/-/g, '_');
-const seconds = (t) => (t ? t.seconds + t.nanos / 1e9 : null);  // A Timestamp as Unix seconds.
-const clock = (t) => (t ? new Date(seconds(t) * 1000).toLocaleTimeString() : '–');
-const CODES = ['OK', 'CANCELLED', 'UNKNOWN', 'INVALID_ARGUMENT', 'DEADLINE_EXCEEDED', 'NOT_FOUND', 'ALREADY_EXISTS',
-  'PERMISSION_DENIED', 'RESOURCE_EXHAUSTED', 'FAILED_PRECONDITION', 'ABORTED', 'OUT_OF_RANGE', 'UNIMPLEMENTED',
-  'INTERNAL', 'UNAVAILABLE', 'DATA_LOSS', 'UNAUTHENTICATED'];
-const codeName = (c) => CODES[c] || `code ${c}`;
-const ended = (j) => !['queued', 'running', 'unspecified'].includes(stateName(j.state));
-// "3 s ago", "4 min ago", "2 h ago" for a Timestamp; a time ahead of this clock reads "0 s ago".
-const ago = (t) => {
-  const s = Math.max(0, Math.round(Date.now() / 1000 - seconds(t)));
-  return s < 120 ? `${s} s ago` : s < 7200 ? `${Math.floor(s / 60)} min ago` : `${Math.floor(s / 3600)} h ago`;
-};
 // Slurm's reason for a state, when it gives one (squeue says "None" when it has none).
 const slurmReason = (e) => (e.slurm_reason && e.slurm_reason !== 'None' ? e.slurm_reason : '');
 
@@ -89,7 +50,7 @@ function renderJobs(jobs) {
       <td>${esc(id(j.name))}</td><td>${kindName(j.kind)}</td><td class="state-${st}">${st}</td>
       <td><span class="executor" title="${esc(executionDetail(j.execution))}">${esc(executionText(j.execution))}</span></td>
       <td><span class="bar"><span style="width:${Math.round(100 * j.progress)}%"></span></span></td>
-      <td>${esc(j.progress_text.slice(0, 60))}</td><td>${clock(j.create_time)}</td></tr>`;
+      <td><span class="progress-text" title="${esc(j.progress_text)}">${esc(j.progress_text)}</span></td><td>${clock(j.create_time)}</td></tr>`;
   });
   $('jobs').tBodies[0].innerHTML = rows.join('') || '<tr class="empty"><td colspan="7">no jobs yet</td></tr>';
   if (selectedJob && jobsByName[selectedJob]) renderJobDetail(jobsByName[selectedJob]);
@@ -112,7 +73,7 @@ function connectEvents() {
 
 $('jobs').addEventListener('click', (e) => {
   const tr = e.target.closest('tr[data-job]');
-  if (tr) selectJob(tr.dataset.job);
+  if (tr) router.go(`#/${tr.dataset.job}`);
 });
 
 // ----- the submit form ------------------------------------------------------------------------
@@ -202,7 +163,7 @@ $('submit-form').addEventListener('submit', async (e) => {
   try {
     const created = await api('/api/jobs', {method: 'POST', headers: {'Content-Type': 'application/json'},
       body: JSON.stringify(job)});
-    selectJob(created.name);
+    router.go(`#/${created.name}`);
   } catch (err) {
     showSubmitError(err, fields);
   }
@@ -286,7 +247,7 @@ $('job-detail').addEventListener('click', (e) => {
   const a = e.target.closest('a[data-show]');
   if (!a) return;
   e.preventDefault();
-  show(a.dataset.show);
+  router.go(`#/${a.dataset.show}`);
 });
 
 // ----- live curves ----------------------------------------------------------------------------
@@ -477,88 +438,14 @@ async function selectJob(name) {
   source.addEventListener('failure', () => source.close());
 }
 
-// ----- track map, sideslip and offset ---------------------------------------------------------
+// ----- the track view (views/track_view.js) ---------------------------------------------------
 
-let traceChart = null;
-
-function speedColour(v, lo, hi) {
-  const t = hi > lo ? (v - lo) / (hi - lo) : 0.5;
-  const hue = 240 * (1 - Math.min(1, Math.max(0, t)));  // Blue slow ... red fast.
-  return `hsl(${hue}, 85%, 45%)`;
-}
-
-const minOf = (a) => a.reduce((m, v) => (v < m ? v : m), Infinity);
-const maxOf = (a) => a.reduce((m, v) => (v > m ? v : m), -Infinity);
-
-// Draws a trace ({column: values}: x_m, y_m, speed_mps, time_s, sideslip_rad, offset_m).
-function drawMap(title, t) {
-  $('map-title').textContent = title;
-  const canvas = $('map');
-  const ctx = canvas.getContext('2d');
-  ctx.clearRect(0, 0, canvas.width, canvas.height);
-  const x = t.x_m || [], y = t.y_m || [], speed = t.speed_mps || [];
-  const n = Math.min(x.length, y.length, speed.length);
-  canvas.dataset.points = String(n);
-  if (n < 2) return;
-  const minX = minOf(x), maxX = maxOf(x), minY = minOf(y), maxY = maxOf(y);
-  const scale = 0.9 * Math.min(canvas.width / (maxX - minX || 1), canvas.height / (maxY - minY || 1));
-  const ox = (canvas.width - scale * (maxX - minX)) / 2, oy = (canvas.height - scale * (maxY - minY)) / 2;
-  const px = (i) => ox + scale * (x[i] - minX), py = (i) => canvas.height - (oy + scale * (y[i] - minY));
-  const lo = minOf(speed), hi = maxOf(speed);
-  ctx.lineWidth = 3;
-  for (let i = 1; i < n; i++) {
-    ctx.strokeStyle = speedColour(speed[i], lo, hi);
-    ctx.beginPath();
-    ctx.moveTo(px(i - 1), py(i - 1));
-    ctx.lineTo(px(i), py(i));
-    ctx.stroke();
-  }
-  $('map-legend').innerHTML = `speed <span style="color:${speedColour(lo, lo, hi)}">${fmt(lo, 1)}</span> … ` +
-      `<span style="color:${speedColour(hi, lo, hi)}">${fmt(hi, 1)}</span> m/s`;
-  const along = t.time_s || [];
-  const deg = (t.sideslip_rad || []).map((b) => (b * 180) / Math.PI);
-  const offset = t.offset_m || along.map(() => null);
-  const data = [along, deg, offset];
-  if (!traceChart) {
-    traceChart = new uPlot({width: 420, height: 240, scales: {x: {time: false}, deg: {}, m: {}},
-      axes: [{label: 'time s', labelSize: 20}, {scale: 'deg', label: 'sideslip °', labelSize: 20},
-        {scale: 'm', side: 1, label: 'offset m', labelSize: 20, grid: {show: false}}],
-      series: [{label: 'time s'}, {label: 'sideslip °', stroke: '#c62828', scale: 'deg'},
-        {label: 'offset m', stroke: '#1565c0', scale: 'm'}]}, data, $('sideslip'));
-  } else {
-    traceChart.setData(data);
-  }
-}
-
-function clearMap() {
-  shown = null;
-  const canvas = $('map');
-  canvas.getContext('2d').clearRect(0, 0, canvas.width, canvas.height);
-  canvas.dataset.points = '0';
-  $('map-title').textContent = 'Track map (select a plan, a lap, or a plan or evaluate job)';
-  $('map-legend').textContent = '';
-  if (traceChart) traceChart.setData([[], [], []]);
-}
-
-// Draws a plan ("plans/2") or a lap ("laps/4") on the map.
-async function show(name) {
+// Shows a plan or a lap in the track view (a job's result: no new URL).
+function show(name) {
   shown = name;
-  try {
-    if (name.startsWith('plans/')) {
-      const p = await api(`/api/${name}`);
-      if (shown !== name) return;
-      drawMap(`Plan ${id(name)}: ${p.track} on ${id(p.surface)}, ${fmt(p.lap_time_s, 3)} s` +
-          `${p.converged ? '' : ' (not converged)'}`, p.nodes);
-    } else {
-      const l = await api(`/api/${name}`);
-      if (shown !== name) return;
-      drawMap(`Lap ${id(name)}: ${l.track} on ${id(l.surface)}, ${l.method}, ` +
-          `${l.completed ? fmt(l.lap_time_s, 3) + ' s' : endReason(l.end_reason)}`, l.trace);
-    }
-  } catch (err) {
-    $('map-title').textContent = `${name}: ${err.message}`;
-  }
+  trackView.open([name]);
 }
+const clearMap = () => { shown = null; trackView.clear(); };
 
 // ----- laps -----------------------------------------------------------------------------------
 
@@ -572,6 +459,8 @@ function lapRow(l) {
     <td>${fmt(s.yaw_error_max_deg, 1)}</td><td>${fmt(s.offset_max_m, 2)} / ${fmt(s.offset_avg_m, 2)}</td></tr>`;
 }
 
+let lapPages = 0;  // Pages shown; the periodic refresh reloads the first while only it is shown.
+
 async function loadLaps(more) {
   $('lap-error').textContent = '';
   if (!more) {
@@ -580,6 +469,7 @@ async function loadLaps(more) {
       run: $('lap-run').value.trim(), completed: $('lap-completed').checked ? '1' : '0', page_size: '100'});
     if ($('lap-max').value.trim() !== '') lapQuery.set('max_time', $('lap-max').value.trim());
     lapQuery.delete('page_token');
+    lapPages = 0;
   }
   try {
     const r = await api(`/api/laps?${lapQuery}`);
@@ -589,31 +479,56 @@ async function loadLaps(more) {
     if (!body.rows.length) body.innerHTML = '<tr class="empty"><td colspan="10">no laps match</td></tr>';
     lapQuery.set('page_token', r.next_page_token);
     $('laps-more').hidden = !r.next_page_token;
+    lapPages++;
+    markShownLap();
   } catch (err) {
     $('lap-error').textContent = err.message;
   }
+}
+
+// The periodic refresh: the first page again under the same filter (new laps of running jobs
+// and laps saved by clients appear), unless more pages are shown.
+async function refreshLaps() {
+  if (!lapQuery || lapPages !== 1) return;
+  const q = new URLSearchParams(lapQuery);
+  q.delete('page_token');
+  let r;
+  try { r = await api(`/api/laps?${q}`); } catch (err) { return; }
+  if (lapPages !== 1 || String(q) !== String((() => { const c = new URLSearchParams(lapQuery); c.delete('page_token'); return c; })())) return;
+  const html = r.laps.map(lapRow).join('') || '<tr class="empty"><td colspan="10">no laps match</td></tr>';
+  const body = $('laps').tBodies[0];
+  if (body.dataset.html !== html) { body.innerHTML = html; body.dataset.html = html; markShownLap(); }
+  lapQuery.set('page_token', r.next_page_token);
+  $('laps-more').hidden = !r.next_page_token;
+  $('laps').dataset.refreshes = String(Number($('laps').dataset.refreshes || 0) + 1);
+}
+
+// The lap in the track view, marked in the table.
+function markShownLap() {
+  document.querySelectorAll('#laps tr[data-lap]').forEach((tr) => tr.classList.toggle('selected', trackView.names()[0] === tr.dataset.lap));
 }
 $('lap-filters').addEventListener('submit', (e) => { e.preventDefault(); loadLaps(false); });
 $('laps-more').addEventListener('click', () => loadLaps(true));
 $('laps').addEventListener('click', (e) => {
   const tr = e.target.closest('tr[data-lap]');
-  if (tr) show(tr.dataset.lap);
+  if (tr) router.go(`#/${tr.dataset.lap}`);
 });
 
 // ----- runs and their comparison --------------------------------------------------------------
 
 let runPages = 1;  // Pages of runs shown; a refresh reloads as many.
+const selectedRuns = new Set();  // Ticked runs: kept across refreshes (the state, not the DOM).
+let comparedRuns = [];  // The runs in the comparison table; a refresh renders them again.
 
-function runRow(r, checked) {
-  return `<tr><td><input type="checkbox" value="${esc(r.name)}"${checked.has(r.name) ? ' checked' : ''}></td>
-    <td>${esc(id(r.name))}</td><td>${esc(id(r.experiment))}</td><td>${kindName(r.kind)}</td><td>${esc(id(r.surface))}</td>
+function runRow(r) {
+  return `<tr data-run="${esc(r.name)}"><td><input type="checkbox" value="${esc(r.name)}"${selectedRuns.has(r.name) ? ' checked' : ''}></td>
+    <td><a href="#/runs/${esc(id(r.name))}" title="its scalars">${esc(id(r.name))}</a></td><td>${esc(id(r.experiment))}</td><td>${kindName(r.kind)}</td><td>${esc(id(r.surface))}</td>
     <td class="state-${stateName(r.state)}">${stateName(r.state)}</td>
     <td>${r.has_checkpoint ? `episode ${r.checkpoint_episode}` : ''}</td>
     <td>${esc(Object.entries(r.params).sort().map(([k, v]) => `${k}=${v}`).join(' '))}</td></tr>`;
 }
 
 async function loadRuns() {
-  const checked = new Set([...document.querySelectorAll('#runs input:checked')].map((c) => c.value));
   const experiment = $('run-experiment').value;
   const rows = [];
   let token = '';
@@ -626,9 +541,12 @@ async function loadRuns() {
     pages++;
   } while (token && pages < runPages);
   if (experiment !== $('run-experiment').value) return;
-  $('runs').tBodies[0].innerHTML = rows.map((r) => runRow(r, checked)).join('') ||
+  $('runs').tBodies[0].innerHTML = rows.map(runRow).join('') ||
       '<tr class="empty"><td colspan="8">no runs yet</td></tr>';
   $('runs-more').hidden = !token;
+  scalars.listRuns(rows);
+  if (comparedRuns.length) await compareRuns(comparedRuns);
+  $('runs').dataset.refreshes = String(Number($('runs').dataset.refreshes || 0) + 1);
 }
 
 async function loadExperiments() {
@@ -641,16 +559,33 @@ async function loadExperiments() {
 }
 $('run-experiment').addEventListener('change', () => { runPages = 1; loadRuns().catch(() => {}); });
 $('runs-more').addEventListener('click', () => { runPages++; loadRuns().catch(() => {}); });
+$('runs').addEventListener('change', (e) => {
+  if (e.target.type !== 'checkbox') return;
+  if (e.target.checked) selectedRuns.add(e.target.value); else selectedRuns.delete(e.target.value);
+});
+$('compare').addEventListener('click', () => {
+  router.go(`#/compare?runs=${[...selectedRuns].map(id).join(',')}`);
+});
 
-$('compare').addEventListener('click', async () => {
-  const names = [...document.querySelectorAll('#runs input:checked')].map((c) => c.value);
-  let runs;
+// The fastest completed lap of a run (ListLaps lists those first), or null.
+async function bestLap(run) {
+  const r = await api(`/api/laps?${new URLSearchParams({run, completed: '1', page_size: '1'})}`);
+  return r.laps[0] || null;
+}
+
+// The comparison of `names` (run names) side by side: seed, duration, best lap, params and
+// latest metrics.
+async function compareRuns(names) {
+  comparedRuns = names;
+  let runs, laps;
   try {
-    runs = await Promise.all(names.map((name) => api(`/api/${name}`)));
+    [runs, laps] = await Promise.all([Promise.all(names.map((name) => api(`/api/${name}`))),
+      Promise.all(names.map((name) => bestLap(name).catch(() => null)))]);
   } catch (err) {
     $('comparison').innerHTML = `<tr><td class="error">${esc(err.message)}</td></tr>`;
     return;
   }
+  if (names !== comparedRuns) return;
   const keys = new Set();
   runs.forEach((r) => {
     Object.keys(r.params).forEach((k) => keys.add('param ' + k));
@@ -662,7 +597,7 @@ $('compare').addEventListener('click', async () => {
     if (v === undefined) return '–';
     return esc(typeof v === 'number' ? v.toPrecision(6) : v === null ? 'NaN' : v);
   };
-  const row = (label, f) => `<tr><td>${label}</td>${runs.map((r) => `<td>${f(r)}</td>`).join('')}</tr>`;
+  const row = (label, f) => `<tr><td>${label}</td>${runs.map((r, j) => `<td>${f(r, j)}</td>`).join('')}</tr>`;
   $('comparison').innerHTML = `<tr><th></th>${runs.map((r) => `<th>${esc(r.name)}</th>`).join('')}</tr>` +
     row('experiment', (r) => esc(id(r.experiment))) +
     row('kind', (r) => kindName(r.kind)) +
@@ -670,10 +605,12 @@ $('compare').addEventListener('click', async () => {
     row('state', (r) => `<span class="state-${stateName(r.state)}">${stateName(r.state)}</span>` +
         (r.error ? ` <span class="error">${esc(r.error.message)}</span>` : '')) +
     row('seed', (r) => esc(r.seed)) +
-    row('duration s', (r) => (r.start_time && r.end_time ? fmt(seconds(r.end_time) - seconds(r.start_time), 1) : '–')) +
+    row('duration s', (r) => (seconds(r.start_time) ? fmt((seconds(r.end_time) || Date.now() / 1000) - seconds(r.start_time), 1) +
+        (seconds(r.end_time) ? '' : ' (running)') : '–')) +
+    row('best lap s', (r, j) => (laps[j] ? `<a href="#/${esc(laps[j].name)}">${fmt(laps[j].lap_time_s, 3)}</a> (${esc(laps[j].method)})` : '–')) +
     row('checkpoint', (r) => (r.has_checkpoint ? `episode ${r.checkpoint_episode}` : '–')) +
     [...keys].sort().map((k) => row(esc(k), (r) => cell(r, k))).join('');
-});
+}
 
 // The surfaces the server knows (tarmac, the default, first) in the form and the lap filter.
 async function loadSurfaces() {
@@ -697,6 +634,37 @@ async function start() {
   loadLaps(false);
   const refreshRuns = () => loadExperiments().catch(() => {}).then(() => loadRuns()).catch(() => {});
   refreshRuns();
-  setInterval(refreshRuns, 5000);
+  setInterval(() => { refreshRuns(); refreshLaps(); }, 5000);
+  router.start();
 }
+
+// The URL's routes (views/router.js); each shows its view and scrolls to it.
+const into = (section) => $(section).scrollIntoView({block: 'start'});
+const runNames = (params) => (params.get('runs') || '').split(',').filter(Boolean).map((r) => `runs/${id(r)}`);
+router.on('/jobs/(\\d+)', (m) => { selectJob(`jobs/${m[1]}`); });
+router.on('/(laps|plans)/(\\d+)', (m, params) => {
+  const names = [`${m[1]}/${m[2]}`, ...(params.get('with') || '').split(',').filter((n) => /^(laps|plans)\/\d+$/.test(n))];
+  trackView.open(names).then((ok) => {
+    if (!ok) return;
+    shown = names[0];
+    markShownLap();
+    // The plan added to a lap goes into the URL, so that the link shows the same.
+    const all = trackView.names();
+    if (all.length > names.length) history.replaceState(null, '', `#/${all[0]}?with=${all.slice(1).join(',')}`);
+  });
+  into('track-panel');
+});
+router.on('/runs/(\\d+)', (m) => { scalars.show([`runs/${m[1]}`]); into('scalars-panel'); });
+router.on('/scalars', (m, params) => { scalars.show(runNames(params)); into('scalars-panel'); });
+router.on('/compare', (m, params) => {
+  const names = runNames(params);
+  selectedRuns.clear();
+  names.forEach((n) => selectedRuns.add(n));
+  document.querySelectorAll('#runs tbody input[type=checkbox]').forEach((c) => { c.checked = selectedRuns.has(c.value); });
+  if (names.length) compareRuns(names); else { comparedRuns = []; $('comparison').innerHTML = ''; }
+  into('runs-panel');
+});
+router.on('/(jobs|track|laps)', (m) => into(`${m[1] === 'track' ? 'track' : m[1]}-panel`));
+trackView.init();
+scalars.init();
 start();

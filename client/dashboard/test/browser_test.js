@@ -8,8 +8,10 @@
 // its surface, draws it, and filters; a plan on gravel chosen in the form shows gravel in the
 // job, the map, the laps and the runs, and the surface filter tells the two apart; selected runs
 // compare, surfaces included. The jobs table's executor column shows where a job runs (local, or
-// Slurm's batch job, state and node) and cuts a long pending reason to its width. And the bridge's
-// job stream resumes from Last-Event-ID.
+// Slurm's batch job, state and node) and cuts a long pending reason and a long progress text to
+// their widths. The bridge's job stream resumes from Last-Event-ID. The research views (track
+// view, plots along s, deep links, a lap saved from Python, scalars, comparison) are checked by
+// views.js at the points of this run where their data exists.
 //
 //   DRIFTLAB_BIN_DIR=build/bin node client/dashboard/test/browser_test.js
 //
@@ -23,6 +25,7 @@ const http = require('http');
 const os = require('os');
 const path = require('path');
 const {chromium} = require('playwright-core');
+const views = require('./views');
 
 const ROOT = path.join(__dirname, '..', '..', '..');
 const BIN = process.env.DRIFTLAB_BIN_DIR || path.join(ROOT, 'build', 'bin');
@@ -117,7 +120,7 @@ async function main() {
     const longReason = 'ReqNodeNotAvail, UnavailableNodes:node[001-128],gpu[01-64] (the cluster is in maintenance)';
     const cells = await page.evaluate((reason) => {
       const job = (n, execution) => ({name: `jobs/${n}`, kind: 'JOB_KIND_TRAIN', state: 'JOB_STATE_QUEUED', progress: 0,
-        progress_text: '', create_time: null, execution});
+        progress_text: n === 903 ? `episode 201/300, stage 3 (senato), collision, ${reason}` : '', create_time: null, execution});
       const real = jobOrder.map((n) => jobsByName[n]);
       renderJobs([
         job(901, {executor: 'local', node: 'host-a', slurm_job_id: '', slurm_state: '', slurm_reason: '', attempt: 0,
@@ -132,9 +135,11 @@ async function main() {
       ]);
       const out = [...document.querySelectorAll('#jobs tbody tr')].map((tr) => {
         const span = tr.cells[3].querySelector('span.executor');
+        const progress = tr.querySelector('span.progress-text');
         return {text: span.textContent, title: span.title, width: span.getBoundingClientRect().width,
           cut: span.scrollWidth > span.clientWidth,
-          em: parseFloat(getComputedStyle(span).fontSize)};
+          em: parseFloat(getComputedStyle(span).fontSize),
+          progress: {title: progress.title, width: progress.getBoundingClientRect().width, cut: progress.scrollWidth > progress.clientWidth}};
       });
       renderJobs(real);
       return out;
@@ -149,6 +154,10 @@ async function main() {
     check(cells[2].cut && cells[2].width <= 18 * cells[2].em + 1,
       `the long pending reason is not cut to its column (${cells[2].width} px): ${JSON.stringify(cells[2])}`);
     check(!cells[1].cut, `a short Slurm state is cut: ${JSON.stringify(cells[1])}`);
+    // A long progress text is cut to its column too (16em), whole in its title.
+    check(cells[2].progress.cut && cells[2].progress.width <= 16 * cells[2].em + 1 &&
+      cells[2].progress.title === `episode 201/300, stage 3 (senato), collision, ${longReason}`,
+      `the long progress text: ${JSON.stringify(cells[2].progress)}`);
     check(/no jobs yet/.test(await text(page, '#jobs')), 'the real job list is not back');
     // The surfaces come from the server, tarmac (the default) first, in the form and the lap filter.
     await page.waitForFunction(() => document.querySelectorAll('#lap-surface option').length > 1);
@@ -190,9 +199,10 @@ async function main() {
     console.log('map ink:', planInk);
     check(planInk.inked > 1000, `the map has only ${planInk.inked} drawn pixels`);
     check(planInk.hues >= 3, `the map uses ${planInk.hues} colours, not a speed scale`);
-    check(/speed \d+\.\d … \d+\.\d m\/s/.test(await text(page, '#map-legend')), 'no speed legend');
+    check(/speed \(m\/s\) \d+\.\d \d+\.\d/.test(await text(page, '#map-legend')), 'no speed legend');
     await page.waitForFunction(() => /succeeded/.test(document.querySelector('#jobs tbody tr').innerText), null,
       {timeout: 5000});
+    await views.checkTrackView(page);
 
     // The bridge's stream resumes after Last-Event-ID: an ended job replays only what followed.
     const planName = await page.$eval('#jobs tbody tr', (tr) => tr.dataset.job);
@@ -250,6 +260,8 @@ async function main() {
     const lapRow = await text(page, '#laps tbody tr');
     console.log('laps table:', lapRow);
     check(/senato tarmac mlt-plan \d+\.\d{3}/.test(lapRow), `the plan's lap row: ${lapRow}`);
+    const planLap = await page.$eval('#laps tbody tr', (tr) => tr.dataset.lap);
+    await views.checkDeepLinks(page, url, planLap, planJob.plan_result.plan);
     await page.click('#laps tbody tr');
     await page.waitForFunction(() => /^Lap \d+: senato on tarmac, mlt-plan, \d+\.\d{3} s/.test(
       document.getElementById('map-title').textContent));
@@ -303,6 +315,13 @@ async function main() {
     check(/state (cancelled|succeeded)/.test(comparison) && /param track/.test(comparison), `comparison rows: ${comparison}`);
     check(/succeeded/.test(comparison) && /cancelled/.test(comparison), `comparison states: ${comparison}`);
     check(/surface (gravel tarmac|tarmac gravel)/.test(comparison), `comparison surfaces: ${comparison}`);
+    await views.checkCompare(page);
+
+    await views.checkPythonLap(page, server.match[1], planLap, BIN);
+    const runList = await page.evaluate(() => fetch('/api/runs').then((r) => r.json()));
+    const trainRun = runList.runs.find((r) => r.kind === 'JOB_KIND_TRAIN').name;
+    const planRun = runList.runs.find((r) => r.kind === 'JOB_KIND_PLAN').name;
+    await views.checkScalars(page, trainRun, planRun);
 
     if (process.env.DASHBOARD_SCREENSHOT) await page.screenshot({path: process.env.DASHBOARD_SCREENSHOT, fullPage: true});
     check(!errors.length, 'page errors: ' + errors.join('; '));

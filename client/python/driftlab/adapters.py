@@ -12,11 +12,14 @@ first time it is asked for, on the classes of the library then importable:
 
 GymnasiumEnv(env=None, render_mode=None, **RemoteEnv arguments): a gymnasium.Env over one
 RemoteEnv. GymnasiumVectorEnv(num_envs=1, env=None, render_mode=None, **VectorRemoteEnv
-arguments): a gymnasium.vector.VectorEnv over one VectorRemoteEnv (one server session for all
-envs); the server resets an env in the step its episode ends (Gymnasium's SAME_STEP autoreset,
-metadata["autoreset_mode"]): the step returns the new episode's observation, the last one in
-info["final_obs"][i] (Gymnasium >= 1.1; also info["final_observation"][i], Gymnasium 0.29) and
-that step's info in info["final_info"], each with its "_key" mask. Sb3VecEnv(num_envs=1, env=None,
+arguments, autoreset_mode=None): a gymnasium.vector.VectorEnv over one VectorRemoteEnv (one server
+session for all envs). metadata["autoreset_mode"] says how an ended env is reset:
+NEXT_STEP (the default, Gymnasium 1.0's): the ending step returns its last observation, and the
+next step the new episode's first, with reward 0 and terminated and truncated False, ignoring
+that env's action; SAME_STEP (Gymnasium >= 1.1): the server resets it in the ending step, which
+returns the new episode's observation, the last one in info["final_obs"][i] (also
+info["final_observation"][i], Gymnasium 0.29) and that step's info in info["final_info"], each
+with its "_key" mask. Sb3VecEnv(num_envs=1, env=None,
 **VectorRemoteEnv arguments): a stable_baselines3 VecEnv over one VectorRemoteEnv, with
 infos[i]["terminal_observation"] and infos[i]["TimeLimit.truncated"] when env i's episode ends.
 All envs of a vector adapter share one session, so get_attr / set_attr / env_method act on the
@@ -33,7 +36,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Type, U
 
 import numpy as np
 
-from driftlab.env import RemoteEnv, VectorRemoteEnv
+from driftlab.env import RemoteEnv, VectorRemoteEnv, autoreset_mode_name
 
 ENV_ID = "driftlab/Drift-v0"
 _FINAL_KEYS = ("final_observation", "_final_observation")  # VectorRemoteEnv's autoreset keys.
@@ -170,20 +173,40 @@ def gymnasium_vector_env_class() -> type:
     vector = importlib.import_module("gymnasium.vector")
     autoreset = getattr(vector, "AutoresetMode", None)  # Gymnasium >= 1.1.
 
+    def mode(name: str) -> Any:
+        """metadata["autoreset_mode"] for "next-step" / "same-step": Gymnasium's enum, or
+        without one (Gymnasium 1.0) its value."""
+        value = {"next-step": "NextStep", "same-step": "SameStep"}[name]
+        return autoreset(value) if autoreset is not None else value
+
     def build(base: type) -> type:
         class GymnasiumVectorEnv(base):
-            """gymnasium.vector.VectorEnv over driftlab.VectorRemoteEnv (SAME_STEP autoreset);
-            .remote is the VectorRemoteEnv."""
+            """gymnasium.vector.VectorEnv over driftlab.VectorRemoteEnv; .remote is the
+            VectorRemoteEnv. autoreset_mode: NEXT_STEP (default, Gymnasium 1.0's) or SAME_STEP
+            (an AutoresetMode or its name; with env=, default that env's)."""
 
-            metadata: Dict[str, Any] = {"render_modes": [], "autoreset_mode": (
-                autoreset.SAME_STEP if autoreset is not None else "same-step")}
+            metadata: Dict[str, Any] = {"render_modes": [], "autoreset_mode": mode("next-step")}
 
             def __init__(self, num_envs: int = 1, env: Optional[VectorRemoteEnv] = None,
-                         render_mode: Optional[str] = None, **kwargs: Any):
+                         render_mode: Optional[str] = None, autoreset_mode: Any = None,
+                         **kwargs: Any):
                 if render_mode is not None:
                     raise ValueError(f"{ENV_ID} renders nothing (render_mode={render_mode!r})")
                 self.render_mode = None
-                self.remote = env if env is not None else VectorRemoteEnv(num_envs, **kwargs)
+                if env is not None:
+                    name = env.autoreset_mode
+                    if autoreset_mode is not None and autoreset_mode_name(autoreset_mode) != name:
+                        raise ValueError(
+                            f"env= resets {name}, but autoreset_mode is "
+                            f"{autoreset_mode_name(autoreset_mode)}: make it with "
+                            f"VectorRemoteEnv(..., autoreset_mode="
+                            f"{autoreset_mode_name(autoreset_mode)!r})")
+                    self.remote = env
+                else:
+                    name = autoreset_mode_name(
+                        "next-step" if autoreset_mode is None else autoreset_mode)
+                    self.remote = VectorRemoteEnv(num_envs, autoreset_mode=name, **kwargs)
+                self.metadata = {**type(self).metadata, "autoreset_mode": mode(name)}
                 self.num_envs = self.remote.num_envs
                 self.single_observation_space = _box(self.remote.single_observation_space,
                                                      gym.spaces)
@@ -275,6 +298,12 @@ def sb3_vec_env_class() -> type:
 
             def __init__(self, num_envs: int = 1, env: Optional[VectorRemoteEnv] = None,
                          **kwargs: Any):
+                if env is not None and env.autoreset_mode != "same-step":
+                    raise ValueError("Sb3VecEnv needs a same-step VectorRemoteEnv (SB3 resets "
+                                     f"in the ending step); env= resets {env.autoreset_mode}")
+                if autoreset_mode_name(kwargs.pop("autoreset_mode", "same-step")) != "same-step":
+                    raise ValueError("Sb3VecEnv resets in the ending step (SB3's convention): "
+                                     "autoreset_mode must be same-step")
                 self.remote = env if env is not None else VectorRemoteEnv(num_envs, **kwargs)
                 self._actions: Optional[np.ndarray] = None
                 self._next_seed: Optional[int] = None

@@ -26,7 +26,7 @@ import numpy as np
 from driftlab._stubs import pb, status_pb2
 from driftlab.client import (Client, Ref, Session, TrackLike, enum_label,
                              enum_number, resource_name, track_source)
-from driftlab.errors import from_rpc_error, from_status
+from driftlab.errors import InvalidArgument, from_rpc_error, from_status
 
 try:  # grpcio's internal API, for _CoreStream; grpcio 1.51 has it.
     from grpc._cython import cygrpc as _cygrpc
@@ -190,7 +190,11 @@ class _StepRequests:
         self._wrap = wrap  # b"\x12": as SessionRequest.step (StreamSession); b"": bare.
         self._prefixes: Dict[int, bytes] = {}
 
-    def __call__(self, actions: bytes) -> bytes:
+    def __call__(self, actions: bytes, extra: bytes = b"") -> bytes:
+        """The request for `actions`; `extra`: further serialized fields (reset_env_indices)."""
+        if extra:
+            bare = self._session + b"\x12" + _encode_varint(len(actions)) + actions + extra
+            return (self._wrap + _encode_varint(len(bare)) + bare) if self._wrap else bare
         prefix = self._prefixes.get(len(actions))
         if prefix is None:
             prefix = self._session + b"\x12" + _encode_varint(len(actions))
@@ -345,8 +349,8 @@ class _Unary:
     def reset(self, request: bytes) -> bytes:
         return self._client.call(self._reset, request)
 
-    def step(self, actions: bytes) -> bytes:
-        return self._client.call(self._step, self._requests(actions))
+    def step(self, actions: bytes, extra: bytes = b"") -> bytes:
+        return self._client.call(self._step, self._requests(actions, extra))
 
     def close(self) -> None:
         pass
@@ -441,8 +445,8 @@ class _CoreStream:
         raw = self._roundtrip(b"\x0a" + _encode_varint(len(request)) + request)
         return _session_response(raw, 1)
 
-    def step(self, actions: bytes) -> bytes:
-        return _session_response(self._roundtrip(self._requests(actions)), 2)
+    def step(self, actions: bytes, extra: bytes = b"") -> bytes:
+        return _session_response(self._roundtrip(self._requests(actions, extra)), 2)
 
     def close(self) -> None:
         if self._status is None:
@@ -475,8 +479,8 @@ class _SyncStream:
         raw = self._roundtrip(b"\x0a" + _encode_varint(len(request)) + request)
         return _session_response(raw, 1)
 
-    def step(self, actions: bytes) -> bytes:
-        return _session_response(self._roundtrip(self._requests(actions)), 2)
+    def step(self, actions: bytes, extra: bytes = b"") -> bytes:
+        return _session_response(self._roundtrip(self._requests(actions, extra)), 2)
 
     def close(self) -> None:
         self._queue.put(None)
@@ -507,6 +511,79 @@ def _stream(client: Client, session: str):
 # transport name -> factory(client, session name) of the session's transport. "stream-sync" is
 # the fallback of "stream", selectable for tests and benchmarks.
 TRANSPORTS = {"stream": _stream, "unary": _Unary, "stream-sync": _SyncStream}
+
+
+# ----- reset options ----------------------------------------------------------------------------
+
+# reset(options=) keys -> what each does (docs/env.md, "Reset options").
+RESET_OPTIONS = {
+    "start_s_m": "start at this arc length of the track's centreline, [0, track_length_m)",
+    "start_fraction": "start at this fraction of the lap, [0, 1)",
+    "random_start": "True: start at a point drawn from the seed (closed tracks); False: the line",
+    "reference": '"centreline" or a stored plan ("plans/7", 7, a plan Job): the new reference',
+    "reference_plan": 'a stored plan ("plans/7", 7, a plan Job): the new reference',
+    "surface": 'the plant\'s new surface ("gravel", "surfaces/gravel")',
+}
+# Reset response fields -> reset info keys: where each listed env's episode starts.
+_RESET_DOUBLES = {3: "track_s_m", 4: "centreline_offset_m", 5: "x_m", 6: "y_m", 7: "yaw_rad",
+                  8: "speed_mps"}
+
+
+def _bad_option(key: str, description: str) -> InvalidArgument:
+    field = f"options.{key}"
+    return InvalidArgument(grpc.StatusCode.INVALID_ARGUMENT, f"{field}: {description}",
+                           [(field, description)])
+
+
+def reset_options(options: Optional[Dict[str, Any]]) -> Optional[Any]:
+    """Gymnasium's reset(options=) as a ResetOptions message (None when there is nothing to
+    send). Keys: RESET_OPTIONS; a key set to None is left out. An unknown key, or a value of the
+    wrong type, raises InvalidArgument naming options.KEY (and listing the known keys); the
+    server checks the ranges."""
+    if options is None:
+        return None
+    if not isinstance(options, dict):
+        raise TypeError(f"reset options must be a dict, not {type(options).__name__}")
+    unknown = sorted(str(k) for k in options if k not in RESET_OPTIONS)
+    if unknown:
+        raise _bad_option(unknown[0], f"unknown reset option {unknown[0]!r}; the known ones are "
+                                      f"{', '.join(RESET_OPTIONS)}")
+    given = {k: v for k, v in options.items() if v is not None}
+    if not given:
+        return None
+    msg = pb.ResetOptions()
+    for key in ("start_s_m", "start_fraction"):
+        if key in given:
+            value = given[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer,
+                                                                 np.floating)):
+                raise _bad_option(key, f"must be a number of metres, not {value!r}"
+                                  if key == "start_s_m" else f"must be a number, not {value!r}")
+            setattr(msg, key, float(value))
+    if "random_start" in given:
+        if not isinstance(given["random_start"], (bool, np.bool_)):
+            raise _bad_option("random_start", f"must be True or False, not "
+                                              f"{given['random_start']!r}")
+        msg.random_start = bool(given["random_start"])
+    if "reference" in given and "reference_plan" in given:
+        raise _bad_option("reference_plan", "give reference or reference_plan, not both")
+    if "reference" in given or "reference_plan" in given:
+        key = "reference" if "reference" in given else "reference_plan"
+        value = given[key]
+        if key == "reference" and isinstance(value, str) and (
+                value == "centreline" or not (value.isdigit() or "/" in value)):
+            msg.reference = value  # "centreline", or a word the server names as neither.
+        else:
+            try:
+                msg.reference = resource_name("plans", value)
+            except TypeError as err:
+                raise _bad_option(key, str(err)) from None
+    if "surface" in given:
+        try:
+            msg.surface = resource_name("surfaces", given["surface"])
+        except TypeError as err:
+            raise _bad_option("surface", str(err)) from None
+    return msg
 
 
 # ----- sessions ---------------------------------------------------------------------------------
@@ -544,19 +621,40 @@ class _Session:
             self.close()
             raise
 
-    def reset(self, seed: Optional[int] = None, env_indices=None) -> np.ndarray:
-        """Observations [len(env_indices) or num_envs, obs_dim]."""
+    def reset(self, seed: Optional[int] = None, env_indices=None,
+              options: Optional[Dict[str, Any]] = None) -> Tuple[np.ndarray, Dict[str, Any]]:
+        """(observations [len(env_indices) or num_envs, obs_dim], {key: array per listed env}
+        of where each starts: track_s_m, centreline_offset_m, x_m, y_m, yaw_rad, speed_mps).
+        options: reset_options'; a new reference or surface refreshes .spec."""
         req = pb.ResetSessionRequest(session=self.name)
         if env_indices is not None:
             req.env_indices.extend(int(i) for i in env_indices)
         if seed is not None:
             req.seed = int(seed)
+        opts = reset_options(options)
+        if opts is not None:
+            req.options.CopyFrom(opts)
         raw = self._transport.reset(req.SerializeToString())
-        return _doubles(raw, _fields(raw).get(1, ())).reshape(-1, self.obs_dim)
+        fields = _fields(raw)
+        starts = {key: _doubles(raw, fields.get(number, ()))
+                  for number, key in _RESET_DOUBLES.items()}
+        if opts is not None and (opts.reference or opts.surface):
+            self.spec = self.client.get_session(self.name)
+        return _doubles(raw, fields.get(1, ())).reshape(-1, self.obs_dim), starts
 
-    def step(self, actions) -> bytes:
-        """The StepSessionResponse bytes for actions [num_envs][2] (anything numpy takes)."""
-        return self._transport.step(np.asarray(actions, dtype=np.float64).tobytes())
+    @property
+    def reference(self) -> str:
+        """The envs' reference: "centreline" or the stored plan's name ("plans/7")."""
+        return self.spec.message.config.reference_plan or "centreline"
+
+    def step(self, actions, reset_env_indices=None) -> bytes:
+        """The StepSessionResponse bytes for actions [num_envs][2] (anything numpy takes);
+        reset_env_indices: envs reset instead of stepped (next-step autoreset)."""
+        extra = b""
+        if reset_env_indices is not None and len(reset_env_indices):
+            packed = b"".join(_encode_varint(int(i)) for i in reset_env_indices)
+            extra = b"\x1a" + _encode_varint(len(packed)) + packed
+        return self._transport.step(np.asarray(actions, dtype=np.float64).tobytes(), extra)
 
     def close(self) -> None:
         if self.closed:
@@ -621,12 +719,35 @@ class RemoteEnv(_gym.Env if _gym is not None else object):
         """The server session's name ("sessions/ID")."""
         return self._s.name
 
-    def reset(self, *, seed: Optional[int] = None, options=None):
-        """Starts an episode; a seed makes it reproducible (friction, mass, start)."""
+    @property
+    def reference(self) -> str:
+        """The reference the env tracks: "centreline" or a stored plan ("plans/7")."""
+        return self._s.reference
+
+    def _refresh(self) -> None:
+        """The session's attributes after a reset that may have changed them."""
+        spec = self._s.spec
+        self.session = spec
+        self.surface = spec.surface
+        self.reference_lap_time_s = spec.reference_lap_time_s
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[Dict[str, Any]] = None):
+        """Starts an episode; a seed makes it reproducible (friction, mass, start).
+
+        options (Gymnasium's; docs/env.md, "Reset options"): start_s_m (arc length on the
+        track's centreline), start_fraction (of the lap) or random_start (True / False) for this
+        episode's start; reference ("centreline" or "plans/7"; also reference_plan) and surface
+        ("gravel"), which the session keeps from then on. An unknown key, or a bad value, raises
+        InvalidArgument naming options.KEY. info: session, where the episode starts (track_s_m,
+        centreline_offset_m, x_m, y_m, yaw_rad, speed_mps), surface and reference."""
         if _gym is not None:
             super().reset(seed=seed)
-        obs = self._s.reset(seed)[0]
-        return obs, {"session": self._s.name}
+        obs, starts = self._s.reset(seed, options=options)
+        self._refresh()
+        info: Dict[str, Any] = {"session": self._s.name}
+        info.update({k: float(v[0]) for k, v in starts.items() if len(v)})
+        info["surface"], info["reference"] = self.surface, self._s.reference
+        return obs[0], info
 
     def step(self, action):
         """(obs float64 (obs_dim,), reward, terminated, truncated, info) with info end_reason
@@ -646,22 +767,47 @@ class RemoteEnv(_gym.Env if _gym is not None else object):
             pass
 
 
+AUTORESET_MODES = ("same-step", "next-step")
+
+
+def autoreset_mode_name(mode: Any) -> str:
+    """"same-step" or "next-step" for any spelling of a vector env's autoreset mode:
+    gymnasium.vector.AutoresetMode.NEXT_STEP (or its value "NextStep"), "next-step",
+    "next_step", "NEXT_STEP"; ValueError for another (DISABLED included)."""
+    text = str(getattr(mode, "value", mode))
+    key = text.replace("_", "").replace("-", "").lower()
+    names = {"samestep": "same-step", "nextstep": "next-step"}
+    if key not in names:
+        raise ValueError(f"autoreset_mode must be one of {', '.join(AUTORESET_MODES)} "
+                         f"(or gymnasium's AutoresetMode.SAME_STEP / NEXT_STEP), not {mode!r}")
+    return names[key]
+
+
 class VectorRemoteEnv:
-    """num_envs environments stepped together by one call, each reset automatically when its
-    episode ends (the returned observation is then the new episode's; the last one is in
-    info["final_observation"][i], with info["_final_observation"][i] True). Arguments as
-    RemoteEnv's (surface and allow_surface_mismatch included); transport "stream" or "unary"."""
+    """num_envs environments stepped together by one call. When an env's episode ends it is
+    reset automatically, as autoreset_mode says:
+      "same-step" (default): by the server in the step that ends it: the returned observation is
+        the new episode's, the last one is in info["final_observation"][i], with
+        info["_final_observation"][i] True (Gymnasium >= 1.1's SAME_STEP, SB3's convention).
+      "next-step": in the next step, which returns the new episode's first observation with
+        reward 0 and terminated and truncated False, ignoring env i's action (Gymnasium 1.0's
+        NEXT_STEP); the ending step returns the last observation itself.
+    Other arguments as RemoteEnv's (surface and allow_surface_mismatch included); transport
+    "stream" or "unary"."""
 
     def __init__(self, num_envs: int, client=None, track: TrackLike = "senato",
                  reference_plan: Optional[Ref] = None, preset=None, seed: Optional[int] = None,
                  max_steps: Optional[int] = None, randomise: bool = False,
                  action_latency: bool = False, random_start: bool = False,
                  classical_env: bool = False, transport: str = "stream",
-                 surface: Optional[Ref] = None, allow_surface_mismatch: bool = False):
+                 surface: Optional[Ref] = None, allow_surface_mismatch: bool = False,
+                 autoreset_mode: Any = "same-step"):
+        self.autoreset_mode = autoreset_mode_name(autoreset_mode)
         self._s = _Session(client, transport, track=track,
                            reference_plan=reference_plan, preset=preset, num_envs=num_envs,
                            seed=seed, max_steps=max_steps, randomise=randomise,
-                           action_latency=action_latency, auto_reset=True,
+                           action_latency=action_latency,
+                           auto_reset=self.autoreset_mode == "same-step",
                            classical_env=classical_env, random_start=random_start,
                            surface=surface, allow_surface_mismatch=allow_surface_mismatch)
         spec = self._s.spec
@@ -673,18 +819,37 @@ class VectorRemoteEnv:
         self.single_action_space = _space(spec.action_spec)
         self.observation_space = _space(spec.observation_spec, self.num_envs)
         self.action_space = _space(spec.action_spec, self.num_envs)
+        # next-step: the envs whose episode ended in the last step, reset in the next.
+        self._autoreset = np.zeros(self.num_envs, dtype=bool)
 
     @property
     def session_name(self) -> str:
         return self._s.name
 
-    def reset(self, *, seed: Optional[int] = None, options=None):
-        """Resets every env (env i with seed + i); observations [num_envs, obs_dim]."""
-        return self._s.reset(seed), {}
+    @property
+    def reference(self) -> str:
+        """The reference the envs track: "centreline" or a stored plan ("plans/7")."""
+        return self._s.reference
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[Dict[str, Any]] = None):
+        """Resets every env (env i with seed + i); observations [num_envs, obs_dim]. options:
+        as RemoteEnv.reset's, for every env. info: where each starts (track_s_m,
+        centreline_offset_m, x_m, y_m, yaw_rad, speed_mps: [num_envs] arrays), surface and
+        reference."""
+        obs, starts = self._s.reset(seed, options=options)
+        self._autoreset[:] = False
+        spec = self._s.spec
+        self.session, self.surface = spec, spec.surface
+        info: Dict[str, Any] = {k: v for k, v in starts.items() if len(v)}
+        info["surface"], info["reference"] = self.surface, self._s.reference
+        return obs, info
 
     def step(self, actions):
-        b = StepBatch(self._s.step(actions), self._s.obs_dim)
+        resets = np.flatnonzero(self._autoreset) if self._autoreset.any() else None
+        b = StepBatch(self._s.step(actions, resets), self._s.obs_dim)
         ended = b.terminated | b.truncated
+        if self.autoreset_mode == "next-step":
+            self._autoreset = ended.copy()
         info = {"end_reason": _end_reason_labels(b.end_reasons),
                 "lap_time_s": b.lap_time_s, "progress_m": b.progress_m,
                 "speed_mps": b.speed_mps, "sideslip_rad": b.sideslip_rad, "time_s": b.time_s,
@@ -693,7 +858,7 @@ class VectorRemoteEnv:
         if b.reward_terms.shape[1:] == (len(names),):
             # {name: [num_envs]}; an env's parts sum to its reward.
             info["reward_terms"] = {n: b.reward_terms[:, k] for k, n in enumerate(names)}
-        if ended.any():
+        if ended.any() and self.autoreset_mode == "same-step":
             final = np.empty(self.num_envs, dtype=object)
             for k, i in enumerate(np.flatnonzero(ended)):
                 final[i] = b.final_observations[k]

@@ -60,11 +60,13 @@ def test_gymnasium_vector_env_same_step_autoreset(monkeypatch, server):
     adapters.register_gymnasium()
     n, max_steps = 3, 12
     venv = gymnasium.make_vec("driftlab/Drift-v0", num_envs=n, client=server.target,
-                              track="senato", max_steps=max_steps)
+                              track="senato", max_steps=max_steps,
+                              autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP)
     ref = VectorRemoteEnv(n, server.target, track="senato", max_steps=max_steps)
     try:
         assert isinstance(venv, gymnasium.vector.VectorEnv) and venv.num_envs == n
         assert venv.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.SAME_STEP
+        assert venv.remote.autoreset_mode == "same-step"
         assert venv.single_observation_space.shape == (ref.single_observation_space.shape)
         assert venv.observation_space.shape == (n,) + venv.single_observation_space.shape
         assert venv.action_space.shape == (n, 2)
@@ -103,6 +105,82 @@ def test_gymnasium_vector_env_same_step_autoreset(monkeypatch, server):
     finally:
         venv.close()
         ref.close()
+
+
+def test_gymnasium_vector_env_next_step_autoreset_is_the_default(monkeypatch, server):
+    """Gymnasium 1.0's NEXT_STEP: the ending step returns the last observation (no final_obs);
+    the next one returns the new episode's first (that of a same-step twin's reset, seed for
+    seed), reward 0, not terminated or truncated, whatever the action; then the episode runs."""
+    standins.install(monkeypatch)
+    import gymnasium
+    adapters.register_gymnasium()
+    n, max_steps = 2, 6
+    venv = gymnasium.make_vec("driftlab/Drift-v0", num_envs=n, client=server.target,
+                              track="senato", max_steps=max_steps, random_start=True)
+    ref = VectorRemoteEnv(n, server.target, track="senato", max_steps=max_steps,
+                          random_start=True)
+    try:
+        assert venv.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.NEXT_STEP
+        assert type(venv).metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.NEXT_STEP
+        assert venv.remote.autoreset_mode == "next-step"
+        np.testing.assert_array_equal(venv.reset(seed=3)[0], ref.reset(seed=3)[0])
+        for k in range(max_steps):
+            obs, rewards, terminated, truncated, info = venv.step(actions(n, k))
+            want = ref.step(actions(n, k))
+            np.testing.assert_array_equal(rewards, want[1])
+            if k < max_steps - 1:
+                np.testing.assert_array_equal(obs, want[0])
+        # The ending step: the last observation itself, and no final_obs.
+        assert truncated.all() and "final_obs" not in info and "final_observation" not in info
+        np.testing.assert_array_equal(obs, np.stack(want[4]["final_observation"]))
+        # The next step resets instead of stepping, ignoring the (out-of-range) actions.
+        obs, rewards, terminated, truncated, info = venv.step(np.full((n, 2), 5.0))
+        np.testing.assert_array_equal(obs, want[0])  # The twin's same-step reset: same seeds.
+        assert (rewards == 0).all() and not terminated.any() and not truncated.any()
+        assert (info["end_reason"] == "none").all() and (info["time_s"] == 0).all()
+        assert info["_end_reason"].all()
+        # Then the new episodes step on as the twin's.
+        obs, rewards, *_ = venv.step(actions(n, 0))
+        want = ref.step(actions(n, 0))
+        np.testing.assert_array_equal(obs, want[0])
+        np.testing.assert_array_equal(rewards, want[1])
+        # A reset clears the pending autoreset.
+        for k in range(max_steps - 1):
+            truncated = venv.step(actions(n, k))[3]
+        assert truncated.all()
+        venv.reset(seed=3)
+        obs, rewards, *_ = venv.step(actions(n, 0))
+        assert (rewards != 0).all()
+        with pytest.raises(ValueError, match="next-step, but autoreset_mode is same-step"):
+            adapters.GymnasiumVectorEnv(env=venv.remote, autoreset_mode="same-step")
+        same = adapters.GymnasiumVectorEnv(env=ref)  # With env=: that env's mode.
+        assert same.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.SAME_STEP
+        with pytest.raises(ValueError, match="autoreset_mode must be one of"):
+            adapters.GymnasiumVectorEnv(num_envs=1, client=server.target,
+                                        autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED)
+        with pytest.raises(ValueError, match="same-step"):
+            adapters.Sb3VecEnv(env=venv.remote)
+    finally:
+        venv.close()
+        ref.close()
+
+
+def test_vector_autoreset_mode_strings_without_the_enum(monkeypatch, server):
+    """Without gymnasium.vector.AutoresetMode (Gymnasium 1.0), metadata holds its value."""
+    standins.install(monkeypatch)
+    import gymnasium
+    monkeypatch.delattr(gymnasium.vector, "AutoresetMode")
+    adapters._classes.clear()
+    try:
+        venv = adapters.GymnasiumVectorEnv(num_envs=1, client=server.target, track="senato")
+        assert venv.metadata["autoreset_mode"] == "NextStep"
+        venv.close()
+        venv = adapters.GymnasiumVectorEnv(num_envs=1, client=server.target, track="senato",
+                                           autoreset_mode="SAME_STEP")
+        assert venv.metadata["autoreset_mode"] == "SameStep"
+        venv.close()
+    finally:
+        adapters._classes.clear()
 
 
 def test_sb3_vec_env(monkeypatch, server):
