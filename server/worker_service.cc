@@ -3,6 +3,13 @@
 // JobContext as if its body ran here, in the order the worker sent them, each ReportWork once.
 #include <google/protobuf/util/json_util.h>
 
+#include <condition_variable>
+#include <deque>
+#include <functional>
+#include <mutex>
+#include <thread>
+#include <vector>
+
 #include "server/api.h"
 #include "server/services.h"
 #include "server/slurm_executor.h"
@@ -11,9 +18,56 @@
 namespace driftlab {
 namespace {
 
+// Threads that run posted work in order of arrival; the destructor runs what is still queued,
+// then joins them.
+class WorkQueue {
+ public:
+  explicit WorkQueue(int threads) {
+    for (int i = 0; i < threads; ++i) threads_.emplace_back([this] { Loop(); });
+  }
+  ~WorkQueue() {
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      stop_ = true;
+    }
+    cv_.notify_all();
+    for (std::thread& t : threads_) t.join();
+  }
+  void Post(std::function<void()> work) {
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      queue_.push_back(std::move(work));
+    }
+    cv_.notify_one();
+  }
+
+ private:
+  void Loop() {
+    std::unique_lock<std::mutex> lock(mu_);
+    for (;;) {
+      cv_.wait(lock, [&] { return stop_ || !queue_.empty(); });
+      if (queue_.empty()) return;
+      std::function<void()> work = std::move(queue_.front());
+      queue_.pop_front();
+      lock.unlock();
+      work();
+      lock.lock();
+    }
+  }
+  std::mutex mu_;
+  std::condition_variable cv_;
+  std::deque<std::function<void()>> queue_;
+  bool stop_ = false;
+  std::vector<std::thread> threads_;
+};
+
+// Reports applied at once at most. Each may wait for a store commit, and the store's writer
+// commits what is queued together: more in flight, fewer commits.
+constexpr int kApplyThreads = 16;
+
 class WorkerServiceImpl final : public pb::WorkerService::CallbackService {
  public:
-  explicit WorkerServiceImpl(ServiceEnv* env) : env_(env) {}
+  explicit WorkerServiceImpl(ServiceEnv* env) : env_(env), apply_(kApplyThreads) {}
 
   grpc::ServerUnaryReactor* GetWorkerJob(grpc::CallbackServerContext* ctx,
                                          const pb::GetWorkerJobRequest* req,
@@ -35,10 +89,15 @@ class WorkerServiceImpl final : public pb::WorkerService::CallbackService {
                                        const pb::ReportWorkRequest* req,
                                        pb::ReportWorkResponse* resp) override {
     auto* reactor = ctx->DefaultReactor();
-    std::shared_ptr<WorkerAttempt> attempt;
-    grpc::Status s = Find(*ctx, req->name(), &attempt);
-    if (s.ok()) s = Apply(*req, attempt.get(), resp);
-    reactor->Finish(s);
+    // Applying waits for store commits (result snapshots, plans, laps, checkpoints). gRPC runs
+    // every service's callbacks on a few shared threads (two on a 2-core host): blocked there,
+    // reports would hold up every other call of the server.
+    apply_.Post([this, ctx, req, resp, reactor] {
+      std::shared_ptr<WorkerAttempt> attempt;
+      grpc::Status s = Find(*ctx, req->name(), &attempt);
+      if (s.ok()) s = Apply(*req, attempt.get(), resp);
+      reactor->Finish(s);
+    });
     return reactor;
   }
 
@@ -153,7 +212,14 @@ class WorkerServiceImpl final : public pb::WorkerService::CallbackService {
       a->cv.notify_all();
       return ToGrpc(a->final_status);
     };
-    for (const pb::WorkerReport& r : req.reports()) {
+    // A result is a snapshot that replaces the one before, and the runner commits each one
+    // before going on: apply only the call's last (a training worker's holds one per episode).
+    int last_result = -1;
+    for (int i = 0; i < req.reports_size(); ++i) {
+      if (req.reports(i).has_result()) last_result = i;
+    }
+    for (int i = 0; i < req.reports_size(); ++i) {
+      const pb::WorkerReport& r = req.reports(i);
       switch (r.report_case()) {
         case pb::WorkerReport::kProgress:
           ctx.Progress(r.progress().fraction(), r.progress().text());
@@ -168,7 +234,7 @@ class WorkerServiceImpl final : public pb::WorkerService::CallbackService {
           break;
         }
         case pb::WorkerReport::kResult:
-          ctx.SetResult([&](JobRecord& j) { ApplyResult(r.result(), &j); });
+          if (i == last_result) ctx.SetResult([&](JobRecord& j) { ApplyResult(r.result(), &j); });
           break;
         case pb::WorkerReport::kSummary:
           ctx.Summary(r.summary());
@@ -223,6 +289,7 @@ class WorkerServiceImpl final : public pb::WorkerService::CallbackService {
   }
 
   ServiceEnv* env_;
+  WorkQueue apply_;  // Last: destroyed first, it runs the queued reports while env_ is valid.
 };
 
 }  // namespace
