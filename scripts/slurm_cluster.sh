@@ -100,15 +100,15 @@ EOF
 }
 
 stop() {
-  local f
+  local f pid i
+  # A daemon removes its pid file as it exits: a file gone between the test and the read is one
+  # that has ended.
   for f in "$dir/slurmd.pid" "$dir/slurmctld.pid" "$dir/munge/munged.pid"; do
-    [ -f "$f" ] || continue
-    kill "$(cat "$f")" 2>/dev/null || true
+    pid="$(cat "$f" 2>/dev/null)" || continue
+    kill "$pid" 2>/dev/null || true
   done
   for f in "$dir/slurmd.pid" "$dir/slurmctld.pid" "$dir/munge/munged.pid"; do
-    [ -f "$f" ] || continue
-    local pid i
-    pid="$(cat "$f")"
+    pid="$(cat "$f" 2>/dev/null)" || continue
     for ((i = 0; i < 100; i++)); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
     kill -9 "$pid" 2>/dev/null || true
     rm -f "$f"

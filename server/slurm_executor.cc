@@ -520,13 +520,17 @@ Status SlurmExecutor::Watch(const std::string& slurm_id,
         const double last = attempt->last_report_unix_s;
         lock.unlock();
         // The worker exits right after its last report: show the batch job's own end
-        // (COMPLETED, or FAILED when the worker failed), waiting a poll or two for it (not
-        // while the server shuts down: the end is recorded first).
-        const double until = UnixNow() + 2 * options_.poll_s + 1.0;
+        // (COMPLETED, FAILED when the worker failed, CANCELLED after scancel), waiting a few
+        // polls for it (not while the server shuts down: the end is recorded first).
+        // COMPLETING is not that end: Slurm is still reaping the job's processes.
+        const double until = UnixNow() + 2 * options_.poll_s + 5.0;
         SlurmCommands::JobInfo info;
         bool known = true;
         while (UnixNow() < until && !ctx.shutting_down()) {
-          if (Polled(slurm_id, &info, &known) && (!known || SlurmStateEnded(info.state))) break;
+          if (Polled(slurm_id, &info, &known) &&
+              (!known || (SlurmStateEnded(info.state) && info.state.rfind("COMPLETING", 0) != 0))) {
+            break;
+          }
           std::this_thread::sleep_for(std::chrono::milliseconds(100));
         }
         const bool polled = Polled(slurm_id, &info, &known) && known;

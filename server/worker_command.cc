@@ -75,7 +75,7 @@ class WorkerClient {
       }
       if (now - first_failure > wait_s_) return s;
       std::this_thread::sleep_for(std::chrono::duration<double>(backoff));
-      backoff = std::min(5.0, backoff * 2);
+      backoff = std::min(2.0, backoff * 2);
     }
   }
 
@@ -419,6 +419,12 @@ int RunWorkerCommand(const std::vector<std::string>& args, std::ostream& out, st
   grpc::ChannelArguments channel_args;
   channel_args.SetMaxReceiveMessageSize(64 << 20);
   channel_args.SetMaxSendMessageSize(64 << 20);
+  // A restarted server re-attaches to its jobs and then wants each worker's report within
+  // --worker-timeout. gRPC's own reconnect backoff (1 s, x1.6 a try, up to 120 s) would keep a
+  // worker away long after the server is back: try the connection every second at most.
+  channel_args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 200);
+  channel_args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 200);
+  channel_args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 1000);
   if (!ca_file.empty()) {
     std::ifstream in(ca_file);
     std::string pem((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());

@@ -34,3 +34,11 @@ add_dependencies(server_load_test driftlabd)
 add_test(NAME format_check COMMAND "${CMAKE_SOURCE_DIR}/scripts/check_format.sh")
 driftlab_add_test(NAME surface_laps_test SOURCES surface_laps_test.cc
                   LIBS driftlab_planner driftlab_trainer)
+
+# The Slurm executor end to end on a one-node cluster on loopback (scripts/slurm_cluster.sh:
+# root, munge and slurm-wlm): plan, train, cancel, a killed worker, resume, a server restart,
+# then the store. Skipped (exit 77) with the reason where Slurm cannot start. One cluster at a
+# time, and it takes both cores of a small machine: RUN_SERIAL.
+add_test(NAME slurm_cluster_test
+         COMMAND bash "${CMAKE_CURRENT_SOURCE_DIR}/slurm_cluster_test.sh" "${CMAKE_BINARY_DIR}/bin")
+set_tests_properties(slurm_cluster_test PROPERTIES TIMEOUT 420 SKIP_RETURN_CODE 77 RUN_SERIAL TRUE)

@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# deploy_lint_test: the Containerfile, the Kubernetes manifests and the shell scripts of deploy/,
-# with the linters Debian packages: yamllint (YAML, --strict with deploy/yamllint.yaml) and
-# ShellCheck (the maintainer scripts as POSIX sh, the test scripts as bash). Debian has no
-# Containerfile linter (hadolint) and no Kubernetes schema checker (kubeconform, kubeval), so
-# check_deploy_files.py checks the rules that matter here (its docstring lists them).
+# deploy_lint_test: the Containerfile, the Kubernetes manifests and the shell scripts of deploy/
+# (and the test scripts of tests/), with the linters Debian packages: yamllint (YAML, --strict
+# with deploy/yamllint.yaml) and ShellCheck (the maintainer scripts as POSIX sh, the others as
+# bash). Debian has no Containerfile linter (hadolint) and no Kubernetes schema checker
+# (kubeconform, kubeval), so check_deploy_files.py checks the rules that matter here (its
+# docstring lists them).
 set -euo pipefail
 
 deploy="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -17,5 +18,7 @@ yamllint --strict -c "$deploy/yamllint.yaml" "$deploy/k8s" "$deploy/yamllint.yam
 shellcheck -s sh "$deploy/debian/postinst" "$deploy/debian/prerm" "$deploy/debian/postrm" \
   || fail "shellcheck: maintainer scripts"
 shellcheck -x "$deploy"/tests/*.sh || fail "shellcheck: deploy/tests"
+src="$(cd "$deploy/.." && pwd)"
+shellcheck -x "$src"/tests/*.sh "$src"/tests/tls/*.sh || fail "shellcheck: tests/"
 /usr/bin/python3 "$deploy/tests/check_deploy_files.py" "$deploy" || fail "check_deploy_files.py"
 echo "deploy_lint_test: yamllint, shellcheck and check_deploy_files.py pass"
