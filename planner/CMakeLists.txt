@@ -6,6 +6,7 @@ target_link_libraries(driftlab_planner PUBLIC driftlab_sim PRIVATE Ceres::ceres)
 driftlab_add_test(NAME planner_test SOURCES planner_test.cc LIBS driftlab_planner Ceres::ceres)
 driftlab_add_test(NAME planner_nmpc_test SOURCES nmpc_test.cc LIBS driftlab_planner)
 driftlab_add_bench(SOURCES planner_bench.cc LIBS driftlab_planner)
+driftlab_add_bench(SOURCES nmpc_bench.cc LIBS driftlab_planner)
 
 # The IPOPT cross-check of the planner's NLP (planner/ipopt_nlp.h): linked by its test and the
 # benchmarks only, never by the server. Built when pkg-config finds IPOPT (Debian:

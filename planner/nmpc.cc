@@ -1,6 +1,7 @@
 #include "planner/nmpc.h"
 
 #include <ceres/ceres.h>
+#include <time.h>
 
 #include <algorithm>
 #include <chrono>
@@ -23,6 +24,12 @@ struct NmpcTracker::Tables {
 namespace {
 
 constexpr int kN = NmpcOptions::kIntervals;
+
+double ThreadCpuSeconds() {
+  timespec t;
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+  return static_cast<double>(t.tv_sec) + 1e-9 * static_cast<double>(t.tv_nsec);
+}
 constexpr int kPerStage = 10;
 
 inline double Val(double x) { return x; }
@@ -250,6 +257,7 @@ NmpcState NmpcTracker::Predict(const NmpcState& x, const PlanningControls& u, do
 StatusOr<NmpcSolution> NmpcTracker::Solve(const NmpcState& x, const PlanningControls& previous,
                                           double elapsed_s) {
   const auto start = std::chrono::steady_clock::now();
+  const double cpu_start = ThreadCpuSeconds();
   const NmpcOptions& o = options_;
   double steer_bound = o.max_steer_rad;
   std::vector<double> u(2 * kN);
@@ -321,6 +329,7 @@ StatusOr<NmpcSolution> NmpcTracker::Solve(const NmpcState& x, const PlanningCont
   }
   sol.solve_time_s =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  sol.solve_cpu_time_s = ThreadCpuSeconds() - cpu_start;
   return sol;
 }
 

@@ -53,7 +53,8 @@ struct NmpcSolution {
   std::array<PlanningControls, NmpcOptions::kIntervals> controls;  // Per interval.
   std::array<NmpcState, NmpcOptions::kIntervals> predicted;        // At each interval's end.
   int iterations = 0;
-  double solve_time_s = 0.0;
+  double solve_time_s = 0.0;      // Wall clock.
+  double solve_cpu_time_s = 0.0;  // This thread's CPU time (unaffected by a busy machine).
   double cost = 0.0;
 };
 

@@ -25,6 +25,7 @@ void NmpcController::Reset(const DriftEnv& env) {
   nmpc_->Reset();
   first_ = true;
   solve_times_.clear();
+  solve_cpu_times_.clear();
   const PlantState& s = env.plant().state();
   s_hint_ = env.track().ToFrenet({s.x_m, s.y_m}, s.yaw_rad).s_m;
   const PlanNode p = nmpc_->PlanAt(s_hint_);
@@ -59,6 +60,7 @@ Status NmpcController::Act(const DriftEnv& env, const std::vector<double>&, doub
   if (!sol.ok()) return sol.status();
   first_ = false;
   solve_times_.push_back(sol->solve_time_s);
+  solve_cpu_times_.push_back(sol->solve_cpu_time_s);
   const PlanningControls u = sol->controls[0];
   applied_ = u;
   const BoxSpec& spec = env.action_spec();

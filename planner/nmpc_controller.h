@@ -27,8 +27,9 @@ class NmpcController final : public Controller {
   std::string name() const override { return "nmpc"; }
   void Reset(const DriftEnv& env) override;
   Status Act(const DriftEnv& env, const std::vector<double>& observation, double* action) override;
-  // The solve time of every Act since Reset, s.
+  // The solve time of every Act since Reset, s: wall clock, and this thread's CPU time.
   const std::vector<double>& solve_times_s() const { return solve_times_; }
+  const std::vector<double>& solve_cpu_times_s() const { return solve_cpu_times_; }
   const NmpcTracker& tracker() const { return *nmpc_; }
 
   // The throttle at which the plant's rear axle gives `torque_nm` at wheel speed `omega`
@@ -40,7 +41,7 @@ class NmpcController final : public Controller {
   PlanningControls applied_;
   double s_hint_ = 0.0;
   bool first_ = true;
-  std::vector<double> solve_times_;
+  std::vector<double> solve_times_, solve_cpu_times_;
 };
 
 }  // namespace driftlab

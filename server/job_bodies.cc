@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "base/angles.h"
+#include "planner/nmpc_controller.h"
 #include "server/workflows.h"
 #include "trainer/checkpoint.h"
 #include "trainer/evaluation.h"
@@ -351,6 +352,49 @@ StatusOr<std::shared_ptr<const Reference>> ReferenceFromStoredPlan(Store& store,
                             plan->surface, PlanSurfaceFromSummary(plan->summary_json).mu);
 }
 
+StatusOr<std::shared_ptr<const Plan>> PlanFromStore(Store& store, int64_t plan_id) {
+  StatusOr<PlanRecord> rec = store.GetPlan(plan_id);
+  if (!rec.ok()) return rec.status();
+  const TraceTable& n = rec->nodes;
+  auto col = [&](const char* name) { return n.Column(name); };
+  const std::vector<double> s = col("s_m"), x = col("x_m"), y = col("y_m"), yaw = col("yaw_rad"),
+                            v = col("speed_mps"), beta = col("sideslip_rad"),
+                            r = col("yaw_rate_radps"), l = col("offset_m"),
+                            dpsi = col("heading_error_rad"), delta = col("steer_rad"),
+                            lambda = col("slip_ratio"), t = col("time_s");
+  const size_t rows = static_cast<size_t>(n.rows);
+  for (const std::vector<double>* c :
+       {&s, &x, &y, &yaw, &v, &beta, &r, &l, &dpsi, &delta, &lambda, &t}) {
+    if (c->size() != rows || rows < 3) {
+      return Status::FailedPrecondition("plans/" + std::to_string(plan_id) +
+                                        " lacks a node column an NMPC needs");
+    }
+  }
+  auto plan = std::make_shared<Plan>();
+  plan->track_name = rec->track;
+  plan->closed = rec->closed;
+  plan->lap_time_s = rec->lap_time_s;
+  plan->summary.converged = rec->converged;
+  for (size_t i = 0; i < rows; ++i) {
+    plan->nodes.push_back(
+        {s[i], x[i], y[i], yaw[i], v[i], beta[i], r[i], l[i], dpsi[i], delta[i], lambda[i], t[i]});
+  }
+  StatusOr<Surface> surface = SurfaceByName(rec->surface);
+  if (!surface.ok()) return surface.status();
+  plan->options.vehicle.surface = *surface;
+  const PlanSurface ps = PlanSurfaceFromSummary(rec->summary_json);
+  if (ps.mu > 0) plan->options.vehicle.surface.mu = ps.mu;
+  // The slip-ratio bounds it was planned with (PlanSummary's min/max_slip_ratio).
+  auto number = [&](const std::string& key) -> std::optional<double> {
+    const size_t at = rec->summary_json.find("\"" + key + "\":");
+    if (at == std::string::npos) return std::nullopt;
+    return std::strtod(rec->summary_json.c_str() + at + key.size() + 3, nullptr);
+  };
+  plan->options.min_slip_ratio = number("min_slip_ratio");
+  plan->options.max_slip_ratio = number("max_slip_ratio");
+  return std::shared_ptr<const Plan>(plan);
+}
+
 // ----- plan ------------------------------------------------------------------------------------
 
 Status PlanJobOptions::IsValid() const {
@@ -611,11 +655,17 @@ Status RunTrainJob(const TrainJobOptions& o, JobContext& ctx) {
 Status EvaluateJobOptions::IsValid() const {
   if (Status s = RequireTrack(track); !s.ok()) return s;
   if (laps < 1 || laps > 1000) return OutOfRange("EvaluateJobOptions", "laps", laps, "[1, 1000]");
-  if (!classical && policy_pt.empty()) {
+  if (!classical && !nmpc && policy_pt.empty()) {
     return Status::InvalidArgument(
-               "give a policy (a train run with a checkpoint) or the classical "
-               "controller")
+               "give a policy (a train run with a checkpoint), the classical controller or "
+               "the NMPC")
         .WithField("controller");
+  }
+  if (nmpc && centreline) {
+    return Status::InvalidArgument(
+               "the NMPC tracks a plan: give reference_plan, or neither it nor centreline "
+               "(the track is then planned)")
+        .WithField("centreline");
   }
   if (Status s = env.IsValid(); !s.ok()) return s;
   if (reference) {  // The plan must be of this track and surface: an env on them must build.
@@ -628,7 +678,9 @@ Status EvaluateJobOptions::IsValid() const {
 std::map<std::string, std::string> EvaluateJobOptions::Params() const {
   std::map<std::string, std::string> p = {
       {"track", track_label},
-      {"controller", classical ? "classical" : "runs/" + std::to_string(policy_run_id)},
+      {"controller", classical ? "classical"
+                     : nmpc    ? "nmpc"
+                               : "runs/" + std::to_string(policy_run_id)},
       {"method", method},
       {"laps", FormatNumber(laps)},
       {"seed", std::to_string(seed)},
@@ -642,6 +694,17 @@ std::map<std::string, std::string> EvaluateJobOptions::Params() const {
 
 Status RunEvaluateJob(const EvaluateJobOptions& o, JobContext& ctx) {
   std::shared_ptr<const Reference> ref = o.reference;
+  std::shared_ptr<const Plan> nmpc_plan = o.nmpc_plan;
+  if (o.nmpc && !nmpc_plan) {  // The NMPC tracks the plan itself; its reference is that plan.
+    StatusOr<Plan> p = PlanForTracking(
+        *o.track, o.env.plant.vehicle.surface, [&ctx](const std::string& m) { ctx.Progress(0, m); },
+        ctx.cancel_flag());
+    if (!p.ok()) return p.status();
+    nmpc_plan = std::make_shared<const Plan>(std::move(p).value());
+    StatusOr<std::shared_ptr<const Reference>> r = ReferenceFromPlan(*nmpc_plan);
+    if (!r.ok()) return r.status();
+    ref = *r;
+  }
   if (!ref) {
     StatusOr<std::shared_ptr<const Reference>> r =
         o.centreline || o.classical
@@ -655,24 +718,37 @@ Status RunEvaluateJob(const EvaluateJobOptions& o, JobContext& ctx) {
   StatusOr<std::unique_ptr<DriftEnv>> env = DriftEnv::Create(o.track, ref, o.env);
   if (!env.ok()) return env.status();
   // The classical controller drives at the largest speed scale that completes a lap (the floor
-  // of a results table should finish), else at the reference's speed.
-  std::optional<ClassicalControllerConfig> classical;
+  // of a results table should finish; ChooseClassicalController); a policy is loaded once.
+  std::unique_ptr<Controller> controller;
+  std::string choice_note;
   if (o.classical) {
     ctx.Progress(0.0, "choosing the classical controller's speed scale");
-    std::string note;
-    StatusOr<ClassicalControllerConfig> c =
-        ChooseClassicalController(**env, o.seed, ctx.cancel_flag(), &note);
+    StatusOr<ClassicalControllerChoice> c =
+        ChooseClassicalController(**env, o.seed, ctx.cancel_flag());
     if (!c.ok()) return c.status();
-    classical = *c;
-    if (!note.empty()) ctx.Progress(0.0, note);
-    ctx.Metrics({{"classical_speed_scale", 0, classical->speed_scale, ctx.elapsed_s()}});
+    choice_note = c->note.empty() ? "classical controller at speed scale " +
+                                        FormatNumber(c->config.speed_scale) + " (" +
+                                        std::to_string(c->search.trials.size()) + " trial laps)"
+                                  : "note: " + c->note;
+    ctx.Progress(0.0, choice_note);
+    ctx.Metrics({{"classical_speed_scale", 0, c->config.speed_scale, ctx.elapsed_s()}});
+    controller = std::make_unique<ClassicalController>(c->config);
+  } else if (o.nmpc) {
+    StatusOr<std::unique_ptr<NmpcController>> n = NmpcController::Create(*nmpc_plan, **env);
+    if (!n.ok()) return n.status();
+    controller = std::move(n).value();
+  } else {
+    StatusOr<std::unique_ptr<Controller>> policy =
+        LoadPolicyController(o.policy_pt, **env, o.method);
+    if (!policy.ok()) return policy.status();
+    controller = std::move(policy).value();
   }
   std::vector<int64_t> lap_ids;
   double best = 0.0;
   std::vector<LapTrace> all;
   for (int lap = 0; lap < o.laps; ++lap) {
     StatusOr<std::vector<LapTrace>> one =
-        RunEvaluationLaps(**env, o.policy_pt, 1, o.seed + lap, ctx.cancel_flag(), classical);
+        RunEvaluationLaps(**env, *controller, 1, o.seed + lap, ctx.cancel_flag());
     if (!one.ok()) return one.status();
     const LapTrace& trace = one->front();
     const EvaluationSummary s = SummariseLaps(*one);
@@ -735,6 +811,7 @@ Status RunEvaluateJob(const EvaluateJobOptions& o, JobContext& ctx) {
      << s.yaw_error_avg_deg << " deg; offset max " << std::showpos << s.offset_max_m << ", avg "
      << s.offset_avg_m << std::noshowpos << " m; ends:";
   for (const auto& [reason, count] : s.end_reasons) os << " " << reason << " " << count;
+  if (!choice_note.empty()) os << "; " << choice_note;
   ctx.Summary(os.str());
   return Status::Ok();
 }

@@ -54,6 +54,10 @@ struct EvaluateJobOptions {
   int64_t reference_plan_id = 0;
   bool centreline = false;  // Centreline reference; false and no plan: plan the track.
   bool classical = false;   // The classical controller, else the policy below.
+  // The NMPC tracker (planner/nmpc_controller.h) of `nmpc_plan` (the stored reference plan's;
+  // null: the track planned for tracking, PlanForTracking).
+  bool nmpc = false;
+  std::shared_ptr<const Plan> nmpc_plan;
   int64_t policy_run_id = 0;
   std::string policy_pt;  // The policy's checkpoint file.
   std::string method;     // Stored with each lap: "classical" or the policy's preset.
@@ -94,6 +98,9 @@ StatusOr<LapRecord> RecordedLap(const RecordedLapInput& input);
 
 // A stored plan as a tracking reference. NOT_FOUND when there is no such plan.
 StatusOr<std::shared_ptr<const Reference>> ReferenceFromStoredPlan(Store& store, int64_t plan_id);
+// A stored plan as the planner made it (nodes with their controls, the surface and slip-ratio
+// bounds from its summary), for an NMPC to track. NOT_FOUND when there is no such plan.
+StatusOr<std::shared_ptr<const Plan>> PlanFromStore(Store& store, int64_t plan_id);
 
 // A plan's nodes as stored: s_m, x_m, y_m, yaw_rad, speed_mps, sideslip_rad, yaw_rate_radps,
 // offset_m, heading_error_rad, steer_rad, slip_ratio, time_s.

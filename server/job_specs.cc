@@ -43,6 +43,7 @@ const std::map<std::string, std::string>& EvaluateFields() {
   static const auto* m =
       new std::map<std::string, std::string>{{"laps", "job.spec.evaluate.laps"},
                                              {"controller", "job.spec.evaluate.policy_run"},
+                                             {"centreline", "job.spec.evaluate.centreline"},
                                              {"reference_plan", "job.spec.evaluate.reference_plan"},
                                              {"surface", "job.spec.evaluate.surface"},
                                              {"track", "job.spec.evaluate.track"}};
@@ -165,6 +166,13 @@ StatusOr<PreparedJob> PrepareEvaluate(const pb::EvaluateJobSpec& spec, const Job
     }
     o.classical = true;
     o.method = "classical";
+  } else if (spec.controller_case() == pb::EvaluateJobSpec::kNmpc) {
+    if (!spec.nmpc()) {
+      return Status::InvalidArgument("nmpc must be true when given")
+          .WithField("job.spec.evaluate.nmpc");
+    }
+    o.nmpc = true;
+    o.method = "nmpc";
   } else if (spec.controller_case() == pb::EvaluateJobSpec::kPolicyRun) {
     const std::string field = "job.spec.evaluate.policy_run";
     StatusOr<int64_t> run_id = ParseId(spec.policy_run(), "runs", field);
@@ -189,7 +197,7 @@ StatusOr<PreparedJob> PrepareEvaluate(const pb::EvaluateJobSpec& spec, const Job
     preset = loc.preset;
     o.method = preset.empty() ? "policy" : preset;
   } else {
-    return Status::InvalidArgument("give policy_run (a train run) or classical = true")
+    return Status::InvalidArgument("give policy_run (a train run), classical = true or nmpc = true")
         .WithField("job.spec.evaluate.policy_run");
   }
   StatusOr<int64_t> plan_id =
@@ -200,11 +208,17 @@ StatusOr<PreparedJob> PrepareEvaluate(const pb::EvaluateJobSpec& spec, const Job
     if (!r.ok()) return r.status().WithField("job.spec.evaluate.reference_plan");
     o.reference = *r;
     o.reference_plan_id = *plan_id;
+    if (o.nmpc) {
+      StatusOr<std::shared_ptr<const Plan>> plan = PlanFromStore(*env.store, *plan_id);
+      if (!plan.ok()) return plan.status().WithField("job.spec.evaluate.reference_plan");
+      o.nmpc_plan = *plan;
+    }
   }
   o.centreline = spec.centreline();
   if (spec.has_laps()) o.laps = spec.laps();
   o.seed = spec.has_seed() ? spec.seed() : 1;
-  StatusOr<EnvConfig> env_config = EvaluationEnvConfig(preset, o.classical);
+  // The NMPC drives in the classical controller's env (full throttle range, no smoothing).
+  StatusOr<EnvConfig> env_config = EvaluationEnvConfig(preset, o.classical || o.nmpc);
   if (!env_config.ok()) return env_config.status();
   o.env = *env_config;
   // By default a policy drives on the surface it was trained on.
@@ -212,7 +226,8 @@ StatusOr<PreparedJob> PrepareEvaluate(const pb::EvaluateJobSpec& spec, const Job
   StatusOr<Surface> surface = SurfaceFrom(spec.surface(), "job.spec.evaluate.surface",
                                           fallback.ok() ? *fallback : Surface());
   if (!surface.ok()) return surface.status();
-  if (!o.classical && surface->name != policy_surface && !spec.allow_surface_mismatch()) {
+  if (!o.classical && !o.nmpc && surface->name != policy_surface &&
+      !spec.allow_surface_mismatch()) {
     return Status::InvalidArgument(spec.policy_run() + " was trained on " + policy_surface +
                                    ", not on " + surface->name +
                                    "; evaluate it there, or allow the mismatch "

@@ -18,6 +18,7 @@
 
 #include "base/angles.h"
 #include "base/json.h"
+#include "planner/nmpc_controller.h"
 #include "planner/planner.h"
 #include "server/commands.h"
 #include "server/signals.h"
@@ -48,11 +49,12 @@ constexpr const char* kTrainUsage =
     "--update-threads: threads one SAC update runs on (default 2; results are the same)\n"
     "exit codes: 0 done, 1 bad input or failure, 2 usage, 130 cancelled (checkpoint written)\n";
 constexpr const char* kEvaluateUsage =
-    "usage: driftlabd evaluate (--policy RUN_DIR|CKPT | --classical) --track <file|name>\n"
+    "usage: driftlabd evaluate (--policy RUN_DIR|CKPT | --classical | --nmpc) --track <file|name>\n"
     "       [--plan plan.csv | --centreline] [--preset P] [--laps K] [--seed S] [--json]\n"
     "       [--surface tarmac|gravel|snow] [--allow-surface-mismatch]\n"
     "the env is configured for the run's preset and surface (from its checkpoint, or --preset\n"
-    "and --surface); a plan or policy from another surface is refused unless allowed\n"
+    "and --surface); a plan or policy from another surface is refused unless allowed; --nmpc\n"
+    "plans the track and tracks that plan (docs/nmpc.md)\n"
     "exit codes: 0 done, 1 bad input, 2 usage\n";
 
 bool ParseInt(const std::string& s, long long lo, long long hi, long long* v) {
@@ -346,7 +348,7 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
 
 int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err) {
   std::string policy, track_name, plan_path, preset_name, surface_name;
-  bool classical = false, centreline = false, json = false, allow_mismatch = false;
+  bool classical = false, nmpc = false, centreline = false, json = false, allow_mismatch = false;
   int laps = 10;
   uint64_t seed = 1;
   long long v = 0;
@@ -361,6 +363,8 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out, 
       plan_path = args[++i];
     } else if (a == "--classical") {
       classical = true;
+    } else if (a == "--nmpc") {
+      nmpc = true;
     } else if (a == "--preset" && has) {
       preset_name = args[++i];
     } else if (a == "--centreline") {
@@ -391,8 +395,15 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out, 
       return 2;
     }
   }
-  if (track_name.empty() || (policy.empty() == !classical)) {
-    err << "driftlabd evaluate: --track and exactly one of --policy or --classical are required\n"
+  if (track_name.empty() || (!policy.empty()) + classical + nmpc != 1) {
+    err << "driftlabd evaluate: --track and exactly one of --policy, --classical or --nmpc are "
+           "required\n"
+        << kEvaluateUsage;
+    return 2;
+  }
+  if (nmpc && (centreline || !plan_path.empty())) {
+    err << "driftlabd evaluate: --nmpc tracks the track's plan, made here (give neither --plan "
+           "nor --centreline)\n"
         << kEvaluateUsage;
     return 2;
   }
@@ -403,7 +414,7 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out, 
   // The policy's checkpoint: a run directory, its checkpoint directory, or the .pt file; the env
   // is configured for the run's preset and surface unless --preset and --surface say otherwise.
   std::string trained_on;
-  if (!classical) {
+  if (!policy.empty()) {
     const PolicyLocation loc = LocatePolicy(policy);
     policy = loc.checkpoint_pt;
     if (preset_name.empty()) preset_name = loc.preset;
@@ -421,7 +432,18 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out, 
   if (!loaded.ok()) return fail(loaded.status());
   auto track = std::make_shared<Track>(std::move(loaded).value());
   std::shared_ptr<const Reference> ref;
-  if (!plan_path.empty()) {
+  std::optional<Plan> nmpc_plan;
+  if (nmpc) {
+    const NoteFn note = [&err, json](const std::string& m) {
+      if (!json) err << m << "\n";
+    };
+    StatusOr<Plan> p = PlanForTracking(*track, surface, note);
+    if (!p.ok()) return fail(p.status());
+    nmpc_plan = std::move(p).value();
+    StatusOr<std::shared_ptr<const Reference>> r = ReferenceFromPlan(*nmpc_plan);
+    if (!r.ok()) return fail(r.status());
+    ref = *r;
+  } else if (!plan_path.empty()) {
     StatusOr<Reference> r = Reference::LoadPlanCsv(plan_path);
     if (!r.ok()) return fail(r.status());
     ref = std::make_shared<Reference>(std::move(r).value());
@@ -437,36 +459,56 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out, 
     if (!r.ok()) return fail(r.status());
     ref = *r;
   }
-  StatusOr<EnvConfig> env_config = EvaluationEnvConfig(preset_name, classical);
+  StatusOr<EnvConfig> env_config = EvaluationEnvConfig(preset_name, classical || nmpc);
   if (!env_config.ok()) return fail(env_config.status());
   env_config->plant.vehicle.surface = surface;
   env_config->allow_surface_mismatch = allow_mismatch;
   StatusOr<std::unique_ptr<DriftEnv>> env = DriftEnv::Create(track, ref, *env_config);
   if (!env.ok()) return fail(env.status());
-  std::optional<ClassicalControllerConfig> classical_config;
+  // The classical controller at the speed scale its search chooses (the same choice as the
+  // evaluate job's), or the policy.
+  std::unique_ptr<Controller> controller;
+  std::optional<ClassicalControllerChoice> choice;
   if (classical) {
-    std::string note;
-    StatusOr<ClassicalControllerConfig> c = ChooseClassicalController(**env, seed, nullptr, &note);
+    StatusOr<ClassicalControllerChoice> c = ChooseClassicalController(**env, seed);
     if (!c.ok()) return fail(c.status());
-    classical_config = *c;
+    choice = std::move(c).value();
     if (!json) {
-      err << (note.empty() ? "classical controller at " + FormatNumber(c->speed_scale) +
-                                 " x the reference speed (the largest of 1, 0.9, ..., 0.5 that "
-                                 "completes a lap)"
-                           : "note: " + note)
+      err << (choice->note.empty()
+                  ? "classical controller at " + FormatNumber(choice->config.speed_scale) +
+                        " x the reference speed (the largest that completes a lap at seed " +
+                        std::to_string(seed) + ", " + std::to_string(choice->search.trials.size()) +
+                        " trial laps)"
+                  : "note: " + choice->note)
           << "\n";
     }
+    controller = std::make_unique<ClassicalController>(choice->config);
+  } else if (nmpc) {
+    StatusOr<std::unique_ptr<NmpcController>> n = NmpcController::Create(*nmpc_plan, **env);
+    if (!n.ok()) return fail(n.status());
+    controller = std::move(n).value();
+  } else {
+    StatusOr<std::unique_ptr<Controller>> p = LoadPolicyController(policy, **env, policy);
+    if (!p.ok()) return fail(p.status());
+    controller = std::move(p).value();
   }
   StatusOr<std::vector<LapTrace>> laps_run =
-      RunEvaluationLaps(**env, classical ? "" : policy, laps, seed, nullptr, classical_config);
+      RunEvaluationLaps(**env, *controller, laps, seed, nullptr);
   if (!laps_run.ok()) return fail(laps_run.status());
   const std::vector<LapTrace>& traces = *laps_run;
   const EvaluationSummary s = SummariseLaps(traces);
   if (json) {
     out << std::setprecision(8) << "{\"track\":" << JsonString(track->name())
-        << ",\"surface\":" << JsonString(surface.name)
-        << ",\"controller\":" << JsonString(classical ? "classical" : policy);
-    if (classical_config) out << ",\"classical_speed_scale\":" << classical_config->speed_scale;
+        << ",\"surface\":" << JsonString(surface.name) << ",\"controller\":"
+        << JsonString(classical ? "classical"
+                      : nmpc    ? "nmpc"
+                                : policy);
+    if (choice) {
+      out << ",\"classical_speed_scale\":" << choice->config.speed_scale
+          << ",\"classical_trial_laps\":" << choice->search.trials.size()
+          << ",\"classical_scale_completed\":" << (choice->completed ? "true" : "false");
+    }
+    out << ",\"reference_lap_time_s\":" << ref->total_time_s();
     out << ",\"laps\":" << s.laps << ",\"completed\":" << s.completed
         << ",\"completion_rate\":" << s.completion_rate
         << ",\"lap_time_min_s\":" << s.lap_time_min_s << ",\"lap_time_avg_s\":" << s.lap_time_avg_s

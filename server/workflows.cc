@@ -47,6 +47,13 @@ StatusOr<std::shared_ptr<const Reference>> ReferenceFromNodes(
 StatusOr<std::shared_ptr<const Reference>> PlanReference(const Track& track, const Surface& surface,
                                                          const NoteFn& note,
                                                          const std::atomic<bool>* cancel) {
+  StatusOr<Plan> plan = PlanForTracking(track, surface, note, cancel);
+  if (!plan.ok()) return plan.status();
+  return ReferenceFromPlan(*plan);
+}
+
+StatusOr<Plan> PlanForTracking(const Track& track, const Surface& surface, const NoteFn& note,
+                               const std::atomic<bool>* cancel) {
   PlannerOptions o;
   o.vehicle.surface = surface;
   o.ds_m = 2.0;
@@ -69,7 +76,7 @@ StatusOr<std::shared_ptr<const Reference>> PlanReference(const Track& track, con
       note(os.str());
     }
   }
-  return ReferenceFromPlan(*plan);
+  return plan;
 }
 
 StatusOr<TrainingTask> MakeTask(std::shared_ptr<const Track> track, bool use_plan,

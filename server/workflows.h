@@ -24,6 +24,10 @@ using NoteFn = std::function<void(const std::string&)>;
 // A plan's raceline as a tracking reference, on the plan's surface.
 StatusOr<std::shared_ptr<const Reference>> ReferenceFromPlan(const Plan& plan);
 
+// The plan PlanReference makes a reference of (an NMPC tracks the plan itself).
+StatusOr<Plan> PlanForTracking(const Track& track, const Surface& surface, const NoteFn& note,
+                               const std::atomic<bool>* cancel = nullptr);
+
 // Plans `track` on `surface` for use as a reference: a 2 m grid with 0.5 m corner clearance so
 // that a tracking controller has room (the planner's 5 cm default is for the lap-time bound;
 // docs/trainer.md). A plan that stopped short of the tolerances is accepted when its defects

@@ -42,3 +42,8 @@ driftlab_add_test(NAME surface_laps_test SOURCES surface_laps_test.cc
 add_test(NAME slurm_cluster_test
          COMMAND bash "${CMAKE_CURRENT_SOURCE_DIR}/slurm_cluster_test.sh" "${CMAKE_BINARY_DIR}/bin")
 set_tests_properties(slurm_cluster_test PROPERTIES TIMEOUT 420 SKIP_RETURN_CODE 77 RUN_SERIAL TRUE)
+# The classical controller finishes every shipped track on every surface (issue 16): the full
+# matrix, two threads, about a minute and a half on two cores.
+driftlab_add_test(NAME classical_floor_test SOURCES classical_floor_test.cc
+                  LIBS driftlab_workflows driftlab_trainer)
+driftlab_prefer_system_blas(classical_floor_test)

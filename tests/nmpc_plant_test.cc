@@ -72,7 +72,8 @@ LapResult DriveLap(const std::string& track_name, const std::string& surface_nam
   }
   out.end = r.end_reason;
   out.lap_time_s = r.info.lap_time_s;
-  std::vector<double> times = (*c)->solve_times_s();
+  // The solving thread's CPU time: a busy test machine inflates the wall clock, not this.
+  std::vector<double> times = (*c)->solve_cpu_times_s();
   std::sort(times.begin(), times.end());
   if (!times.empty()) {
     out.solve_median_s = times[times.size() / 2];
@@ -81,7 +82,7 @@ LapResult DriveLap(const std::string& track_name, const std::string& surface_nam
   }
   std::printf(
       "%s on %s: %s at %.1f m, lap %.2f s, plan %.2f s (%.3fx); solve median %.1f ms, "
-      "p99 %.1f ms, max %.1f ms\n",
+      "p99 %.1f ms, max %.1f ms (CPU)\n",
       track_name.c_str(), surface_name.c_str(), EndReasonName(out.end), out.progress_m,
       out.lap_time_s, out.plan_lap_time_s, out.lap_time_s / out.plan_lap_time_s,
       1e3 * out.solve_median_s, 1e3 * out.solve_p99_s, 1e3 * out.solve_max_s);

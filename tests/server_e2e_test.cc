@@ -1734,6 +1734,43 @@ TEST_F(ServerTest, SeedZeroIsHonouredAndZeroEpisodesTrainsNone) {
   EXPECT_EQ(edone.evaluate_result().laps_size(), 1);
 }
 
+// The NMPC as an evaluate job (docs/nmpc.md): it tracks a stored plan's states and controls, its
+// laps are stored as method "nmpc", and a centreline reference is refused (it needs a plan).
+TEST_F(ServerTest, AnNmpcEvaluateJobTracksAStoredPlan) {
+  StartServer();
+  // Planned as the server plans a tracking reference: 0.5 m corner clearance (the 5 cm default
+  // of a lap-time plan leaves the plant's model gap no room).
+  pb::CreateJobRequest plan = PlanJob("tracks/hairpin-1", 2.0);
+  plan.mutable_job()->mutable_spec()->mutable_plan()->set_boundary_margin_m(0.5);
+  const pb::Job planned = RunToEnd(*stubs_, plan);
+  ASSERT_EQ(planned.state(), pb::JOB_STATE_SUCCEEDED) << planned.error().message();
+  pb::CreateJobRequest ev;
+  pb::EvaluateJobSpec* e = ev.mutable_job()->mutable_spec()->mutable_evaluate();
+  e->set_nmpc(true);
+  e->mutable_track()->set_track("tracks/hairpin-1");
+  e->set_reference_plan(planned.plan_result().plan());
+  e->set_laps(1);
+  const pb::Job done = RunToEnd(*stubs_, ev);
+  ASSERT_EQ(done.state(), pb::JOB_STATE_SUCCEEDED) << done.error().message();
+  ASSERT_EQ(done.evaluate_result().laps_size(), 1);
+  EXPECT_EQ(done.evaluate_result().statistics().completed_laps(), 1);
+  pb::GetLapRequest g;
+  g.set_name(done.evaluate_result().laps(0));
+  pb::Lap lap;
+  ASSERT_TRUE(Call(*stubs_->laps, &LapStub::GetLap, g, &lap).ok());
+  EXPECT_EQ(lap.method(), "nmpc");
+  EXPECT_TRUE(lap.completed()) << lap.end_reason();
+  // Within 10 % of the plan it tracked (a lap of the plant, not of the planning model).
+  EXPECT_LT(lap.lap_time_s(), 1.10 * planned.plan_result().lap_time_s());
+  EXPECT_EQ(GetRun(*stubs_, done.run()).params().at("controller"), "nmpc");
+  pb::CreateJobRequest bad = ev;
+  bad.mutable_job()->mutable_spec()->mutable_evaluate()->clear_reference_plan();
+  bad.mutable_job()->mutable_spec()->mutable_evaluate()->set_centreline(true);
+  pb::Job out;
+  ExpectBadField(Call(*stubs_->jobs, &JobStub::CreateJob, bad, &out),
+                 "job.spec.evaluate.centreline", "nmpc with a centreline");
+}
+
 // Page tokens continue where the page ended (not at an offset) and are bound to their filter.
 TEST_F(ServerTest, PageTokensAreStableUnderInsertsAndBoundToTheirFilter) {
   StartServer();

@@ -39,16 +39,16 @@ TEST(SurfaceLapsTest, ClassicalControllerLapsSenatoOnGravelWithTheGravelPlan) {
   EnvConfig config = EvaluationEnvConfig("", /*classical=*/true).value();
   config.plant.vehicle.surface = gravel;
   auto env = DriftEnv::Create(track, ref, config).value();
-  std::string note;
-  const ClassicalControllerConfig c = ChooseClassicalController(*env, 1, nullptr, &note).value();
-  EXPECT_TRUE(note.empty()) << note;  // A scale that finishes was found.
+  const ClassicalControllerChoice choice = ChooseClassicalController(*env, 1).value();
+  EXPECT_TRUE(choice.completed) << choice.note;  // A scale that finishes was found.
+  const ClassicalControllerConfig& c = choice.config;
   const std::vector<LapTrace> laps = RunEvaluationLaps(*env, "", 1, 1, nullptr, c).value();
   ASSERT_EQ(laps[0].end_reason, EndReason::kGoal);
   // The plant (drag, load transfer, a driven wheel) is slower than the planning model's optimum,
   // and a tracking floor is slower still; but not absurdly so.
   EXPECT_GT(laps[0].lap_time_s, plan.lap_time_s);
   EXPECT_LT(laps[0].lap_time_s, 2.0 * plan.lap_time_s);
-  std::printf("classical on senato gravel: speed scale %.1f, lap %.2f s (plan %.2f s)\n",
+  std::printf("classical on senato gravel: speed scale %.2f, lap %.2f s (plan %.2f s)\n",
               c.speed_scale, laps[0].lap_time_s, plan.lap_time_s);
 }
 

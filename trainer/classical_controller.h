@@ -6,8 +6,11 @@
 #define DRIFTLAB_TRAINER_CLASSICAL_CONTROLLER_H_
 
 #include <limits>
+#include <string>
+#include <vector>
 
 #include "base/status.h"
+#include "sim/controller.h"
 #include "sim/env.h"
 #include "sim/surface.h"
 
@@ -21,23 +24,37 @@ struct ClassicalControllerConfig {
   double speed_preview_s = 1.2;      // The target is the slowest reference speed this far ahead.
   double speed_gain = 0.25;          // Throttle per m/s of speed error.
   double slip_limit_rad = 0.12;      // Throttle fades out as |beta| grows to this (tarmac).
+  // The pursued point keeps half the car's width plus this from either track edge where the
+  // track is wide enough (else it takes the middle): a centreline near one edge (senato at
+  // 220 m has 1.0 m of free width on the left) is tracked with room to spare.
+  double edge_clearance_m = 0.35;
+  // Engine braking (the plant's pedal map) is held to this fraction of the rear axle's grip,
+  // mu * static rear load: lifting off at speed on a loose surface otherwise locks the driven
+  // axle and spins the car (snow, nelson_ledges at 22 m/s).
+  double engine_brake_grip_fraction = 0.5;
   Status IsValid() const;
   // The defaults with the traction limit scaled by the surface's peak slip against tarmac's: a
   // loose surface's tyre works at larger slip angles (gravel 0.40 rad, snow 0.21 rad).
   static ClassicalControllerConfig ForSurface(const Surface& surface);
 };
 
-class ClassicalController {
+class ClassicalController final : public Controller {
  public:
+  // `config` must be valid (a programmer error otherwise).
   explicit ClassicalController(const ClassicalControllerConfig& config = {});
-  // Resets the reference hint; call at every episode start.
-  void Reset();
-  // The action for the env's current state, inside its action spec.
-  void Act(const DriftEnv& env, double* action);
+  const ClassicalControllerConfig& config() const { return c_; }
+  // "classical".
+  std::string name() const override;
+  // Resets the reference hint; RunEvaluationLaps calls it at every episode start.
+  void Reset(const DriftEnv& env) override;
+  // The action for the env's current state (read from the plant, not from `observation`),
+  // inside its action spec. Always OK.
+  Status Act(const DriftEnv& env, const std::vector<double>& observation, double* action) override;
 
  private:
   ClassicalControllerConfig c_;
   double sigma_hint_ = std::numeric_limits<double>::quiet_NaN();
+  double target_hint_ = std::numeric_limits<double>::quiet_NaN();  // On the track centreline.
 };
 
 }  // namespace driftlab

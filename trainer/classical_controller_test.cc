@@ -24,12 +24,14 @@ LapTrace Drive(const std::string& track_name, const SpeedProfileOptions& profile
   LapTrace lap;
   StepInfo first;
   env->Reset(0, &obs, &first);
+  ctl.Reset(*env);
   lap.steps.push_back(first);
   StepResult r;
   while (!env->episode_done()) {
     double a[2];
-    ctl.Act(*env, a);
+    EXPECT_TRUE(ctl.Act(*env, obs, a).ok());
     EXPECT_TRUE(env->Step(a, 2, &r).ok());
+    obs = r.observation;
     lap.steps.push_back(r.info);
   }
   lap.end_reason = r.end_reason;
@@ -62,10 +64,12 @@ TEST(ClassicalControllerTest, ActionsStayInTheSpecAndConfigIsChecked) {
   ClassicalController ctl;
   std::vector<double> obs;
   env->Reset(0, &obs);
+  ctl.Reset(*env);
+  EXPECT_EQ(ctl.name(), "classical");
   StepResult r;
   for (int k = 0; k < 200 && !env->episode_done(); ++k) {
     double a[2];
-    ctl.Act(*env, a);
+    ASSERT_TRUE(ctl.Act(*env, obs, a).ok());
     EXPECT_GE(a[1], 0.6);  // Clamped into [0.6, 1].
     ASSERT_TRUE(env->Step(a, 2, &r).ok());
   }

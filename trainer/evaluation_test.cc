@@ -3,6 +3,8 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <cstdio>
+#include <functional>
 #include <memory>
 
 #include "base/angles.h"
@@ -95,6 +97,130 @@ TEST(RunEvaluationLapsTest, ClassicalLapsAreDeterministicAndCancellable) {
   std::atomic<bool> cancel{true};
   EXPECT_EQ(RunEvaluationLaps(*env, "", 1, 5, &cancel).status().code(), StatusCode::kCancelled);
   EXPECT_FALSE(RunEvaluationLaps(*env, "/nonexistent/checkpoint.pt", 1, 5).ok());
+}
+
+// A fake trial: completes at and below `limit` (on the 0.01 grid), and records each call.
+std::function<StatusOr<bool>(double)> CompletesUpTo(double limit, std::vector<double>* calls) {
+  return [limit, calls](double scale) -> StatusOr<bool> {
+    calls->push_back(scale);
+    return scale <= limit + 1e-9;
+  };
+}
+
+TEST(SearchSpeedScaleTest, FindsTheLargestCompletingScaleBelowAFailingOne) {
+  std::vector<double> calls;
+  const SpeedScaleSearchSummary s = SearchSpeedScale(CompletesUpTo(0.63, &calls)).value();
+  EXPECT_TRUE(s.completed);
+  EXPECT_NEAR(s.speed_scale, 0.63, 1e-12);
+  // Tenths down to the first that completes (0.6), then bisection in (0.6, 0.7) to 0.01.
+  const std::vector<double> expected = {1.0, 0.9, 0.8, 0.7, 0.6, 0.65, 0.62, 0.63, 0.64};
+  ASSERT_EQ(calls.size(), expected.size());
+  for (size_t i = 0; i < calls.size(); ++i) EXPECT_NEAR(calls[i], expected[i], 1e-12) << i;
+  ASSERT_EQ(s.trials.size(), calls.size());
+  EXPECT_FALSE(s.trials[0].completed);
+  EXPECT_TRUE(s.trials[4].completed);
+}
+
+TEST(SearchSpeedScaleTest, OneTrialWhenTheReferenceSpeedCompletes) {
+  std::vector<double> calls;
+  const SpeedScaleSearchSummary s = SearchSpeedScale(CompletesUpTo(1.0, &calls)).value();
+  EXPECT_TRUE(s.completed);
+  EXPECT_EQ(s.speed_scale, 1.0);
+  EXPECT_EQ(calls.size(), 1u);
+}
+
+TEST(SearchSpeedScaleTest, StopsAtTheMinimumAndReportsNoCompletion) {
+  std::vector<double> calls;
+  SpeedScaleSearchOptions o;
+  o.min_scale = 0.45;  // Off the coarse grid: the last coarse step is shorter.
+  const SpeedScaleSearchSummary s = SearchSpeedScale(CompletesUpTo(0.1, &calls), o).value();
+  EXPECT_FALSE(s.completed);
+  EXPECT_EQ(s.speed_scale, 0.0);
+  ASSERT_EQ(calls.size(), 7u);  // 1.0, 0.9, ..., 0.5, 0.45.
+  EXPECT_NEAR(calls.back(), 0.45, 1e-12);
+  // Completing only at the minimum: bisection from there.
+  calls.clear();
+  EXPECT_NEAR(SearchSpeedScale(CompletesUpTo(0.47, &calls), o).value().speed_scale, 0.47, 1e-12);
+}
+
+TEST(SearchSpeedScaleTest, TrialErrorsAndBadOptionsAreReported) {
+  auto fails = [](double) -> StatusOr<bool> { return Status::Cancelled("stop"); };
+  EXPECT_EQ(SearchSpeedScale(fails).status().code(), StatusCode::kCancelled);
+  SpeedScaleSearchOptions o;
+  o.resolution = 0.0;
+  EXPECT_NE(o.IsValid().message().find("resolution"), std::string::npos);
+  o = {};
+  o.min_scale = 1.5;
+  EXPECT_NE(o.IsValid().message().find("max_scale"), std::string::npos);
+  EXPECT_TRUE(SpeedScaleSearchOptions().IsValid().ok());
+}
+
+TEST(ChooseClassicalControllerTest, ChoosesTheLargestScaleThatLapsWhenTheReferenceIsTooFast) {
+  // A reference at twice the plant's friction: the controller cannot hold its speed through
+  // the hairpin, so the search must come down; the scale 0.01 above the choice fails.
+  auto track = std::make_shared<Track>(LoadBuiltinTrack("hairpin-5").value());
+  SpeedProfileOptions profile;
+  profile.mu = 1.2;
+  profile.max_decel_mps2 = 1.0;  // As the conservative profile brakes (server/workflows.cc).
+  auto ref = std::make_shared<Reference>(Reference::Centreline(*track, profile).value());
+  const EnvConfig config = EvaluationEnvConfig("", /*classical=*/true).value();
+  auto env = DriftEnv::Create(track, ref, config).value();
+  const ClassicalControllerChoice choice = ChooseClassicalController(*env, 1).value();
+  ASSERT_TRUE(choice.completed) << choice.note;
+  EXPECT_TRUE(choice.note.empty());
+  const double scale = choice.config.speed_scale;
+  EXPECT_LT(scale, 1.0);
+  EXPECT_GE(scale, 0.4);
+  EXPECT_FALSE(choice.search.trials.front().completed);  // 1.0 failed.
+  ASSERT_EQ(choice.lap.end_reason, EndReason::kGoal);
+  // Independent re-runs: the choice laps (the same lap as its trial), 0.01 more does not.
+  auto lap_at = [&](double s) {
+    ClassicalControllerConfig c = choice.config;
+    c.speed_scale = s;
+    ClassicalController controller(c);
+    return RunEvaluationLaps(*env, controller, 1, 1).value().front();
+  };
+  const LapTrace again = lap_at(scale);
+  EXPECT_EQ(again.end_reason, EndReason::kGoal);
+  EXPECT_EQ(again.steps.size(), choice.lap.steps.size());
+  EXPECT_EQ(again.lap_time_s, choice.lap.lap_time_s);
+  EXPECT_NE(lap_at(scale + 0.01).end_reason, EndReason::kGoal);
+  std::printf("hairpin-5 at 2x friction: scale %.2f after %zu trials, lap %.2f s\n", scale,
+              choice.search.trials.size(), choice.lap.lap_time_s);
+}
+
+// A controller that fails on its third step: the evaluation stops with its status.
+class FailingController final : public Controller {
+ public:
+  std::string name() const override { return "failing"; }
+  void Reset(const DriftEnv&) override { steps_ = 0; }
+  Status Act(const DriftEnv& env, const std::vector<double>& observation, double* action) override {
+    EXPECT_EQ(observation.size(), static_cast<size_t>(env.observation_spec().size()));
+    if (++steps_ == 3) return Status::Internal("solver failed");
+    action[0] = 0.0;
+    action[1] = env.action_spec().low[1];
+    return Status::Ok();
+  }
+
+ private:
+  int steps_ = 0;
+};
+
+TEST(RunEvaluationLapsTest, AnyControllerDrivesAndItsFailureEndsTheEvaluation) {
+  auto track = std::make_shared<Track>(LoadBuiltinTrack("straight:length=100").value());
+  auto ref = std::make_shared<Reference>(Reference::Centreline(*track, {}).value());
+  auto env = DriftEnv::Create(track, ref, EvaluationEnvConfig("", true).value()).value();
+  FailingController failing;
+  const StatusOr<std::vector<LapTrace>> laps = RunEvaluationLaps(*env, failing, 1, 5);
+  EXPECT_EQ(laps.status().code(), StatusCode::kInternal);
+  EXPECT_EQ(laps.status().message(), "solver failed");
+  // The classical controller through the interface laps as through the old signature.
+  ClassicalController classical(ClassicalControllerConfig::ForSurface(Surface()));
+  const LapTrace a = RunEvaluationLaps(*env, classical, 1, 5).value().front();
+  const LapTrace b = RunEvaluationLaps(*env, "", 1, 5).value().front();
+  EXPECT_EQ(a.end_reason, EndReason::kGoal);
+  EXPECT_EQ(a.steps.size(), b.steps.size());
+  EXPECT_EQ(a.steps.back().x_m, b.steps.back().x_m);
 }
 
 }  // namespace

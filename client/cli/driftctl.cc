@@ -64,7 +64,7 @@ constexpr const char* kUsage =
                                        latest checkpoint, in that run, with its own preset,
                                        track, plan, seed, surface and stages; --episodes is
                                        the new total (default: the run's)
-  evaluate (--run RUN | --classical) --track T [--csv FILE] [--surface S] [--laps K]
+  evaluate (--run RUN | --classical | --nmpc) --track T [--csv FILE] [--surface S] [--laps K]
            [--seed S] [--plan-id PLAN | --centreline] [--allow-surface-mismatch]
            [resources] [--experiment E] [--request-id ID] [--detach]
   resources: [--cpus N] [--memory-mib N] [--time-limit T]
@@ -900,14 +900,16 @@ class Cli {
   }
 
   int Evaluate(const std::vector<std::string>& rest) {
-    Args a(rest, {"detach", "classical", "centreline", "allow-surface-mismatch"});
+    Args a(rest, {"detach", "classical", "nmpc", "centreline", "allow-surface-mismatch"});
     pb::CreateJobRequest r;
     pb::EvaluateJobSpec* e = r.mutable_job()->mutable_spec()->mutable_evaluate();
-    if (a.has("classical") == a.has("run")) {
-      throw Usage{"give exactly one of --run RUN or --classical"};
+    if (a.has("classical") + a.has("run") + a.has("nmpc") != 1) {
+      throw Usage{"give exactly one of --run RUN, --classical or --nmpc"};
     }
     if (a.on("classical")) {
       e->set_classical(true);
+    } else if (a.on("nmpc")) {
+      e->set_nmpc(true);
     } else {
       e->set_policy_run(Name("runs", a.str("run")));
     }
