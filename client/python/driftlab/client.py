@@ -645,9 +645,12 @@ class Client:
                         allow_surface_mismatch: bool = False,
                         resources: Optional[ResourcesLike] = None, *, cpus: Optional[int] = None,
                         memory_mib: Optional[int] = None,
-                        time_limit_s: Optional[Union[int, datetime.timedelta]] = None) -> Job:
+                        time_limit_s: Optional[Union[int, datetime.timedelta]] = None,
+                        nmpc: bool = False) -> Job:
         """Queues laps of `track` driven by a train run's policy (policy_run: "runs/5", 5, or
-        the train Job) or by the classical controller (classical=True). surface: the plant's,
+        the train Job), by the classical controller (classical=True), or by the NMPC tracker of
+        reference_plan (nmpc=True; without a plan the job plans the track; docs/nmpc.md).
+        Exactly one controller. surface: the plant's,
         default the policy run's (tarmac for the classical controller); a reference plan, or a
         policy trained, on another surface is refused unless allow_surface_mismatch.
         resources, cpus, memory_mib, time_limit_s: as for submit_plan."""
@@ -656,8 +659,12 @@ class Client:
                                   centreline=centreline,
                                   surface=resource_name("surfaces", surface),
                                   allow_surface_mismatch=allow_surface_mismatch)
+        if sum([classical, nmpc, policy_run is not None]) != 1:
+            raise ValueError("give exactly one controller: policy_run, classical=True or nmpc=True")
         if classical:
             spec.classical = True
+        elif nmpc:
+            spec.nmpc = True
         elif policy_run is not None:
             spec.policy_run = resource_name("runs", policy_run)
         _set_optional(spec, laps=laps, seed=seed)

@@ -148,6 +148,16 @@ def test_resources_reach_the_server_and_local_jobs_say_where_they_run(client, se
     assert e.value.fields == ["job.spec.resources.memory_mib"]
 
 
+def test_nmpc_evaluate_job(client):
+    # The job plans the straight for tracking, then the NMPC drives it (docs/nmpc.md).
+    job = client.wait(client.submit_evaluate("straight", nmpc=True, laps=1), timeout_s=120)
+    assert job.state == "succeeded", job
+    lap = client.get_lap(job.evaluate_result.laps[0])
+    assert lap.method == "nmpc" and lap.completed
+    with pytest.raises(ValueError):
+        client.submit_evaluate("straight", nmpc=True, classical=True)
+
+
 def test_idempotent_submit_and_listing(client):
     a = client.submit_plan(track="straight", ds_m=2.0, request_id="py-straight", experiment="py")
     b = client.submit_plan(track="straight", ds_m=2.0, request_id="py-straight", experiment="py")
