@@ -422,6 +422,14 @@ void ToProto(const TraceTable& t, pb::Trace* out) {
   out->mutable_values()->Add(t.values.begin(), t.values.end());
 }
 
+TraceTable FromProto(const pb::Trace& t) {
+  TraceTable out;
+  out.columns.assign(t.columns().begin(), t.columns().end());
+  out.rows = t.rows();
+  out.values.assign(t.values().begin(), t.values().end());
+  return out;
+}
+
 namespace {
 double Stat(const TraceTable& t, const char* column) {
   const std::vector<double> v = t.Column(column);
@@ -530,16 +538,7 @@ void ToProto(const RunRecord& r, pb::Run* out) {
   for (const auto& [k, v] : r.latest_metrics) (*out->mutable_latest_metrics())[k] = v;
 }
 
-void ToProto(const LapRecord& l, pb::Lap* out) {
-  out->set_name(ResourceName("laps", l.id));
-  if (l.run_id != 0) out->set_run(ResourceName("runs", l.run_id));
-  out->set_track(l.track);
-  out->set_method(l.method);
-  out->set_surface("surfaces/" + l.surface);
-  out->set_completed(l.completed);
-  out->set_end_reason(EndReasonFromName(l.end_reason));
-  out->set_lap_time_s(l.lap_time_s);
-  pb::LapStatistics* s = out->mutable_statistics();
+void ToProto(const LapRecord& l, pb::LapStatistics* s) {
   s->set_laps(1);
   s->set_completed_laps(l.completed ? 1 : 0);
   s->set_completion_rate(l.completed ? 1.0 : 0.0);
@@ -553,6 +552,18 @@ void ToProto(const LapRecord& l, pb::Lap* out) {
   s->set_yaw_error_avg_deg(l.yaw_error_avg_deg);
   s->set_offset_max_m(l.offset_max_m);
   s->set_offset_avg_m(l.offset_avg_m);
+}
+
+void ToProto(const LapRecord& l, pb::Lap* out) {
+  out->set_name(ResourceName("laps", l.id));
+  if (l.run_id != 0) out->set_run(ResourceName("runs", l.run_id));
+  out->set_track(l.track);
+  out->set_method(l.method);
+  out->set_surface("surfaces/" + l.surface);
+  out->set_completed(l.completed);
+  out->set_end_reason(EndReasonFromName(l.end_reason));
+  out->set_lap_time_s(l.lap_time_s);
+  ToProto(l, out->mutable_statistics());
   SetTimestamp(l.created_unix_s, out->mutable_create_time());
   if (!l.trace.empty()) ToProto(l.trace, out->mutable_trace());
 }

@@ -110,6 +110,9 @@ pb::EndReason ToProto(EndReason r);
 // unknown number).
 bool FromProto(pb::EndReason r, EndReason* out);
 void ToProto(const TraceTable& t, pb::Trace* out);
+TraceTable FromProto(const pb::Trace& t);
+// One lap's statistics (laps = 1).
+void ToProto(const LapRecord& l, pb::LapStatistics* out);
 // Without the spec (the service adds it where the API returns it).
 void ToProto(const JobRecord& j, pb::Job* out);
 void ToProto(const RunRecord& r, pb::Run* out);

@@ -129,9 +129,7 @@ class LapServiceImpl final : public pb::LapService::CallbackService {
           .WithField("lap.end_reason");
     }
     in.lap_time_s = lap.lap_time_s();
-    in.trace.columns.assign(lap.trace().columns().begin(), lap.trace().columns().end());
-    in.trace.rows = lap.trace().rows();
-    in.trace.values.assign(lap.trace().values().begin(), lap.trace().values().end());
+    in.trace = FromProto(lap.trace());
     StatusOr<LapRecord> rec = RecordedLap(in);
     if (!rec.ok()) return rec.status();
     StatusOr<int64_t> id = env_->store->PutLap(*rec);

@@ -1,21 +1,8 @@
 #include "server/worker_wire.h"
 
+#include "server/api.h"
+
 namespace driftlab {
-
-void ToWire(const TraceTable& t, pb::Trace* out) {
-  out->Clear();
-  for (const std::string& c : t.columns) out->add_columns(c);
-  out->set_rows(t.rows);
-  out->mutable_values()->Add(t.values.begin(), t.values.end());
-}
-
-TraceTable FromWire(const pb::Trace& t) {
-  TraceTable out;
-  out.columns.assign(t.columns().begin(), t.columns().end());
-  out.rows = t.rows();
-  out.values.assign(t.values().begin(), t.values().end());
-  return out;
-}
 
 void ToWire(const PlanRecord& p, pb::WorkerPlan* out) {
   out->set_id(p.id);
@@ -25,7 +12,7 @@ void ToWire(const PlanRecord& p, pb::WorkerPlan* out) {
   out->set_lap_time_s(p.lap_time_s);
   out->set_converged(p.converged);
   out->set_summary_json(p.summary_json);
-  ToWire(p.nodes, out->mutable_nodes());
+  ToProto(p.nodes, out->mutable_nodes());
   out->set_surface(p.surface);
 }
 
@@ -38,7 +25,7 @@ PlanRecord FromWire(const pb::WorkerPlan& p) {
   out.lap_time_s = p.lap_time_s();
   out.converged = p.converged();
   out.summary_json = p.summary_json();
-  out.nodes = FromWire(p.nodes());
+  out.nodes = FromProto(p.nodes());
   out.surface = p.surface();
   return out;
 }
@@ -50,15 +37,8 @@ void ToWire(const LapRecord& l, pb::WorkerLap* out) {
   out->set_completed(l.completed);
   out->set_end_reason(l.end_reason);
   out->set_lap_time_s(l.lap_time_s);
-  pb::LapStatistics* s = out->mutable_statistics();
-  s->set_sideslip_max_deg(l.sideslip_max_deg);
-  s->set_speed_max_mps(l.speed_max_mps);
-  s->set_speed_avg_mps(l.speed_avg_mps);
-  s->set_yaw_error_max_deg(l.yaw_error_max_deg);
-  s->set_yaw_error_avg_deg(l.yaw_error_avg_deg);
-  s->set_offset_max_m(l.offset_max_m);
-  s->set_offset_avg_m(l.offset_avg_m);
-  ToWire(l.trace, out->mutable_trace());
+  ToProto(l, out->mutable_statistics());
+  ToProto(l.trace, out->mutable_trace());
   out->set_surface(l.surface);
 }
 
@@ -78,7 +58,7 @@ LapRecord FromWire(const pb::WorkerLap& l) {
   out.yaw_error_avg_deg = s.yaw_error_avg_deg();
   out.offset_max_m = s.offset_max_m();
   out.offset_avg_m = s.offset_avg_m();
-  out.trace = FromWire(l.trace());
+  out.trace = FromProto(l.trace());
   out.surface = l.surface();
   return out;
 }
@@ -95,7 +75,7 @@ void ResultToWire(const JobRecord& j, pb::WorkerResult* out) {
   out->set_first_lap_time_s(j.first_lap_time_s);
   out->set_first_lap_episode(j.first_lap_episode);
   out->set_best_lap_time_s(j.best_lap_time_s);
-  ToWire(j.statistics, out->mutable_statistics());
+  ToProto(j.statistics, out->mutable_statistics());
 }
 
 void ApplyResult(const pb::WorkerResult& r, JobRecord* j) {
@@ -110,7 +90,7 @@ void ApplyResult(const pb::WorkerResult& r, JobRecord* j) {
   j->first_lap_time_s = r.first_lap_time_s();
   j->first_lap_episode = r.first_lap_episode();
   j->best_lap_time_s = r.best_lap_time_s();
-  j->statistics = FromWire(r.statistics());
+  j->statistics = FromProto(r.statistics());
 }
 
 void ToWire(const RunRecord& r, const CheckpointRecord& latest, pb::WorkerRun* out) {

@@ -1,5 +1,6 @@
 // The worker RPC's messages (proto/driftlab/v1: WorkerService) to and from the store's records,
-// for both ends: the server's worker service and `driftlabd worker`. Every field of a record
+// for both ends: the server's worker service and `driftlabd worker` (traces and lap statistics
+// as server/api.h converts them). Every field of a record
 // travels (a worker's plan or lap is stored as a local job's would be).
 #ifndef DRIFTLAB_SERVER_WORKER_WIRE_H_
 #define DRIFTLAB_SERVER_WORKER_WIRE_H_
@@ -11,8 +12,6 @@ namespace driftlab {
 
 namespace pb = ::driftlab::v1;
 
-void ToWire(const TraceTable& t, pb::Trace* out);
-TraceTable FromWire(const pb::Trace& t);
 void ToWire(const PlanRecord& p, pb::WorkerPlan* out);
 PlanRecord FromWire(const pb::WorkerPlan& p);
 void ToWire(const LapRecord& l, pb::WorkerLap* out);
