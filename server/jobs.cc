@@ -335,6 +335,7 @@ StatusOr<JobRecord> JobRunnerImpl::Get(int64_t id, bool with_request) {
 
 StatusOr<JobRecord> JobRunnerImpl::Cancel(int64_t id) {
   std::shared_ptr<Live> live;
+  JobRecord cancelled;
   {
     std::lock_guard<std::mutex> lock(mu_);
     auto it = live_.find(id);
@@ -364,9 +365,11 @@ StatusOr<JobRecord> JobRunnerImpl::Cancel(int64_t id) {
     live->job.finished_unix_s = UnixNow();
     live->job.progress_text = "cancelled before it ran";
     live->body = nullptr;  // Frees what the body holds (its track, the request's copy).
+    cancelled = LogJobEventLocked(live);  // The state and its final event together.
   }
-  store_->UpdateRun(RunOf(live->job, JobState::kCancelled));
-  EmitJob(live, /*persist=*/true);
+  store_->UpdateRun(RunOf(cancelled, JobState::kCancelled));
+  store_->PutJob(cancelled);
+  Notify(id);
   Retire(id);
   std::lock_guard<std::mutex> lock(mu_);
   return live->job;
@@ -447,10 +450,12 @@ void JobRunnerImpl::Run(const std::shared_ptr<Live>& live) {
       j.error = st.message();
       j.progress_text = "failed";
     }
-    ended = j;
+    // The ended state and its final event together: whoever sees the one sees the other.
+    ended = LogJobEventLocked(live);
   }
   store_->UpdateRun(RunOf(ended, ended.state));
-  EmitJob(live, /*persist=*/true);
+  store_->PutJob(ended);
+  Notify(ended.id);
   Retire(ended.id);
 }
 
