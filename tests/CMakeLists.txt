@@ -10,7 +10,8 @@ if(TARGET driftlab_planner_ipopt)
   driftlab_add_test(NAME planner_ipopt_test SOURCES planner_ipopt_test.cc
                     LIBS driftlab_planner_ipopt driftlab_planner)
 endif()
-driftlab_add_test(NAME nmpc_plant_test SOURCES nmpc_plant_test.cc LIBS driftlab_planner)
+driftlab_add_test(NAME nmpc_plant_test SOURCES nmpc_plant_test.cc LIBS driftlab_workflows)
+driftlab_prefer_system_blas(nmpc_plant_test)
 driftlab_add_test(NAME plan_reference_test SOURCES plan_reference_test.cc LIBS driftlab_planner)
 driftlab_add_test(NAME server_e2e_test SOURCES server_e2e_test.cc
                   LIBS driftlab_service driftlab_proto driftlab_trainer)

@@ -9,8 +9,10 @@
 #include <string>
 
 #include "planner/nmpc_controller.h"
+#include "server/workflows.h"
 #include "sim/builtin_tracks.h"
 #include "sim/env.h"
+#include "trainer/evaluation.h"
 
 namespace driftlab {
 namespace {
@@ -28,50 +30,35 @@ LapResult DriveLap(const std::string& track_name, const std::string& surface_nam
   auto track = std::make_shared<const Track>(std::move(t).value());
   StatusOr<Surface> surface = SurfaceByName(surface_name);
   EXPECT_TRUE(surface.ok());
-  PlannerOptions po;  // As PlanReference makes a tracking reference.
-  po.ds_m = 2.0;
-  po.boundary_margin_m = 0.5;
-  po.vehicle.surface = *surface;
-  StatusOr<Plan> plan = PlanMinimumLapTime(*track, po);
+  // As the evaluate job does: the track planned for tracking, that plan as the env's reference,
+  // the classical controller's env (full throttle range, no smoothing).
+  StatusOr<Plan> plan = PlanForTracking(*track, *surface, nullptr);
   EXPECT_TRUE(plan.ok()) << plan.status().ToString();
   out.plan_lap_time_s = plan->lap_time_s;
-  std::vector<ReferencePoint> pts;  // The plan as the env's reference (ReferenceFromPlan).
-  for (const PlanNode& n : plan->nodes) {
-    pts.push_back(
-        {n.x_m, n.y_m, n.yaw_rad, n.speed_mps, n.sideslip_rad, n.yaw_rate_radps, n.time_s});
-  }
-  StatusOr<Reference> built = Reference::FromPoints(pts, plan->closed, plan->lap_time_s, "plan");
-  EXPECT_TRUE(built.ok());
-  built->set_surface(surface->name, surface->mu);
-  auto ref = std::make_shared<const Reference>(std::move(built).value());
-  EnvConfig config;  // The classical controller's env: full throttle range, no smoothing.
-  config.throttle_min = 0.0;
-  config.smoothing.enabled = false;
-  config.plant.vehicle.surface = *surface;
-  StatusOr<std::unique_ptr<DriftEnv>> env = DriftEnv::Create(track, ref, config);
+  StatusOr<std::shared_ptr<const Reference>> ref = ReferenceFromPlan(*plan);
+  EXPECT_TRUE(ref.ok());
+  StatusOr<EnvConfig> config = EvaluationEnvConfig("", /*classical=*/true);
+  EXPECT_TRUE(config.ok());
+  config->plant.vehicle.surface = *surface;
+  StatusOr<std::unique_ptr<DriftEnv>> env = DriftEnv::Create(track, *ref, *config);
   EXPECT_TRUE(env.ok()) << env.status().ToString();
   StatusOr<std::unique_ptr<NmpcController>> c = NmpcController::Create(*plan, **env);
   EXPECT_TRUE(c.ok()) << c.status().ToString();
-  std::vector<double> obs;
-  (*env)->Reset(1, &obs);
-  (*c)->Reset(**env);
-  StepResult r;
-  double action[2];
+  // Step refuses an action outside the spec, which fails the lap; every one is checked too.
+  StatusOr<std::vector<LapTrace>> laps = RunEvaluationLaps(**env, **c, 1, 1);
+  EXPECT_TRUE(laps.ok()) << laps.status().ToString();
+  if (!laps.ok()) return out;
+  const LapTrace& lap = laps->front();
   const BoxSpec& spec = (*env)->action_spec();
-  while (!(*env)->episode_done()) {
-    Status s = (*c)->Act(**env, obs, action);
-    EXPECT_TRUE(s.ok()) << s.ToString();
-    if (!s.ok()) break;
-    for (int k = 0; k < 2; ++k) {
-      EXPECT_GE(action[k], spec.low[k]);
-      EXPECT_LE(action[k], spec.high[k]);
-    }
-    EXPECT_TRUE((*env)->Step(action, 2, &r).ok());
-    obs = r.observation;
-    out.progress_m = r.info.progress_m;
+  for (const StepInfo& step : lap.steps) {
+    EXPECT_GE(step.steer_action, spec.low[0]);
+    EXPECT_LE(step.steer_action, spec.high[0]);
+    EXPECT_GE(step.throttle_action, spec.low[1]);
+    EXPECT_LE(step.throttle_action, spec.high[1]);
   }
-  out.end = r.end_reason;
-  out.lap_time_s = r.info.lap_time_s;
+  out.end = lap.end_reason;
+  out.lap_time_s = lap.lap_time_s;
+  out.progress_m = lap.steps.back().progress_m;
   // The solving thread's CPU time: a busy test machine inflates the wall clock, not this.
   std::vector<double> times = (*c)->solve_cpu_times_s();
   std::sort(times.begin(), times.end());
