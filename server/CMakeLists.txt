@@ -1,7 +1,7 @@
 # server/: driftlabd — the gRPC server (`serve`) and the one-shot subcommands; the SQLite store.
 
 # The store: no gRPC, no Torch.
-add_library(driftlab_store STATIC trace_blob.cc sqlite_store.cc)
+add_library(driftlab_store STATIC store.cc trace_blob.cc sqlite_store.cc)
 target_include_directories(driftlab_store PUBLIC "${CMAKE_SOURCE_DIR}")
 target_link_libraries(driftlab_store PUBLIC driftlab_base SQLite::SQLite3 Threads::Threads)
 
@@ -23,7 +23,7 @@ const char* const kDriftlabBuild = \"${CMAKE_CXX_COMPILER_ID} ${CMAKE_CXX_COMPIL
 add_library(driftlab_service STATIC service.cc api.cc admission.cc auth.cc job_service.cc
             run_service.cc plan_service.cc session_service.cc track_service.cc job_bodies.cc
             jobs.cc sessions.cc reflection_v1.cc job_specs.cc executor.cc slurm_executor.cc
-            worker_service.cc worker_wire.cc
+            worker_service.cc worker_wire.cc studies.cc study_service.cc
             "${CMAKE_CURRENT_BINARY_DIR}/build_info.cc")
 target_link_libraries(driftlab_service PUBLIC driftlab_store driftlab_workflows
   PRIVATE driftlab_proto gRPC::grpc++_reflection OpenSSL::Crypto)

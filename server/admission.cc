@@ -53,6 +53,11 @@ const std::map<std::string, Scope>& MethodScopes() {
       {"driftlab.v1.SurfaceService.GetSurface", Scope::kRead},
       {"driftlab.v1.SurfaceService.ListSurfaces", Scope::kRead},
       {"driftlab.v1.InfoService.GetServerInfo", Scope::kRead},
+      {"driftlab.v1.StudyService.CreateStudy", Scope::kRun},
+      {"driftlab.v1.StudyService.GetStudy", Scope::kRead},
+      {"driftlab.v1.StudyService.ListStudies", Scope::kRead},
+      {"driftlab.v1.StudyService.CancelStudy", Scope::kRun},
+      {"driftlab.v1.StudyService.ResumeStudy", Scope::kRun},
   };
   return *m;
 }

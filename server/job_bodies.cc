@@ -508,6 +508,8 @@ std::map<std::string, std::string> TrainJobOptions::Params() const {
   if (reference_plan_id != 0) p["reference_plan"] = "plans/" + std::to_string(reference_plan_id);
   if (config.env.allow_surface_mismatch) p["allow_surface_mismatch"] = "true";
   if (config.overlap) p["overlap"] = "true";
+  if (config.max_env_steps) p["max_env_steps"] = FormatNumber(*config.max_env_steps);
+  if (config.max_train_time_s) p["max_train_time_s"] = FormatNumber(*config.max_train_time_s);
   return p;
 }
 
@@ -539,12 +541,27 @@ Status RunTrainJob(const TrainJobOptions& o, JobContext& ctx) {
       [&ctx] { return ctx.elapsed_s(); });
   StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(*curriculum, o.config, &metrics);
   if (!trainer.ok()) return trainer.status();
+  // The job's progress: the spent share of the budget when there is one (the larger share of
+  // the two), else episodes done of the total.
+  const bool budget = o.config.max_env_steps || o.config.max_train_time_s;
+  auto fraction = [&](int episodes_done) {
+    if (!budget) return episodes > 0 ? static_cast<double>(episodes_done) / episodes : 1.0;
+    double f = 0.0;
+    if (o.config.max_env_steps) {
+      f = static_cast<double>((*trainer)->env_steps()) /
+          static_cast<double>(*o.config.max_env_steps);
+    }
+    if (o.config.max_train_time_s) {
+      f = std::max(f, (*trainer)->train_time_s() / *o.config.max_train_time_s);
+    }
+    return std::min(1.0, f);
+  };
   if (!o.resume_checkpoint.empty()) {
     if (Status s = (*trainer)->LoadCheckpoint(o.resume_checkpoint); !s.ok()) {
       return Status::FailedPrecondition("cannot resume from " + o.resume_checkpoint + ": " +
                                         s.message());
     }
-    ctx.Progress(static_cast<double>((*trainer)->episodes_done()) / std::max(1, o.config.episodes),
+    ctx.Progress(fraction((*trainer)->episodes_done()),
                  "resuming after episode " + std::to_string((*trainer)->episodes_done()));
     ctx.SetResult([&](JobRecord& j) {
       j.episodes_done = (*trainer)->episodes_done();
@@ -585,12 +602,14 @@ Status RunTrainJob(const TrainJobOptions& o, JobContext& ctx) {
     int first_episode = 0;
     int64_t first_steps = 0;
     double first_elapsed = 0.0;
+    double first_fraction = 0.0;  // Of the budget, when the job began.
     int laps = 0;
     std::map<std::string, int> ends;
   } tally;
   tally.first_episode = (*trainer)->episodes_done();
   tally.first_steps = (*trainer)->env_steps();
   tally.first_elapsed = ctx.elapsed_s();
+  tally.first_fraction = fraction(tally.first_episode);
   metrics.after_episode = [&](const EpisodeMetrics& m) {
     ++tally.ends[m.end_reason];
     if (m.end_reason == "goal") ++tally.laps;
@@ -599,14 +618,28 @@ Status RunTrainJob(const TrainJobOptions& o, JobContext& ctx) {
     std::ostringstream os;
     os.setf(std::ios::fixed);
     os.precision(1);
-    os << "episode " << m.episode + 1 << "/" << episodes << ", stage " << m.stage << " (" << m.track
-       << "), " << m.end_reason << ", return " << m.episode_return << ", " << m.progress_m << " m";
+    os << "episode " << m.episode + 1;
+    if (budget) {
+      os << ", " << m.env_steps;
+      if (o.config.max_env_steps) os << "/" << *o.config.max_env_steps;
+      os << " env steps";
+    } else {
+      os << "/" << episodes;
+    }
+    os << ", stage " << m.stage << " (" << m.track << "), " << m.end_reason << ", return "
+       << m.episode_return << ", " << m.progress_m << " m";
+    const double done = fraction(m.episode + 1);
     if (spent > 0 && done_here > 0) {
       os.precision(0);
-      os << ", " << static_cast<double>(m.env_steps - tally.first_steps) / spent
-         << " env steps/s, ETA " << FormatDuration(spent / done_here * (episodes - m.episode - 1));
+      os << ", " << static_cast<double>(m.env_steps - tally.first_steps) / spent << " env steps/s";
+      // Under a budget, at this job's rate of spending it; else at its rate of episodes.
+      if (!budget) {
+        os << ", ETA " << FormatDuration(spent / done_here * (episodes - m.episode - 1));
+      } else if (done > tally.first_fraction) {
+        os << ", ETA " << FormatDuration(spent / (done - tally.first_fraction) * (1.0 - done));
+      }
     }
-    ctx.Progress(episodes > 0 ? static_cast<double>(m.episode + 1) / episodes : 1.0, os.str());
+    ctx.Progress(done, os.str());
     ctx.SetResult([&](JobRecord& j) {
       j.episodes_done = m.episode + 1;
       j.env_steps = m.env_steps;
@@ -623,7 +656,14 @@ Status RunTrainJob(const TrainJobOptions& o, JobContext& ctx) {
   };
   const Status run = (*trainer)->Run(ctx.cancel_flag());
   if (!run.ok() && run.code() != StatusCode::kCancelled) return run;
-  if ((*trainer)->episodes_done() > 0) checkpoint((*trainer)->episodes_done());
+  // A budget stop leaves steps after the last episode (the abandoned one's): they count.
+  ctx.SetResult([&](JobRecord& j) {
+    j.episodes_done = (*trainer)->episodes_done();
+    j.env_steps = (*trainer)->env_steps();
+  });
+  if ((*trainer)->episodes_done() > 0 || (*trainer)->env_steps() > 0) {
+    checkpoint((*trainer)->episodes_done());
+  }
   {
     // How the run went, in one line (driftctl prints it under the job).
     std::ostringstream os;
@@ -633,6 +673,11 @@ Status RunTrainJob(const TrainJobOptions& o, JobContext& ctx) {
     const int64_t steps = (*trainer)->env_steps();
     os << (*trainer)->episodes_done() << " episodes, " << steps << " env steps";
     if (spent > 0) os << " at " << static_cast<double>(steps - tally.first_steps) / spent << "/s";
+    if ((*trainer)->budget_spent()) {
+      os.precision(1);
+      os << "; budget spent (" << (*trainer)->train_time_s() << " s of training)";
+      os.precision(0);
+    }
     os << "; " << tally.laps << " training laps";
     const double plan_s = curriculum->circuit.reference->total_time_s();
     if (metrics.has_first_lap()) {

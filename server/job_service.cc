@@ -44,7 +44,7 @@ class JobServiceImpl final : public pb::JobService::CallbackService {
     auto* reactor = ctx->DefaultReactor();
     Principal caller;
     if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
-    reactor->Finish(Create(*req, caller, resp));
+    reactor->Finish(CreateJobAs(env_, *req, caller, resp));
     return reactor;
   }
   grpc::ServerUnaryReactor* GetJob(grpc::CallbackServerContext* ctx, const pb::GetJobRequest* req,
@@ -101,69 +101,6 @@ class JobServiceImpl final : public pb::JobService::CallbackService {
     if (!job.request.empty() && stored.ParseFromString(job.request)) {
       *out->mutable_spec() = stored.spec();
     }
-  }
-
-  grpc::Status Create(const pb::CreateJobRequest& req, const Principal& caller, pb::Job* resp) {
-    const pb::Job& job = req.job();
-    std::string experiment = "default";
-    if (!job.experiment().empty()) {
-      StatusOr<std::string> e = ParseKey(job.experiment(), "experiments", "job.experiment");
-      if (!e.ok()) return ToGrpc(e.status());
-      experiment = *e;
-    }
-    if (job.request_id().size() > 128) {
-      return ToGrpc(
-          Status::InvalidArgument(QuoteInput(job.request_id()) + " is longer than 128 bytes")
-              .WithField("job.request_id"));
-    }
-    JobSpecEnv spec_env;
-    spec_env.store = env_->store;
-    spec_env.planner_threads = env_->options.planner_threads;
-    spec_env.runs_dir = env_->options.runs_dir();
-    PreparedJob prepared;
-    if (grpc::Status s = PrepareJobSpec(job.spec(), spec_env, &prepared); !s.ok()) return s;
-    JobSubmission& sub = prepared.submission;
-    if (sub.resume_run_id != 0) {
-      // Resuming writes into the run (checkpoints, metrics): its owner's, or an admin's.
-      StatusOr<RunRecord> run = env_->store->GetRun(sub.resume_run_id);
-      if (!run.ok()) return ToGrpc(run.status());
-      StatusOr<JobRecord> owner = env_->runner->Get(run->job_id);
-      if (!owner.ok()) return ToGrpc(owner.status());
-      if (Status s = MayActOn(caller, owner->principal, "runs/" + std::to_string(sub.resume_run_id),
-                              "resuming");
-          !s.ok()) {
-        return ToGrpc(s);
-      }
-    }
-    pb::Job stored;
-    *stored.mutable_spec() = job.spec();
-    stored.set_experiment("experiments/" + experiment);
-    stored.set_principal(caller.name);
-    sub.principal = caller.name;
-    sub.request_id = job.request_id();
-    sub.request = Serialized(stored);
-    sub.experiment = experiment;
-    sub.config_json = ToJson(job.spec());
-    sub.code_version = env_->code_version;
-    sub.executor = env_->executor->name();
-    ExecutableJob work;
-    work.kind = sub.kind;
-    work.body = std::move(prepared.body);
-    work.resources = prepared.resources;
-    work.label = prepared.label;
-    work.planner_threads = prepared.planner_threads;
-    Executor* executor = env_->executor;
-    StatusOr<JobRecord> created =
-        env_->runner->Submit(sub, [executor, work = std::move(work)](JobContext& ctx) {
-          return executor->Execute(work, ctx);
-        });
-    if (!created.ok()) {
-      return ToGrpc(created.status(), "job.request_id", {{"request_id", "job.request_id"}});
-    }
-    // A repeated request id returns the first job, whose spec is this one (the requests match).
-    ToProto(*created, resp);
-    *resp->mutable_spec() = job.spec();
-    return grpc::Status::OK;
   }
 
   Status List(const pb::ListJobsRequest& req, pb::ListJobsResponse* resp) {
@@ -317,6 +254,69 @@ grpc::ServerWriteReactor<pb::JobEvent>* JobServiceImpl::WatchJob(grpc::CallbackS
 }
 
 }  // namespace
+
+grpc::Status CreateJobAs(ServiceEnv* env, const pb::CreateJobRequest& req, const Principal& caller,
+                         pb::Job* resp) {
+  const pb::Job& job = req.job();
+  std::string experiment = "default";
+  if (!job.experiment().empty()) {
+    StatusOr<std::string> e = ParseKey(job.experiment(), "experiments", "job.experiment");
+    if (!e.ok()) return ToGrpc(e.status());
+    experiment = *e;
+  }
+  if (job.request_id().size() > 128) {
+    return ToGrpc(
+        Status::InvalidArgument(QuoteInput(job.request_id()) + " is longer than 128 bytes")
+            .WithField("job.request_id"));
+  }
+  JobSpecEnv spec_env;
+  spec_env.store = env->store;
+  spec_env.planner_threads = env->options.planner_threads;
+  spec_env.runs_dir = env->options.runs_dir();
+  PreparedJob prepared;
+  if (grpc::Status s = PrepareJobSpec(job.spec(), spec_env, &prepared); !s.ok()) return s;
+  JobSubmission& sub = prepared.submission;
+  if (sub.resume_run_id != 0) {
+    // Resuming writes into the run (checkpoints, metrics): its owner's, or an admin's.
+    StatusOr<RunRecord> run = env->store->GetRun(sub.resume_run_id);
+    if (!run.ok()) return ToGrpc(run.status());
+    StatusOr<JobRecord> owner = env->runner->Get(run->job_id);
+    if (!owner.ok()) return ToGrpc(owner.status());
+    if (Status s = MayActOn(caller, owner->principal, "runs/" + std::to_string(sub.resume_run_id),
+                            "resuming");
+        !s.ok()) {
+      return ToGrpc(s);
+    }
+  }
+  pb::Job stored;
+  *stored.mutable_spec() = job.spec();
+  stored.set_experiment("experiments/" + experiment);
+  stored.set_principal(caller.name);
+  sub.principal = caller.name;
+  sub.request_id = job.request_id();
+  sub.request = Serialized(stored);
+  sub.experiment = experiment;
+  sub.config_json = ToJson(job.spec());
+  sub.code_version = env->code_version;
+  sub.executor = env->executor->name();
+  ExecutableJob work;
+  work.kind = sub.kind;
+  work.body = std::move(prepared.body);
+  work.resources = prepared.resources;
+  work.label = prepared.label;
+  work.planner_threads = prepared.planner_threads;
+  Executor* executor = env->executor;
+  StatusOr<JobRecord> created = env->runner->Submit(
+      sub,
+      [executor, work = std::move(work)](JobContext& ctx) { return executor->Execute(work, ctx); });
+  if (!created.ok()) {
+    return ToGrpc(created.status(), "job.request_id", {{"request_id", "job.request_id"}});
+  }
+  // A repeated request id returns the first job, whose spec is this one (the requests match).
+  ToProto(*created, resp);
+  *resp->mutable_spec() = job.spec();
+  return grpc::Status::OK;
+}
 
 std::unique_ptr<grpc::Service> NewJobService(ServiceEnv* env) {
   return std::make_unique<JobServiceImpl>(env);

@@ -34,6 +34,8 @@ const std::map<std::string, std::string>& TrainFields() {
       {"stage2_episode", "job.spec.train.stage2_episode"},
       {"stage3_episode", "job.spec.train.stage3_episode"},
       {"checkpoint_every", "job.spec.train.checkpoint_every"},
+      {"max_env_steps", "job.spec.train.max_env_steps"},
+      {"max_train_time_s", "job.spec.train.max_train_time_s"},
       {"reference_plan", "job.spec.train.reference_plan"},
       {"surface", "job.spec.train.surface"},
       {"track", "job.spec.train.track"}};
@@ -62,12 +64,23 @@ StatusOr<TrainingPreset> PresetFrom(pb::Preset p, const std::string& field) {
       return TrainingPreset::kClRl;
     case pb::PRESET_CAI2020:
       return TrainingPreset::kCai2020;
+    case pb::PRESET_MLT_TGRL_NO_END_REWARD:
+      return TrainingPreset::kMltTgrlNoEndReward;
+    case pb::PRESET_MLT_TGRL_NO_AAS:
+      return TrainingPreset::kMltTgrlNoAas;
     default:
       return Status::InvalidArgument(
-                 "give a preset (PRESET_MLT_TGRL, PRESET_MLT_RL, "
-                 "PRESET_CL_TGRL, PRESET_CL_RL or PRESET_CAI2020)")
+                 "give a preset (PRESET_MLT_TGRL, PRESET_MLT_RL, PRESET_CL_TGRL, PRESET_CL_RL, "
+                 "PRESET_CAI2020, PRESET_MLT_TGRL_NO_END_REWARD or PRESET_MLT_TGRL_NO_AAS)")
           .WithField(field);
   }
+}
+
+// The episodes a train spec asks for: its own, else no limit under a budget, else 300.
+int EpisodesOf(const pb::TrainJobSpec& spec) {
+  if (spec.has_episodes()) return spec.episodes();
+  if (spec.has_max_env_steps() || spec.has_max_train_time_s()) return kMaxTrainingEpisodes;
+  return TrainerConfig().episodes;
 }
 
 StatusOr<PreparedJob> PreparePlan(const pb::PlanJobSpec& spec, const JobSpecEnv& env) {
@@ -128,7 +141,9 @@ StatusOr<PreparedJob> PrepareTrainSpec(const pb::TrainJobSpec& spec, const JobSp
     o.reference_plan_id = *plan_id;
   }
   TrainerConfig base;
-  if (spec.has_episodes()) base.episodes = spec.episodes();
+  base.episodes = EpisodesOf(spec);
+  if (spec.has_max_env_steps()) base.max_env_steps = spec.max_env_steps();
+  if (spec.has_max_train_time_s()) base.max_train_time_s = spec.max_train_time_s();
   if (spec.has_stage2_episode()) base.stage2_episode = spec.stage2_episode();
   if (spec.has_stage3_episode()) base.stage3_episode = spec.stage3_episode();
   base.stop_at_first_lap = spec.until_lap();
@@ -247,7 +262,8 @@ StatusOr<PreparedJob> PrepareEvaluate(const pb::EvaluateJobSpec& spec, const Job
 }
 
 // A train spec that resumes a run (resume_run): the run's own spec, with the new total of
-// episodes and the request's checkpoint_every and until_lap.
+// episodes, the new budget (max_env_steps, max_train_time_s: totals of the run) and the
+// request's checkpoint_every and until_lap.
 StatusOr<PreparedJob> PrepareTrain(const pb::TrainJobSpec& spec, const JobSpecEnv& env) {
   if (spec.resume_run().empty()) return PrepareTrainSpec(spec, env);
   const std::string field = "job.spec.train.resume_run";
@@ -284,6 +300,8 @@ StatusOr<PreparedJob> PrepareTrain(const pb::TrainJobSpec& spec, const JobSpecEn
   pb::TrainJobSpec given = spec;
   given.clear_resume_run();
   given.clear_episodes();
+  given.clear_max_env_steps();
+  given.clear_max_train_time_s();
   given.clear_checkpoint_every();
   given.clear_until_lap();
   const google::protobuf::Reflection* r = given.GetReflection();
@@ -308,16 +326,35 @@ StatusOr<PreparedJob> PrepareTrain(const pb::TrainJobSpec& spec, const JobSpecEn
   }
   pb::TrainJobSpec effective = original.train();
   if (spec.has_episodes()) effective.set_episodes(spec.episodes());
+  if (spec.has_max_env_steps()) effective.set_max_env_steps(spec.max_env_steps());
+  if (spec.has_max_train_time_s()) effective.set_max_train_time_s(spec.max_train_time_s());
   if (spec.has_checkpoint_every()) effective.set_checkpoint_every(spec.checkpoint_every());
   if (spec.until_lap()) effective.set_until_lap(true);
   StatusOr<PreparedJob> p = PrepareTrainSpec(effective, env, ckpt->path);
   if (!p.ok()) return p;
-  const int total = effective.has_episodes() ? effective.episodes() : TrainerConfig().episodes;
+  const int total = EpisodesOf(effective);
   if (ckpt->episode >= total) {
     return Status::InvalidArgument(spec.resume_run() + " has done " +
                                    std::to_string(ckpt->episode) + " of " + std::to_string(total) +
                                    " episodes; give a larger total to train on")
         .WithField("job.spec.train.episodes");
+  }
+  // A budget the checkpoint has spent (where its counters can be read here) trains nothing.
+  if (StatusOr<CheckpointCounters> c = ReadCheckpointCounters(ckpt->path); c.ok()) {
+    if (effective.has_max_env_steps() && c->env_steps >= effective.max_env_steps()) {
+      return Status::InvalidArgument(
+                 spec.resume_run() + " has taken " + std::to_string(c->env_steps) + " of " +
+                 std::to_string(effective.max_env_steps()) +
+                 " env steps; give a larger max_env_steps (a total) to train on")
+          .WithField("job.spec.train.max_env_steps");
+    }
+    if (effective.has_max_train_time_s() && c->train_time_s >= effective.max_train_time_s()) {
+      return Status::InvalidArgument(spec.resume_run() + " has trained " +
+                                     FormatNumber(c->train_time_s) + " of " +
+                                     FormatNumber(effective.max_train_time_s()) +
+                                     " s; give a larger max_train_time_s (a total) to train on")
+          .WithField("job.spec.train.max_train_time_s");
+    }
   }
   p->submission.resume_run_id = *run_id;
   return p;

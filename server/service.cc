@@ -15,13 +15,14 @@
 #include "server/reflection_v1.h"
 #include "server/services.h"
 #include "server/slurm_executor.h"
+#include "server/studies.h"
 
 namespace driftlab {
 
-const char* const kServiceNames[8] = {"driftlab.v1.JobService",     "driftlab.v1.RunService",
-                                      "driftlab.v1.PlanService",    "driftlab.v1.LapService",
-                                      "driftlab.v1.SessionService", "driftlab.v1.TrackService",
-                                      "driftlab.v1.SurfaceService", "driftlab.v1.InfoService"};
+const char* const kServiceNames[9] = {
+    "driftlab.v1.JobService",     "driftlab.v1.RunService",     "driftlab.v1.PlanService",
+    "driftlab.v1.LapService",     "driftlab.v1.SessionService", "driftlab.v1.TrackService",
+    "driftlab.v1.SurfaceService", "driftlab.v1.InfoService",    "driftlab.v1.StudyService"};
 
 Status ServerOptions::IsValid() const {
   if (listen.empty() || listen.size() > 256) {
@@ -119,6 +120,7 @@ class DriftlabServer::Impl {
   std::unique_ptr<Executor> executor;  // Outlives the runner, whose threads call it.
   std::unique_ptr<JobRunner> runner;
   std::unique_ptr<SessionManager> sessions;
+  std::unique_ptr<StudyManager> studies;                 // Stopped before the runner shuts down.
   std::vector<std::unique_ptr<grpc::Service>> services;  // Outlive the grpc::Server.
   std::unique_ptr<grpc::Server> server;
   int port = 0;
@@ -166,6 +168,8 @@ StatusOr<std::unique_ptr<DriftlabServer>> DriftlabServer::Start(Store* store,
   env.executor = impl->executor.get();
   env.workers = impl->hub.get();
   env.sessions = impl->sessions.get();
+  impl->studies = std::make_unique<StudyManager>(&env);
+  env.studies = impl->studies.get();
   env.options = options;
   env.code_version = std::string(kDriftlabVersion) + " (" + kDriftlabBuild + ")";
   env.started_unix_s = UnixNow();
@@ -178,6 +182,7 @@ StatusOr<std::unique_ptr<DriftlabServer>> DriftlabServer::Start(Store* store,
   impl->services.push_back(NewTrackService(&env));
   impl->services.push_back(NewSurfaceService(&env));
   impl->services.push_back(NewInfoService(&env));
+  impl->services.push_back(NewStudyService(&env));
   impl->services.push_back(NewWorkerService(&env));
   // Reflection v1 beside Debian gRPC's v1alpha plugin; both open, like health.
   std::vector<std::string> listed(std::begin(kServiceNames), std::end(kServiceNames));
@@ -230,6 +235,10 @@ StatusOr<std::unique_ptr<DriftlabServer>> DriftlabServer::Start(Store* store,
       }
     }
   }
+  // Running studies continue (their jobs of an earlier process were interrupted: resumed).
+  if (grpc::Status s = impl->studies->Start(); !s.ok()) {
+    return Status::Internal("studies: " + s.error_message());
+  }
   grpc::HealthCheckServiceInterface* health = impl->server->GetHealthCheckService();
   health->SetServingStatus(true);
   for (const char* name : kServiceNames) health->SetServingStatus(name, true);
@@ -251,6 +260,7 @@ int DriftlabServer::Shutdown(double grace_s) {
   grpc::HealthCheckServiceInterface* health = impl_->server->GetHealthCheckService();
   health->SetServingStatus(false);
   for (const char* name : kServiceNames) health->SetServingStatus(name, false);
+  impl_->studies->Stop();  // No new jobs while the runner stops.
   const int interrupted = impl_->runner->Shutdown(grace_s);
   impl_->executor->Stop();
   // Watch streams end with their jobs; give in-flight calls a moment, then cancel the rest.

@@ -21,8 +21,13 @@
 #include "server/store.h"
 
 namespace driftlab {
+namespace v1 {
+class CreateJobRequest;
+class Job;
+}  // namespace v1
 
 class WorkerHub;
+class StudyManager;
 
 struct ServiceEnv {
   Store* store = nullptr;
@@ -30,6 +35,7 @@ struct ServiceEnv {
   Executor* executor = nullptr;
   WorkerHub* workers = nullptr;  // The Slurm executor's; null with the local executor.
   SessionManager* sessions = nullptr;
+  StudyManager* studies = nullptr;
   ServerOptions options;
   std::string code_version;
   double started_unix_s = 0.0;
@@ -43,12 +49,18 @@ std::unique_ptr<grpc::Service> NewLapService(ServiceEnv* env);
 std::unique_ptr<grpc::Service> NewSessionService(ServiceEnv* env);
 std::unique_ptr<grpc::Service> NewTrackService(ServiceEnv* env);
 std::unique_ptr<grpc::Service> NewInfoService(ServiceEnv* env);
+std::unique_ptr<grpc::Service> NewStudyService(ServiceEnv* env);
 std::unique_ptr<grpc::Service> NewSurfaceService(ServiceEnv* env);
 // Internal: the workers of a cluster executor (server/worker_service.cc).
 std::unique_ptr<grpc::Service> NewWorkerService(ServiceEnv* env);
 
 // The fully qualified names of the services above, for health checking.
-extern const char* const kServiceNames[8];
+extern const char* const kServiceNames[9];
+
+// CreateJob as the job service answers it (validation, idempotency, quotas), for a caller inside
+// the server: the study manager submits its cells' jobs as the study's principal.
+grpc::Status CreateJobAs(ServiceEnv* env, const ::driftlab::v1::CreateJobRequest& req,
+                         const Principal& caller, ::driftlab::v1::Job* resp);
 
 // ----- admission (server/admission.cc): the first thing every handler does ---------------------
 

@@ -312,6 +312,12 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
       case pb::PRESET_CAI2020:
         preset = TrainingPreset::kCai2020;
         break;
+      case pb::PRESET_MLT_TGRL_NO_END_REWARD:
+        preset = TrainingPreset::kMltTgrlNoEndReward;
+        break;
+      case pb::PRESET_MLT_TGRL_NO_AAS:
+        preset = TrainingPreset::kMltTgrlNoAas;
+        break;
       default:
         return Status::InvalidArgument("is not a Preset").WithField("session.config.preset");
     }

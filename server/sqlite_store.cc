@@ -174,6 +174,20 @@ ALTER TABLE jobs ADD COLUMN attempt INTEGER NOT NULL DEFAULT 0;
 ALTER TABLE jobs ADD COLUMN worker_token_sha256 TEXT NOT NULL DEFAULT '';
 ALTER TABLE checkpoints ADD COLUMN metrics_rowid INTEGER NOT NULL DEFAULT 0;
 )SQL",
+    // Version 6: studies (server/studies.h).
+    R"SQL(
+CREATE TABLE studies(
+  id INTEGER PRIMARY KEY,
+  principal TEXT NOT NULL,
+  request_id TEXT NOT NULL DEFAULT '',
+  active INTEGER NOT NULL,
+  created_unix_s REAL NOT NULL,
+  updated_unix_s REAL NOT NULL,
+  body BLOB NOT NULL
+);
+CREATE UNIQUE INDEX studies_request_id ON studies(principal, request_id) WHERE request_id <> '';
+CREATE INDEX studies_active ON studies(active, id);
+)SQL",
 };
 constexpr int kNumMigrations = sizeof(kMigrations) / sizeof(kMigrations[0]);
 
@@ -1084,6 +1098,85 @@ StatusOr<CheckpointRecord> SqliteStore::LatestCheckpoint(int64_t run_id) {
     return Status::NotFound("runs/" + std::to_string(run_id) + " has no checkpoint");
   }
   return CheckpointRecord{Text(s, 0), Int(s, 1)};
+}
+
+namespace {
+
+StudyRecord StudyFromRow(sqlite3_stmt* s) {
+  StudyRecord r;
+  r.id = Int(s, 0);
+  r.principal = Text(s, 1);
+  r.request_id = Text(s, 2);
+  r.active = Int(s, 3) != 0;
+  r.created_unix_s = Real(s, 4);
+  r.updated_unix_s = Real(s, 5);
+  r.body = BlobOf(s, 6);
+  return r;
+}
+
+#define DRIFTLAB_STUDY_COLUMNS \
+  "SELECT id, principal, request_id, active, created_unix_s, updated_unix_s, body FROM studies "
+
+}  // namespace
+
+StatusOr<int64_t> SqliteStore::CreateStudy(const StudyRecord& r) {
+  int64_t id = 0;
+  Status st = impl_->Write([&](Conn& c) {
+    Stmt s(c.Raw(
+        "INSERT INTO studies(principal, request_id, active, created_unix_s, updated_unix_s, body) "
+        "VALUES(?,?,?,?,?,?)"));
+    Binder{s}(r.principal)(r.request_id)(r.active)(r.created_unix_s)(r.updated_unix_s).Blob(r.body);
+    const int rc = sqlite3_step(s);
+    if ((rc & 0xff) == SQLITE_CONSTRAINT) {
+      return Status::InvalidArgument("request id " + QuoteInput(r.request_id) +
+                                     " was used for another study")
+          .WithField("request_id");
+    }
+    if (rc != SQLITE_DONE) return Status::Internal("sqlite: insert study: " + c.Error());
+    id = sqlite3_last_insert_rowid(c.db());
+    return Status::Ok();
+  });
+  if (!st.ok()) return st;
+  return id;
+}
+
+Status SqliteStore::UpdateStudy(const StudyRecord& r) {
+  return impl_->Write([&](Conn& c) {
+    Stmt s(c.Raw("UPDATE studies SET active = ?, updated_unix_s = ?, body = ? WHERE id = ?"));
+    Binder{s}(r.active)(r.updated_unix_s).Blob(r.body)(r.id);
+    return StepDone(c, s, "update study");
+  });
+}
+
+StatusOr<StudyRecord> SqliteStore::GetStudy(int64_t id) {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  Stmt s(impl_->reader.Raw(DRIFTLAB_STUDY_COLUMNS "WHERE id = ?"));
+  Binder{s}(id);
+  if (sqlite3_step(s) != SQLITE_ROW) {
+    return Status::NotFound("studies/" + std::to_string(id) + " does not exist");
+  }
+  return StudyFromRow(s);
+}
+
+StatusOr<std::optional<StudyRecord>> SqliteStore::FindStudyByRequestId(
+    const std::string& principal, const std::string& request_id) {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  Stmt s(impl_->reader.Raw(DRIFTLAB_STUDY_COLUMNS "WHERE principal = ? AND request_id = ?"));
+  Binder{s}(principal)(request_id);
+  if (sqlite3_step(s) != SQLITE_ROW) return std::optional<StudyRecord>();
+  return std::optional<StudyRecord>(StudyFromRow(s));
+}
+
+StatusOr<std::vector<StudyRecord>> SqliteStore::ListStudies(int64_t before_id, int limit,
+                                                            bool active_only) {
+  std::lock_guard<std::mutex> lock(impl_->read_mu);
+  Stmt s(impl_->reader.Raw(DRIFTLAB_STUDY_COLUMNS
+                           "WHERE (?1 = 0 OR id < ?1) AND (?2 = 0 OR active = 1) "
+                           "ORDER BY id DESC LIMIT ?3"));
+  Binder{s}(before_id)(active_only)(limit);
+  std::vector<StudyRecord> out;
+  while (sqlite3_step(s) == SQLITE_ROW) out.push_back(StudyFromRow(s));
+  return out;
 }
 
 Status SqliteStore::Flush() {

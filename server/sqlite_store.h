@@ -56,6 +56,13 @@ class SqliteStore : public Store {
   StatusOr<std::vector<LapRecord>> ListLaps(const LapFilter& filter) override;
   Status PutCheckpoint(int64_t run_id, int episode, const std::string& path) override;
   StatusOr<CheckpointRecord> LatestCheckpoint(int64_t run_id) override;
+  StatusOr<int64_t> CreateStudy(const StudyRecord& study) override;
+  Status UpdateStudy(const StudyRecord& study) override;
+  StatusOr<StudyRecord> GetStudy(int64_t id) override;
+  StatusOr<std::optional<StudyRecord>> FindStudyByRequestId(const std::string& principal,
+                                                            const std::string& request_id) override;
+  StatusOr<std::vector<StudyRecord>> ListStudies(int64_t before_id, int limit,
+                                                 bool active_only) override;
   Status Flush() override;
   StatusOr<std::string> IntegrityCheck() override;
   std::string location() const override;

@@ -170,6 +170,18 @@ struct CheckpointRecord {
   int64_t episode = 0;
 };
 
+// A study (server/studies.h): who made it, whether it still makes jobs, and its state as the
+// API's serialized Study message (the store does not read it).
+struct StudyRecord {
+  int64_t id = 0;
+  std::string principal;
+  std::string request_id;  // Empty: none.
+  bool active = false;     // Its cells are still being run (RUNNING).
+  double created_unix_s = 0;
+  double updated_unix_s = 0;
+  std::string body;
+};
+
 class Store {
  public:
   virtual ~Store() = default;
@@ -222,6 +234,18 @@ class Store {
   virtual Status PutCheckpoint(int64_t run_id, int episode, const std::string& path) = 0;
   // The latest checkpoint of a run; NOT_FOUND when it has none.
   virtual StatusOr<CheckpointRecord> LatestCheckpoint(int64_t run_id) = 0;
+
+  // Studies. A store without them (a worker's) answers FAILED_PRECONDITION.
+  // Inserts `study` (its id is assigned); INVALID_ARGUMENT when the principal has a study with
+  // the same non-empty request id.
+  virtual StatusOr<int64_t> CreateStudy(const StudyRecord& study);
+  virtual Status UpdateStudy(const StudyRecord& study);  // active, updated time and body.
+  virtual StatusOr<StudyRecord> GetStudy(int64_t id);    // NOT_FOUND naming the id.
+  virtual StatusOr<std::optional<StudyRecord>> FindStudyByRequestId(const std::string& principal,
+                                                                    const std::string& request_id);
+  // Newest first, ids below `before_id` (0: any), at most `limit`; only active ones when asked.
+  virtual StatusOr<std::vector<StudyRecord>> ListStudies(int64_t before_id, int limit,
+                                                         bool active_only);
 
   // Makes every earlier write durable.
   virtual Status Flush() = 0;

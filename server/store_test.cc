@@ -13,8 +13,10 @@
 namespace driftlab {
 namespace {
 
-// What schema 5 added (executors), as SQLite can take it away: for the older-schema tests.
+// What schemas 6 (studies) and 5 (executors) added, as SQLite can take it away: for the
+// older-schema tests.
 constexpr const char* kUndoSchema5 =
+    "DROP TABLE studies; "
     "ALTER TABLE jobs DROP COLUMN executor; ALTER TABLE jobs DROP COLUMN slurm_job_id; "
     "ALTER TABLE jobs DROP COLUMN slurm_state; ALTER TABLE jobs DROP COLUMN slurm_reason; "
     "ALTER TABLE jobs DROP COLUMN node; ALTER TABLE jobs DROP COLUMN last_heartbeat_unix_s; "
@@ -538,6 +540,54 @@ TEST_F(StoreTest, ConcurrentWritersAndReadersAllLand) {
     EXPECT_EQ(s->GetMetrics(run, "k" + std::to_string(t))->size(), 250u);
     EXPECT_EQ(s->GetRun(run)->latest_metrics.at("k" + std::to_string(t)), 249.0);
   }
+}
+
+TEST_F(StoreTest, StudiesAreStoredFoundByRequestIdAndListedNewestFirst) {
+  std::unique_ptr<SqliteStore> store = Open();
+  ASSERT_TRUE(store);
+  StudyRecord a;
+  a.principal = "ada";
+  a.request_id = "paper";
+  a.active = true;
+  a.created_unix_s = a.updated_unix_s = 100;
+  a.body = std::string("\0body\xff", 6);  // Bytes, not text.
+  StatusOr<int64_t> first = store->CreateStudy(a);
+  ASSERT_TRUE(first.ok()) << first.status().ToString();
+  StatusOr<int64_t> dup = store->CreateStudy(a);
+  EXPECT_EQ(dup.status().code(), StatusCode::kInvalidArgument);
+  EXPECT_EQ(dup.status().field(), "request_id");
+  StudyRecord b = a;
+  b.principal = "bob";  // Request ids are each principal's own.
+  StatusOr<int64_t> second = store->CreateStudy(b);
+  ASSERT_TRUE(second.ok()) << second.status().ToString();
+  EXPECT_GT(*second, *first);
+
+  StatusOr<StudyRecord> got = store->GetStudy(*first);
+  ASSERT_TRUE(got.ok());
+  EXPECT_EQ(got->body, a.body);
+  EXPECT_EQ(got->principal, "ada");
+  EXPECT_TRUE(got->active);
+  StatusOr<std::optional<StudyRecord>> found = store->FindStudyByRequestId("bob", "paper");
+  ASSERT_TRUE(found.ok() && found->has_value());
+  EXPECT_EQ((*found)->id, *second);
+  EXPECT_FALSE(store->FindStudyByRequestId("bob", "other")->has_value());
+
+  got->active = false;
+  got->updated_unix_s = 200;
+  got->body = "ended";
+  ASSERT_TRUE(store->UpdateStudy(*got).ok());
+  StatusOr<std::vector<StudyRecord>> active = store->ListStudies(0, 10, true);
+  ASSERT_TRUE(active.ok());
+  ASSERT_EQ(active->size(), 1u);
+  EXPECT_EQ((*active)[0].id, *second);
+  StatusOr<std::vector<StudyRecord>> all = store->ListStudies(0, 10, false);
+  ASSERT_EQ(all->size(), 2u);
+  EXPECT_EQ((*all)[0].id, *second);  // Newest first.
+  EXPECT_EQ((*all)[1].body, "ended");
+  StatusOr<std::vector<StudyRecord>> page = store->ListStudies(*second, 10, false);
+  ASSERT_EQ(page->size(), 1u);
+  EXPECT_EQ((*page)[0].id, *first);
+  EXPECT_EQ(store->GetStudy(99).status().code(), StatusCode::kNotFound);
 }
 
 }  // namespace

@@ -34,10 +34,12 @@ namespace driftlab {
 namespace {
 
 constexpr const char* kTrainUsage =
-    "usage: driftlabd train --preset mlt-tgrl|mlt-rl|cl-tgrl|cl-rl|cai2020 --track <file|name>\n"
+    "usage: driftlabd train --preset P --track <file|name>\n"
     "       [--plan plan.csv] [--episodes N] [--stages M,P] [--seed S] [--out DIR] [--resume]\n"
     "       [--quiet] [--until-lap] [--surface tarmac|gravel|snow] [--allow-surface-mismatch]\n"
     "       [--checkpoint-every N] [--overlap] [--update-threads 1|2]\n"
+    "       [--max-env-steps N] [--max-train-time S]\n"
+    "presets: mlt-tgrl, mlt-rl, cl-tgrl, cl-rl, cai2020, mlt-tgrl-no-end-reward, mlt-tgrl-no-aas\n"
     "writes DIR/metrics.jsonl (episode, update, stage and evaluation records), DIR/checkpoint/ "
     "(agent,\n"
     "replay buffer, counters: everything --resume needs to continue the same run; replaced\n"
@@ -47,6 +49,10 @@ constexpr const char* kTrainUsage =
     "--overlap collects on one thread while another updates (same update ratio, not\n"
     "bit-reproducible; default: the sequential loop, bit-identical for a seed)\n"
     "--update-threads: threads one SAC update runs on (default 2; results are the same)\n"
+    "--max-env-steps, --max-train-time: a budget, the run's total (a resumed run counts its\n"
+    "earlier steps and time): stop after N env steps (evaluation laps excluded), the episode in\n"
+    "progress abandoned, or S seconds of training; with either, --episodes defaults to no\n"
+    "limit (10000000)\n"
     "exit codes: 0 done, 1 bad input or failure, 2 usage, 130 cancelled (checkpoint written)\n";
 constexpr const char* kEvaluateUsage =
     "usage: driftlabd evaluate (--policy RUN_DIR|CKPT | --classical | --nmpc) --track <file|name>\n"
@@ -160,6 +166,7 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
   std::string preset_name, track_name, plan_path, out_dir, surface_name = "tarmac";
   bool quiet = false, resume = false, allow_mismatch = false;
   int checkpoint_every = 50;
+  bool has_episodes = false;
   TrainerConfig base;
   long long v = 0;
   for (size_t i = 0; i < args.size(); ++i) {
@@ -179,6 +186,23 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
         return 2;
       }
       base.episodes = static_cast<int>(v);
+      has_episodes = true;
+    } else if (a == "--max-env-steps" && has) {
+      if (!ParseInt(args[++i], 1, 10000000000LL, &v)) {
+        err << "driftlabd train: --max-env-steps needs a whole number in [1, 10000000000]\n"
+            << kTrainUsage;
+        return 2;
+      }
+      base.max_env_steps = static_cast<int64_t>(v);
+    } else if (a == "--max-train-time" && has) {
+      const std::string& t = args[++i];
+      char* end = nullptr;
+      const double seconds = std::strtod(t.c_str(), &end);
+      if (t.empty() || *end != '\0' || !(seconds > 0 && seconds <= 31536000)) {
+        err << "driftlabd train: --max-train-time needs seconds in (0, 31536000]\n" << kTrainUsage;
+        return 2;
+      }
+      base.max_train_time_s = seconds;
     } else if (a == "--seed" && has) {
       if (!ParseInt(args[++i], 0, (1LL << 62), &v)) {
         err << "driftlabd train: --seed needs a whole number >= 0\n" << kTrainUsage;
@@ -240,6 +264,9 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
   }
   Surface surface;
   if (!ParseSurface("train", surface_name, &surface, err)) return 1;
+  if (!has_episodes && (base.max_env_steps || base.max_train_time_s)) {
+    base.episodes = kMaxTrainingEpisodes;  // The budget decides.
+  }
   TrainerConfig config = TrainerConfig::ForPreset(*preset, base);
   config.env.plant.vehicle.surface = surface;
   config.env.allow_surface_mismatch = allow_mismatch;
@@ -322,7 +349,8 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
             << ",\"blas_core\":" << JsonString(BlasCoreName()) << ",\"run_wall_time_s\":" << run_s
             << ",\"run_env_steps_per_s\":" << steps_per_s
             << ",\"cancelled\":" << (run.code() == StatusCode::kCancelled ? "true" : "false")
-            << std::setprecision(8)
+            << ",\"budget_spent\":" << ((*trainer)->budget_spent() ? "true" : "false")
+            << std::setprecision(8) << ",\"train_time_s\":" << (*trainer)->train_time_s()
             << ",\"plan_lap_time_s\":" << curriculum.circuit.reference->total_time_s();
     const EvaluationMetrics& lap = (*trainer)->first_lap();
     if (lap.episode >= 0) {
@@ -342,7 +370,7 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
   out << "trained " << (*trainer)->episodes_done() << " episodes, " << (*trainer)->env_steps()
       << " env steps, " << (*trainer)->agent().critic_updates() << " critic updates; " << std::fixed
       << std::setprecision(1) << run_s << " s, " << std::setprecision(0) << steps_per_s
-      << " env steps/s\n";
+      << " env steps/s" << ((*trainer)->budget_spent() ? "; the budget is spent" : "") << "\n";
   return 0;
 }
 

@@ -42,6 +42,7 @@ using LapStub = pb::LapService::Stub;
 using SessionStub = pb::SessionService::Stub;
 using TrackStub = pb::TrackService::Stub;
 using InfoStub = pb::InfoService::Stub;
+using StudyStub = pb::StudyService::Stub;
 constexpr auto kInvalid = grpc::StatusCode::INVALID_ARGUMENT;
 constexpr auto kNotFound = grpc::StatusCode::NOT_FOUND;
 
@@ -65,6 +66,7 @@ struct Stubs {
     sessions = pb::SessionService::NewStub(channel);
     tracks = pb::TrackService::NewStub(channel);
     info = pb::InfoService::NewStub(channel);
+    studies = pb::StudyService::NewStub(channel);
   }
   std::shared_ptr<grpc::Channel> channel;
   std::unique_ptr<JobStub> jobs;
@@ -74,6 +76,7 @@ struct Stubs {
   std::unique_ptr<SessionStub> sessions;
   std::unique_ptr<TrackStub> tracks;
   std::unique_ptr<InfoStub> info;
+  std::unique_ptr<StudyStub> studies;
 };
 
 // One unary call with a fresh context and a deadline.
@@ -245,6 +248,17 @@ class ServerTest : public ::testing::Test {
     StatusOr<std::unique_ptr<SqliteStore>> store = SqliteStore::Open((dir_ / "test.db").string());
     ASSERT_TRUE(store.ok()) << store.status().ToString();
     store_ = std::move(store).value();
+    options.listen = "127.0.0.1:0";
+    options.data_dir = dir_.string();
+    StatusOr<std::unique_ptr<DriftlabServer>> server = DriftlabServer::Start(store_.get(), options);
+    ASSERT_TRUE(server.ok()) << server.status().ToString();
+    server_ = std::move(server).value();
+    stubs_ = std::make_unique<Stubs>("127.0.0.1:" + std::to_string(server_->port()));
+  }
+  // Stops the server (running jobs are interrupted) and starts another on the same store.
+  void RestartServer(ServerOptions options = {}) {
+    server_->Shutdown(5.0);
+    server_.reset();
     options.listen = "127.0.0.1:0";
     options.data_dir = dir_.string();
     StatusOr<std::unique_ptr<DriftlabServer>> server = DriftlabServer::Start(store_.get(), options);
@@ -1440,6 +1454,17 @@ TEST_F(ServerTest, BadRequestsGetTheirStatusAndNameTheField) {
       {"train zero checkpoint interval",
        create(train([&](auto* r) { T(r)->set_checkpoint_every(0); })), kInvalid,
        "job.spec.train.checkpoint_every", ""},
+      {"train zero env-step budget", create(train([&](auto* r) { T(r)->set_max_env_steps(0); })),
+       kInvalid, "job.spec.train.max_env_steps", "[1, 10000000000]"},
+      {"train negative time budget",
+       create(train([&](auto* r) { T(r)->set_max_train_time_s(-1); })), kInvalid,
+       "job.spec.train.max_train_time_s", "-1"},
+      {"train NaN time budget",
+       create(train([&](auto* r) { T(r)->set_max_train_time_s(std::nan("")); })), kInvalid,
+       "job.spec.train.max_train_time_s", "nan"},
+      {"train time budget over a year",
+       create(train([&](auto* r) { T(r)->set_max_train_time_s(31536001); })), kInvalid,
+       "job.spec.train.max_train_time_s", "(0, 31536000]"},
       {"evaluate no controller", create(evaluate([&](auto* r) { E(r)->clear_controller(); })),
        kInvalid,
        "job.spec.evaluate.policy_run|job.spec.evaluate.controller|job.spec.evaluate.classical", ""},
@@ -1614,6 +1639,8 @@ TEST_F(ServerTest, OutOfRangeIntegersArePrintedAsIntegers) {
   episodes.mutable_job()->mutable_spec()->mutable_train()->set_episodes(10000001);
   pb::CreateJobRequest checkpoint = TrainJob(pb::PRESET_CL_RL, "tracks/straight");
   checkpoint.mutable_job()->mutable_spec()->mutable_train()->set_checkpoint_every(20000000);
+  pb::CreateJobRequest budget = TrainJob(pb::PRESET_CL_RL, "tracks/straight");
+  budget.mutable_job()->mutable_spec()->mutable_train()->set_max_env_steps(10000000001);
   pb::CreateJobRequest laps;
   laps.mutable_job()->mutable_spec()->mutable_evaluate()->set_classical(true);
   laps.mutable_job()->mutable_spec()->mutable_evaluate()->mutable_track()->set_track(
@@ -1627,6 +1654,8 @@ TEST_F(ServerTest, OutOfRangeIntegersArePrintedAsIntegers) {
        "10000001"},
       {Bind(stubs_->jobs.get(), &JobStub::CreateJob, checkpoint), "job.spec.train.checkpoint_every",
        "20000000"},
+      {Bind(stubs_->jobs.get(), &JobStub::CreateJob, budget), "job.spec.train.max_env_steps",
+       "10000000001"},
       {Bind(stubs_->jobs.get(), &JobStub::CreateJob, laps), "job.spec.evaluate.laps", "1000000"},
       {Bind(stubs_->sessions.get(), &SessionStub::CreateSession, envs), "session.config.num_envs",
        "2000000"},
@@ -1732,6 +1761,35 @@ TEST_F(ServerTest, SeedZeroIsHonouredAndZeroEpisodesTrainsNone) {
   ASSERT_EQ(edone.state(), pb::JOB_STATE_SUCCEEDED) << edone.error().message();
   EXPECT_EQ(GetRun(*stubs_, edone.run()).seed(), 0u);
   EXPECT_EQ(edone.evaluate_result().laps_size(), 1);
+}
+
+// A budget of env steps ends the job at exactly that many steps (episodes unset: no limit), with
+// a checkpoint; resuming the run takes the budget as the new total, and refuses a spent one.
+TEST_F(ServerTest, ATrainJobStopsAtItsEnvStepBudgetAndResumesToANewTotal) {
+  StartServer();
+  pb::CreateJobRequest req = TrainJob(pb::PRESET_CL_RL, "tracks/straight");
+  req.mutable_job()->mutable_spec()->mutable_train()->set_max_env_steps(50);
+  const pb::Job done = RunToEnd(*stubs_, req);
+  ASSERT_EQ(done.state(), pb::JOB_STATE_SUCCEEDED) << done.error().message();
+  EXPECT_EQ(done.train_result().env_steps(), 50);
+  EXPECT_TRUE(done.train_result().has_checkpoint());
+  EXPECT_NE(done.progress_text().find("budget spent"), std::string::npos) << done.progress_text();
+  const pb::Run run = GetRun(*stubs_, done.run());
+  EXPECT_EQ(run.params().at("max_env_steps"), "50");
+  EXPECT_EQ(run.params().at("episodes"), "10000000");
+
+  pb::CreateJobRequest resume;
+  resume.mutable_job()->mutable_spec()->mutable_train()->set_resume_run(done.run());
+  resume.mutable_job()->mutable_spec()->mutable_train()->set_max_env_steps(50);
+  pb::Job refused;
+  grpc::Status st = Call(*stubs_->jobs, &JobStub::CreateJob, resume, &refused);
+  ExpectBadField(st, "job.spec.train.max_env_steps", "resume with a spent budget");
+  EXPECT_NE(st.error_message().find("50 of 50"), std::string::npos) << st.error_message();
+  resume.mutable_job()->mutable_spec()->mutable_train()->set_max_env_steps(120);
+  const pb::Job more = RunToEnd(*stubs_, resume);
+  ASSERT_EQ(more.state(), pb::JOB_STATE_SUCCEEDED) << more.error().message();
+  EXPECT_EQ(more.run(), done.run());
+  EXPECT_EQ(more.train_result().env_steps(), 120);
 }
 
 // The NMPC as an evaluate job (docs/nmpc.md): it tracks a stored plan's states and controls, its
@@ -1967,6 +2025,274 @@ TEST_F(ServerTest, HealthIsServingPerServiceName) {
   }
   int status = -1;
   EXPECT_EQ(HealthCheck(stubs_->channel, "driftlab.v1.Jobs", &status).error_code(), kNotFound);
+}
+
+// ----- studies (server/studies.h) -------------------------------------------------------------
+
+pb::Study GetStudy(Stubs& s, const std::string& name) {
+  pb::GetStudyRequest r;
+  r.set_name(name);
+  pb::Study study;
+  grpc::Status st = Call(*s.studies, &StudyStub::GetStudy, r, &study);
+  EXPECT_TRUE(st.ok()) << name << ": " << st.error_message();
+  return study;
+}
+
+pb::Job GetJobOf(Stubs& s, const std::string& name) {
+  pb::GetJobRequest r;
+  r.set_name(name);
+  pb::Job job;
+  grpc::Status st = Call(*s.jobs, &JobStub::GetJob, r, &job);
+  EXPECT_TRUE(st.ok()) << name << ": " << st.error_message();
+  return job;
+}
+
+// Polls the study until `done` holds (or `timeout_s` passes: the last state is returned).
+pb::Study WaitStudy(Stubs& s, const std::string& name,
+                    const std::function<bool(const pb::Study&)>& done, double timeout_s = 180) {
+  const auto deadline = Clock::now() + std::chrono::duration<double>(timeout_s);
+  pb::Study study;
+  while (Clock::now() < deadline) {
+    study = GetStudy(s, name);
+    if (done(study)) return study;
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  ADD_FAILURE() << name << " did not get there in " << timeout_s << " s";
+  return study;
+}
+
+bool Ended(const pb::Study& s) { return s.state() != pb::STUDY_STATE_RUNNING; }
+
+const pb::StudyCell* CellOf(const pb::Study& s, const std::string& method) {
+  for (const pb::StudyCell& c : s.cells()) {
+    if (c.method() == method) return &c;
+  }
+  return nullptr;
+}
+
+// A train cell is training and its run has a checkpoint (a restart or cancel resumes from it).
+std::function<bool(const pb::Study&)> TrainingWithCheckpoint(Stubs& s, const std::string& method) {
+  return [&s, method](const pb::Study& st) {
+    const pb::StudyCell* c = CellOf(st, method);
+    if (!c || c->state() != pb::STUDY_CELL_STATE_TRAINING || c->train_run().empty()) return false;
+    return GetRun(s, c->train_run()).has_checkpoint();
+  };
+}
+
+pb::CreateStudyRequest TinyStudy(const std::vector<std::string>& methods,
+                                 const std::string& surface, int64_t env_steps) {
+  pb::CreateStudyRequest r;
+  pb::StudySpec* spec = r.mutable_study()->mutable_spec();
+  for (const std::string& m : methods) spec->add_methods(m);
+  spec->add_tracks()->mutable_track()->set_track("tracks/hairpin");
+  spec->add_surfaces(surface);
+  spec->set_train_env_steps(env_steps);
+  spec->set_eval_laps(2);
+  spec->set_checkpoint_every(3);
+  spec->set_max_parallel_jobs(1);
+  return r;
+}
+
+TEST_F(ServerTest, StudySpecsAreValidatedNamingTheField) {
+  StartServer();
+  const pb::CreateStudyRequest good = TinyStudy({"plan", "cl-rl"}, "gravel", 100);
+  struct Case {
+    std::string what, field;
+    std::function<void(pb::StudySpec*)> edit;
+  };
+  const std::vector<Case> cases = {
+      {"no methods", "study.spec.methods", [](pb::StudySpec* s) { s->clear_methods(); }},
+      {"unknown method", "study.spec.methods[1]",
+       [](pb::StudySpec* s) { s->set_methods(1, "ppo"); }},
+      {"a method twice", "study.spec.methods[2]", [](pb::StudySpec* s) { s->add_methods("plan"); }},
+      {"no tracks", "study.spec.tracks", [](pb::StudySpec* s) { s->clear_tracks(); }},
+      {"zero seeds", "study.spec.tracks[0].seeds",
+       [](pb::StudySpec* s) { s->mutable_tracks(0)->set_seeds(0); }},
+      {"unknown surface", "study.spec.surfaces[0]",
+       [](pb::StudySpec* s) { s->set_surfaces(0, "lava"); }},
+      {"no budget", "study.spec.train_env_steps", [](pb::StudySpec* s) { s->clear_budget(); }},
+      {"zero env steps", "study.spec.train_env_steps",
+       [](pb::StudySpec* s) { s->set_train_env_steps(0); }},
+      {"negative time", "study.spec.train_time_s",
+       [](pb::StudySpec* s) { s->set_train_time_s(-1); }},
+      {"zero laps", "study.spec.eval_laps", [](pb::StudySpec* s) { s->set_eval_laps(0); }},
+      {"zero parallel", "study.spec.max_parallel_jobs",
+       [](pb::StudySpec* s) { s->set_max_parallel_jobs(0); }},
+  };
+  for (const Case& c : cases) {
+    pb::CreateStudyRequest r = good;
+    c.edit(r.mutable_study()->mutable_spec());
+    pb::Study out;
+    ExpectBadField(Call(*stubs_->studies, &StudyStub::CreateStudy, r, &out), c.field, c.what);
+  }
+  pb::CreateStudyRequest unknown = good;
+  unknown.mutable_study()->mutable_spec()->mutable_tracks(0)->mutable_track()->set_track(
+      "tracks/nowhere");
+  pb::Study refused;
+  const grpc::Status st = Call(*stubs_->studies, &StudyStub::CreateStudy, unknown, &refused);
+  EXPECT_EQ(st.error_code(), kNotFound) << st.error_message();  // As CreateJob answers it.
+  EXPECT_EQ(st.error_message().rfind("study.spec.tracks[0].track: 'tracks/nowhere': unknown", 0),
+            0u)
+      << st.error_message();
+  // Model-based methods alone need no budget; nothing was stored for the refused ones.
+  pb::CreateStudyRequest plan_only = TinyStudy({"plan"}, "tarmac", 1);
+  plan_only.mutable_study()->mutable_spec()->clear_budget();
+  pb::Study created;
+  ASSERT_TRUE(Call(*stubs_->studies, &StudyStub::CreateStudy, plan_only, &created).ok());
+  EXPECT_EQ(created.name(), "studies/1");
+  pb::GetStudyRequest missing;
+  missing.set_name("studies/7");
+  pb::Study none;
+  EXPECT_EQ(Call(*stubs_->studies, &StudyStub::GetStudy, missing, &none).error_code(), kNotFound);
+}
+
+// A study of a plan, the classical floor and a trained method: one plan job serves the plan row
+// and the trained method's reference; a server restart interrupts the train job, and the study
+// resumes it from its checkpoint in the same run, never running a finished cell again.
+TEST_F(ServerTest, AStudyRunsItsCellsAsJobsAndContinuesAfterARestart) {
+  StartServer();
+  pb::CreateStudyRequest req = TinyStudy({"plan", "classical", "mlt-tgrl"}, "gravel", 6000);
+  req.set_request_id("tiny");
+  pb::Study study;
+  ASSERT_TRUE(Call(*stubs_->studies, &StudyStub::CreateStudy, req, &study).ok());
+  ASSERT_EQ(study.cells_size(), 3);
+  EXPECT_EQ(study.experiment(), "experiments/study-1");
+  EXPECT_EQ(study.cells(2).seed(), 1u);
+  EXPECT_EQ(study.cells(0).seed(), 0u);  // Deterministic methods have one cell, no seed.
+  // The same request id returns the same study; another spec under it is refused.
+  pb::Study again;
+  ASSERT_TRUE(Call(*stubs_->studies, &StudyStub::CreateStudy, req, &again).ok());
+  EXPECT_EQ(again.name(), study.name());
+  pb::CreateStudyRequest other = req;
+  other.mutable_study()->mutable_spec()->set_eval_laps(3);
+  ExpectBadField(Call(*stubs_->studies, &StudyStub::CreateStudy, other, &again), "request_id",
+                 "a request id reused for another spec");
+
+  const pb::Study before =
+      WaitStudy(*stubs_, study.name(), TrainingWithCheckpoint(*stubs_, "mlt-tgrl"));
+  const pb::StudyCell* plan_before = CellOf(before, "plan");
+  const pb::StudyCell* classical_before = CellOf(before, "classical");
+  ASSERT_EQ(plan_before->state(), pb::STUDY_CELL_STATE_SUCCEEDED);
+  ASSERT_EQ(classical_before->state(), pb::STUDY_CELL_STATE_SUCCEEDED);
+  const std::string train_run = CellOf(before, "mlt-tgrl")->train_run();
+
+  RestartServer();
+  const pb::Study after = WaitStudy(*stubs_, study.name(), Ended);
+  ASSERT_EQ(after.state(), pb::STUDY_STATE_SUCCEEDED);
+  EXPECT_EQ(after.cells_done(), 3);
+  for (const pb::StudyCell& c : after.cells()) {
+    EXPECT_EQ(c.state(), pb::STUDY_CELL_STATE_SUCCEEDED)
+        << c.method() << ": " << c.error().message();
+  }
+  // Finished cells are not run again.
+  EXPECT_EQ(CellOf(after, "plan")->jobs_size(), 1);
+  EXPECT_EQ(CellOf(after, "plan")->DebugString(), plan_before->DebugString());
+  EXPECT_EQ(CellOf(after, "classical")->jobs().size(), classical_before->jobs().size());
+  pb::ListJobsRequest plans;
+  plans.set_kind(pb::JOB_KIND_PLAN);
+  pb::ListJobsResponse plan_jobs;
+  ASSERT_TRUE(Call(*stubs_->jobs, &JobStub::ListJobs, plans, &plan_jobs).ok());
+  EXPECT_EQ(plan_jobs.jobs_size(), 1);
+
+  // The train cell: interrupted, resumed in its run, then evaluated with the study's laps.
+  const pb::StudyCell& trained = *CellOf(after, "mlt-tgrl");
+  EXPECT_EQ(trained.train_run(), train_run);
+  EXPECT_EQ(trained.train_attempts(), 2);
+  ASSERT_EQ(trained.jobs_size(), 3);
+  EXPECT_EQ(GetJobOf(*stubs_, trained.jobs(0)).state(), pb::JOB_STATE_INTERRUPTED);
+  const pb::Job resumed = GetJobOf(*stubs_, trained.jobs(1));
+  EXPECT_EQ(resumed.spec().train().resume_run(), train_run);
+  EXPECT_EQ(resumed.train_result().env_steps(), 6000);
+  EXPECT_EQ(trained.env_steps(), 6000);
+  EXPECT_GT(trained.train_time_s(), 0);
+  const pb::Job evaluated = GetJobOf(*stubs_, trained.jobs(2));
+  EXPECT_EQ(evaluated.spec().evaluate().policy_run(), train_run);
+  EXPECT_EQ(evaluated.spec().evaluate().surface(), "surfaces/gravel");
+  EXPECT_EQ(trained.laps_size(), 2);
+  // Its reference is the study's plan.
+  const pb::Job first = GetJobOf(*stubs_, trained.jobs(0));
+  EXPECT_EQ(first.spec().train().reference_plan(), after.references(0).plan());
+  EXPECT_EQ(trained.plan(), after.references(0).plan());
+
+  // Each cell's statistics, against what the store holds independently of the study: the plan's
+  // own lap time, and the classical cell's stored laps.
+  pb::GetPlanRequest gp;
+  gp.set_name(after.references(0).plan());
+  pb::Plan plan;
+  ASSERT_TRUE(Call(*stubs_->plans, &PlanStub::GetPlan, gp, &plan).ok());
+  EXPECT_DOUBLE_EQ(CellOf(after, "plan")->statistics().lap_time_min_s(), plan.lap_time_s());
+  EXPECT_EQ(plan.summary().ds_m(), 2.0);
+  EXPECT_EQ(plan.summary().boundary_margin_m(), 0.5);
+  const pb::StudyCell& classical = *CellOf(after, "classical");
+  pb::ListLapsRequest ll;
+  ll.set_run(classical.evaluate_run());
+  pb::ListLapsResponse laps;
+  ASSERT_TRUE(Call(*stubs_->laps, &LapStub::ListLaps, ll, &laps).ok());
+  ASSERT_EQ(laps.laps_size(), 2);
+  int completed = 0;
+  double best = 1e9, speed_max = 0;
+  for (const pb::Lap& l : laps.laps()) {
+    if (l.completed()) {
+      ++completed;
+      best = std::min(best, l.lap_time_s());
+    }
+    speed_max = std::max(speed_max, l.statistics().speed_max_mps());
+  }
+  EXPECT_EQ(classical.statistics().completed_laps(), completed);
+  EXPECT_EQ(classical.statistics().laps(), 2);
+  if (completed > 0) {
+    EXPECT_DOUBLE_EQ(classical.statistics().lap_time_min_s(), best);
+  }
+  EXPECT_DOUBLE_EQ(classical.statistics().speed_max_mps(), speed_max);
+
+  pb::ListStudiesRequest list;
+  pb::ListStudiesResponse listed;
+  ASSERT_TRUE(Call(*stubs_->studies, &StudyStub::ListStudies, list, &listed).ok());
+  ASSERT_EQ(listed.studies_size(), 1);
+  EXPECT_EQ(listed.studies(0).state(), pb::STUDY_STATE_SUCCEEDED);
+  EXPECT_EQ(listed.studies(0).cells_size(), 0);  // Lists leave the cells out.
+}
+
+// CancelStudy stops its jobs (a train job checkpoints); ResumeStudy continues from there.
+TEST_F(ServerTest, ACancelledStudyResumesFromItsCheckpoint) {
+  StartServer();
+  pb::Study study;
+  ASSERT_TRUE(
+      Call(*stubs_->studies, &StudyStub::CreateStudy, TinyStudy({"cl-rl"}, "tarmac", 6000), &study)
+          .ok());
+  WaitStudy(*stubs_, study.name(), TrainingWithCheckpoint(*stubs_, "cl-rl"));
+  pb::CancelStudyRequest cancel;
+  cancel.set_name(study.name());
+  pb::Study cancelled;
+  ASSERT_TRUE(Call(*stubs_->studies, &StudyStub::CancelStudy, cancel, &cancelled).ok());
+  EXPECT_EQ(cancelled.state(), pb::STUDY_STATE_CANCELLED);
+  EXPECT_EQ(cancelled.cells(0).state(), pb::STUDY_CELL_STATE_CANCELLED);
+  EXPECT_EQ(Call(*stubs_->studies, &StudyStub::CancelStudy, cancel, &cancelled).error_code(),
+            grpc::StatusCode::FAILED_PRECONDITION);
+  const std::string first_job = cancelled.cells(0).jobs(0);
+  const auto deadline = Clock::now() + std::chrono::seconds(60);
+  while (GetJobOf(*stubs_, first_job).state() == pb::JOB_STATE_RUNNING && Clock::now() < deadline) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  EXPECT_EQ(GetJobOf(*stubs_, first_job).state(), pb::JOB_STATE_CANCELLED);
+
+  pb::ResumeStudyRequest resume;
+  resume.set_name(study.name());
+  pb::Study resumed;
+  ASSERT_TRUE(Call(*stubs_->studies, &StudyStub::ResumeStudy, resume, &resumed).ok());
+  EXPECT_EQ(resumed.state(), pb::STUDY_STATE_RUNNING);
+  const pb::Study done = WaitStudy(*stubs_, study.name(), Ended);
+  ASSERT_EQ(done.state(), pb::STUDY_STATE_SUCCEEDED);
+  const pb::StudyCell& c = done.cells(0);
+  EXPECT_EQ(c.state(), pb::STUDY_CELL_STATE_SUCCEEDED) << c.error().message();
+  EXPECT_EQ(c.train_attempts(), 2);
+  ASSERT_EQ(c.jobs_size(), 3);
+  EXPECT_EQ(GetJobOf(*stubs_, c.jobs(1)).spec().train().resume_run(), c.train_run());
+  EXPECT_EQ(c.env_steps(), 6000);
+  // A finished study resumes as it is: nothing runs again.
+  ASSERT_TRUE(Call(*stubs_->studies, &StudyStub::ResumeStudy, resume, &resumed).ok());
+  EXPECT_EQ(resumed.state(), pb::STUDY_STATE_SUCCEEDED);
+  EXPECT_EQ(resumed.cells(0).jobs_size(), 3);
 }
 
 // ----- the server binary: graceful shutdown and kill -9 --------------------------------------

@@ -164,7 +164,7 @@ std::vector<const google::protobuf::MethodDescriptor*> AllMethods() {
   const google::protobuf::FileDescriptor* file = pool->FindFileByName("driftlab/v1/driftlab.proto");
   EXPECT_NE(file, nullptr);
   if (!file) return out;
-  EXPECT_EQ(file->service_count(), 9) << "a service was added: add it to kServiceNames";
+  EXPECT_EQ(file->service_count(), 10) << "a service was added: add it to kServiceNames";
   for (int s = 0; s < file->service_count(); ++s) {
     // Internal: opened by per-job worker tokens only (WorkerMethodsOpenToNoUserToken).
     if (file->service(s)->full_name() == "driftlab.v1.WorkerService") continue;
@@ -254,6 +254,45 @@ TEST_F(SecurityTest, HealthAndReflectionNeedNoToken) {
                               "");
   EXPECT_NE(v1.error_code(), StatusCode::UNAUTHENTICATED) << v1.error_message();
   EXPECT_NE(v1.error_code(), StatusCode::UNIMPLEMENTED) << v1.error_message();
+}
+
+// A study's jobs are its creator's; only it (or an admin) cancels or resumes the study.
+TEST_F(SecurityTest, AStudyIsItsPrincipalsAndSoAreItsJobs) {
+  StartServer();
+  auto studies = pb::StudyService::NewStub(channel_);
+  pb::CreateStudyRequest r;
+  pb::StudySpec* spec = r.mutable_study()->mutable_spec();
+  spec->add_methods("cl-rl");
+  spec->add_tracks()->mutable_track()->set_track("tracks/straight");
+  spec->set_train_env_steps(1000000);  // Runs until cancelled.
+  pb::Study study;
+  EXPECT_EQ(studies->CreateStudy(As(kReaderToken).get(), r, &study).error_code(),
+            StatusCode::PERMISSION_DENIED);
+  ASSERT_TRUE(studies->CreateStudy(As(kAliceToken).get(), r, &study).ok());
+  EXPECT_EQ(study.principal(), "alice");
+  ASSERT_EQ(study.cells_size(), 1);
+  ASSERT_EQ(study.cells(0).jobs_size(), 1);
+  pb::GetJobRequest g;
+  g.set_name(study.cells(0).jobs(0));
+  pb::Job job;
+  ASSERT_TRUE(jobs_->GetJob(As(kReaderToken).get(), g, &job).ok());
+  EXPECT_EQ(job.principal(), "alice");
+  pb::CancelStudyRequest c;
+  c.set_name(study.name());
+  pb::Study out;
+  const grpc::Status bob = studies->CancelStudy(As(kBobToken).get(), c, &out);
+  EXPECT_EQ(bob.error_code(), StatusCode::PERMISSION_DENIED);
+  EXPECT_EQ(bob.error_message(), study.name() +
+                                     " belongs to alice; cancelling another principal's needs "
+                                     "the admin scope (bob has run)");
+  EXPECT_EQ(studies->CancelStudy(As(kReaderToken).get(), c, &out).error_code(),
+            StatusCode::PERMISSION_DENIED);
+  ASSERT_TRUE(studies->CancelStudy(As(kRootToken).get(), c, &out).ok());
+  EXPECT_EQ(out.state(), pb::STUDY_STATE_CANCELLED);
+  pb::ResumeStudyRequest resume;
+  resume.set_name(study.name());
+  EXPECT_EQ(studies->ResumeStudy(As(kBobToken).get(), resume, &out).error_code(),
+            StatusCode::PERMISSION_DENIED);
 }
 
 TEST_F(SecurityTest, JobsRecordTheirPrincipalAndOnlyItOrAnAdminCancels) {

@@ -1,5 +1,6 @@
 #include "trainer/checkpoint.h"
 
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <system_error>
@@ -45,6 +46,24 @@ PolicyLocation LocatePolicy(const std::string& policy) {
     }
   }
   return loc;
+}
+
+StatusOr<CheckpointCounters> ReadCheckpointCounters(const std::string& dir) {
+  const std::string file = (std::filesystem::path(dir) / "trainer.txt").string();
+  std::ifstream in(file);
+  CheckpointCounters c;
+  std::string k1, k2;
+  if (!(in >> k1 >> c.episodes_done >> k2 >> c.env_steps) || k1 != "episodes_done" ||
+      k2 != "env_steps") {
+    return Status::InvalidArgument(file + ": missing or not a trainer checkpoint");
+  }
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.rfind("train_time_s ", 0) == 0) {
+      c.train_time_s = std::strtod(line.c_str() + 13, nullptr);
+    }
+  }
+  return c;
 }
 
 }  // namespace driftlab

@@ -3,6 +3,7 @@
 #ifndef DRIFTLAB_TRAINER_CHECKPOINT_H_
 #define DRIFTLAB_TRAINER_CHECKPOINT_H_
 
+#include <cstdint>
 #include <string>
 
 #include "base/status.h"
@@ -25,6 +26,16 @@ struct PolicyLocation {
   std::string surface = "tarmac";  // The surface it was trained on.
 };
 PolicyLocation LocatePolicy(const std::string& policy);
+
+// A checkpoint's counters (DIR/trainer.txt, as Trainer::SaveCheckpoint writes it), read without
+// loading the agent or the buffer. INVALID_ARGUMENT naming the file when it is missing or not a
+// trainer checkpoint.
+struct CheckpointCounters {
+  int episodes_done = 0;
+  int64_t env_steps = 0;
+  double train_time_s = 0.0;  // Training wall time; 0 in checkpoints from before budgets.
+};
+StatusOr<CheckpointCounters> ReadCheckpointCounters(const std::string& dir);
 
 }  // namespace driftlab
 

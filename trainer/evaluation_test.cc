@@ -2,10 +2,12 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <atomic>
 #include <cstdio>
 #include <functional>
 #include <memory>
+#include <string>
 
 #include "base/angles.h"
 #include "sim/builtin_tracks.h"
@@ -78,6 +80,44 @@ TEST(EvaluationEnvConfigTest, ClassicalGetsTheFullThrottleRangeAndNoSmoothing) {
   EXPECT_TRUE(EvaluationEnvConfig("cl-rl", false).ok());
   EXPECT_EQ(EvaluationEnvConfig("no-such-preset", false).status().code(),
             StatusCode::kInvalidArgument);
+}
+
+// A policy of mlt-tgrl-no-aas is evaluated in its training env: the net's action reaches the
+// plant unchanged, while mlt-tgrl's is smoothed (Eq. action, a_t = L a_{t-1} + (I - L) a_net,
+// the expectation worked out here from the plant's speed before each step).
+TEST(EvaluationEnvConfigTest, TheNoAasPresetAppliesTheActionUnsmoothed) {
+  auto track = std::make_shared<Track>(LoadBuiltinTrack("straight").value());
+  auto ref = std::make_shared<Reference>(Reference::Centreline(*track, {}).value());
+  const double actions[3][2] = {{0.5, 0.9}, {-0.4, 0.5}, {0.8, 1.0}};
+  for (const char* preset : {"mlt-tgrl", "mlt-tgrl-no-aas"}) {
+    SCOPED_TRACE(preset);
+    const bool smoothed = std::string(preset) == "mlt-tgrl";
+    const EnvConfig config = EvaluationEnvConfig(preset, /*classical=*/false).value();
+    EXPECT_EQ(config.smoothing.enabled, smoothed);
+    EXPECT_EQ(config.throttle_min, 0.3);
+    auto env = DriftEnv::Create(track, ref, config).value();
+    std::vector<double> obs;
+    env->Reset(1, &obs);
+    double previous[2] = {0.0, 0.3};  // Reset's: straight ahead, throttle_min.
+    for (const auto& a : actions) {
+      // Steer weight 0.3 at and below 16.67 m/s, 0.7 at and above 20 m/s, linear between.
+      const double v = env->plant().state().speed_mps();
+      const double f = std::min(1.0, std::max(0.0, (v - 16.67) / (20.0 - 16.67)));
+      const double l_steer = 0.3 + 0.4 * f, l_throttle = 0.2;
+      const double steer = smoothed ? l_steer * previous[0] + (1 - l_steer) * a[0] : a[0];
+      const double throttle = smoothed ? l_throttle * previous[1] + (1 - l_throttle) * a[1] : a[1];
+      StepResult r;
+      ASSERT_TRUE(env->Step(a, 2, &r).ok());
+      EXPECT_NEAR(r.info.steer_action, steer, 1e-12);
+      EXPECT_NEAR(r.info.throttle_action, throttle, 1e-12);
+      if (!smoothed) {
+        EXPECT_EQ(r.info.steer_action, a[0]);
+        EXPECT_EQ(r.info.throttle_action, a[1]);
+      }
+      previous[0] = steer;
+      previous[1] = throttle;
+    }
+  }
 }
 
 TEST(RunEvaluationLapsTest, ClassicalLapsAreDeterministicAndCancellable) {

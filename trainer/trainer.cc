@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cmath>
 #include <fstream>
+#include <iomanip>
 #include <mutex>
 #include <sstream>
 
@@ -12,13 +13,14 @@
 namespace driftlab {
 
 StatusOr<TrainingPreset> ParseTrainingPreset(const std::string& name) {
-  for (TrainingPreset p :
-       {TrainingPreset::kMltTgrl, TrainingPreset::kMltRl, TrainingPreset::kClTgrl,
-        TrainingPreset::kClRl, TrainingPreset::kCai2020}) {
+  for (TrainingPreset p : {TrainingPreset::kMltTgrl, TrainingPreset::kMltRl,
+                           TrainingPreset::kClTgrl, TrainingPreset::kClRl, TrainingPreset::kCai2020,
+                           TrainingPreset::kMltTgrlNoEndReward, TrainingPreset::kMltTgrlNoAas}) {
     if (name == TrainingPresetName(p)) return p;
   }
   return Status::InvalidArgument("unknown training preset '" + name +
-                                 "' (known: mlt-tgrl, mlt-rl, cl-tgrl, cl-rl, cai2020)");
+                                 "' (known: mlt-tgrl, mlt-rl, cl-tgrl, cl-rl, cai2020, "
+                                 "mlt-tgrl-no-end-reward, mlt-tgrl-no-aas)");
 }
 
 const char* TrainingPresetName(TrainingPreset preset) {
@@ -33,16 +35,22 @@ const char* TrainingPresetName(TrainingPreset preset) {
       return "cl-rl";
     case TrainingPreset::kCai2020:
       return "cai2020";
+    case TrainingPreset::kMltTgrlNoEndReward:
+      return "mlt-tgrl-no-end-reward";
+    case TrainingPreset::kMltTgrlNoAas:
+      return "mlt-tgrl-no-aas";
   }
   return "unknown";
 }
 
 bool PresetUsesPlans(TrainingPreset p) {
-  return p == TrainingPreset::kMltTgrl || p == TrainingPreset::kMltRl;
+  return p == TrainingPreset::kMltTgrl || p == TrainingPreset::kMltRl ||
+         p == TrainingPreset::kMltTgrlNoEndReward || p == TrainingPreset::kMltTgrlNoAas;
 }
 
 bool PresetUsesCurriculum(TrainingPreset p) {
-  return p == TrainingPreset::kMltTgrl || p == TrainingPreset::kClTgrl;
+  return p == TrainingPreset::kMltTgrl || p == TrainingPreset::kClTgrl ||
+         p == TrainingPreset::kMltTgrlNoEndReward || p == TrainingPreset::kMltTgrlNoAas;
 }
 
 EnvConfig TrainingEnvConfig() {
@@ -64,13 +72,16 @@ TrainerConfig TrainerConfig::ForPreset(TrainingPreset preset, const TrainerConfi
   } else {
     c.env.reward = RewardConfig::ForPreset(RewardConfig::Preset::kPaper);
   }
+  // The paper's ablations: mlt-tgrl without R_end (Eq. rend), or without AAS (Eq. action, L = 0).
+  if (preset == TrainingPreset::kMltTgrlNoEndReward) c.env.reward.end_reward = false;
+  if (preset == TrainingPreset::kMltTgrlNoAas) c.env.smoothing.enabled = false;
   return c;
 }
 
 Status TrainerConfig::IsValid() const {
   if (Status s = sac.IsValid(); !s.ok()) return s;
   if (Status s = env.IsValid(); !s.ok()) return s;
-  constexpr int kMaxEpisodes = 10000000;
+  constexpr int kMaxEpisodes = kMaxTrainingEpisodes;
   const std::string max = std::to_string(kMaxEpisodes);
   if (episodes < 0 || episodes > kMaxEpisodes) {
     return OutOfRange("TrainerConfig", "episodes", episodes, "[0, " + max + "]");
@@ -81,6 +92,13 @@ Status TrainerConfig::IsValid() const {
   if (stage3_episode < stage2_episode || stage3_episode > kMaxEpisodes) {
     return OutOfRange("TrainerConfig", "stage3_episode", stage3_episode,
                       "[stage2_episode = " + std::to_string(stage2_episode) + ", " + max + "] (P)");
+  }
+  if (max_env_steps && (*max_env_steps < 1 || *max_env_steps > 10000000000)) {
+    return OutOfRange("TrainerConfig", "max_env_steps", static_cast<double>(*max_env_steps),
+                      "[1, 10000000000]");
+  }
+  if (max_train_time_s && !(*max_train_time_s > 0 && *max_train_time_s <= 31536000)) {
+    return OutOfRange("TrainerConfig", "max_train_time_s", *max_train_time_s, "(0, 31536000] s");
   }
   if (warmup_steps < 0) return Status::InvalidArgument("TrainerConfig.warmup_steps must be >= 0");
   if (overlap_max_lag < 1 || overlap_max_lag > 1000) {
@@ -167,7 +185,8 @@ Status Trainer::SaveCheckpoint(const std::string& dir) const {
       << ConfigKey() << "\n"
       << "first_lap " << first_lap_.episode << " " << first_lap_.env_steps << " "
       << first_lap_.lap_time_s << " " << first_lap_.wall_time_s << "\n"
-      << "learner_rng " << learner_rng_.state() << "\n";
+      << "learner_rng " << learner_rng_.state() << "\n"
+      << "train_time_s " << std::setprecision(17) << train_time_s() << "\n";
   if (!out) return Status::Internal(dir + "/trainer.txt: cannot write");
   return Status::Ok();
 }
@@ -199,10 +218,15 @@ Status Trainer::LoadCheckpoint(const std::string& dir) {
   std::string k5;
   uint64_t learner_state = 0;
   const bool has_learner_rng = in >> k5 >> learner_state && k5 == "learner_rng";
+  // Checkpoints from before the budgets have no training time: their earlier time counts 0.
+  std::string k6;
+  double train_time = 0.0;
+  if (!(in >> k6 >> train_time && k6 == "train_time_s" && train_time >= 0)) train_time = 0.0;
   if (Status s = agent_->Load(dir + "/checkpoint.pt"); !s.ok()) return s;
   if (Status s = buffer_->Load(dir + "/replay.bin"); !s.ok()) return s;
   first_lap_ = lap;
   if (has_learner_rng) learner_rng_ = Rng(learner_state);
+  earlier_train_time_s_ = train_time;
   episodes_done_ = episodes;
   env_steps_ = steps;
   rng_ = Rng(rng_state);
@@ -320,8 +344,27 @@ void Trainer::ExplorationAction(const DriftEnv& env, const std::vector<double>& 
   }
 }
 
+double Trainer::train_time_s() const {
+  if (!run_start_) return earlier_train_time_s_;
+  return earlier_train_time_s_ +
+         std::chrono::duration<double>(std::chrono::steady_clock::now() - *run_start_).count();
+}
+
+bool Trainer::BudgetSpent() {
+  if ((config_.max_env_steps && env_steps_ >= *config_.max_env_steps) ||
+      (config_.max_train_time_s && train_time_s() >= *config_.max_train_time_s)) {
+    budget_spent_ = true;
+  }
+  return budget_spent_;
+}
+
 Status Trainer::Run(const std::atomic<bool>* cancel) {
-  return config_.overlap ? RunOverlapped(cancel) : RunSequential(cancel);
+  budget_spent_ = false;
+  run_start_ = std::chrono::steady_clock::now();
+  const Status s = config_.overlap ? RunOverlapped(cancel) : RunSequential(cancel);
+  earlier_train_time_s_ = train_time_s();
+  run_start_.reset();
+  return s;
 }
 
 Status Trainer::RunSequential(const std::atomic<bool>* cancel) {
@@ -331,6 +374,7 @@ Status Trainer::RunSequential(const std::atomic<bool>* cancel) {
   TransitionBatch batch;
   int last_stage = episodes_done_ > 0 ? StageOf(episodes_done_ - 1) : 0;
   for (int episode = episodes_done_; episode < config_.episodes; ++episode) {
+    if (BudgetSpent()) break;
     EpisodeMetrics em;
     DriftEnv& env = BeginEpisode(episode, &last_stage, &obs, &em);
     const int stage = em.stage;
@@ -338,6 +382,8 @@ Status Trainer::RunSequential(const std::atomic<bool>* cancel) {
     // boundary and resuming reproduces the uninterrupted run.
     if (cancel && cancel->load()) return Status::Cancelled("training was cancelled");
     while (!env.episode_done()) {
+      // The budget abandons the episode in progress: no metrics, not counted as done.
+      if (BudgetSpent()) return Status::Ok();
       double action[2];
       ExplorationAction(env, obs, nullptr, action);
       if (Status s = env.Step(action, 2, &r); !s.ok()) return s;
@@ -409,11 +455,18 @@ Status Trainer::RunOverlapped(const std::atomic<bool>* cancel) {
   StepResult r;
   int last_stage = episodes_done_ > 0 ? StageOf(episodes_done_ - 1) : 0;
   for (int episode = episodes_done_; episode < config_.episodes; ++episode) {
+    if (BudgetSpent()) break;
     EpisodeMetrics em;
     DriftEnv& env = BeginEpisode(episode, &last_stage, &obs, &em);
     const int stage = em.stage;
     if (cancel && cancel->load()) return finish(Status::Cancelled("training was cancelled"));
     while (!env.episode_done()) {
+      // As the sequential loop, with the updates owed for the steps taken done first, so that
+      // a checkpoint after the budget holds the same number of updates.
+      if (BudgetSpent()) {
+        learner->Drain();
+        return finish(Status::Ok());
+      }
       learner->AwaitInsert();
       double action[2];
       ExplorationAction(env, obs, &learner->policy(), action);

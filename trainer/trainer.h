@@ -9,6 +9,7 @@
 #include <chrono>
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -25,7 +26,12 @@ enum class TrainingPreset {
   kClTgrl,   // Centreline references with a speed profile, curriculum.
   kClRl,     // Centreline references, circuit only.
   kCai2020,  // Centreline, Cai et al.'s reward and a fixed action filter, circuit only.
+  // The paper's two ablations of its method (its ablation table): mlt-tgrl with one part off.
+  kMltTgrlNoEndReward,  // No end reward (RewardConfig.end_reward = false, R_end = 0).
+  kMltTgrlNoAas,        // No Adaptive Action Smoothing (L = 0: the net's action is applied).
 };
+// "mlt-tgrl", "mlt-rl", "cl-tgrl", "cl-rl", "cai2020", "mlt-tgrl-no-end-reward",
+// "mlt-tgrl-no-aas"; INVALID_ARGUMENT listing them for another name.
 StatusOr<TrainingPreset> ParseTrainingPreset(const std::string& name);
 const char* TrainingPresetName(TrainingPreset preset);
 bool PresetUsesPlans(TrainingPreset preset);
@@ -53,6 +59,9 @@ struct Curriculum {
 // - random starts on a closed track, so that every corner is met from the first circuit episode
 //   (evaluation laps start at s = 0).
 EnvConfig TrainingEnvConfig();
+
+// The largest TrainerConfig.episodes, and the default episodes under a budget (no limit).
+constexpr int kMaxTrainingEpisodes = 10000000;
 
 struct TrainerConfig {
   TrainingPreset preset = TrainingPreset::kMltTgrl;
@@ -83,8 +92,16 @@ struct TrainerConfig {
   // loop, bit-identical for a seed.
   bool overlap = false;
   int overlap_max_lag = 2;  // At least updates_per_step is used.
+  // A training budget (docs/trainer.md, "Budgets"); unset: none. Run stops once env_steps()
+  // reaches max_env_steps (collection steps; evaluation laps take none), abandoning the episode
+  // in progress (not counted in episodes_done(), no metrics for it), or once train_time_s()
+  // reaches max_train_time_s (checked between steps; evaluation laps count). Both are totals
+  // of the run: a resumed run stops at the same env steps, and its time counts the time its
+  // checkpoint holds. With a budget, `episodes` is usually kMaxTrainingEpisodes.
+  std::optional<int64_t> max_env_steps;    // [1, 10000000000].
+  std::optional<double> max_train_time_s;  // (0, 31536000] s (a year).
 
-  // The config a preset implies on top of `base` (reward preset, action filter).
+  // The config a preset implies on top of `base` (reward preset, end reward, action filter).
   static TrainerConfig ForPreset(TrainingPreset preset, const TrainerConfig& base);
   static TrainerConfig ForPreset(TrainingPreset preset) {
     return ForPreset(preset, TrainerConfig());
@@ -142,13 +159,16 @@ class Trainer {
                                                    const TrainerConfig& config, MetricsSink* sink);
   ~Trainer();
 
-  // Trains until `config.episodes` episodes are done or `cancel` is set (then returns
-  // CANCELLED at the next episode boundary). Resumable: episodes already done (from a
-  // checkpoint) are not repeated.
+  // Trains until `config.episodes` episodes are done, the budget is spent (OK, with
+  // budget_spent() true) or `cancel` is set (then returns CANCELLED at the next episode
+  // boundary). Resumable: episodes already done (from a checkpoint) are not repeated.
   Status Run(const std::atomic<bool>* cancel = nullptr);
 
   // Writes everything a run needs to continue exactly into `dir` (which must exist): the agent
-  // (checkpoint.pt), the replay buffer (replay.bin) and the counters and generator (trainer.txt).
+  // (checkpoint.pt), the replay buffer (replay.bin) and the counters, generators and training
+  // time (trainer.txt). A checkpoint written after a budget stop holds the abandoned episode's
+  // steps (in env_steps and the buffer): a run continued from it under a larger budget starts
+  // that episode again, and is not bit-identical to one run under the larger budget.
   Status SaveCheckpoint(const std::string& dir) const;
   // Restores a checkpoint written by SaveCheckpoint; Run then continues with the next episode.
   Status LoadCheckpoint(const std::string& dir);
@@ -160,6 +180,12 @@ class Trainer {
   // The first evaluation lap that reached the goal (episode < 0: none yet).
   const EvaluationMetrics& first_lap() const { return first_lap_; }
   int64_t env_steps() const { return env_steps_; }
+  // Training wall time of the run, s: the time spent in Run (this call, while it runs, and the
+  // earlier ones) plus what a loaded checkpoint held (0 for a checkpoint written before the
+  // field existed).
+  double train_time_s() const;
+  // Whether the last Run ended on max_env_steps or max_train_time_s.
+  bool budget_spent() const { return budget_spent_; }
 
   int update_metrics_every = 100;
 
@@ -194,12 +220,17 @@ class Trainer {
   // Reports an episode's end and evaluates when due; true when Run should stop (first lap).
   bool EndEpisode(int episode, int stage, EpisodeMetrics* em, const StepResult& r,
                   std::chrono::steady_clock::time_point start);
+  // Whether the budget is spent (and then sets budget_spent_): checked before every step.
+  bool BudgetSpent();
   std::unique_ptr<SacAgent> agent_;
   std::unique_ptr<ReplayBuffer> buffer_;
   Rng rng_{1};
   Rng learner_rng_{2};  // Batch sampling in the overlapped mode (rng_ does it sequentially).
   int episodes_done_ = 0;
   int64_t env_steps_ = 0;
+  double earlier_train_time_s_ = 0.0;  // Ended Run calls and the loaded checkpoint's.
+  std::optional<std::chrono::steady_clock::time_point> run_start_;  // While Run runs.
+  bool budget_spent_ = false;
 };
 
 }  // namespace driftlab

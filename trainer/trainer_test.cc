@@ -4,8 +4,11 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cmath>
 #include <filesystem>
+#include <fstream>
 #include <memory>
+#include <sstream>
 
 #include "sim/builtin_tracks.h"
 
@@ -94,6 +97,67 @@ TEST(TrainerTest, PresetsWithoutCurriculumTrainOnTheCircuitOnly) {
   EXPECT_EQ(Tiny(TrainingPreset::kCai2020).env.reward.preset, RewardConfig::Preset::kCai2020);
   EXPECT_EQ(ParseTrainingPreset("cl-tgrl").value(), TrainingPreset::kClTgrl);
   EXPECT_FALSE(ParseTrainingPreset("ppo").ok());
+}
+
+// Every setting of the env but the reward's end_reward and the smoothing's enabled, as text.
+std::string EnvSettings(const EnvConfig& e) {
+  const RewardConfig& r = e.reward;
+  const ActionSmoothingConfig& a = e.smoothing;
+  std::ostringstream os;
+  os.precision(17);
+  os << static_cast<int>(r.preset) << " " << r.k1_m2 << " " << r.k2_deg2 << " " << r.k3_m2ps2 << " "
+     << r.weight_lateral << " " << r.weight_heading << " " << r.weight_sideslip << " "
+     << r.weight_speed << " " << r.speed_discount << " " << r.speed_threshold_mps << " " << r.k4
+     << " " << r.k5_per_s << " " << r.k6 << " " << r.k7_per_s << " " << r.penalise_u_turn << " "
+     << r.cai_half_speed_mps << " | " << a.steer_lambda_min << " " << a.steer_lambda_max << " "
+     << a.v_min_mps << " " << a.v_max_mps << " " << a.throttle_lambda << " | " << e.control_dt_s
+     << " " << e.lookahead_points << " " << e.lookahead_spacing_m << " " << e.steer_action_limit
+     << " " << e.throttle_min << " " << e.throttle_max << " " << e.max_steps << " "
+     << e.u_turn_heading_error_rad << " " << e.random_start << " " << e.max_start_speed_mps << " "
+     << e.goal_laps << " " << e.allow_surface_mismatch << " " << e.plant.vehicle.surface.name;
+  return os.str();
+}
+
+// The paper's ablations: mlt-tgrl with the end reward off, or with AAS off (L = 0), and nothing
+// else changed.
+TEST(TrainerTest, AblationPresetsTurnOffOnePartOfMltTgrl) {
+  for (TrainingPreset p : {TrainingPreset::kMltTgrl, TrainingPreset::kMltRl,
+                           TrainingPreset::kClTgrl, TrainingPreset::kClRl, TrainingPreset::kCai2020,
+                           TrainingPreset::kMltTgrlNoEndReward, TrainingPreset::kMltTgrlNoAas}) {
+    EXPECT_EQ(ParseTrainingPreset(TrainingPresetName(p)).value(), p) << TrainingPresetName(p);
+  }
+  EXPECT_STREQ(TrainingPresetName(TrainingPreset::kMltTgrlNoEndReward), "mlt-tgrl-no-end-reward");
+  EXPECT_STREQ(TrainingPresetName(TrainingPreset::kMltTgrlNoAas), "mlt-tgrl-no-aas");
+  const Status unknown = ParseTrainingPreset("mlt-tgrl-no-end").status();
+  EXPECT_NE(unknown.message().find("mlt-tgrl-no-aas"), std::string::npos) << unknown.message();
+
+  const TrainerConfig base = TrainerConfig::ForPreset(TrainingPreset::kMltTgrl);
+  const TrainerConfig no_end = TrainerConfig::ForPreset(TrainingPreset::kMltTgrlNoEndReward);
+  const TrainerConfig no_aas = TrainerConfig::ForPreset(TrainingPreset::kMltTgrlNoAas);
+  EXPECT_TRUE(base.env.reward.end_reward);
+  EXPECT_TRUE(base.env.smoothing.enabled);
+  EXPECT_FALSE(no_end.env.reward.end_reward);
+  EXPECT_TRUE(no_end.env.smoothing.enabled);
+  EXPECT_TRUE(no_aas.env.reward.end_reward);
+  EXPECT_FALSE(no_aas.env.smoothing.enabled);
+  for (const TrainerConfig* c : {&no_end, &no_aas}) {
+    EXPECT_EQ(EnvSettings(c->env), EnvSettings(base.env));
+    EXPECT_EQ(c->episodes, base.episodes);
+    EXPECT_EQ(c->stage2_episode, base.stage2_episode);
+    EXPECT_EQ(c->stage3_episode, base.stage3_episode);
+    EXPECT_EQ(c->reward_scale, base.reward_scale);
+    EXPECT_EQ(c->warmup_steps, base.warmup_steps);
+    EXPECT_TRUE(PresetUsesPlans(c->preset));
+    EXPECT_TRUE(PresetUsesCurriculum(c->preset));
+  }
+  // Both train through the curriculum like mlt-tgrl.
+  RecordingSink sink;
+  TrainerConfig tiny = Tiny(TrainingPreset::kMltTgrlNoAas);
+  tiny.episodes = 3;
+  auto trainer = Trainer::Create(SmallCurriculum(), tiny, &sink).value();
+  ASSERT_TRUE(trainer->Run().ok());
+  ASSERT_EQ(sink.episodes.size(), 3u);
+  EXPECT_EQ(sink.episodes[2].track, "hairpin-1");
 }
 
 TEST(TrainerTest, ResumedTrainingIsIdenticalToUninterrupted) {
@@ -258,6 +322,163 @@ TEST(TrainerTest, EvaluationLapsAreReportedAndLeaveTrainingUnchanged) {
   }
   c.eval_every = -1;
   EXPECT_FALSE(c.IsValid().ok());
+}
+
+// A config with a budget of env steps and no episode limit.
+TrainerConfig Budgeted(int64_t steps, bool overlap) {
+  TrainerConfig c = Tiny(TrainingPreset::kMltTgrl);
+  c.episodes = kMaxTrainingEpisodes;
+  c.max_env_steps = steps;
+  c.overlap = overlap;
+  return c;
+}
+
+// The budget stops at exactly N env steps, mid-episode: that episode is abandoned (no metrics,
+// not counted), and everything before it is the unbudgeted run's.
+TEST(TrainerTest, EnvStepBudgetStopsAtExactlyThatManyStepsAndAbandonsTheEpisode) {
+  RecordingSink whole;
+  auto a = Trainer::Create(SmallCurriculum(), Tiny(TrainingPreset::kMltTgrl), &whole).value();
+  ASSERT_TRUE(a->Run().ok());
+  ASSERT_EQ(whole.episodes.size(), 6u);
+  ASSERT_GT(whole.episodes[3].length, 5);
+  const int64_t n = whole.episodes[2].env_steps + 5;  // 5 steps into episode 3.
+  RecordingSink sink;
+  auto b = Trainer::Create(SmallCurriculum(), Budgeted(n, false), &sink).value();
+  ASSERT_TRUE(b->Run().ok());
+  EXPECT_TRUE(b->budget_spent());
+  EXPECT_EQ(b->env_steps(), n);
+  EXPECT_EQ(b->episodes_done(), 3);
+  ASSERT_EQ(sink.episodes.size(), 3u);
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_EQ(sink.episodes[i].episode_return, whole.episodes[i].episode_return) << i;
+  }
+  EXPECT_EQ(b->agent().critic_updates(), n - 30 + 1);  // One per step past the warm-up.
+  EXPECT_GT(b->train_time_s(), 0.0);
+  // A budget that ends with an episode: that episode counts, and no other starts.
+  RecordingSink at_end;
+  auto c = Trainer::Create(SmallCurriculum(), Budgeted(whole.episodes[1].env_steps, false), &at_end)
+               .value();
+  ASSERT_TRUE(c->Run().ok());
+  EXPECT_EQ(c->episodes_done(), 2);
+  EXPECT_EQ(at_end.stages.size(), 1u);  // Stage 2 (episode 2) never began.
+  // Out of range.
+  TrainerConfig bad = Budgeted(0, false);
+  EXPECT_EQ(bad.IsValid().field(), "max_env_steps");
+  bad.max_env_steps = 10000000001;
+  EXPECT_EQ(bad.IsValid().field(), "max_env_steps");
+  bad.max_env_steps = 10000000000;
+  EXPECT_TRUE(bad.IsValid().ok());
+  for (double t : {0.0, -1.0, 31536001.0, std::nan("")}) {
+    bad.max_train_time_s = t;
+    EXPECT_EQ(bad.IsValid().field(), "max_train_time_s") << t;
+  }
+  bad.max_train_time_s = 31536000;
+  EXPECT_TRUE(bad.IsValid().ok());
+}
+
+// A run cancelled, checkpointed and resumed under the same budget stops at the same total, in
+// both loops; the sequential one is the uninterrupted budgeted run's, bit for bit.
+TEST(TrainerTest, AResumedRunStopsAtTheSameTotalEnvSteps) {
+  for (bool overlap : {false, true}) {
+    SCOPED_TRACE(overlap ? "overlapped" : "sequential");
+    const int64_t n = 150;  // Episodes are at most 40 steps: past the cancelled 2nd episode.
+    RecordingSink whole;
+    auto a = Trainer::Create(SmallCurriculum(), Budgeted(n, overlap), &whole).value();
+    ASSERT_TRUE(a->Run().ok());
+    EXPECT_EQ(a->env_steps(), n);
+    EXPECT_EQ(a->episodes_done(), static_cast<int>(whole.episodes.size()));
+    ASSERT_FALSE(whole.episodes.empty());
+    EXPECT_LE(whole.episodes.back().env_steps, n);
+    // Every update owed for the steps taken was done (the overlapped loop drains its learner).
+    EXPECT_EQ(a->agent().critic_updates(), n - 30 + 1);
+
+    std::atomic<bool> cancel{false};
+    CancellingSink first;
+    first.cancel = &cancel;
+    first.after = 2;
+    auto b = Trainer::Create(SmallCurriculum(), Budgeted(n, overlap), &first).value();
+    ASSERT_EQ(b->Run(&cancel).code(), StatusCode::kCancelled);
+    ASSERT_LT(b->env_steps(), n);
+    const std::string dir = ::testing::TempDir() + (overlap ? "/budget-o" : "/budget-s");
+    std::filesystem::create_directories(dir);
+    ASSERT_TRUE(b->SaveCheckpoint(dir).ok());
+    RecordingSink second;
+    auto resumed = Trainer::Create(SmallCurriculum(), Budgeted(n, overlap), &second).value();
+    ASSERT_TRUE(resumed->LoadCheckpoint(dir).ok());
+    EXPECT_NEAR(resumed->train_time_s(), b->train_time_s(), 1e-9 * b->train_time_s());
+    ASSERT_TRUE(resumed->Run().ok());
+    EXPECT_TRUE(resumed->budget_spent());
+    EXPECT_EQ(resumed->env_steps(), n);
+    EXPECT_EQ(resumed->agent().critic_updates(), n - 30 + 1);
+    EXPECT_EQ(resumed->episodes_done(), 2 + static_cast<int>(second.episodes.size()));
+    if (!overlap) {
+      EXPECT_EQ(resumed->episodes_done(), a->episodes_done());
+      ASSERT_EQ(first.episodes.size() + second.episodes.size(), whole.episodes.size());
+      for (size_t i = 0; i < second.episodes.size(); ++i) {
+        EXPECT_EQ(second.episodes[i].episode_return, whole.episodes[2 + i].episode_return) << i;
+      }
+    }
+    // The budget-ended checkpoint resumed under the same budget trains nothing more.
+    ASSERT_TRUE(resumed->SaveCheckpoint(dir).ok());
+    RecordingSink third;
+    auto again = Trainer::Create(SmallCurriculum(), Budgeted(n, overlap), &third).value();
+    ASSERT_TRUE(again->LoadCheckpoint(dir).ok());
+    ASSERT_TRUE(again->Run().ok());
+    EXPECT_TRUE(again->budget_spent());
+    EXPECT_EQ(again->env_steps(), n);
+    EXPECT_TRUE(third.episodes.empty());
+    EXPECT_TRUE(third.stages.empty());
+  }
+}
+
+// The wall-time budget counts the time of the run's earlier jobs from the checkpoint; a
+// checkpoint written before the field existed counts as no time.
+TEST(TrainerTest, TimeBudgetCountsTheCheckpointsTrainingTime) {
+  TrainerConfig c = Tiny(TrainingPreset::kMltTgrl);
+  c.episodes = kMaxTrainingEpisodes;
+  c.max_train_time_s = 0.3;
+  RecordingSink sink;
+  auto a = Trainer::Create(SmallCurriculum(), c, &sink).value();
+  ASSERT_TRUE(a->Run().ok());
+  EXPECT_TRUE(a->budget_spent());
+  EXPECT_GE(a->train_time_s(), 0.3);
+  EXPECT_GT(a->env_steps(), 0);
+  const double spent = a->train_time_s();
+  EXPECT_DOUBLE_EQ(a->train_time_s(), spent);  // Not running: the clock stands still.
+  const std::string dir = ::testing::TempDir() + "/time-budget";
+  std::filesystem::create_directories(dir);
+  ASSERT_TRUE(a->SaveCheckpoint(dir).ok());
+  // Resumed under the same total: nothing to do.
+  auto b = Trainer::Create(SmallCurriculum(), c, nullptr).value();
+  ASSERT_TRUE(b->LoadCheckpoint(dir).ok());
+  EXPECT_NEAR(b->train_time_s(), spent, 1e-9 * spent);
+  ASSERT_TRUE(b->Run().ok());
+  EXPECT_TRUE(b->budget_spent());
+  EXPECT_EQ(b->env_steps(), a->env_steps());
+  // Under a larger total it trains about the difference.
+  TrainerConfig more = c;
+  more.max_train_time_s = spent + 0.2;
+  auto d = Trainer::Create(SmallCurriculum(), more, nullptr).value();
+  ASSERT_TRUE(d->LoadCheckpoint(dir).ok());
+  ASSERT_TRUE(d->Run().ok());
+  EXPECT_TRUE(d->budget_spent());
+  EXPECT_GT(d->env_steps(), a->env_steps());
+  EXPECT_GE(d->train_time_s(), spent + 0.2);
+  // An older checkpoint (no train_time_s line) loads with no earlier time.
+  {
+    std::ifstream in(dir + "/trainer.txt");
+    std::stringstream kept;
+    std::string line;
+    while (std::getline(in, line)) {
+      if (line.rfind("train_time_s", 0) != 0) kept << line << "\n";
+    }
+    in.close();
+    std::ofstream(dir + "/trainer.txt") << kept.str();
+  }
+  auto old = Trainer::Create(SmallCurriculum(), c, nullptr).value();
+  ASSERT_TRUE(old->LoadCheckpoint(dir).ok());
+  EXPECT_EQ(old->train_time_s(), 0.0);
+  EXPECT_EQ(old->env_steps(), a->env_steps());
 }
 
 }  // namespace

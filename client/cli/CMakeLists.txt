@@ -8,3 +8,8 @@ driftlab_add_test(NAME driftctl_connection_test SOURCES connection_test.cc
 
 add_executable(driftctl driftctl.cc)
 target_link_libraries(driftctl PRIVATE driftctl_connection driftlab_proto)
+# `study report` runs the Python client's report from this source tree when it is there (an
+# installed driftctl finds the installed package).
+target_compile_definitions(driftctl PRIVATE
+  DRIFTCTL_SOURCE_PYTHON_DIR="${CMAKE_SOURCE_DIR}/client/python"
+  DRIFTCTL_BUILD_PYTHON_DIR="${CMAKE_BINARY_DIR}/python")

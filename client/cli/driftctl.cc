@@ -27,6 +27,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
 #include <ctime>
 #include <fstream>
 #include <iomanip>
@@ -95,10 +96,31 @@ constexpr const char* kUsage =
                                        the session, then one JSON line per reset or step (over
                                        one stream; --unary: one call each)
   info                                 server version, build, limits, executor (local, slurm)
+  study run [SPEC.json] [--methods M,M...] [--tracks T[:SEEDS],...] [--surfaces S,S...]
+            [--env-steps N | --train-time T] [--eval-laps K] [--parallel N]
+            [--checkpoint-every N] [--overlap] [--name TEXT] [--experiment E]
+            [--request-id ID] [--detach]
+                                       a study (docs/results.md): every method on every track,
+                                       surface and seed (training methods: seeds 1..SEEDS, each
+                                       with the same budget), then K evaluation laps per cell,
+                                       run as ordinary jobs by the server; SPEC.json is a
+                                       StudySpec in proto JSON, the flags override it; waits and
+                                       prints each cell as it changes unless --detach; a
+                                       repeated --request-id returns the same study
+  study list | study show STUDY | study watch STUDY
+  study cancel STUDY | study resume STUDY
+                                       resume continues a cancelled study: unfinished cells
+                                       from their checkpoints, finished ones never again (a
+                                       study interrupted by a server restart continues itself)
+  study report STUDY [--out DIR]       from the store, now: the results table (table.md,
+                                       table.csv, cells.csv) and the figures (PNG and SVG) in
+                                       DIR (default study-N), with /usr/bin/python3 -m
+                                       driftlab.report (python3-matplotlib)
 Names are bare (senato, gravel, 3, foo) or full (tracks/senato, surfaces/gravel, jobs/3,
 runs/5, plans/7, laps/9, experiments/foo). --surface defaults to tarmac (evaluate: the policy
 run's); a reference plan made on another surface is refused unless --allow-surface-mismatch.
-Presets: mlt-tgrl, mlt-rl, cl-tgrl, cl-rl, cai2020. The server comes from --server, else
+Presets: mlt-tgrl, mlt-rl, cl-tgrl, cl-rl, cai2020, mlt-tgrl-no-end-reward, mlt-tgrl-no-aas.
+The server comes from --server, else
 $DRIFTLAB_SERVER, else 127.0.0.1:50051. plan, train and evaluate wait for the job with a
 progress bar unless --detach (then they print the job's name).
 Connection (before or after the command; each flag overrides its environment variable):
@@ -113,7 +135,8 @@ Connection (before or after the command; each flag overrides its environment var
                          a command line shows in ps.
 Exit codes: 0 ok, 1 refused by the server (also a missing or refused token), 2 usage (also
 an unreadable --ca, --client-cert, --client-key or --token-file), 3 job failed/cancelled/
-interrupted, 4 server unreachable (also a failed TLS handshake).
+interrupted (study: a cell did not succeed), 4 server unreachable (also a failed TLS
+handshake).
 )";
 
 struct Usage {
@@ -541,8 +564,8 @@ int64_t DurationSeconds(const std::string& flag, const std::string& v) {
 
 class Cli {
  public:
-  Cli(const driftctl::Connection& connection, bool json)
-      : json_(json), target_(connection.target), connection_(connection) {
+  Cli(const driftctl::Connection& connection, const driftctl::ConnectionFlags& flags, bool json)
+      : json_(json), target_(connection.target), connection_(connection), flags_(flags) {
     grpc::ChannelArguments args;
     args.SetMaxReceiveMessageSize(64 << 20);
     args.SetMaxSendMessageSize(64 << 20);
@@ -556,6 +579,7 @@ class Cli {
     plans_ = pb::PlanService::NewStub(channel_);
     surfaces_ = pb::SurfaceService::NewStub(channel_);
     info_ = pb::InfoService::NewStub(channel_);
+    studies_ = pb::StudyService::NewStub(channel_);
   }
 
   int Run(const std::string& cmd, const std::vector<std::string>& rest) {
@@ -570,6 +594,7 @@ class Cli {
     if (cmd == "surfaces") return Surfaces(rest);
     if (cmd == "sim") return Sim(rest);
     if (cmd == "info") return Info(rest);
+    if (cmd == "study") return Study(rest);
     throw Usage{"unknown command '" + cmd + "'"};
   }
 
@@ -1633,9 +1658,300 @@ class Cli {
     return rc ? rc : delete_rc;
   }
 
+  // ----- studies -----------------------------------------------------------------------------
+
+  static std::string CellWord(pb::StudyCellState s) {
+    return Word(pb::StudyCellState_descriptor(), "STUDY_CELL_STATE_", s);
+  }
+  static std::string StudyWord(pb::StudyState s) {
+    return Word(pb::StudyState_descriptor(), "STUDY_STATE_", s);
+  }
+  static std::vector<std::string> Split(const std::string& v, char sep) {
+    std::vector<std::string> out;
+    std::string item;
+    std::istringstream in(v);
+    while (std::getline(in, item, sep)) {
+      if (!item.empty()) out.push_back(item);
+    }
+    return out;
+  }
+
+  // "mlt-tgrl senato gravel seed 2" (model-based cells have no seed).
+  static std::string CellLabel(const pb::StudyCell& c) {
+    std::string surface = c.surface();
+    if (surface.rfind("surfaces/", 0) == 0) surface = surface.substr(9);
+    return c.method() + " " + c.track() + " " + surface +
+           (c.seed() ? " seed " + std::to_string(c.seed()) : std::string());
+  }
+
+  void PrintCell(int i, int n, const pb::StudyCell& c) {
+    std::cout << "cell " << (i + 1) << "/" << n << " " << CellLabel(c) << ": "
+              << CellWord(c.state());
+    if (!c.jobs().empty() && (c.state() == pb::STUDY_CELL_STATE_TRAINING ||
+                              c.state() == pb::STUDY_CELL_STATE_EVALUATING)) {
+      std::cout << " (" << c.jobs(c.jobs_size() - 1) << ")";
+    }
+    if (c.state() == pb::STUDY_CELL_STATE_SUCCEEDED) {
+      const pb::LapStatistics& s = c.statistics();
+      std::cout << "  " << s.completed_laps() << "/" << s.laps() << " laps";
+      if (s.completed_laps() > 0) std::cout << ", best " << Fixed(s.lap_time_min_s(), 3) << " s";
+      if (c.env_steps() > 0) std::cout << ", " << c.env_steps() << " env steps";
+    }
+    if (c.has_error()) std::cout << "  " << c.error().message();
+    std::cout << std::endl;
+  }
+
+  void ShowStudy(const pb::Study& st, bool cells) {
+    if (json_) {
+      std::cout << Json(st) << "\n";
+      return;
+    }
+    std::cout << st.name() << "  " << StudyWord(st.state()) << "  " << st.cells_done() << "/"
+              << st.cells_size() << " cells done  " << st.experiment()
+              << (st.display_name().empty() ? "" : "  " + st.display_name()) << "\n";
+    if (!cells) return;
+    for (const pb::StudyReference& r : st.references()) {
+      std::cout << "reference " << r.track() << " " << r.surface() << ": "
+                << (r.plan().empty()
+                        ? (r.has_error() ? "failed: " + r.error().message()
+                                         : (r.job().empty() ? std::string("pending")
+                                                            : "planning (" + r.job() + ")"))
+                        : r.plan())
+                << "\n";
+    }
+    for (int i = 0; i < st.cells_size(); ++i) PrintCell(i, st.cells_size(), st.cells(i));
+  }
+
+  int GetStudyOnce(const std::string& name, pb::Study* st) {
+    pb::GetStudyRequest r;
+    r.set_name(name);
+    return Call([&](auto* c, auto& q, auto* o) { return studies_->GetStudy(c, q, o); }, r, st);
+  }
+
+  // Polls the study until it is no longer running, printing each cell as its state changes.
+  // 0 when every cell succeeded, else 3.
+  int WatchStudy(const std::string& name) {
+    std::vector<int> last;
+    std::string last_refs;
+    for (int unreachable = 0;;) {
+      pb::Study st;
+      pb::GetStudyRequest r;
+      r.set_name(name);
+      grpc::ClientContext ctx;
+      driftctl::Authorize(connection_, &ctx);
+      ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+      grpc::Status status = studies_->GetStudy(&ctx, r, &st);
+      if (!status.ok()) {
+        // A server restart: the study goes on; so does the watch, for a while.
+        if (status.error_code() == grpc::StatusCode::UNAVAILABLE && ++unreachable < 150) {
+          sleep(2);
+          continue;
+        }
+        return Failed(status);
+      }
+      unreachable = 0;
+      last.resize(st.cells_size(), -1);
+      for (int i = 0; i < st.cells_size(); ++i) {
+        if (last[i] != st.cells(i).state()) {
+          last[i] = st.cells(i).state();
+          if (json_) {
+            std::cout << Json(st.cells(i)) << std::endl;
+          } else {
+            PrintCell(i, st.cells_size(), st.cells(i));
+          }
+        }
+      }
+      if (st.state() != pb::STUDY_STATE_RUNNING) {
+        if (!json_) ShowStudy(st, false);
+        for (const pb::StudyCell& c : st.cells()) {
+          if (c.state() != pb::STUDY_CELL_STATE_SUCCEEDED) return 3;
+        }
+        return 0;
+      }
+      sleep(2);
+    }
+  }
+
+  int Study(const std::vector<std::string>& rest) {
+    const char* subs = "study needs run, list, show, watch, cancel, resume or report";
+    if (rest.empty()) throw Usage{subs};
+    const std::string sub = rest[0];
+    Args a(std::vector<std::string>(rest.begin() + 1, rest.end()), {"overlap", "detach"});
+    if (sub == "run") {
+      pb::CreateStudyRequest r;
+      pb::Study* study = r.mutable_study();
+      pb::StudySpec* spec = study->mutable_spec();
+      if (a.positional().size() > 1) throw Usage{"study run takes at most one SPEC.json"};
+      if (a.positional().size() == 1) {
+        std::ifstream in(a.positional()[0]);
+        if (!in) throw Usage{"cannot read " + a.positional()[0]};
+        std::stringstream text;
+        text << in.rdbuf();
+        gp::util::JsonParseOptions o;
+        const auto st = gp::util::JsonStringToMessage(text.str(), spec, o);
+        if (!st.ok()) {
+          throw Usage{a.positional()[0] +
+                      " is not a StudySpec in proto JSON: " + std::string(st.message())};
+        }
+      }
+      if (a.has("methods")) {
+        spec->clear_methods();
+        for (const std::string& m : Split(a.str("methods"), ',')) spec->add_methods(m);
+      }
+      if (a.has("tracks")) {
+        spec->clear_tracks();
+        for (const std::string& t : Split(a.str("tracks"), ',')) {
+          pb::StudyTrack* track = spec->add_tracks();
+          const size_t colon = t.find(':');
+          track->mutable_track()->set_track(Name("tracks", t.substr(0, colon)));
+          if (colon != std::string::npos) {
+            const std::string n = t.substr(colon + 1);
+            char* end = nullptr;
+            const long seeds = std::strtol(n.c_str(), &end, 10);
+            if (n.empty() || *end != '\0') {
+              throw Usage{"--tracks: '" + t + "' needs TRACK or TRACK:SEEDS (a whole number)"};
+            }
+            track->set_seeds(static_cast<int32_t>(seeds));
+          }
+        }
+      }
+      if (a.has("surfaces")) {
+        spec->clear_surfaces();
+        for (const std::string& s : Split(a.str("surfaces"), ',')) {
+          spec->add_surfaces(Name("surfaces", s));
+        }
+      }
+      if (a.has("env-steps") && a.has("train-time")) {
+        throw Usage{"give one budget: --env-steps or --train-time"};
+      }
+      if (auto v = a.int64("env-steps")) spec->set_train_env_steps(*v);
+      if (a.has("train-time")) {
+        spec->set_train_time_s(
+            static_cast<double>(DurationSeconds("train-time", a.str("train-time"))));
+      }
+      if (auto v = a.int32("eval-laps")) spec->set_eval_laps(*v);
+      if (auto v = a.int32("parallel")) spec->set_max_parallel_jobs(*v);
+      if (auto v = a.int32("checkpoint-every")) spec->set_checkpoint_every(*v);
+      if (a.on("overlap")) spec->set_overlap(true);
+      if (a.has("name")) study->set_display_name(a.str("name"));
+      if (a.has("experiment")) study->set_experiment(Name("experiments", a.str("experiment")));
+      if (a.has("request-id")) r.set_request_id(a.str("request-id"));
+      const bool detach = a.on("detach");
+      a.Done();
+      pb::Study created;
+      if (int rc = Call([&](auto* c, auto& q, auto* o) { return studies_->CreateStudy(c, q, o); },
+                        r, &created)) {
+        return rc;
+      }
+      if (detach) {
+        std::cout << (json_ ? Json(created) : created.name()) << "\n";
+        return 0;
+      }
+      if (!json_) {
+        std::cerr << created.name() << ": " << created.cells_size() << " cells (driftctl study "
+                  << "watch " << created.name() << " follows it again; the study goes on "
+                  << "without this command)\n";
+      }
+      return WatchStudy(created.name());
+    }
+    if (sub == "list") {
+      a.Done();
+      if (!a.positional().empty()) throw Usage{"study list takes no arguments"};
+      pb::ListStudiesRequest r;
+      do {
+        pb::ListStudiesResponse resp;
+        if (int rc = Call([&](auto* c, auto& q, auto* o) { return studies_->ListStudies(c, q, o); },
+                          r, &resp)) {
+          return rc;
+        }
+        for (const pb::Study& st : resp.studies()) ShowStudy(st, false);
+        r.set_page_token(resp.next_page_token());
+      } while (!r.page_token().empty());
+      return 0;
+    }
+    if (sub != "show" && sub != "watch" && sub != "cancel" && sub != "resume" && sub != "report") {
+      throw Usage{subs};
+    }
+    const std::string out_dir = sub == "report" ? a.str("out") : "";
+    a.Done();
+    if (a.positional().size() != 1) {
+      throw Usage{"study " + sub + " needs one study (3 or studies/3)"};
+    }
+    const std::string name = Name("studies", a.positional()[0]);
+    pb::Study st;
+    if (sub == "show") {
+      if (int rc = GetStudyOnce(name, &st)) return rc;
+      ShowStudy(st, true);
+      return 0;
+    }
+    if (sub == "watch") return WatchStudy(name);
+    if (sub == "cancel") {
+      pb::CancelStudyRequest r;
+      r.set_name(name);
+      if (int rc = Call([&](auto* c, auto& q, auto* o) { return studies_->CancelStudy(c, q, o); },
+                        r, &st)) {
+        return rc;
+      }
+      ShowStudy(st, false);
+      return 0;
+    }
+    if (sub == "resume") {
+      pb::ResumeStudyRequest r;
+      r.set_name(name);
+      if (int rc = Call([&](auto* c, auto& q, auto* o) { return studies_->ResumeStudy(c, q, o); },
+                        r, &st)) {
+        return rc;
+      }
+      ShowStudy(st, false);
+      return 0;
+    }
+    return Report(name, out_dir);
+  }
+
+  // `study report`: /usr/bin/python3 -m driftlab.report, with this command's connection in its
+  // environment (the Python client reads DRIFTLAB_SERVER, DRIFTLAB_CA, ... as driftctl does).
+  int Report(const std::string& name, const std::string& out_dir) {
+    setenv("DRIFTLAB_SERVER", target_.c_str(), 1);
+    if (flags_.ca_file) setenv("DRIFTLAB_CA", flags_.ca_file->c_str(), 1);
+    if (flags_.tls) setenv("DRIFTLAB_TLS", "1", 1);
+    if (flags_.client_cert_file)
+      setenv("DRIFTLAB_CLIENT_CERT", flags_.client_cert_file->c_str(), 1);
+    if (flags_.client_key_file) setenv("DRIFTLAB_CLIENT_KEY", flags_.client_key_file->c_str(), 1);
+    if (flags_.server_name) setenv("DRIFTLAB_TLS_SERVER_NAME", flags_.server_name->c_str(), 1);
+    if (flags_.token_file) setenv("DRIFTLAB_TOKEN_FILE", flags_.token_file->c_str(), 1);
+    // The package: $DRIFTLAB_PYTHONPATH, this build's source tree, or the installed one.
+    std::string path = std::getenv("DRIFTLAB_PYTHONPATH") ? std::getenv("DRIFTLAB_PYTHONPATH") : "";
+#ifdef DRIFTCTL_SOURCE_PYTHON_DIR
+    if (path.empty() && access(DRIFTCTL_SOURCE_PYTHON_DIR "/driftlab/report.py", R_OK) == 0) {
+      path = DRIFTCTL_SOURCE_PYTHON_DIR;
+      if (!std::getenv("DRIFTLAB_PY_STUBS"))
+        setenv("DRIFTLAB_PY_STUBS", DRIFTCTL_BUILD_PYTHON_DIR, 1);
+    }
+#endif
+    if (!path.empty()) {
+      const char* old = std::getenv("PYTHONPATH");
+      const std::string joined = old && *old ? path + ":" + old : path;
+      setenv("PYTHONPATH", joined.c_str(), 1);
+    }
+    std::vector<std::string> args = {"/usr/bin/python3", "-m", "driftlab.report", name};
+    if (!out_dir.empty()) {
+      args.push_back("--out");
+      args.push_back(out_dir);
+    }
+    std::vector<char*> argv;
+    for (std::string& s : args) argv.push_back(s.data());
+    argv.push_back(nullptr);
+    std::cout.flush();
+    execv(argv[0], argv.data());
+    std::cerr << "driftctl: cannot run /usr/bin/python3 for the report: " << std::strerror(errno)
+              << " (install python3, python3-matplotlib and the driftlab Python client)\n";
+    return 2;
+  }
+
   bool json_;
   std::string target_;
   driftctl::Connection connection_;
+  driftctl::ConnectionFlags flags_;
   std::shared_ptr<grpc::Channel> channel_;
   std::unique_ptr<pb::JobService::Stub> jobs_;
   std::unique_ptr<pb::RunService::Stub> runs_;
@@ -1645,6 +1961,7 @@ class Cli {
   std::unique_ptr<pb::PlanService::Stub> plans_;
   std::unique_ptr<pb::SurfaceService::Stub> surfaces_;
   std::unique_ptr<pb::InfoService::Stub> info_;
+  std::unique_ptr<pb::StudyService::Stub> studies_;
 };
 
 }  // namespace
@@ -1716,7 +2033,7 @@ int main(int argc, char** argv) {
   }
   for (const std::string& w : connection.warnings) std::cerr << "driftctl: warning: " << w << "\n";
   try {
-    return Cli(connection, json).Run(cmd, rest);
+    return Cli(connection, flags, json).Run(cmd, rest);
   } catch (const Usage& u) {
     std::cerr << "driftctl " << cmd << ": " << u.message << "\n" << kUsage;
     return 2;

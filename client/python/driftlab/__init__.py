@@ -12,8 +12,8 @@
 Run with Debian's interpreter (/usr/bin/python3), which has python3-grpcio, python3-protobuf and
 python3-numpy.
 """
-from driftlab.client import (Client, Job, JobEvent, Lap, Plan, Run, RpcStatus, Session, Surface,
-                             View, job_state_name, resource_name)
+from driftlab.client import (Client, Job, JobEvent, Lap, Plan, Run, RpcStatus, Session, Study,
+                             StudyCell, Surface, View, job_state_name, resource_name)
 from driftlab.env import Box, RemoteEnv, VectorRemoteEnv
 from driftlab.adapters import register_gymnasium as _register_gymnasium
 from driftlab.errors import (DriftlabError, FailedPrecondition, FieldViolation, InvalidArgument,
@@ -21,10 +21,11 @@ from driftlab.errors import (DriftlabError, FailedPrecondition, FieldViolation, 
                              Unauthenticated, Unavailable)
 
 __all__ = [
-    "Client", "Job", "JobEvent", "Plan", "Lap", "Run", "RpcStatus", "Session", "Surface", "View",
-    "job_state_name", "resource_name", "Box", "RemoteEnv", "VectorRemoteEnv", "DriftlabError",
-    "FieldViolation", "InvalidArgument", "NotFound", "FailedPrecondition", "ResourceExhausted",
-    "Unavailable", "Unauthenticated", "PermissionDenied", "JobFailed",
+    "Client", "Job", "JobEvent", "Plan", "Lap", "Run", "RpcStatus", "Session", "Study",
+    "StudyCell", "Surface", "View", "job_state_name", "resource_name", "Box", "RemoteEnv",
+    "VectorRemoteEnv", "DriftlabError", "FieldViolation", "InvalidArgument", "NotFound",
+    "FailedPrecondition", "ResourceExhausted", "Unavailable", "Unauthenticated",
+    "PermissionDenied", "JobFailed",
 ]
 
 # gymnasium.make("driftlab/Drift-v0", ...) when gymnasium is importable (driftlab.adapters).

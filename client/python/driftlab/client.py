@@ -450,6 +450,116 @@ class Surface(View, message="driftlab.v1.Surface"):
         return f"Surface({self.name!r}, mu={self.mu:g})"
 
 
+_STUDY_TERMINAL_CELL_STATES = ("succeeded", "failed", "cancelled")
+
+
+class StudyCell(View, message="driftlab.v1.StudyCell"):
+    """One cell of a study: one method on one track, surface and seed. method ("mlt-tgrl",
+    "plan", ...), track (as Plan.track), surface ("surfaces/gravel"), seed (0 for "plan"), state
+    ("pending", "training", "evaluating", "succeeded", "failed", "cancelled"), plan
+    ("plans/3": the reference plan; "" where none), train_run ("runs/5"; training methods),
+    jobs (every job made for it, in order), evaluate_run, laps (its evaluation laps; the plan's
+    lap for "plan"), statistics (a LapStatistics over `laps` once succeeded, else None),
+    env_steps, train_time_s (training spent), train_attempts, error (RpcStatus when failed)."""
+    method: str
+    track: str
+    surface: str
+    seed: int
+    state: str
+    plan: str
+    train_run: str
+    jobs: List[str]
+    evaluate_run: str
+    laps: List[str]
+    env_steps: int
+    train_time_s: float
+    train_attempts: int
+    error: Optional[RpcStatus]
+
+    @property
+    def done(self) -> bool:
+        """Whether the cell has ended (succeeded, failed or cancelled)."""
+        return self.state in _STUDY_TERMINAL_CELL_STATES
+
+    def __repr__(self):
+        return (f"StudyCell({self.method!r}, track={self.track!r}, surface={self.surface!r}, "
+                f"seed={self.seed}, state={self.state!r})")
+
+
+class Study(View, message="driftlab.v1.Study"):
+    """A study (methods x tracks x surfaces x seeds, docs/results.md): name "studies/3",
+    display_name, experiment ("experiments/study-3": its jobs' experiment), spec (a StudySpec),
+    state ("running", "succeeded": every cell ended, some may have failed; "cancelled"), cells
+    (StudyCell list in run order: by track, surface, seed, then method; [] from list_studies),
+    cells_done, create_time / update_time / end_time (datetime or None), principal."""
+    name: str
+    display_name: str
+    experiment: str
+    state: str
+    cells: List[StudyCell]
+    cells_done: int
+    create_time: Optional[datetime.datetime]
+    update_time: Optional[datetime.datetime]
+    end_time: Optional[datetime.datetime]
+    principal: str
+
+    @property
+    def id(self) -> int:
+        """The number in the study's name (3 for "studies/3")."""
+        return _id(self.name)
+
+    @property
+    def done(self) -> bool:
+        """Whether the study is no longer running (succeeded or cancelled)."""
+        return self.state not in ("running", "")
+
+    @property
+    def progress(self) -> float:
+        """Cells ended over cells, [0, 1]; 0 without cells (as from list_studies)."""
+        return self.cells_done / len(self.cells) if self.cells else 0.0
+
+    def cells_where(self, method: Optional[str] = None, track: Optional[str] = None,
+                    surface: Optional[Ref] = None, state: Optional[str] = None
+                    ) -> List[StudyCell]:
+        """The cells matching every filter given (surface as "gravel" or "surfaces/gravel")."""
+        surface_name = resource_name("surfaces", surface) if surface is not None else None
+        return [c for c in self.cells
+                if (method is None or c.method == method) and
+                (track is None or c.track == bare_name(track)) and
+                (surface_name is None or c.surface == surface_name) and
+                (state is None or c.state == state)]
+
+    def __repr__(self):
+        return (f"Study({self.name!r}, state={self.state!r}, "
+                f"cells_done={self.cells_done}/{len(self.cells)})")
+
+
+# A track of a study: a track as TrackLike (seeds: the server's default, 1), (track, seeds), a
+# dict {"track": ..., "seeds": N} or a StudyTrack message.
+StudyTrackLike = Union[TrackLike, Tuple[TrackLike, int], Dict[str, Any]]
+
+
+def study_track(track: StudyTrackLike):
+    """A StudyTrack from a track ("senato", a CSV as (csv_name, csv_text), a path, a
+    TrackSource), (track, seeds), {"track": track, "seeds": seeds} or a StudyTrack. Raises
+    TypeError for a dict with other keys."""
+    if isinstance(track, pb.StudyTrack):
+        return track
+    seeds = None
+    if isinstance(track, dict):
+        unknown = sorted(set(track) - {"track", "seeds"})
+        if unknown or "track" not in track:
+            raise TypeError(f"a study track as a dict has the keys track and seeds (seeds "
+                            f"optional), not {', '.join(map(str, sorted(track)))}")
+        track, seeds = track["track"], track.get("seeds")
+    elif (isinstance(track, tuple) and len(track) == 2 and
+          isinstance(track[1], (int, np.integer)) and not isinstance(track[1], bool)):
+        track, seeds = track
+    msg = pb.StudyTrack(track=track_source(track))
+    _set_optional(msg, seeds=None if seeds is None else int(seeds))
+    return msg
+
+
 # ----- the client -------------------------------------------------------------------------------
 
 class Client:
@@ -507,6 +617,7 @@ class Client:
         self.track_service = rpc.TrackServiceStub(self.channel)
         self.surface_service = rpc.SurfaceServiceStub(self.channel)
         self.info_service = rpc.InfoServiceStub(self.channel)
+        self.study_service = rpc.StudyServiceStub(self.channel)
 
     def close(self) -> None:
         self.channel.close()
@@ -607,9 +718,12 @@ class Client:
                      resume_run: Optional[Ref] = None,
                      resources: Optional[ResourcesLike] = None, *, cpus: Optional[int] = None,
                      memory_mib: Optional[int] = None,
-                     time_limit_s: Optional[Union[int, datetime.timedelta]] = None) -> Job:
+                     time_limit_s: Optional[Union[int, datetime.timedelta]] = None,
+                     max_env_steps: Optional[int] = None,
+                     max_train_time_s: Optional[float] = None) -> Job:
         """Queues SAC training with a preset ("mlt-tgrl", "mlt-rl", "cl-tgrl", "cl-rl",
-        "cai2020") on a track. stages=(M, P) sets the curriculum boundaries (default 100, 200;
+        "cai2020", and mlt-tgrl's ablations "mlt-tgrl-no-end-reward", "mlt-tgrl-no-aas") on a
+        track. stages=(M, P) sets the curriculum boundaries (default 100, 200;
         either may be None); reference_plan a stored plan of the track (default: planned, for
         mlt-* presets); until_lap stops at the first deterministic evaluation lap that reaches
         the goal. surface: the plant's (and a planned reference's) surface, default tarmac; a
@@ -620,7 +734,11 @@ class Client:
         resume_run ("runs/5", 5, or the train Job): continue that ended train run from its
         latest checkpoint, in the same run. preset and track may then be left None: the run's
         own preset, track, reference plan, seed, surface, stages and overlap apply (the server
-        refuses different ones); episodes is the new total (default: the run's).
+        refuses different ones); episodes is the new total (default: the run's), and so are
+        max_env_steps and max_train_time_s.
+        max_env_steps, max_train_time_s: a training budget, the run's total: stop after that many
+        env steps (the episode in progress abandoned) or seconds of training; with either,
+        episodes defaults to no limit.
         resources, cpus, memory_mib, time_limit_s: as for submit_plan."""
         spec = pb.TrainJobSpec(preset=enum_number(pb.Preset.DESCRIPTOR, preset,
                                                   "job.spec.train.preset"),
@@ -632,7 +750,8 @@ class Client:
             spec.track.CopyFrom(track_source(track))
         m, p = stages if stages is not None else (None, None)
         _set_optional(spec, episodes=episodes, stage2_episode=m, stage3_episode=p, seed=seed,
-                      checkpoint_every=checkpoint_every)
+                      checkpoint_every=checkpoint_every, max_env_steps=max_env_steps,
+                      max_train_time_s=max_train_time_s)
         return self._create_job(request_id, experiment,
                                 job_resources(resources, cpus=cpus, memory_mib=memory_mib,
                                               time_limit_s=time_limit_s), train=spec)
@@ -838,6 +957,107 @@ class Client:
                                             end_reason if end_reason not in (None, "none")
                                             else 0, "lap.end_reason"))
         return Lap(self.call(self.lap_service.CreateLap, pb.CreateLapRequest(lap=lap)))
+
+    # ----- studies ------------------------------------------------------------------------------
+
+    def create_study(self, methods: Union[str, List[str]], tracks: List[StudyTrackLike],
+                     surfaces: Optional[List[Ref]] = None,
+                     train_env_steps: Optional[int] = None,
+                     train_time_s: Optional[Union[float, datetime.timedelta]] = None,
+                     eval_laps: Optional[int] = None, max_parallel_jobs: Optional[int] = None,
+                     checkpoint_every: Optional[int] = None, overlap: bool = False,
+                     display_name: str = "", experiment: Optional[str] = None,
+                     request_id: str = "") -> Study:
+        """Creates a study and returns it RUNNING: every method in `methods` ("plan",
+        "mlt-tgrl", "mlt-rl", "cl-tgrl", "cl-rl", "cai2020", "mlt-tgrl-no-end-reward",
+        "mlt-tgrl-no-aas", "classical", "nmpc") on every track, surface and seed.
+
+        tracks: each a track name ("senato"), (track, seeds) (seeds 1..N of every training
+        method, default 1), {"track": ..., "seeds": N}, or any track submit_plan takes.
+        surfaces: "gravel" or "surfaces/gravel" each (None: tarmac only). The training budget,
+        one of train_env_steps (env steps per train cell) or train_time_s (seconds, or a
+        timedelta), is required with a training method. eval_laps (default 10),
+        max_parallel_jobs (default the server's workers), checkpoint_every (episodes, default
+        25), overlap (TrainJobSpec.overlap). experiment: the jobs' experiment (default
+        "study-N"). A repeated request_id returns the same study. The server checks the ranges
+        and refuses a bad spec with InvalidArgument naming the field (study.spec.tracks[1]...)."""
+        if isinstance(methods, str):
+            methods = [methods]
+        if train_env_steps is not None and train_time_s is not None:
+            raise ValueError("give one training budget: train_env_steps or train_time_s")
+        if isinstance(train_time_s, datetime.timedelta):
+            train_time_s = train_time_s.total_seconds()
+        spec = pb.StudySpec(methods=list(methods), tracks=[study_track(t) for t in tracks],
+                            surfaces=[resource_name("surfaces", s) for s in surfaces or []],
+                            overlap=overlap)
+        _set_optional(spec, train_env_steps=train_env_steps,
+                      train_time_s=None if train_time_s is None else float(train_time_s),
+                      eval_laps=eval_laps, max_parallel_jobs=max_parallel_jobs,
+                      checkpoint_every=checkpoint_every)
+        study = pb.Study(display_name=display_name,
+                         experiment=resource_name("experiments", experiment), spec=spec)
+        return Study(self.call(self.study_service.CreateStudy,
+                               pb.CreateStudyRequest(study=study, request_id=request_id)))
+
+    def get_study(self, study: Ref) -> Study:
+        """A study with its cells ("studies/3", 3 or a Study)."""
+        return Study(self.call(self.study_service.GetStudy,
+                               pb.GetStudyRequest(name=resource_name("studies", study))))
+
+    def list_studies(self, limit: Optional[int] = None, page_size: int = 0) -> List[Study]:
+        """Studies, newest first, over all pages (at most `limit`), without cells."""
+        req = pb.ListStudiesRequest(page_size=page_size)
+        return self._list(self.study_service.ListStudies, req, "studies", limit, Study)
+
+    def cancel_study(self, study: Ref) -> Study:
+        """Stops making jobs for the study and cancels its queued and running ones (train cells
+        checkpoint); returns it CANCELLED."""
+        return Study(self.call(self.study_service.CancelStudy,
+                               pb.CancelStudyRequest(name=resource_name("studies", study))))
+
+    def resume_study(self, study: Ref) -> Study:
+        """Continues a cancelled study: cells that did not succeed run again (a train cell from
+        its run's latest checkpoint). A running study is returned as it is."""
+        return Study(self.call(self.study_service.ResumeStudy,
+                               pb.ResumeStudyRequest(name=resource_name("studies", study))))
+
+    def wait_study(self, study: Ref, timeout_s: Optional[float] = None, poll_s: float = 5.0,
+                   on_progress: Optional[Callable[[Study], None]] = None,
+                   reconnect_s: float = 60.0) -> Study:
+        """Polls the study every poll_s seconds until it is no longer running and returns it
+        (state "succeeded" or "cancelled"; a succeeded study may hold failed cells: see each
+        cell's state and error). on_progress(study) is called with the first answer and with
+        every one that differs from the one before. A server that is unavailable (restarting)
+        is asked again for up to reconnect_s seconds in a row. Raises TimeoutError after
+        timeout_s."""
+        name = resource_name("studies", study)
+        end = None if timeout_s is None else time.monotonic() + timeout_s
+        last = None
+        retry_until = None
+        while True:
+            try:
+                current = self.get_study(name)
+                retry_until = None
+            except DriftlabError as err:
+                if err.code != grpc.StatusCode.UNAVAILABLE:
+                    raise
+                retry_until = retry_until or time.monotonic() + reconnect_s
+                if time.monotonic() > retry_until:
+                    raise
+                current = None
+            if current is not None:
+                if on_progress is not None and (last is None or
+                                                current.message != last.message):
+                    on_progress(current)
+                last = current
+                if current.done:
+                    return current
+            now = time.monotonic()
+            if end is not None and now >= end:
+                done = f"{last.cells_done}/{len(last.cells)} cells done" if last else "no answer"
+                raise TimeoutError(f"waiting for {name}: still running after {timeout_s} s "
+                                   f"({done})")
+            time.sleep(poll_s if end is None else min(poll_s, end - now))
 
     # ----- tracks, sessions, the server ---------------------------------------------------------
 

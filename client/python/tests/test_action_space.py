@@ -53,7 +53,8 @@ def test_the_table_has_its_three_rows():
 
 
 @pytest.mark.parametrize("preset", ["PRESET_UNSPECIFIED", "PRESET_MLT_TGRL", "PRESET_MLT_RL",
-                                    "PRESET_CL_TGRL", "PRESET_CL_RL", "PRESET_CAI2020"])
+                                    "PRESET_CL_TGRL", "PRESET_CL_RL", "PRESET_CAI2020",
+                                    "PRESET_MLT_TGRL_NO_END_REWARD", "PRESET_MLT_TGRL_NO_AAS"])
 def test_sessions_of_every_preset_match_the_docs(client, preset):
     assert spec_of(client, preset=getattr(pb, preset)) == row("sessions of every preset")
 

@@ -166,6 +166,17 @@ def test_python_resume_run_leaves_preset_and_track_unset(standin):
         assert train.track.track == "tracks/straight"
 
 
+def test_python_train_budget_is_sent_as_given(standin):
+    with Client(standin.target) as client:
+        client.submit_train("mlt-tgrl-no-aas", "straight", max_env_steps=5000)
+        train = last_request(standin).job.spec.train
+        assert train.preset == pb.PRESET_MLT_TGRL_NO_AAS and train.max_env_steps == 5000
+        assert not train.HasField("max_train_time_s") and not train.HasField("episodes")
+        client.submit_train(resume_run=3, max_train_time_s=90.5)
+        train = last_request(standin).job.spec.train
+        assert train.max_train_time_s == 90.5 and not train.HasField("max_env_steps")
+
+
 def test_python_job_execution_and_server_executor(standin):
     with Client(standin.target) as client:
         running = client.get_job(7).execution
