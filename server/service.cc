@@ -191,6 +191,12 @@ StatusOr<std::unique_ptr<DriftlabServer>> DriftlabServer::Start(Store* store,
                                "grpc.reflection.v1alpha.ServerReflection"});
   impl->services.push_back(NewReflectionV1Service(std::move(listed)));
 
+  // Running studies continue (their jobs of an earlier process were interrupted: resumed),
+  // loaded before the first call can reach them.
+  if (grpc::Status s = impl->studies->Start(); !s.ok()) {
+    impl->runner->Shutdown(0);
+    return Status::Internal("studies: " + s.error_message());
+  }
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
@@ -234,10 +240,6 @@ StatusOr<std::unique_ptr<DriftlabServer>> DriftlabServer::Start(Store* store,
         return s;
       }
     }
-  }
-  // Running studies continue (their jobs of an earlier process were interrupted: resumed).
-  if (grpc::Status s = impl->studies->Start(); !s.ok()) {
-    return Status::Internal("studies: " + s.error_message());
   }
   grpc::HealthCheckServiceInterface* health = impl->server->GetHealthCheckService();
   health->SetServingStatus(true);

@@ -7,6 +7,7 @@
 
 #include "server/api.h"
 #include "server/services.h"
+#include "trainer/checkpoint.h"
 
 namespace driftlab {
 
@@ -24,8 +25,15 @@ const char* const kStudyMethods[10] = {"plan",
 namespace {
 
 constexpr int kMaxCells = 4096;
-constexpr int kMaxTrainJobs = 6;     // A cell's train jobs: the first and up to 5 resumes.
+constexpr int64_t kMaxLaps = 100000;  // Evaluation laps of a whole study.
+// A train cell fails after this many train jobs in a row that ended interrupted without a newer
+// checkpoint (a server restart that interrupts a cell which checkpoints costs nothing).
+constexpr int kMaxStalledTrainJobs = 3;
+constexpr int kMaxTrainJobs = 100;   // And after this many train jobs in all.
 constexpr int kMaxEvaluateJobs = 3;  // Evaluations of a cell, a reference's plan jobs.
+// Passes (about a second each) a cell's job may be refused with FAILED_PRECONDITION or INTERNAL
+// (a run still being marked ended, a busy store) before the cell fails.
+constexpr int kMaxRefusedPasses = 60;
 
 struct MethodInfo {
   pb::Preset preset = pb::PRESET_UNSPECIFIED;  // Training methods.
@@ -72,8 +80,6 @@ bool CellEnded(pb::StudyCellState s) {
   return s == pb::STUDY_CELL_STATE_SUCCEEDED || s == pb::STUDY_CELL_STATE_FAILED ||
          s == pb::STUDY_CELL_STATE_CANCELLED;
 }
-
-double Seconds(const google::protobuf::Timestamp& t) { return t.seconds() + 1e-9 * t.nanos(); }
 
 void SetError(google::rpc::Status* out, int code, const std::string& message) {
   out->set_code(code);
@@ -234,6 +240,13 @@ grpc::Status ValidateStudySpec(const pb::StudySpec& spec, int default_parallel,
     return Invalid(f + "methods", std::to_string(out.size()) + " cells; the limit is " +
                                       std::to_string(kMaxCells));
   }
+  const int64_t laps =
+      static_cast<int64_t>(out.size()) * (spec.has_eval_laps() ? spec.eval_laps() : 10);
+  if (laps > kMaxLaps) {
+    return Invalid(f + "eval_laps", std::to_string(laps) + " evaluation laps in all (" +
+                                        std::to_string(out.size()) + " cells); the limit is " +
+                                        std::to_string(kMaxLaps));
+  }
   if (cells) *cells = std::move(out);
   if (references) *references = std::move(refs);
   return grpc::Status::OK;
@@ -243,6 +256,15 @@ StudyManager::StudyManager(ServiceEnv* env) : env_(env) {}
 
 StudyManager::~StudyManager() { Stop(); }
 
+void StudyManager::IndexTracks(Active& a) {
+  a.track_index.clear();
+  for (int t = 0; t < a.study.spec().tracks_size(); ++t) {
+    // The label as validation made it; cells carry it.
+    StatusOr<TrackInput> track = TrackFrom(a.study.spec().tracks(t).track(), "track");
+    if (track.ok()) a.track_index[track->label] = t;
+  }
+}
+
 grpc::Status StudyManager::Start() {
   StatusOr<std::vector<StudyRecord>> rows = env_->store->ListStudies(0, 1 << 20, true);
   if (!rows.ok()) return ToGrpc(rows.status());
@@ -251,8 +273,14 @@ grpc::Status StudyManager::Start() {
     for (const StudyRecord& r : *rows) {
       Active a;
       if (!a.study.ParseFromString(r.body)) continue;
+      // A crash between its first two writes left it without these.
+      if (a.study.name().empty()) a.study.set_name("studies/" + std::to_string(r.id));
+      if (a.study.experiment().empty()) {
+        a.study.set_experiment("experiments/study-" + std::to_string(r.id));
+      }
       a.principal.name = r.principal;
       a.principal.scope = Scope::kRun;
+      IndexTracks(a);
       active_[r.id] = std::move(a);
     }
     started_ = true;
@@ -326,6 +354,49 @@ bool Later(const grpc::Status& s) {
          s.error_code() == grpc::StatusCode::UNAVAILABLE;
 }
 
+// Refusals that usually pass within seconds (a run still being marked ended, a busy store):
+// tried again on later passes, up to kMaxRefusedPasses.
+bool Transient(const grpc::Status& s) {
+  return s.error_code() == grpc::StatusCode::FAILED_PRECONDITION ||
+         s.error_code() == grpc::StatusCode::INTERNAL;
+}
+
+// A train cell's env steps and training time from its run's latest checkpoint (the run's
+// totals, as the budget counts them); whether they spend the study's budget. Unchanged when the
+// run has no readable checkpoint.
+bool SyncTraining(Store* store, const pb::StudySpec& spec, pb::StudyCell* c) {
+  StatusOr<int64_t> run = ParseId(c->train_run(), "runs", "run");
+  if (!run.ok()) return false;
+  StatusOr<CheckpointRecord> checkpoint = store->LatestCheckpoint(*run);
+  if (!checkpoint.ok()) return false;
+  StatusOr<CheckpointCounters> counters = ReadCheckpointCounters(checkpoint->path);
+  if (!counters.ok()) return false;
+  c->set_env_steps(counters->env_steps);
+  c->set_train_time_s(counters->train_time_s);
+  if (spec.budget_case() == pb::StudySpec::kTrainEnvSteps) {
+    return counters->env_steps >= spec.train_env_steps();
+  }
+  return spec.budget_case() == pb::StudySpec::kTrainTimeS &&
+         counters->train_time_s >= spec.train_time_s();
+}
+
+// The cell's last train jobs in a row that ended interrupted without a newer checkpoint.
+int StalledTrainJobs(ServiceEnv* env, const pb::StudyCell& c) {
+  std::vector<std::pair<pb::JobState, int>> train;  // State, checkpoint episode.
+  for (const std::string& name : c.jobs()) {
+    pb::Job job;
+    if (!LastJob(env, name, &job) || job.kind() != pb::JOB_KIND_TRAIN) continue;
+    train.emplace_back(job.state(), job.train_result().checkpoint_episode());
+  }
+  int stalled = 0;
+  for (int i = static_cast<int>(train.size()) - 1; i >= 0; --i) {
+    const int before = i > 0 ? train[i - 1].second : 0;
+    if (train[i].first != pb::JOB_STATE_INTERRUPTED || train[i].second > before) break;
+    ++stalled;
+  }
+  return stalled;
+}
+
 }  // namespace
 
 bool StudyManager::Advance(int64_t id, Active& a) {
@@ -338,12 +409,6 @@ bool StudyManager::Advance(int64_t id, Active& a) {
   bool blocked = false;  // CreateJob refused for now: make no more jobs this pass.
   int running = 0;
 
-  std::map<std::string, int> track_index;
-  for (int t = 0; t < spec.tracks_size(); ++t) {
-    // The label as validation made it; cells carry it.
-    StatusOr<TrackInput> track = TrackFrom(spec.tracks(t).track(), "track");
-    if (track.ok()) track_index[track->label] = t;
-  }
   std::map<std::string, int> ref_index;
   for (int r = 0; r < study.references_size(); ++r) {
     ref_index[Key(study.references(r).track(), study.references(r).surface())] = r;
@@ -373,7 +438,7 @@ bool StudyManager::Advance(int64_t id, Active& a) {
     changed = true;
     if (job.state() == pb::JOB_STATE_SUCCEEDED) {
       ref.set_plan(job.plan_result().plan());
-    } else if (job.state() == pb::JOB_STATE_INTERRUPTED) {
+    } else if (job.state() == pb::JOB_STATE_INTERRUPTED && ref.attempts() < kMaxEvaluateJobs) {
       ref.clear_job();  // Planned again below.
     } else {
       JobError(job, "the plan of " + ref.track() + " on " + ref.surface(), ref.mutable_error());
@@ -389,10 +454,28 @@ bool StudyManager::Advance(int64_t id, Active& a) {
   }
 
   const int laps = spec.has_eval_laps() ? spec.eval_laps() : 10;
-  for (int i = 0; i < study.cells_size(); ++i) {
+  // The cells that train nothing first (plans, the model-based methods: minutes, not hours), so
+  // that a partial study has them for every track; then the training cells in their order.
+  std::vector<int> order;
+  for (int pass = 0; pass < 2; ++pass) {
+    for (int i = 0; i < study.cells_size(); ++i) {
+      if (Trains(study.cells(i).method()) == (pass == 1)) order.push_back(i);
+    }
+  }
+  for (const int i : order) {
     pb::StudyCell& c = *study.mutable_cells(i);
+    if (CellEnded(c.state())) continue;
     const std::optional<MethodInfo> method = Method(c.method());
-    const pb::TrackSource& track = spec.tracks(track_index[c.track()]).track();
+    const auto t = a.track_index.find(c.track());
+    if (!method || t == a.track_index.end()) {  // A store written by another build.
+      c.set_state(pb::STUDY_CELL_STATE_FAILED);
+      SetError(c.mutable_error(), grpc::StatusCode::FAILED_PRECONDITION,
+               !method ? "'" + c.method() + "' is not a method of this server"
+                       : "the track '" + c.track() + "' no longer loads");
+      changed = true;
+      continue;
+    }
+    const pb::TrackSource& track = spec.tracks(t->second).track();
     const std::string cell_prefix = prefix + "/cells/" + std::to_string(i) + "/";
 
     if (c.state() == pb::STUDY_CELL_STATE_TRAINING ||
@@ -402,15 +485,12 @@ bool StudyManager::Advance(int64_t id, Active& a) {
       if (!Ended(job.state())) continue;
       changed = true;
       if (c.state() == pb::STUDY_CELL_STATE_TRAINING) {
-        if (job.has_start_time() && job.has_end_time()) {
-          c.set_train_time_s(c.train_time_s() + Seconds(job.end_time()) -
-                             Seconds(job.start_time()));
-        }
-        if (job.has_train_result()) c.set_env_steps(job.train_result().env_steps());
-        if (job.state() == pb::JOB_STATE_SUCCEEDED) {
+        const bool spent = SyncTraining(env_->store, spec, &c);
+        if (spent || job.state() == pb::JOB_STATE_SUCCEEDED) {
           c.set_trained(true);
           c.set_state(pb::STUDY_CELL_STATE_PENDING);  // Evaluated next.
-        } else if (job.state() == pb::JOB_STATE_INTERRUPTED && c.train_attempts() < kMaxTrainJobs) {
+        } else if (job.state() == pb::JOB_STATE_INTERRUPTED && c.train_attempts() < kMaxTrainJobs &&
+                   StalledTrainJobs(env_, c) < kMaxStalledTrainJobs) {
           c.set_state(pb::STUDY_CELL_STATE_PENDING);  // Resumed next.
         } else {
           c.set_state(pb::STUDY_CELL_STATE_FAILED);
@@ -509,6 +589,11 @@ bool StudyManager::Advance(int64_t id, Active& a) {
     }
     if (blocked || running >= parallel) continue;
 
+    if (method->preset != pb::PRESET_UNSPECIFIED && !c.trained() && !c.train_run().empty() &&
+        SyncTraining(env_->store, spec, &c)) {
+      c.set_trained(true);  // Its run spent the budget (a cancel that came too late, say).
+      changed = true;
+    }
     pb::JobSpec js;
     const bool train = method->preset != pb::PRESET_UNSPECIFIED && !c.trained();
     if (train) {
@@ -547,11 +632,18 @@ bool StudyManager::Advance(int64_t id, Active& a) {
         e->set_nmpc(true);
         e->set_reference_plan(plan);
       } else {
+        // The reference the policy trained with: the study's plan, or the centreline.
         e->set_policy_run(c.train_run());
+        if (plan.empty()) {
+          e->set_centreline(true);
+        } else {
+          e->set_reference_plan(plan);
+        }
       }
     }
     pb::Job job;
     grpc::Status s = submit(cell_prefix + std::to_string(c.jobs_size()), js, &job);
+    if (!s.ok() && Transient(s) && ++a.refusals[i] < kMaxRefusedPasses) continue;
     if (!s.ok()) {
       if (!Later(s)) {
         c.set_state(pb::STUDY_CELL_STATE_FAILED);
@@ -561,6 +653,7 @@ bool StudyManager::Advance(int64_t id, Active& a) {
       }
       continue;
     }
+    a.refusals.erase(i);
     changed = true;
     ++running;
     c.add_jobs(job.name());
@@ -626,7 +719,7 @@ grpc::Status StudyManager::Create(const pb::CreateStudyRequest& req, const Princ
   }
   std::lock_guard<std::mutex> lock(mu_);
   if (!started_ || stop_)
-    return grpc::Status(grpc::StatusCode::UNAVAILABLE, "the server is stopping");
+    return grpc::Status(grpc::StatusCode::UNAVAILABLE, "the server's studies are not running");
   if (!req.request_id().empty()) {
     StatusOr<std::optional<StudyRecord>> seen =
         env_->store->FindStudyByRequestId(caller.name, req.request_id());
@@ -670,6 +763,7 @@ grpc::Status StudyManager::Create(const pb::CreateStudyRequest& req, const Princ
   Active a;
   a.study = study;
   a.principal = caller;
+  IndexTracks(a);
   if (grpc::Status s = Save(*id, study, true); !s.ok()) return s;
   active_[*id] = std::move(a);
   Advance(*id, active_[*id]);  // Its first jobs at once.
@@ -715,6 +809,9 @@ grpc::Status StudyManager::List(const pb::ListStudiesRequest& req, pb::ListStudi
     if (grpc::Status g = Get((*rows)[i].id, s); !g.ok()) return g;
     s->clear_cells();
     s->clear_references();
+    for (pb::StudyTrack& t : *s->mutable_spec()->mutable_tracks()) {
+      if (t.track().has_csv()) t.mutable_track()->set_csv("");  // In GetStudy only.
+    }
   }
   if (static_cast<int>(rows->size()) > *size) {
     out->set_next_page_token(EncodePageToken("studies", std::to_string((*rows)[*size - 1].id)));
@@ -724,6 +821,9 @@ grpc::Status StudyManager::List(const pb::ListStudiesRequest& req, pb::ListStudi
 
 grpc::Status StudyManager::Cancel(int64_t id, const Principal& caller, pb::Study* out) {
   std::lock_guard<std::mutex> lock(mu_);
+  if (!started_ || stop_) {
+    return grpc::Status(grpc::StatusCode::UNAVAILABLE, "the server's studies are not running");
+  }
   auto it = active_.find(id);
   if (it == active_.end()) {
     StatusOr<StudyRecord> row = env_->store->GetStudy(id);
@@ -761,6 +861,9 @@ grpc::Status StudyManager::Cancel(int64_t id, const Principal& caller, pb::Study
 
 grpc::Status StudyManager::Resume(int64_t id, const Principal& caller, pb::Study* out) {
   std::lock_guard<std::mutex> lock(mu_);
+  if (!started_ || stop_) {
+    return grpc::Status(grpc::StatusCode::UNAVAILABLE, "the server's studies are not running");
+  }
   auto it = active_.find(id);
   if (it != active_.end()) {
     *out = it->second.study;
@@ -781,8 +884,8 @@ grpc::Status StudyManager::Resume(int64_t id, const Principal& caller, pb::Study
   for (const pb::StudyCell& c : a.study.cells()) {
     unfinished = unfinished || c.state() != pb::STUDY_CELL_STATE_SUCCEEDED;
   }
-  if (!unfinished) {  // Every cell succeeded: nothing runs again.
-    *out = a.study;
+  if (!unfinished || a.study.state() == pb::STUDY_STATE_RUNNING) {
+    *out = a.study;  // Every cell succeeded: nothing runs again.
     return grpc::Status::OK;
   }
   a.principal.name = a.study.principal();
@@ -795,20 +898,14 @@ grpc::Status StudyManager::Resume(int64_t id, const Principal& caller, pb::Study
   }
   for (pb::StudyCell& c : *a.study.mutable_cells()) {
     if (c.state() == pb::STUDY_CELL_STATE_SUCCEEDED) continue;
-    if (c.state() == pb::STUDY_CELL_STATE_CANCELLED && !c.jobs().empty()) {
-      // Its last job was cancelled with the study: account for it as the loop would have.
+    if (!c.jobs().empty()) {
+      // A job cancelled with the study must have stopped (a train job checkpoints first). Its
+      // env steps and time are read from the checkpoint when the cell starts again.
       pb::Job job;
-      if (LastJob(env_, c.jobs(c.jobs_size() - 1), &job) && job.kind() == pb::JOB_KIND_TRAIN) {
-        if (job.has_start_time() && job.has_end_time()) {
-          c.set_train_time_s(c.train_time_s() + Seconds(job.end_time()) -
-                             Seconds(job.start_time()));
-        }
-        if (job.has_train_result()) c.set_env_steps(job.train_result().env_steps());
-        if (!Ended(job.state())) {
-          return grpc::Status(
-              grpc::StatusCode::FAILED_PRECONDITION,
-              a.study.name() + ": " + job.name() + " is still stopping; resume when it has ended");
-        }
+      if (LastJob(env_, c.jobs(c.jobs_size() - 1), &job) && !Ended(job.state())) {
+        return grpc::Status(
+            grpc::StatusCode::FAILED_PRECONDITION,
+            a.study.name() + ": " + job.name() + " is still stopping; resume when it has ended");
       }
     }
     c.set_state(pb::STUDY_CELL_STATE_PENDING);
@@ -816,6 +913,7 @@ grpc::Status StudyManager::Resume(int64_t id, const Principal& caller, pb::Study
   }
   a.study.set_state(pb::STUDY_STATE_RUNNING);
   a.study.clear_end_time();
+  IndexTracks(a);
   if (grpc::Status s = Save(id, a.study, true); !s.ok()) return s;
   active_[id] = std::move(a);
   Advance(id, active_[id]);

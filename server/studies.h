@@ -60,7 +60,11 @@ class StudyManager {
   struct Active {
     pb::Study study;
     Principal principal;
+    std::map<std::string, int> track_index;  // A cell's track label -> its spec track.
+    std::map<int, int> refusals;             // Passes a cell's job was refused for now.
   };
+  // Fills a.track_index from the spec (once: a track may be a large CSV).
+  static void IndexTracks(Active& a);
   void Loop();
   // One pass over a study's cells; true when it changed.
   bool Advance(int64_t id, Active& a);

@@ -2208,6 +2208,8 @@ TEST_F(ServerTest, AStudyRunsItsCellsAsJobsAndContinuesAfterARestart) {
   const pb::Job evaluated = GetJobOf(*stubs_, trained.jobs(2));
   EXPECT_EQ(evaluated.spec().evaluate().policy_run(), train_run);
   EXPECT_EQ(evaluated.spec().evaluate().surface(), "surfaces/gravel");
+  // Driven on the reference it trained with: the study's plan (not planned again).
+  EXPECT_EQ(evaluated.spec().evaluate().reference_plan(), after.references(0).plan());
   EXPECT_EQ(trained.laps_size(), 2);
   // Its reference is the study's plan.
   const pb::Job first = GetJobOf(*stubs_, trained.jobs(0));
@@ -2289,6 +2291,10 @@ TEST_F(ServerTest, ACancelledStudyResumesFromItsCheckpoint) {
   ASSERT_EQ(c.jobs_size(), 3);
   EXPECT_EQ(GetJobOf(*stubs_, c.jobs(1)).spec().train().resume_run(), c.train_run());
   EXPECT_EQ(c.env_steps(), 6000);
+  // A centreline method is evaluated on the centreline it trained on.
+  const pb::Job evaluation = GetJobOf(*stubs_, c.jobs(2));
+  EXPECT_TRUE(evaluation.spec().evaluate().centreline());
+  EXPECT_TRUE(evaluation.spec().evaluate().reference_plan().empty());
   // A finished study resumes as it is: nothing runs again.
   ASSERT_TRUE(Call(*stubs_->studies, &StudyStub::ResumeStudy, resume, &resumed).ok());
   EXPECT_EQ(resumed.state(), pb::STUDY_STATE_SUCCEEDED);

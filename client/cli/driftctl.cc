@@ -58,13 +58,18 @@ constexpr const char* kUsage =
        [--detach]
   train --preset P --track T [--csv FILE] [--surface S] [--episodes N] [--stages M,P]
         [--seed S] [--checkpoint-every N] [--plan-id PLAN] [--allow-surface-mismatch]
-        [--until-lap] [--overlap] [resources] [--experiment E] [--request-id ID] [--detach]
-  train --resume RUN [--episodes N] [--checkpoint-every N] [--until-lap] [resources]
+        [--until-lap] [--overlap] [--max-env-steps N] [--max-train-time T] [resources]
         [--experiment E] [--request-id ID] [--detach]
+                                       --max-env-steps, --max-train-time: a training budget
+                                       (env steps; wall time as for --time-limit); with one,
+                                       --episodes defaults to no limit
+  train --resume RUN [--episodes N] [--max-env-steps N] [--max-train-time T]
+        [--checkpoint-every N] [--until-lap] [resources] [--experiment E] [--request-id ID]
+        [--detach]
                                        continues an ended train run (3 or runs/3) from its
                                        latest checkpoint, in that run, with its own preset,
-                                       track, plan, seed, surface and stages; --episodes is
-                                       the new total (default: the run's)
+                                       track, plan, seed, surface and stages; --episodes and
+                                       the budget are the new totals (default: the run's)
   evaluate (--run RUN | --classical | --nmpc) --track T [--csv FILE] [--surface S] [--laps K]
            [--seed S] [--plan-id PLAN | --centreline] [--allow-surface-mismatch]
            [resources] [--experiment E] [--request-id ID] [--detach]
@@ -919,6 +924,11 @@ class Cli {
     }
     if (auto v = a.uint64("seed")) t->set_seed(*v);
     if (auto v = a.int32("checkpoint-every")) t->set_checkpoint_every(*v);
+    if (auto v = a.int64("max-env-steps")) t->set_max_env_steps(*v);
+    if (a.has("max-train-time")) {
+      t->set_max_train_time_s(
+          static_cast<double>(DurationSeconds("max-train-time", a.str("max-train-time"))));
+    }
     t->set_until_lap(a.on("until-lap"));
     t->set_overlap(a.on("overlap"));
     return Submit(a, r);

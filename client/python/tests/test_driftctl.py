@@ -102,6 +102,14 @@ def test_optional_flags_set_only_when_given(server):
     assert "checkpoint_every" not in train and "stage2_episode" not in train
     assert int(run["seed"]) == 0 and run["params"]["episodes"] == "0"
 
+    # A budget: --max-env-steps as given, --max-train-time as a duration in seconds.
+    job = ctl_json(server, "train", "--preset", "cl-rl", "--track", "straight",
+                   "--max-env-steps", "40", "--max-train-time", "2m")
+    assert job["state"] == "JOB_STATE_SUCCEEDED", job
+    train = ctl_json(server, "runs", "show", number(job["run"]))["spec"]["train"]
+    assert int(train["max_env_steps"]) == 40 and train["max_train_time_s"] == 120
+    assert int(job["train_result"]["env_steps"]) == 40
+
     # evaluate: --laps 1 --seed 0 as given, --centreline as a switch.
     job = ctl_json(server, "evaluate", "--classical", "--track", "straight", "--centreline",
                    "--laps", "1", "--seed", "0", "--detach")
