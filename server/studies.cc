@@ -278,6 +278,7 @@ grpc::Status StudyManager::Start() {
       if (a.study.experiment().empty()) {
         a.study.set_experiment("experiments/study-" + std::to_string(r.id));
       }
+      a.study.set_cells_total(a.study.cells_size());  // Stored before cells_total.
       a.principal.name = r.principal;
       a.principal.scope = Scope::kRun;
       IndexTracks(a);
@@ -743,6 +744,7 @@ grpc::Status StudyManager::Create(const pb::CreateStudyRequest& req, const Princ
   study.set_display_name(given.display_name());
   *study.mutable_spec() = given.spec();
   study.set_state(pb::STUDY_STATE_RUNNING);
+  study.set_cells_total(static_cast<int32_t>(cells.size()));
   for (pb::StudyCell& c : cells) *study.add_cells() = std::move(c);
   for (pb::StudyReference& r : refs) *study.add_references() = std::move(r);
   study.set_principal(caller.name);
@@ -790,6 +792,7 @@ grpc::Status StudyManager::Get(int64_t id, pb::Study* out) {
     return grpc::Status(grpc::StatusCode::INTERNAL,
                         "studies/" + std::to_string(id) + ": its stored state does not parse");
   }
+  out->set_cells_total(out->cells_size());
   return grpc::Status::OK;
 }
 

@@ -20,9 +20,11 @@
 // page stays on loopback unless --listen says otherwise (with a warning when it holds a token).
 //
 // URLs mirror resource names: GET /api/jobs/3 is GetJob("jobs/3"), GET /api/plans/2 is
-// GetPlan("plans/2"), GET /api/surfaces/gravel is GetSurface("surfaces/gravel"), so the page turns
-// any name the API returns into a URL by prefixing /api/. The lists of laps and plans take
-// ?surface=gravel (or surfaces/gravel) as a filter.
+// GetPlan("plans/2"), GET /api/surfaces/gravel is GetSurface("surfaces/gravel"), GET
+// /api/studies/4 is GetStudy("studies/4"), so the page turns any name the API returns into a URL
+// by prefixing /api/. The lists of laps and plans take ?surface=gravel (or surfaces/gravel) as a
+// filter. Actions are POSTs to the resource's URL + /VERB: /api/jobs/3/cancel,
+// /api/studies/4/cancel, /api/studies/4/resume.
 // Messages are JSON as @grpc/proto-loader gives them (field names as in the proto, enums as
 // their names, int64 as numbers, Timestamps as {seconds, nanos}); a Trace becomes
 // {column: [values]}. NaN and infinities become null. Errors are
@@ -171,6 +173,7 @@ const laps = new v1.LapService(GRPC_TARGET, creds, opts);
 const tracks = new v1.TrackService(GRPC_TARGET, creds, opts);
 const surfaces = new v1.SurfaceService(GRPC_TARGET, creds, opts);
 const info = new v1.InfoService(GRPC_TARGET, creds, opts);
+const studies = new v1.StudyService(GRPC_TARGET, creds, opts);
 
 // The error model's messages, to read grpc-status-details-bin.
 const rpcRoot = new protobuf.Root();
@@ -208,7 +211,7 @@ function sendJson(res, status, body) {
 
 // The field violations of the google.rpc.BadRequest in a gRPC error's status details, if any.
 function fieldViolations(err) {
-  const out = [];
+  const out = err.violations ? [...err.violations] : [];
   const bin = err.metadata && err.metadata.get('grpc-status-details-bin');
   if (!bin || !bin.length) return out;
   try {
@@ -322,6 +325,25 @@ function events(req, res) {
   req.on('close', () => { stopped = true; });
 }
 
+// The fields of a StudySpec, to refuse a misspelt one (proto-loader would drop it unseen).
+const STUDY_SPEC_FIELDS = new Set(def['driftlab.v1.StudySpec'].type.field.map((f) => f.name));
+
+// The CreateStudyRequest of POST /api/studies's body: a StudySpec with display_name,
+// experiment and request_id beside its fields. Throws a BadRequest-like error naming an unknown
+// field as the server names its fields (study.spec.FIELD).
+function createStudyRequest(body) {
+  const {display_name: displayName = '', experiment = '', request_id: requestId = '', ...spec} = body;
+  for (const k of Object.keys(spec)) {
+    if (!STUDY_SPEC_FIELDS.has(k)) {
+      const field = `study.spec.${k}`;
+      const description = 'is not a field of StudySpec';
+      throw {code: grpc.status.INVALID_ARGUMENT, details: `${field}: ${description}`, metadata: null,
+        violations: [{field, description}]};
+    }
+  }
+  return {study: {display_name: displayName, experiment, spec}, request_id: requestId};
+}
+
 // A resource name from a user's or a URL's "3" or "runs/3"; empty stays empty.
 function resourceName(collection, id) {
   if (!id) return '';
@@ -380,12 +402,27 @@ async function route(req, res) {
     if (req.method === 'POST' && (m = p.match(/^\/api\/jobs\/(\d+)\/cancel$/))) {
       return sendJson(res, 200, await call(jobs, 'CancelJob', {name: `jobs/${m[1]}`}));
     }
+    // POST /api/studies with a StudySpec and display_name (createStudyRequest): CreateStudy;
+    // POST /api/studies/3/cancel and /resume: CancelStudy and ResumeStudy.
+    if (req.method === 'POST' && p === '/api/studies') {
+      return sendJson(res, 200, await call(studies, 'CreateStudy', createStudyRequest(await readBody(req))));
+    }
+    if (req.method === 'POST' && (m = p.match(/^\/api\/studies\/(\d+)\/(cancel|resume)$/))) {
+      const method = m[2] === 'cancel' ? 'CancelStudy' : 'ResumeStudy';
+      return sendJson(res, 200, await call(studies, method, {name: `studies/${m[1]}`}));
+    }
     if (!get) return sendJson(res, 405, {error: `${req.method} ${p} is not supported`, code: 12, field_violations: []});
     if (p === '/api/jobs') {
       return sendJson(res, 200, await call(jobs, 'ListJobs', {...paging(q), kind: q.kind || 0, state: q.state || 0,
         experiment: resourceName('experiments', q.experiment)}));
     }
     if ((m = p.match(/^\/api\/jobs\/(\d+)$/))) return sendJson(res, 200, await call(jobs, 'GetJob', {name: `jobs/${m[1]}`}));
+    // The studies, newest first and without their cells (a page: page_size, page_token); one
+    // study with its cells and references.
+    if (p === '/api/studies') return sendJson(res, 200, await call(studies, 'ListStudies', paging(q)));
+    if ((m = p.match(/^\/api\/studies\/(\d+)$/))) {
+      return sendJson(res, 200, await call(studies, 'GetStudy', {name: `studies/${m[1]}`}));
+    }
     if (p === '/api/experiments') {
       return sendJson(res, 200, await listAll(runs, 'ListExperiments', {page_size: 1000}, 'experiments'));
     }

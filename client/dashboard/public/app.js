@@ -1,8 +1,8 @@
 // The dashboard page: jobs (live, submit and cancel), a job's curves (live, smoothed, with the
 // curriculum stages and the evaluation laps), the track map of a plan or lap coloured by speed
-// with its sideslip and offset, the laps table and run comparison. Data comes from the bridge
-// (server.js), whose URLs are /api/ + a resource name ("jobs/3" -> /api/jobs/3); charts are
-// uPlot.
+// with its sideslip and offset, the laps table and run comparison, and studies (views/studies.js).
+// Data comes from the bridge (server.js), whose URLs are /api/ + a resource name ("jobs/3" ->
+// /api/jobs/3); charts are uPlot.
 'use strict';
 
 // Slurm's reason for a state, when it gives one (squeue says "None" when it has none).
@@ -136,36 +136,16 @@ function newRequestId() {
   return `dash-${Date.now()}-${Math.random().toString(16).slice(2)}`;
 }
 
-// Shows a rejected job's message and field violations beside the form, and marks the inputs
-// they name.
-function showSubmitError(err, fields) {
-  // Each violation as "field: description" (or the description alone when it starts with the
-  // field), but not again when it is the message itself.
-  const list = (err.violations || []).map((v) => {
-    const rest = v.description.startsWith(v.field) ? v.description.slice(v.field.length) : `: ${v.description}`;
-    return v.field + rest === err.message ? '' : `<li><b>${esc(v.field)}</b>${esc(rest)}</li>`;
-  }).join('');
-  $('submit-error').innerHTML = `<div>${esc(err.message)}${err.code ? ` <small>(${codeName(err.code)})</small>` : ''}</div>` +
-      (list ? `<ul class="violations">${list}</ul>` : '');
-  for (const v of err.violations || []) {
-    // The input whose field is the violation's or a parent of it ("job.spec.plan.track.track").
-    const path = Object.keys(fields).filter((f) => v.field === f || v.field.startsWith(f + '.'))
-        .sort((a, b) => b.length - a.length)[0];
-    if (path) { $(fields[path]).classList.add('invalid'); $(fields[path]).title = v.description; }
-  }
-}
-
 $('submit-form').addEventListener('submit', async (e) => {
   e.preventDefault();
-  $('submit-error').innerHTML = '';
-  document.querySelectorAll('#submit-form .invalid').forEach((el) => { el.classList.remove('invalid'); el.title = ''; });
+  clearRefusal('submit-form', 'submit-error');
   const {job, fields} = jobFromForm();
   try {
     const created = await api('/api/jobs', {method: 'POST', headers: {'Content-Type': 'application/json'},
       body: JSON.stringify(job)});
     router.go(`#/${created.name}`);
   } catch (err) {
-    showSubmitError(err, fields);
+    showRefusal('submit-error', err, fields);
   }
 });
 
@@ -618,6 +598,7 @@ async function loadSurfaces() {
   const options = list.map((s) => `<option value="${esc(s.name)}" title="${esc(s.description)}">${esc(id(s.name))}</option>`).join('');
   $('submit-surface').insertAdjacentHTML('beforeend', options);
   $('lap-surface').insertAdjacentHTML('beforeend', options);
+  studies.listSurfaces(list);
 }
 
 async function start() {
@@ -664,7 +645,9 @@ router.on('/compare', (m, params) => {
   if (names.length) compareRuns(names); else { comparedRuns = []; $('comparison').innerHTML = ''; }
   into('runs-panel');
 });
-router.on('/(jobs|track|laps)', (m) => into(`${m[1] === 'track' ? 'track' : m[1]}-panel`));
+router.on('/studies/(\\d+)', (m) => { studies.show(`studies/${m[1]}`); into('study-panel'); });
+router.on('/(jobs|track|laps|studies)', (m) => into(`${m[1]}-panel`));
 trackView.init();
 scalars.init();
+studies.init();
 start();

@@ -11,7 +11,8 @@
 // Slurm's batch job, state and node) and cuts a long pending reason and a long progress text to
 // their widths. The bridge's job stream resumes from Last-Event-ID. The research views (track
 // view, plots along s, deep links, a lap saved from Python, scalars, comparison) are checked by
-// views.js at the points of this run where their data exists.
+// views.js at the points of this run where their data exists; studies (the form, a study run to
+// the end, its cells and results tables against GetStudy, cancel and resume) by studies.js.
 //
 //   DRIFTLAB_BIN_DIR=build/bin node client/dashboard/test/browser_test.js
 //
@@ -26,6 +27,7 @@ const os = require('os');
 const path = require('path');
 const {chromium} = require('playwright-core');
 const views = require('./views');
+const studyViews = require('./studies');
 
 const ROOT = path.join(__dirname, '..', '..', '..');
 const BIN = process.env.DRIFTLAB_BIN_DIR || path.join(ROOT, 'build', 'bin');
@@ -322,6 +324,7 @@ async function main() {
     const trainRun = runList.runs.find((r) => r.kind === 'JOB_KIND_TRAIN').name;
     const planRun = runList.runs.find((r) => r.kind === 'JOB_KIND_PLAN').name;
     await views.checkScalars(page, trainRun, planRun);
+    await studyViews.checkStudies(page);
 
     if (process.env.DASHBOARD_SCREENSHOT) await page.screenshot({path: process.env.DASHBOARD_SCREENSHOT, fullPage: true});
     check(!errors.length, 'page errors: ' + errors.join('; '));

@@ -620,6 +620,9 @@ def training_figure(curves: Dict[str, List[Dict[str, Any]]], metric: str = "epis
                             markersize=6, gid="stage-boundary")
         ax.set_title(method)
         ax.set_xlabel("env steps")
+        # 150k, not 150000: long tick labels run into each other.
+        from matplotlib.ticker import FuncFormatter
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k" if v else "0"))
         ax.set_ylabel(metric)
         ax.grid(alpha=0.3)
         if runs:

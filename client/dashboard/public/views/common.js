@@ -20,6 +20,37 @@ const api = async (path, init) => {
   }
   return body;
 };
+// Shows a refused request's message and field violations in the element `box`, and marks the
+// inputs they name: `fields` maps a request field ("job.spec.plan.ds_m") to an input's id; a
+// violation of that field or of one inside it ("job.spec.plan.track.track",
+// "study.spec.tracks[0].track") marks the input of the longest such field (indices [N] aside).
+function showRefusal(box, err, fields) {
+  // Each violation as "field: description" (or the description alone when it starts with the
+  // field), but not again when it is the message itself.
+  const list = (err.violations || []).map((v) => {
+    const rest = v.description.startsWith(v.field) ? v.description.slice(v.field.length) : `: ${v.description}`;
+    return v.field + rest === err.message ? '' : `<li><b>${esc(v.field)}</b>${esc(rest)}</li>`;
+  }).join('');
+  $(box).innerHTML = `<div>${esc(err.message)}${err.code ? ` <small>(${codeName(err.code)})</small>` : ''}</div>` +
+      (list ? `<ul class="violations">${list}</ul>` : '');
+  // A refusal without violations (NOT_FOUND for an unknown track) may still name its field
+  // first ("study.spec.tracks[0].track: ...").
+  const named = (err.message.match(/^((?:job|study)\.[\w.[\]]+): /) || [])[1];
+  const marks = (err.violations || []).length ? err.violations : named ? [{field: named, description: err.message}] : [];
+  for (const v of marks) {
+    const field = v.field.replace(/\[\d+\]/g, '');
+    const path = Object.keys(fields).filter((f) => field === f || field.startsWith(f + '.'))
+        .sort((a, b) => b.length - a.length)[0];
+    if (path) { $(fields[path]).classList.add('invalid'); $(fields[path]).title = v.description; }
+  }
+}
+
+// Clears what showRefusal showed for the form `form`.
+function clearRefusal(form, box) {
+  $(box).innerHTML = '';
+  document.querySelectorAll(`#${form} .invalid`).forEach((el) => { el.classList.remove('invalid'); el.title = ''; });
+}
+
 const esc = (s) => String(s === undefined || s === null ? '' : s)
     .replace(/[&<>"]/g, (c) => ({'&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;'}[c]));
 const fmt = (v, d = 2) => (v === null || v === undefined || Number.isNaN(v) ? '–' : Number(v).toFixed(d));

@@ -1,7 +1,8 @@
 // Deep links: the URL's hash names what the page shows — #/jobs/3, #/runs/5 (its scalars),
 // #/scalars?runs=3,5, #/laps/9, #/plans/3 (the track view, ?with=plans/3,laps/10 for the others
-// overlaid), #/compare?runs=3,5. A view changes the hash as the user navigates (a new history
-// entry), and the page follows the hash, so back and forward and a pasted link all land there.
+// overlaid), #/compare?runs=3,5, #/studies (the list and the new-study form), #/studies/4. A view
+// changes the hash as the user navigates (a new history entry), and the page follows the hash,
+// so back and forward and a pasted link all land there.
 'use strict';
 
 const router = {
