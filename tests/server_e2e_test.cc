@@ -2252,7 +2252,7 @@ TEST_F(ServerTest, AStudyRunsItsCellsAsJobsAndContinuesAfterARestart) {
   ASSERT_TRUE(Call(*stubs_->studies, &StudyStub::ListStudies, list, &listed).ok());
   ASSERT_EQ(listed.studies_size(), 1);
   EXPECT_EQ(listed.studies(0).state(), pb::STUDY_STATE_SUCCEEDED);
-  EXPECT_EQ(listed.studies(0).cells_size(), 0);  // Lists leave the cells out ...
+  EXPECT_EQ(listed.studies(0).cells_size(), 0);   // Lists leave the cells out ...
   EXPECT_EQ(listed.studies(0).cells_total(), 3);  // ... and count them.
 }
 
