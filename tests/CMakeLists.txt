@@ -16,7 +16,7 @@ driftlab_add_test(NAME plan_reference_test SOURCES plan_reference_test.cc LIBS d
 driftlab_add_test(NAME server_e2e_test SOURCES server_e2e_test.cc
                   LIBS driftlab_service driftlab_proto driftlab_trainer)
 driftlab_prefer_system_blas(server_e2e_test)
-add_dependencies(server_e2e_test driftlabd)
+add_dependencies(server_e2e_test driftlabd driftctl)
 driftlab_add_test(NAME server_security_test SOURCES server_security_test.cc
                   LIBS driftlab_service driftlab_proto)
 driftlab_prefer_system_blas(server_security_test)

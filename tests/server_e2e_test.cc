@@ -15,6 +15,8 @@
 #include <filesystem>
 #include <fstream>
 #include <functional>
+#include <iterator>
+#include <map>
 #include <set>
 #include <thread>
 #include <utility>
@@ -2349,6 +2351,236 @@ pb::Job GetJob(Stubs& s, const std::string& name) {
   grpc::Status st = Call(*s.jobs, &JobStub::GetJob, g, &j);
   EXPECT_TRUE(st.ok()) << st.error_message();
   return j;
+}
+
+// A study report from a store built by hand, not by a study: known laps, a plan and a training
+// run's metrics, and the study's cells with statistics whose aggregate is computed here by hand.
+// `driftctl study report` (python3 -m driftlab.report) must print those numbers and draw every
+// figure from what the server reads out of that store.
+std::vector<std::map<std::string, std::string>> ReadCsv(const std::filesystem::path& path) {
+  std::ifstream in(path);
+  std::vector<std::vector<std::string>> rows;
+  std::string line;
+  while (std::getline(in, line)) {
+    std::vector<std::string> fields(1);
+    bool quoted = false;
+    for (char ch : line) {
+      if (ch == '"') {
+        quoted = !quoted;
+      } else if (ch == ',' && !quoted) {
+        fields.emplace_back();
+      } else if (ch != '\r') {
+        fields.back() += ch;
+      }
+    }
+    rows.push_back(fields);
+  }
+  std::vector<std::map<std::string, std::string>> out;
+  for (size_t r = 1; r < rows.size(); ++r) {
+    std::map<std::string, std::string> m;
+    for (size_t c = 0; c < rows[0].size() && c < rows[r].size(); ++c) m[rows[0][c]] = rows[r][c];
+    out.push_back(m);
+  }
+  return out;
+}
+
+TEST(ServerProcessTest, AStudyReportFromAHandBuiltStoreHasTheHandComputedTable) {
+  const auto dir = TempDir("handbuilt");
+  {
+    StatusOr<std::unique_ptr<SqliteStore>> opened = SqliteStore::Open((dir / "d.db").string());
+    ASSERT_TRUE(opened.ok()) << opened.status().ToString();
+    Store& store = **opened;
+    auto run = [&](JobKind kind, uint64_t seed) {
+      RunRecord r;
+      r.experiment = "handbuilt";
+      r.kind = kind;
+      r.state = JobState::kSucceeded;
+      r.config_json = "{}";
+      r.seed = seed;
+      r.code_version = "test";
+      r.created_unix_s = 100;
+      r.params = {{"track", "hairpin"}, {"surface", "gravel"}};
+      StatusOr<int64_t> id = store.CreateRun(r);
+      EXPECT_TRUE(id.ok());
+      return *id;
+    };
+    // A straight 50 m line for the plan and every lap; the plan drifts (25 deg) from 20 m on.
+    const int n = 26;
+    auto trace = [&](double speed, double sideslip_deg, bool lap) {
+      TraceTable t;
+      std::vector<double> s(n), x(n), y(n, 0.0), yaw(n, 0.0), v(n, speed), beta(n), steer(n, 0.05),
+          time(n);
+      for (int i = 0; i < n; ++i) {
+        s[i] = x[i] = 2.0 * i;
+        beta[i] = (s[i] >= 20 ? sideslip_deg : 0.0) * M_PI / 180;
+        time[i] = s[i] / speed;
+      }
+      EXPECT_TRUE(t.AddColumn("s_m", s).ok());
+      EXPECT_TRUE(t.AddColumn("x_m", x).ok());
+      EXPECT_TRUE(t.AddColumn("y_m", y).ok());
+      EXPECT_TRUE(t.AddColumn("yaw_rad", yaw).ok());
+      EXPECT_TRUE(t.AddColumn("speed_mps", v).ok());
+      EXPECT_TRUE(t.AddColumn("sideslip_rad", beta).ok());
+      EXPECT_TRUE(t.AddColumn("steer_rad", steer).ok());
+      EXPECT_TRUE(t.AddColumn("time_s", time).ok());
+      EXPECT_TRUE(
+          t.AddColumn(lap ? "throttle_action" : "slip_ratio", std::vector<double>(n, 0.5)).ok());
+      return t;
+    };
+    PlanRecord plan;
+    plan.run_id = run(JobKind::kPlan, 0);
+    plan.track = "hairpin";
+    plan.lap_time_s = 3.5;
+    plan.converged = true;
+    plan.summary_json = "{}";
+    plan.nodes = trace(14.0, 25.0, false);
+    plan.surface = "gravel";
+    StatusOr<int64_t> plan_id = store.PutPlan(plan);
+    ASSERT_TRUE(plan_id.ok());
+    auto lap = [&](int64_t run_id, const std::string& method, double lap_time, double speed) {
+      LapRecord l;
+      l.run_id = run_id;
+      l.track = "hairpin";
+      l.method = method;
+      l.completed = lap_time > 0;
+      l.end_reason = lap_time > 0 ? "goal" : "collision";
+      l.lap_time_s = lap_time;
+      l.speed_max_mps = speed;
+      l.trace = trace(speed, 10.0, true);
+      l.surface = "gravel";
+      StatusOr<int64_t> id = store.PutLap(l);
+      EXPECT_TRUE(id.ok());
+      return "laps/" + std::to_string(*id);
+    };
+    const std::string plan_lap = lap(plan.run_id, "mlt-plan", 3.5, 14.0);
+    // Two seeds of mlt-tgrl: their evaluations' statistics, and their training curves.
+    struct Seed {
+      double lap_a, lap_b, completion, sideslip_max, offset_avg;
+    };
+    const Seed seeds[2] = {{4.1, 4.3, 1.0, 18.0, 0.2}, {4.4, 0.0, 0.5, 24.0, -0.4}};
+    pb::Study study;
+    study.set_name("studies/1");
+    study.set_experiment("experiments/handbuilt");
+    study.set_state(pb::STUDY_STATE_SUCCEEDED);
+    study.set_principal("anonymous");
+    pb::StudySpec* spec = study.mutable_spec();
+    spec->add_methods("plan");
+    spec->add_methods("mlt-tgrl");
+    pb::StudyTrack* track = spec->add_tracks();
+    track->mutable_track()->set_track("tracks/hairpin");
+    track->set_seeds(2);
+    spec->add_surfaces("surfaces/gravel");
+    spec->set_train_env_steps(300);
+    pb::StudyReference* ref = study.add_references();
+    ref->set_track("hairpin");
+    ref->set_surface("surfaces/gravel");
+    ref->set_plan("plans/" + std::to_string(*plan_id));
+    pb::StudyCell* p = study.add_cells();
+    p->set_method("plan");
+    p->set_track("hairpin");
+    p->set_surface("surfaces/gravel");
+    p->set_state(pb::STUDY_CELL_STATE_SUCCEEDED);
+    p->set_plan(ref->plan());
+    p->set_evaluate_run("runs/" + std::to_string(plan.run_id));
+    p->add_laps(plan_lap);
+    p->mutable_statistics()->set_laps(1);
+    p->mutable_statistics()->set_completed_laps(1);
+    p->mutable_statistics()->set_completion_rate(1);
+    p->mutable_statistics()->set_lap_time_min_s(3.5);
+    p->mutable_statistics()->set_lap_time_avg_s(3.5);
+    for (int k = 0; k < 2; ++k) {
+      const Seed& sd = seeds[k];
+      const int64_t train = run(JobKind::kTrain, k + 1);
+      std::vector<MetricPoint> points;
+      for (int e = 0; e < 30; ++e) {
+        points.push_back({"episode_return", e, -100.0 + 5 * e + k, 0.1 * e});
+        points.push_back({"env_steps", e, 10.0 * (e + 1), 0.1 * e});
+        points.push_back({"stage", e, e < 10 ? 1.0 : e < 20 ? 2.0 : 3.0, 0.1 * e});
+      }
+      store.AppendMetrics(train, points);
+      const int64_t eval = run(JobKind::kEvaluate, k + 1);
+      pb::StudyCell* c = study.add_cells();
+      c->set_method("mlt-tgrl");
+      c->set_track("hairpin");
+      c->set_surface("surfaces/gravel");
+      c->set_seed(k + 1);
+      c->set_state(pb::STUDY_CELL_STATE_SUCCEEDED);
+      c->set_plan(ref->plan());
+      c->set_train_run("runs/" + std::to_string(train));
+      c->set_evaluate_run("runs/" + std::to_string(eval));
+      c->set_env_steps(300);
+      c->set_train_time_s(60.0 + 30 * k);
+      c->set_trained(true);
+      c->add_laps(lap(eval, "mlt-tgrl", sd.lap_a, 13.0));
+      c->add_laps(lap(eval, "mlt-tgrl", sd.lap_b, 13.0));
+      pb::LapStatistics* s = c->mutable_statistics();
+      s->set_laps(2);
+      s->set_completed_laps(sd.lap_b > 0 ? 2 : 1);
+      s->set_completion_rate(sd.completion);
+      s->set_lap_time_min_s(sd.lap_b > 0 ? std::min(sd.lap_a, sd.lap_b) : sd.lap_a);
+      s->set_lap_time_avg_s(sd.lap_b > 0 ? (sd.lap_a + sd.lap_b) / 2 : sd.lap_a);
+      s->set_sideslip_max_deg(sd.sideslip_max);
+      s->set_offset_avg_m(sd.offset_avg);
+    }
+    study.set_cells_done(3);
+    StudyRecord row;
+    row.principal = "anonymous";
+    row.active = false;
+    row.created_unix_s = row.updated_unix_s = 100;
+    row.body = study.SerializeAsString();
+    ASSERT_TRUE(store.CreateStudy(row).ok());
+    ASSERT_TRUE(store.Flush().ok());
+  }
+  Child server = StartDaemon(dir, "server.log");
+  ASSERT_GT(server.port, 0) << "driftlabd did not start";
+  const std::filesystem::path out = dir / "report";
+  const std::string command = "DRIFTLAB_SERVER=127.0.0.1:" + std::to_string(server.port) + " " +
+                              DRIFTLAB_BIN_DIR "/driftctl study report 1 --out '" + out.string() +
+                              "' > '" + (dir / "report.log").string() + "' 2>&1";
+  const int rc = std::system(command.c_str());
+  kill(server.pid, SIGTERM);
+  int status = 0;
+  waitpid(server.pid, &status, 0);
+  std::ifstream log(dir / "report.log");
+  const std::string printed((std::istreambuf_iterator<char>(log)),
+                            std::istreambuf_iterator<char>());
+  ASSERT_EQ(rc, 0) << printed;
+
+  const auto rows = ReadCsv(out / "table.csv");
+  ASSERT_EQ(rows.size(), 2u) << printed;
+  EXPECT_EQ(rows[0].at("method"), "plan");
+  EXPECT_DOUBLE_EQ(std::stod(rows[0].at("lap_time_avg_s_mean")), 3.5);
+  const auto& m = rows[1];
+  EXPECT_EQ(m.at("method"), "mlt-tgrl");
+  EXPECT_EQ(m.at("n"), "2");
+  // By hand: lap time avg per seed 4.2 and 4.4; completion 1 and 0.5; max sideslip 18 and 24.
+  auto near = [](const std::string& v, double want) {
+    return std::fabs(std::stod(v) - want) < 1e-6 * std::max(1.0, std::fabs(want));
+  };
+  EXPECT_TRUE(near(m.at("lap_time_avg_s_mean"), 4.3)) << m.at("lap_time_avg_s_mean");
+  EXPECT_TRUE(near(m.at("lap_time_avg_s_sd"), std::sqrt(0.02))) << m.at("lap_time_avg_s_sd");
+  EXPECT_TRUE(near(m.at("lap_time_min_s_mean"), 4.25)) << m.at("lap_time_min_s_mean");
+  EXPECT_TRUE(near(m.at("completion_rate_mean"), 0.75)) << m.at("completion_rate_mean");
+  EXPECT_TRUE(near(m.at("completion_rate_sd"), std::sqrt(0.125))) << m.at("completion_rate_sd");
+  EXPECT_TRUE(near(m.at("sideslip_max_deg_mean"), 21.0)) << m.at("sideslip_max_deg_mean");
+  EXPECT_TRUE(near(m.at("sideslip_max_deg_sd"), std::sqrt(18.0))) << m.at("sideslip_max_deg_sd");
+  EXPECT_TRUE(near(m.at("offset_avg_m_mean"), -0.1)) << m.at("offset_avg_m_mean");
+  EXPECT_TRUE(near(m.at("train_time_s_mean"), 75.0)) << m.at("train_time_s_mean");
+  EXPECT_EQ(ReadCsv(out / "cells.csv").size(), 3u);
+  std::ifstream md(out / "table.md");
+  const std::string table((std::istreambuf_iterator<char>(md)), std::istreambuf_iterator<char>());
+  EXPECT_NE(table.find("| mlt-tgrl |"), std::string::npos) << table;
+  EXPECT_NE(table.find("4.30 ± 0.14"), std::string::npos) << table;  // sqrt(0.02) = 0.1414.
+  for (const char* figure : {"plan", "laps", "ablation", "training"}) {
+    for (const char* ext : {".png", ".svg"}) {
+      const auto file = out / "figures" / (std::string(figure) + "-hairpin-gravel" + ext);
+      EXPECT_TRUE(std::filesystem::exists(file)) << file << "\n" << printed;
+      if (std::filesystem::exists(file)) {
+        EXPECT_GT(std::filesystem::file_size(file), 1000u) << file;
+      }
+    }
+  }
+  std::filesystem::remove_all(dir);
 }
 
 TEST(ServerProcessTest, KillNineLosesNothingCommittedAndRestartMarksTheJobInterrupted) {
