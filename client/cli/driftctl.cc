@@ -1943,11 +1943,9 @@ class Cli {
       const std::string joined = old && *old ? path + ":" + old : path;
       setenv("PYTHONPATH", joined.c_str(), 1);
     }
-    std::vector<std::string> args = {"/usr/bin/python3", "-m", "driftlab.report", name};
-    if (!out_dir.empty()) {
-      args.push_back("--out");
-      args.push_back(out_dir);
-    }
+    const std::string out = out_dir.empty() ? "study-" + name.substr(name.find('/') + 1) : out_dir;
+    std::vector<std::string> args = {
+        "/usr/bin/python3", "-m", "driftlab.report", name, "--out", out};
     std::vector<char*> argv;
     for (std::string& s : args) argv.push_back(s.data());
     argv.push_back(nullptr);

@@ -83,7 +83,9 @@ SPREAD_NOTE = ("Each entry: mean ± sample standard deviation (n − 1 in the de
                "seeds whose cell succeeded; n of N = those seeds of the seeds run. One seed "
                "shows its value alone. Lap times are over the seeds with at least one completed "
                "lap (their number in brackets when fewer than n); — : no lap completed. "
-               "L.O.: the signed lateral offset to the centreline (left positive). Env steps "
+               "L.O.: the signed lateral offset to the centreline (left positive). Lap "
+               "progress: the mean over a cell's laps of the share of the lap driven (1 for a "
+               "completed lap), which ranks cells whose laps do not complete. Env steps "
                "and training time: per cell.")
 
 NO_VALUE = "—"
@@ -119,7 +121,8 @@ def cell_record(cell: Any) -> Dict[str, Any]:
             "jobs": list(cell.jobs), "laps": list(cell.laps),
             "error": cell.error.message if cell.error is not None else "",
         }
-    defaults = {"surface": "tarmac", "seed": 0, "state": "succeeded", "statistics": None,
+    defaults = {"progress": None, "surface": "tarmac", "seed": 0, "state": "succeeded",
+                "statistics": None,
                 "env_steps": 0, "train_time_s": 0.0, "train_attempts": 0, "plan": "",
                 "train_run": "", "evaluate_run": "", "jobs": [], "laps": [], "error": ""}
     for key, value in defaults.items():
@@ -185,6 +188,7 @@ def summarise_cells(cells: Iterable[Any]) -> List[Dict[str, Any]]:
         for k in STATISTIC_KEYS:
             source = [r for r in ok if _completed(r["statistics"])] if k in LAP_TIME_KEYS else ok
             row[k] = mean_sd([r["statistics"][k] for r in source])
+        row["progress"] = mean_sd([r["progress"] for r in ok if r["progress"] is not None])
         row["env_steps"] = mean_sd([r["env_steps"] for r in ok])
         row["train_time_s"] = mean_sd([r["train_time_s"] for r in ok])
         rows.append(row)
@@ -248,6 +252,7 @@ def _row_cells(row: Dict[str, Any]) -> List[str]:
     for k, _, decimals in STATISTICS:
         cells.append(format_entry(row[k], decimals, of_n=row["n"] if k in LAP_TIME_KEYS
                                   else None))
+    cells.append(format_entry(row.get("progress", mean_sd([])), 2))
     if row["trained"]:
         cells.append(format_entry(row["env_steps"], 0, thousands=True))
         cells.append(format_entry(row["train_time_s"], 1))
@@ -260,7 +265,7 @@ def markdown_report(rows: List[Dict[str, Any]], title: str = "") -> str:
     """table.md: per (track, surface) the results table, then the ablation table."""
     out = [f"# {title}" if title else "# Study results", "", SPREAD_NOTE, ""]
     header = (["method", "seeds", "n"] + [h for _, h, _ in STATISTICS] +
-              ["env steps / cell", "train time / cell (s)"])
+              ["lap progress", "env steps / cell", "train time / cell (s)"])
     for track, surface in track_surfaces(rows):
         out += [f"## {track}, {surface}", ""]
         out += _md_table(header, [_row_cells(r) for r in rows
@@ -274,7 +279,7 @@ def markdown_report(rows: List[Dict[str, Any]], title: str = "") -> str:
         out += ["(The study has none of the ablation's methods: " + ", ".join(ABLATION) + ".)",
                 ""]
     header = ["method", "reference", "controller", "variant", "n", "lap time avg (s)",
-              "sideslip max (deg)", "L.O. avg (m)", "completion"]
+              "sideslip max (deg)", "L.O. avg (m)", "completion", "lap progress"]
     for track, surface in track_surfaces(ablation):
         out += [f"## {track}, {surface}", ""]
         lines = []
@@ -286,7 +291,8 @@ def markdown_report(rows: List[Dict[str, Any]], title: str = "") -> str:
                           format_entry(r["lap_time_avg_s"], 2, of_n=r["n"]),
                           format_entry(r["sideslip_max_deg"], 1),
                           format_entry(r["offset_avg_m"], 2),
-                          format_entry(r["completion_rate"], 2)])
+                          format_entry(r["completion_rate"], 2),
+                          format_entry(r.get("progress", mean_sd([])), 2)])
         out += _md_table(header, lines)
         out.append("")
     return "\n".join(out)
@@ -314,8 +320,8 @@ def summary_csv(rows: Iterable[Dict[str, Any]], extra: Sequence[str] = ()) -> st
     header = ["track", "surface", "method", *extra, "seeds", "cells", "n"]
     for k in STATISTIC_KEYS:
         header += [f"{k}_mean", f"{k}_sd"]
-    header += ["lap_time_n", "env_steps_mean", "env_steps_sd", "train_time_s_mean",
-               "train_time_s_sd"]
+    header += ["lap_time_n", "progress_mean", "progress_sd", "env_steps_mean", "env_steps_sd",
+               "train_time_s_mean", "train_time_s_sd"]
     lines = []
     for r in rows:
         line = [r["track"], r["surface"], r["method"], *[r[e] for e in extra],
@@ -323,6 +329,8 @@ def summary_csv(rows: Iterable[Dict[str, Any]], extra: Sequence[str] = ()) -> st
         for k in STATISTIC_KEYS:
             line += [_num(r[k]["mean"]), _num(r[k]["sd"])]
         line.append(r["lap_time_min_s"]["n"])
+        progress = r.get("progress", mean_sd([]))
+        line += [_num(progress["mean"]), _num(progress["sd"])]
         for k in ("env_steps", "train_time_s"):
             line += ([_num(r[k]["mean"]), _num(r[k]["sd"])] if r["trained"] else ["", ""])
         lines.append(line)
@@ -735,6 +743,38 @@ def _write(path: str, text: str, written: List[str]) -> None:
     written.append(path)
 
 
+def add_lap_progress(client, records: Sequence[Dict[str, Any]],
+                     warn: Callable[[str], None]) -> None:
+    """Sets each succeeded cell's "progress": the mean over its laps of the share of the lap
+    driven (progress_m at the end over the track's length; 1 for a completed lap, and for the
+    plan's lap)."""
+    from driftlab.errors import DriftlabError
+    lengths: Dict[str, float] = {}
+    for rec in records:
+        if rec["state"] != "succeeded" or not rec["laps"]:
+            continue
+        if rec["method"] == "plan":
+            rec["progress"] = 1.0
+            continue
+        try:
+            if rec["track"] not in lengths:
+                lengths[rec["track"]] = float(client.get_track(rec["track"]).length_m)
+            done = {lap.name: lap.completed for lap in client.list_laps(run=rec["evaluate_run"])}
+            shares = []
+            for name in rec["laps"]:
+                if done.get(name):
+                    shares.append(1.0)
+                    continue
+                trace = client.get_lap(name).trace
+                key = "progress_m" if "progress_m" in trace else "s_m"
+                reach = float(np.nanmax(trace[key])) if trace.get(key) is not None and \
+                    trace[key].size else 0.0
+                shares.append(min(1.0, max(0.0, reach / lengths[rec["track"]])))
+            rec["progress"] = float(np.mean(shares)) if shares else None
+        except DriftlabError as err:
+            warn(f"{_who(rec['method'], rec['seed'])}: lap progress: {err}")
+
+
 def build_report(client, study, out_dir: str, metric: str = "episode_return",
                  car_spacing_m: float = 10.0, figures: bool = True,
                  warn: Optional[Callable[[str], None]] = None) -> List[str]:
@@ -748,6 +788,7 @@ def build_report(client, study, out_dir: str, metric: str = "episode_return",
         warn(f"{study.name} is still running ({study.cells_done} of {len(study.cells)} cells "
              "ended): the report shows the cells that succeeded so far")
     records = [cell_record(c) for c in study.cells]
+    add_lap_progress(client, records, warn)
     rows = summarise_cells(records)
     os.makedirs(out_dir, exist_ok=True)
     written: List[str] = []

@@ -62,6 +62,12 @@ def test_a_tiny_study_runs_and_reports(server, client, tmp_path):
     assert abs(float(rows["mlt-tgrl"]["sideslip_max_deg_mean"]) -
                max(lap.statistics.sideslip_max_deg for lap in laps)) < 1e-6
     assert int(float(rows["mlt-tgrl"]["env_steps_mean"])) == 1500
+    # Lap progress: the share of the lap each evaluation lap drove, 1 for the plan's own lap.
+    length = client.get_track("hairpin").length_m
+    shares = [1.0 if lap.completed else min(1.0, float(lap.trace["progress_m"].max()) / length)
+              for lap in laps]
+    assert abs(float(rows["mlt-tgrl"]["progress_mean"]) - sum(shares) / len(shares)) < 1e-6
+    assert float(rows["plan"]["progress_mean"]) == 1.0
     table = (out / "table.md").read_text()
     assert "| plan |" in table and "| mlt-tgrl |" in table, table
     with open(out / "cells.csv") as f:
