@@ -776,6 +776,17 @@ grpc::Status StudyManager::Create(const pb::CreateStudyRequest& req, const Princ
   return grpc::Status::OK;
 }
 
+grpc::Status StudyManager::LoadStored(int64_t id, pb::Study* out) {
+  StatusOr<StudyRecord> row = env_->store->GetStudy(id);
+  if (!row.ok()) return ToGrpc(row.status());
+  if (!out->ParseFromString(row->body)) {
+    return grpc::Status(grpc::StatusCode::INTERNAL,
+                        "studies/" + std::to_string(id) + ": its stored state does not parse");
+  }
+  out->set_cells_total(out->cells_size());  // Stored before cells_total.
+  return grpc::Status::OK;
+}
+
 grpc::Status StudyManager::Get(int64_t id, pb::Study* out) {
   {
     std::lock_guard<std::mutex> lock(mu_);
@@ -786,14 +797,7 @@ grpc::Status StudyManager::Get(int64_t id, pb::Study* out) {
       return grpc::Status::OK;
     }
   }
-  StatusOr<StudyRecord> row = env_->store->GetStudy(id);
-  if (!row.ok()) return ToGrpc(row.status());
-  if (!out->ParseFromString(row->body)) {
-    return grpc::Status(grpc::StatusCode::INTERNAL,
-                        "studies/" + std::to_string(id) + ": its stored state does not parse");
-  }
-  out->set_cells_total(out->cells_size());
-  return grpc::Status::OK;
+  return LoadStored(id, out);
 }
 
 grpc::Status StudyManager::List(const pb::ListStudiesRequest& req, pb::ListStudiesResponse* out) {
@@ -873,13 +877,8 @@ grpc::Status StudyManager::Resume(int64_t id, const Principal& caller, pb::Study
     Fill(out);
     return grpc::Status::OK;
   }
-  StatusOr<StudyRecord> row = env_->store->GetStudy(id);
-  if (!row.ok()) return ToGrpc(row.status());
   Active a;
-  if (!a.study.ParseFromString(row->body)) {
-    return grpc::Status(grpc::StatusCode::INTERNAL,
-                        "studies/" + std::to_string(id) + ": its stored state does not parse");
-  }
+  if (grpc::Status s = LoadStored(id, &a.study); !s.ok()) return s;
   if (Status s = MayActOn(caller, a.study.principal(), a.study.name(), "resuming"); !s.ok()) {
     return ToGrpc(s);
   }

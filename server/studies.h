@@ -69,7 +69,8 @@ class StudyManager {
   // One pass over a study's cells; true when it changed.
   bool Advance(int64_t id, Active& a);
   grpc::Status Save(int64_t id, const pb::Study& study, bool active);
-  void Fill(pb::Study* study);  // Live progress of running cells.
+  grpc::Status LoadStored(int64_t id, pb::Study* out);  // From the store (not the active copy).
+  void Fill(pb::Study* study);                          // Live progress of running cells.
 
   ServiceEnv* env_;
   std::mutex mu_;
