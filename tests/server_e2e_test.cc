@@ -2583,6 +2583,48 @@ TEST(ServerProcessTest, AStudyReportFromAHandBuiltStoreHasTheHandComputedTable) 
   std::filesystem::remove_all(dir);
 }
 
+// A study survives kill -9: the killed server's train job is interrupted at the next start, and
+// the study resumes it from its latest checkpoint by itself, in the same run, to the budget.
+TEST(ServerProcessTest, AStudyContinuesAfterKillNine) {
+  const auto dir = TempDir("study_kill9");
+  Child a = StartDaemon(dir, "a.log");
+  ASSERT_GT(a.port, 0) << "driftlabd did not start";
+  std::string name, train_run;
+  {
+    Stubs s("127.0.0.1:" + std::to_string(a.port));
+    pb::Study study;
+    ASSERT_TRUE(
+        Call(*s.studies, &StudyStub::CreateStudy, TinyStudy({"cl-rl"}, "tarmac", 8000), &study)
+            .ok());
+    name = study.name();
+    const pb::Study training = WaitStudy(s, name, TrainingWithCheckpoint(s, "cl-rl"));
+    train_run = training.cells(0).train_run();
+  }
+  kill(a.pid, SIGKILL);
+  int status = 0;
+  waitpid(a.pid, &status, 0);
+  Child b = StartDaemon(dir, "b.log");
+  ASSERT_GT(b.port, 0) << "driftlabd did not start again";
+  {
+    Stubs s("127.0.0.1:" + std::to_string(b.port));
+    const pb::Study done = WaitStudy(s, name, Ended);
+    ASSERT_EQ(done.state(), pb::STUDY_STATE_SUCCEEDED);
+    const pb::StudyCell& c = done.cells(0);
+    EXPECT_EQ(c.state(), pb::STUDY_CELL_STATE_SUCCEEDED) << c.error().message();
+    EXPECT_EQ(c.train_run(), train_run);
+    EXPECT_EQ(c.train_attempts(), 2);
+    EXPECT_EQ(c.env_steps(), 8000);
+    ASSERT_EQ(c.jobs_size(), 3);
+    EXPECT_EQ(GetJob(s, c.jobs(0)).state(), pb::JOB_STATE_INTERRUPTED);
+    EXPECT_EQ(GetJob(s, c.jobs(1)).spec().train().resume_run(), train_run);
+    EXPECT_EQ(c.laps_size(), 2);
+  }
+  kill(b.pid, SIGTERM);
+  waitpid(b.pid, &status, 0);
+  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << status;
+  std::filesystem::remove_all(dir);
+}
+
 TEST(ServerProcessTest, KillNineLosesNothingCommittedAndRestartMarksTheJobInterrupted) {
   const auto dir = TempDir("kill9");
   Child a = StartDaemon(dir, "a.log");
