@@ -112,8 +112,7 @@ std::string Key(const std::string& track, const std::string& surface) {
 
 }  // namespace
 
-grpc::Status ValidateStudySpec(const pb::StudySpec& spec, int default_parallel,
-                               std::vector<pb::StudyCell>* cells,
+grpc::Status ValidateStudySpec(const pb::StudySpec& spec, std::vector<pb::StudyCell>* cells,
                                std::vector<pb::StudyReference>* references) {
   const std::string f = "study.spec.";
   if (spec.methods().empty() || spec.methods_size() > 16) {
@@ -208,7 +207,6 @@ grpc::Status ValidateStudySpec(const pb::StudySpec& spec, int default_parallel,
     return Invalid(f + "checkpoint_every", std::to_string(spec.checkpoint_every()) +
                                                " is out of range; give [1, 10000000]");
   }
-  (void)default_parallel;
   std::vector<pb::StudyCell> out;
   std::vector<pb::StudyReference> refs;
   for (int t = 0; t < spec.tracks_size(); ++t) {
@@ -714,8 +712,7 @@ grpc::Status StudyManager::Create(const pb::CreateStudyRequest& req, const Princ
   }
   std::vector<pb::StudyCell> cells;
   std::vector<pb::StudyReference> refs;
-  if (grpc::Status s = ValidateStudySpec(given.spec(), env_->runner->workers(), &cells, &refs);
-      !s.ok()) {
+  if (grpc::Status s = ValidateStudySpec(given.spec(), &cells, &refs); !s.ok()) {
     return s;
   }
   std::lock_guard<std::mutex> lock(mu_);

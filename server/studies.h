@@ -32,8 +32,7 @@ extern const char* const kStudyMethods[10];
 
 // INVALID_ARGUMENT naming the field path ("study.spec.methods[2]: ...") for a spec CreateStudy
 // refuses; `cells` (when not null) gets the cells it expands to, in run order.
-grpc::Status ValidateStudySpec(const pb::StudySpec& spec, int default_parallel,
-                               std::vector<pb::StudyCell>* cells,
+grpc::Status ValidateStudySpec(const pb::StudySpec& spec, std::vector<pb::StudyCell>* cells,
                                std::vector<pb::StudyReference>* references);
 
 class StudyManager {
