@@ -12,7 +12,10 @@
 namespace driftlab {
 namespace {
 
-void NmpcLap(benchmark::State& state, const char* track_name, const char* surface_name) {
+// `max_solve_time_s` 0: the options' default wall-clock cap; larger: that cap (1e9: no cap, the
+// solve ends after its iterations whatever the machine's load).
+void NmpcLap(benchmark::State& state, const char* track_name, const char* surface_name,
+             double max_solve_time_s = 0.0) {
   auto track = std::make_shared<const Track>(LoadBuiltinTrack(track_name).value());
   const Surface surface = SurfaceByName(surface_name).value();
   PlannerOptions po;  // As the server plans a tracking reference (PlanReference).
@@ -32,7 +35,9 @@ void NmpcLap(benchmark::State& state, const char* track_name, const char* surfac
   config.smoothing.enabled = false;
   config.plant.vehicle.surface = surface;
   auto env = DriftEnv::Create(track, std::make_shared<const Reference>(ref), config).value();
-  auto nmpc = NmpcController::Create(plan, *env).value();
+  NmpcOptions no;
+  if (max_solve_time_s > 0.0) no.max_solve_time_s = max_solve_time_s;
+  auto nmpc = NmpcController::Create(plan, *env, no).value();
   std::vector<double> times, cpu;
   double lap_time = 0;
   bool completed = false;
@@ -66,6 +71,10 @@ void NmpcLap(benchmark::State& state, const char* track_name, const char* surfac
   state.counters["solve_p99_ms"] = 1e3 * times[std::min(times.size() - 1, times.size() * 99 / 100)];
   state.counters["solve_max_ms"] = 1e3 * times.back();
   state.counters["steps"] = static_cast<double>(times.size());
+  // Solves the wall-clock cap cut short (their iterations unfinished): under load these make
+  // the lap depend on what else the machine runs.
+  state.counters["capped"] = static_cast<double>(std::count_if(
+      times.begin(), times.end(), [&](double t) { return t >= no.max_solve_time_s; }));
   state.counters["completed"] = completed ? 1 : 0;
   state.counters["lap_over_plan"] = completed ? lap_time / plan.lap_time_s : 0;
 }
@@ -82,6 +91,21 @@ BENCHMARK_CAPTURE(NmpcLap, senato_gravel, "senato", "gravel")
     ->UseRealTime();
 BENCHMARK_CAPTURE(NmpcLap, vendrell_tarmac, "vendrell", "tarmac")
     ->Name("BM_NmpcLap/vendrell/tarmac")
+    ->Unit(benchmark::kMillisecond)
+    ->Iterations(1)
+    ->UseRealTime();
+BENCHMARK_CAPTURE(NmpcLap, willow_tarmac, "willow_springs_big_willow", "tarmac")
+    ->Name("BM_NmpcLap/willow_springs_big_willow/tarmac")
+    ->Unit(benchmark::kMillisecond)
+    ->Iterations(1)
+    ->UseRealTime();
+BENCHMARK_CAPTURE(NmpcLap, nelson_tarmac, "nelson_ledges", "tarmac")
+    ->Name("BM_NmpcLap/nelson_ledges/tarmac")
+    ->Unit(benchmark::kMillisecond)
+    ->Iterations(1)
+    ->UseRealTime();
+BENCHMARK_CAPTURE(NmpcLap, nelson_tarmac_uncapped, "nelson_ledges", "tarmac", 1e9)
+    ->Name("BM_NmpcLap/nelson_ledges/tarmac/uncapped")
     ->Unit(benchmark::kMillisecond)
     ->Iterations(1)
     ->UseRealTime();
