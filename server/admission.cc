@@ -58,6 +58,7 @@ const std::map<std::string, Scope>& MethodScopes() {
       {"driftlab.v1.StudyService.ListStudies", Scope::kRead},
       {"driftlab.v1.StudyService.CancelStudy", Scope::kRun},
       {"driftlab.v1.StudyService.ResumeStudy", Scope::kRun},
+      {"driftlab.v1.StudyService.ReevaluateStudy", Scope::kRun},
   };
   return *m;
 }

@@ -21,6 +21,11 @@
 namespace driftlab {
 namespace {
 
+// An evaluation's NMPC solve stops after its iterations (NmpcOptions::max_iterations, ~20 ms
+// of CPU at most on this machine's long circuits); this wall-clock cap only guards against a
+// solve that would hang, far above what a busy machine makes of one.
+constexpr double kEvaluationNmpcSolveTimeS = 5.0;
+
 // 37s, 4m05s, 1h02m: an ETA for a progress line.
 std::string FormatDuration(double seconds) {
   const long long t = std::llround(std::max(0.0, seconds));
@@ -700,6 +705,9 @@ Status RunTrainJob(const TrainJobOptions& o, JobContext& ctx) {
 Status EvaluateJobOptions::IsValid() const {
   if (Status s = RequireTrack(track); !s.ok()) return s;
   if (laps < 1 || laps > 1000) return OutOfRange("EvaluateJobOptions", "laps", laps, "[1, 1000]");
+  if (!(randomisation >= 0.0 && randomisation <= 0.5)) {
+    return OutOfRange("EvaluateJobOptions", "randomisation", randomisation, "[0, 0.5]");
+  }
   if (!classical && !nmpc && policy_pt.empty()) {
     return Status::InvalidArgument(
                "give a policy (a train run with a checkpoint), the classical controller or "
@@ -734,6 +742,7 @@ std::map<std::string, std::string> EvaluateJobOptions::Params() const {
                     : centreline || classical ? "centreline"
                                               : "plan"}};
   if (env.allow_surface_mismatch) p["allow_surface_mismatch"] = "true";
+  if (randomisation > 0.0) p["randomisation"] = FormatNumber(randomisation);
   return p;
 }
 
@@ -760,11 +769,16 @@ Status RunEvaluateJob(const EvaluateJobOptions& o, JobContext& ctx) {
     if (!r.ok()) return r.status();
     ref = *r;
   }
-  StatusOr<std::unique_ptr<DriftEnv>> env = DriftEnv::Create(o.track, ref, o.env);
+  EnvConfig env_config = o.env;
+  env_config.plant.friction_randomisation = o.randomisation;
+  env_config.plant.mass_randomisation = o.randomisation;
+  StatusOr<std::unique_ptr<DriftEnv>> env = DriftEnv::Create(o.track, ref, env_config);
   if (!env.ok()) return env.status();
   // The classical controller drives at the largest speed scale that completes a lap (the floor
   // of a results table should finish; ChooseClassicalController); a policy is loaded once.
   std::unique_ptr<Controller> controller;
+  const NmpcController* nmpc = nullptr;  // The controller, when it is the NMPC.
+  std::vector<double> solve_cpu_s;       // The NMPC's, over every lap.
   std::string choice_note;
   if (o.classical) {
     ctx.Progress(0.0, "choosing the classical controller's speed scale");
@@ -779,8 +793,15 @@ Status RunEvaluateJob(const EvaluateJobOptions& o, JobContext& ctx) {
     ctx.Metrics({{"classical_speed_scale", 0, c->config.speed_scale, ctx.elapsed_s()}});
     controller = std::make_unique<ClassicalController>(c->config);
   } else if (o.nmpc) {
-    StatusOr<std::unique_ptr<NmpcController>> n = NmpcController::Create(*nmpc_plan, **env);
+    // Its solves end after their iterations, not at the real-time wall-clock cap: capped
+    // solves would make the laps depend on what else the machine runs (docs/nmpc.md). Whether
+    // it keeps to real time is in the job's metrics (each solve's CPU time against the step).
+    NmpcOptions nmpc_options;
+    nmpc_options.max_solve_time_s = kEvaluationNmpcSolveTimeS;
+    StatusOr<std::unique_ptr<NmpcController>> n =
+        NmpcController::Create(*nmpc_plan, **env, nmpc_options);
     if (!n.ok()) return n.status();
+    nmpc = n->get();
     controller = std::move(n).value();
   } else {
     StatusOr<std::unique_ptr<Controller>> policy =
@@ -815,7 +836,13 @@ Status RunEvaluateJob(const EvaluateJobOptions& o, JobContext& ctx) {
     all.push_back(trace);
     const double t_s = ctx.elapsed_s();
     ctx.Metrics({{"lap_time_s", lap, rec.completed ? rec.lap_time_s : std::nan(""), t_s},
-                 {"progress_m", lap, trace.steps.back().progress_m, t_s}});
+                 {"progress_m", lap, trace.steps.back().progress_m, t_s},
+                 {"lap_friction_mu", lap, (*env)->plant().episode_mu(), t_s},
+                 {"lap_mass_kg", lap, (*env)->plant().episode_mass_kg(), t_s}});
+    if (nmpc != nullptr) {
+      solve_cpu_s.insert(solve_cpu_s.end(), nmpc->solve_cpu_times_s().begin(),
+                         nmpc->solve_cpu_times_s().end());
+    }
     const TraceTable stats = StatisticsRow(SummariseLaps(all), static_cast<int>(all.size()));
     ctx.SetResult([&](JobRecord& j) {
       j.lap_ids = lap_ids;
@@ -828,6 +855,18 @@ Status RunEvaluateJob(const EvaluateJobOptions& o, JobContext& ctx) {
   }
   const EvaluationSummary s = SummariseLaps(all);
   const double t_s = ctx.elapsed_s();
+  if (!solve_cpu_s.empty()) {  // The NMPC against real time: each solve's CPU time, ms.
+    std::sort(solve_cpu_s.begin(), solve_cpu_s.end());
+    const size_t n = solve_cpu_s.size();
+    const double step_s = (*env)->config().control_dt_s;
+    const auto over =
+        std::count_if(solve_cpu_s.begin(), solve_cpu_s.end(), [&](double c) { return c > step_s; });
+    ctx.Metrics(
+        {{"nmpc_solve_cpu_median_ms", 0, 1e3 * solve_cpu_s[n / 2], t_s},
+         {"nmpc_solve_cpu_p99_ms", 0, 1e3 * solve_cpu_s[std::min(n - 1, n * 99 / 100)], t_s},
+         {"nmpc_solve_cpu_max_ms", 0, 1e3 * solve_cpu_s.back(), t_s},
+         {"nmpc_solves_over_step", 0, static_cast<double>(over), t_s}});
+  }
   ctx.Metrics({{"completion_rate", 0, s.completion_rate, t_s},
                {"lap_time_min_s", 0, s.lap_time_min_s, t_s},
                {"lap_time_avg_s", 0, s.lap_time_avg_s, t_s},

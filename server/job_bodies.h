@@ -64,6 +64,9 @@ struct EvaluateJobOptions {
   EnvConfig env;
   int laps = 10;      // [1, 1000].
   uint64_t seed = 1;  // Lap k uses seed + k.
+  // Each lap's friction and mass within +-this fraction, drawn from the lap's seed; [0, 0.5]
+  // (EvaluateJobSpec.randomisation). Applied to env.plant by the job.
+  double randomisation = 0.0;
   Status IsValid() const;
   std::map<std::string, std::string> Params() const;
 };

@@ -48,6 +48,7 @@ const std::map<std::string, std::string>& EvaluateFields() {
                                              {"centreline", "job.spec.evaluate.centreline"},
                                              {"reference_plan", "job.spec.evaluate.reference_plan"},
                                              {"surface", "job.spec.evaluate.surface"},
+                                             {"randomisation", "job.spec.evaluate.randomisation"},
                                              {"track", "job.spec.evaluate.track"}};
   return *m;
 }
@@ -232,6 +233,7 @@ StatusOr<PreparedJob> PrepareEvaluate(const pb::EvaluateJobSpec& spec, const Job
   o.centreline = spec.centreline();
   if (spec.has_laps()) o.laps = spec.laps();
   o.seed = spec.has_seed() ? spec.seed() : 1;
+  o.randomisation = spec.randomisation();
   // The NMPC drives in the classical controller's env (full throttle range, no smoothing).
   StatusOr<EnvConfig> env_config = EvaluationEnvConfig(preset, o.classical || o.nmpc);
   if (!env_config.ok()) return env_config.status();

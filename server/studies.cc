@@ -31,6 +31,8 @@ constexpr int64_t kMaxLaps = 100000;  // Evaluation laps of a whole study.
 constexpr int kMaxStalledTrainJobs = 3;
 constexpr int kMaxTrainJobs = 100;   // And after this many train jobs in all.
 constexpr int kMaxEvaluateJobs = 3;  // Evaluations of a cell, a reference's plan jobs.
+// The evaluation laps' plant randomisation CreateStudy stores when the spec gives none.
+constexpr double kDefaultEvalRandomisation = 0.1;
 // Passes (about a second each) a cell's job may be refused with FAILED_PRECONDITION or INTERNAL
 // (a run still being marked ended, a busy store) before the cell fails.
 constexpr int kMaxRefusedPasses = 60;
@@ -108,6 +110,13 @@ void JobError(const pb::Job& job, const std::string& what, google::rpc::Status* 
 
 std::string Key(const std::string& track, const std::string& surface) {
   return track + "\n" + surface;
+}
+
+grpc::Status CheckEvalRandomisation(const std::string& field, double f) {
+  if (!(f >= 0.0 && f <= 0.5)) {
+    return Invalid(field, FormatNumber(f) + " is out of range; give [0, 0.5]");
+  }
+  return grpc::Status::OK;
 }
 
 }  // namespace
@@ -206,6 +215,13 @@ grpc::Status ValidateStudySpec(const pb::StudySpec& spec, std::vector<pb::StudyC
       (spec.checkpoint_every() < 1 || spec.checkpoint_every() > 10000000)) {
     return Invalid(f + "checkpoint_every", std::to_string(spec.checkpoint_every()) +
                                                " is out of range; give [1, 10000000]");
+  }
+  if (spec.has_eval_randomisation()) {
+    if (grpc::Status s =
+            CheckEvalRandomisation(f + "eval_randomisation", spec.eval_randomisation());
+        !s.ok()) {
+      return s;
+    }
   }
   std::vector<pb::StudyCell> out;
   std::vector<pb::StudyReference> refs;
@@ -379,6 +395,18 @@ bool SyncTraining(Store* store, const pb::StudySpec& spec, pb::StudyCell* c) {
          counters->train_time_s >= spec.train_time_s();
 }
 
+// The cell's evaluate jobs since its last succeeded one (a re-evaluation counts anew).
+int EvaluationsSinceLastSuccess(ServiceEnv* env, const pb::StudyCell& c) {
+  int evaluations = 0;
+  for (int i = c.jobs_size() - 1; i >= 0; --i) {
+    pb::Job job;
+    if (!LastJob(env, c.jobs(i), &job) || job.kind() != pb::JOB_KIND_EVALUATE) continue;
+    if (job.state() == pb::JOB_STATE_SUCCEEDED) break;
+    ++evaluations;
+  }
+  return evaluations;
+}
+
 // The cell's last train jobs in a row that ended interrupted without a newer checkpoint.
 int StalledTrainJobs(ServiceEnv* env, const pb::StudyCell& c) {
   std::vector<std::pair<pb::JobState, int>> train;  // State, checkpoint episode.
@@ -505,12 +533,8 @@ bool StudyManager::Advance(int64_t id, Active& a) {
           c.set_evaluate_run(job.run());
           continue;
         }
-        int evaluations = 0;
-        for (const std::string& j : c.jobs()) {
-          pb::Job past;
-          if (LastJob(env_, j, &past) && past.kind() == pb::JOB_KIND_EVALUATE) ++evaluations;
-        }
-        if (job.state() == pb::JOB_STATE_INTERRUPTED && evaluations < kMaxEvaluateJobs) {
+        if (job.state() == pb::JOB_STATE_INTERRUPTED &&
+            EvaluationsSinceLastSuccess(env_, c) < kMaxEvaluateJobs) {
           c.set_state(pb::STUDY_CELL_STATE_PENDING);
         } else {
           c.set_state(pb::STUDY_CELL_STATE_FAILED);
@@ -624,6 +648,7 @@ bool StudyManager::Advance(int64_t id, Active& a) {
       e->set_laps(laps);
       e->set_seed(1);
       e->set_surface(c.surface());
+      e->set_randomisation(spec.eval_randomisation());  // Absent (an older study): 0.
       if (c.method() == "classical") {
         e->set_classical(true);
         e->set_centreline(true);
@@ -710,9 +735,11 @@ grpc::Status StudyManager::Create(const pb::CreateStudyRequest& req, const Princ
     if (!e.ok()) return ToGrpc(e.status());
     experiment = given.experiment();
   }
+  pb::StudySpec spec = given.spec();
+  if (!spec.has_eval_randomisation()) spec.set_eval_randomisation(kDefaultEvalRandomisation);
   std::vector<pb::StudyCell> cells;
   std::vector<pb::StudyReference> refs;
-  if (grpc::Status s = ValidateStudySpec(given.spec(), &cells, &refs); !s.ok()) {
+  if (grpc::Status s = ValidateStudySpec(spec, &cells, &refs); !s.ok()) {
     return s;
   }
   std::lock_guard<std::mutex> lock(mu_);
@@ -725,7 +752,8 @@ grpc::Status StudyManager::Create(const pb::CreateStudyRequest& req, const Princ
     if (*seen) {
       pb::Study before;
       before.ParseFromString((*seen)->body);
-      if (before.spec().SerializeAsString() != given.spec().SerializeAsString()) {
+      // The stored spec has CreateStudy's default and ReevaluateStudy's settings applied.
+      if (before.spec().SerializeAsString() != spec.SerializeAsString()) {
         return Invalid("request_id", QuoteInput(req.request_id()) +
                                          " was used for a study with another spec (" +
                                          before.name() + ")");
@@ -739,7 +767,7 @@ grpc::Status StudyManager::Create(const pb::CreateStudyRequest& req, const Princ
   }
   pb::Study study;
   study.set_display_name(given.display_name());
-  *study.mutable_spec() = given.spec();
+  *study.mutable_spec() = spec;
   study.set_state(pb::STUDY_STATE_RUNNING);
   study.set_cells_total(static_cast<int32_t>(cells.size()));
   for (pb::StudyCell& c : cells) *study.add_cells() = std::move(c);
@@ -887,6 +915,78 @@ grpc::Status StudyManager::Resume(int64_t id, const Principal& caller, pb::Study
     *out = a.study;  // Every cell succeeded: nothing runs again.
     return grpc::Status::OK;
   }
+  return Restart(id, std::move(a), out);
+}
+
+grpc::Status StudyManager::Reevaluate(int64_t id, const pb::ReevaluateStudyRequest& req,
+                                      const Principal& caller, pb::Study* out) {
+  const bool new_settings = req.has_eval_randomisation() || req.has_eval_laps();
+  if (req.has_eval_randomisation()) {
+    if (grpc::Status s = CheckEvalRandomisation("eval_randomisation", req.eval_randomisation());
+        !s.ok()) {
+      return s;
+    }
+  }
+  if (req.has_eval_laps() && (req.eval_laps() < 1 || req.eval_laps() > 1000)) {
+    return Invalid("eval_laps",
+                   std::to_string(req.eval_laps()) + " is out of range; give [1, 1000]");
+  }
+  if (new_settings && !req.methods().empty()) {
+    return Invalid("methods",
+                   "give no methods with new evaluation settings: every cell is then evaluated "
+                   "under them, so that the study's spec says how all of its cells were");
+  }
+  std::lock_guard<std::mutex> lock(mu_);
+  if (!started_ || stop_) {
+    return grpc::Status(grpc::StatusCode::UNAVAILABLE, "the server's studies are not running");
+  }
+  Active a;
+  if (grpc::Status s = LoadStored(id, &a.study); !s.ok()) return s;
+  if (Status s = MayActOn(caller, a.study.principal(), a.study.name(), "re-evaluating"); !s.ok()) {
+    return ToGrpc(s);
+  }
+  std::set<std::string> methods;
+  for (int i = 0; i < req.methods_size(); ++i) {
+    const std::string field = "methods[" + std::to_string(i) + "]";
+    const std::string& m = req.methods(i);
+    const auto& given = a.study.spec().methods();
+    if (std::find(given.begin(), given.end(), m) == given.end()) {
+      return Invalid(field, QuoteInput(m, 64) + " is not a method of " + a.study.name());
+    }
+    if (m == "plan") {
+      return Invalid(field,
+                     "'plan' is the study's reference plan (its row is the plan's own lap), not "
+                     "an evaluation; a new plan is a new study");
+    }
+    methods.insert(m);
+  }
+  if (active_.count(id) != 0 || a.study.state() == pb::STUDY_STATE_RUNNING) {
+    return grpc::Status(
+        grpc::StatusCode::FAILED_PRECONDITION,
+        a.study.name() + " is running; re-evaluate it when it has ended (or cancel it first)");
+  }
+  if (new_settings) {
+    pb::StudySpec spec = a.study.spec();
+    if (req.has_eval_randomisation()) spec.set_eval_randomisation(req.eval_randomisation());
+    if (req.has_eval_laps()) spec.set_eval_laps(req.eval_laps());
+    // The spec's whole-study bounds (the laps in all) still hold.
+    if (grpc::Status s = ValidateStudySpec(spec, nullptr, nullptr); !s.ok()) {
+      return Invalid(req.has_eval_laps() ? "eval_laps" : "eval_randomisation", s.error_message());
+    }
+    *a.study.mutable_spec() = spec;
+  }
+  for (pb::StudyCell& c : *a.study.mutable_cells()) {
+    if (c.method() == "plan" || c.state() != pb::STUDY_CELL_STATE_SUCCEEDED) continue;
+    if (!methods.empty() && methods.count(c.method()) == 0) continue;
+    c.set_state(pb::STUDY_CELL_STATE_PENDING);  // Evaluated again: its training is kept.
+    c.clear_evaluate_run();
+    c.clear_laps();
+    c.clear_statistics();
+  }
+  return Restart(id, std::move(a), out);
+}
+
+grpc::Status StudyManager::Restart(int64_t id, Active a, pb::Study* out) {
   a.principal.name = a.study.principal();
   a.principal.scope = Scope::kRun;
   for (pb::StudyReference& r : *a.study.mutable_references()) {
@@ -904,7 +1004,7 @@ grpc::Status StudyManager::Resume(int64_t id, const Principal& caller, pb::Study
       if (LastJob(env_, c.jobs(c.jobs_size() - 1), &job) && !Ended(job.state())) {
         return grpc::Status(
             grpc::StatusCode::FAILED_PRECONDITION,
-            a.study.name() + ": " + job.name() + " is still stopping; resume when it has ended");
+            a.study.name() + ": " + job.name() + " is still stopping; try again when it has ended");
       }
     }
     c.set_state(pb::STUDY_CELL_STATE_PENDING);

@@ -51,6 +51,10 @@ class StudyManager {
   grpc::Status List(const pb::ListStudiesRequest& req, pb::ListStudiesResponse* out);
   grpc::Status Cancel(int64_t id, const Principal& caller, pb::Study* out);
   grpc::Status Resume(int64_t id, const Principal& caller, pb::Study* out);
+  // ReevaluateStudy: INVALID_ARGUMENT naming the field for a bad request, FAILED_PRECONDITION
+  // while the study runs.
+  grpc::Status Reevaluate(int64_t id, const pb::ReevaluateStudyRequest& req,
+                          const Principal& caller, pb::Study* out);
 
   // Advances every running study once, now (the thread does this about once a second).
   void AdvanceAll();
@@ -69,7 +73,10 @@ class StudyManager {
   bool Advance(int64_t id, Active& a);
   grpc::Status Save(int64_t id, const pb::Study& study, bool active);
   grpc::Status LoadStored(int64_t id, pb::Study* out);  // From the store (not the active copy).
-  void Fill(pb::Study* study);                          // Live progress of running cells.
+  // Resume's and Reevaluate's common part, under mu_: `a.study` loaded, its caller checked, its
+  // cells to run set PENDING; starts it running.
+  grpc::Status Restart(int64_t id, Active a, pb::Study* out);
+  void Fill(pb::Study* study);  // Live progress of running cells.
 
   ServiceEnv* env_;
   std::mutex mu_;

@@ -57,6 +57,17 @@ class StudyServiceImpl final : public pb::StudyService::CallbackService {
     reactor->Finish(id.ok() ? env_->studies->Resume(*id, caller, resp) : ToGrpc(id.status()));
     return reactor;
   }
+  grpc::ServerUnaryReactor* ReevaluateStudy(grpc::CallbackServerContext* ctx,
+                                            const pb::ReevaluateStudyRequest* req,
+                                            pb::Study* resp) override {
+    auto* reactor = ctx->DefaultReactor();
+    Principal caller;
+    if (!Admitted(*env_, ctx, reactor, *req, &caller)) return reactor;
+    StatusOr<int64_t> id = ParseId(req->name(), "studies", "name");
+    reactor->Finish(id.ok() ? env_->studies->Reevaluate(*id, *req, caller, resp)
+                            : ToGrpc(id.status()));
+    return reactor;
+  }
 
  private:
   ServiceEnv* env_;

@@ -22,6 +22,7 @@
 #include <utility>
 #include <vector>
 
+#include "base/random.h"
 #include "driftlab/v1/driftlab.grpc.pb.h"
 #include "google/rpc/error_details.pb.h"
 #include "google/rpc/status.pb.h"
@@ -2120,6 +2121,10 @@ TEST_F(ServerTest, StudySpecsAreValidatedNamingTheField) {
       {"zero laps", "study.spec.eval_laps", [](pb::StudySpec* s) { s->set_eval_laps(0); }},
       {"zero parallel", "study.spec.max_parallel_jobs",
        [](pb::StudySpec* s) { s->set_max_parallel_jobs(0); }},
+      {"randomisation above 0.5", "study.spec.eval_randomisation",
+       [](pb::StudySpec* s) { s->set_eval_randomisation(0.6); }},
+      {"negative randomisation", "study.spec.eval_randomisation",
+       [](pb::StudySpec* s) { s->set_eval_randomisation(-0.1); }},
   };
   for (const Case& c : cases) {
     pb::CreateStudyRequest r = good;
@@ -2302,6 +2307,133 @@ TEST_F(ServerTest, ACancelledStudyResumesFromItsCheckpoint) {
   ASSERT_TRUE(Call(*stubs_->studies, &StudyStub::ResumeStudy, resume, &resumed).ok());
   EXPECT_EQ(resumed.state(), pb::STUDY_STATE_SUCCEEDED);
   EXPECT_EQ(resumed.cells(0).jobs_size(), 3);
+}
+
+// ReevaluateStudy on an ended study: every cell but the plan is evaluated again under new
+// settings, stored in the spec; a train cell keeps its training (no train job, the same run and
+// env steps), and each randomised lap's plant is the draw its seed gives (the plant's formula
+// from the lap's seed, computed here).
+TEST_F(ServerTest, AnEndedStudyIsReevaluatedOnARandomisedPlantKeepingItsTraining) {
+  StartServer();
+  pb::CreateStudyRequest req = TinyStudy({"plan", "classical", "cl-rl"}, "gravel", 1500);
+  req.mutable_study()->mutable_spec()->set_eval_randomisation(0.0);
+  pb::Study study;
+  ASSERT_TRUE(Call(*stubs_->studies, &StudyStub::CreateStudy, req, &study).ok());
+  EXPECT_EQ(study.spec().eval_randomisation(), 0.0);
+  pb::ReevaluateStudyRequest running;
+  running.set_name(study.name());
+  pb::Study out;
+  EXPECT_EQ(Call(*stubs_->studies, &StudyStub::ReevaluateStudy, running, &out).error_code(),
+            grpc::StatusCode::FAILED_PRECONDITION);  // Still running.
+  const pb::Study before = WaitStudy(*stubs_, study.name(), Ended);
+  ASSERT_EQ(before.state(), pb::STUDY_STATE_SUCCEEDED);
+  for (const pb::StudyCell& c : before.cells()) {
+    ASSERT_EQ(c.state(), pb::STUDY_CELL_STATE_SUCCEEDED) << c.method() << c.error().message();
+  }
+  // On the nominal plant a deterministic controller's laps are the same lap.
+  const pb::StudyCell& classical_before = *CellOf(before, "classical");
+  pb::ListLapsRequest ll;
+  ll.set_run(classical_before.evaluate_run());
+  pb::ListLapsResponse nominal;
+  ASSERT_TRUE(Call(*stubs_->laps, &LapStub::ListLaps, ll, &nominal).ok());
+  ASSERT_EQ(nominal.laps_size(), 2);
+  EXPECT_EQ(nominal.laps(0).statistics().speed_max_mps(),
+            nominal.laps(1).statistics().speed_max_mps());
+
+  // Bad requests name the field.
+  pb::ReevaluateStudyRequest bad;
+  bad.set_name(study.name());
+  bad.add_methods("plan");
+  ExpectBadField(Call(*stubs_->studies, &StudyStub::ReevaluateStudy, bad, &out), "methods[0]",
+                 "the plan row");
+  bad.set_methods(0, "mlt-tgrl");
+  ExpectBadField(Call(*stubs_->studies, &StudyStub::ReevaluateStudy, bad, &out), "methods[0]",
+                 "a method not in the study");
+  bad.set_methods(0, "classical");
+  bad.set_eval_randomisation(0.2);
+  ExpectBadField(Call(*stubs_->studies, &StudyStub::ReevaluateStudy, bad, &out), "methods",
+                 "methods with new settings");
+  bad.clear_methods();
+  bad.set_eval_randomisation(0.7);
+  ExpectBadField(Call(*stubs_->studies, &StudyStub::ReevaluateStudy, bad, &out),
+                 "eval_randomisation", "randomisation out of range");
+
+  pb::ReevaluateStudyRequest again;
+  again.set_name(study.name());
+  again.set_eval_randomisation(0.2);
+  again.set_eval_laps(3);
+  ASSERT_TRUE(Call(*stubs_->studies, &StudyStub::ReevaluateStudy, again, &out).ok());
+  EXPECT_EQ(out.state(), pb::STUDY_STATE_RUNNING);
+  const pb::Study after = WaitStudy(*stubs_, study.name(), Ended);
+  ASSERT_EQ(after.state(), pb::STUDY_STATE_SUCCEEDED);
+  EXPECT_EQ(after.spec().eval_randomisation(), 0.2);
+  EXPECT_EQ(after.spec().eval_laps(), 3);
+  // The plan row is untouched.
+  EXPECT_EQ(CellOf(after, "plan")->DebugString(), CellOf(before, "plan")->DebugString());
+  // The train cell: the same training, one new evaluate job on the randomised plant.
+  const pb::StudyCell& trained = *CellOf(after, "cl-rl");
+  const pb::StudyCell& trained_before = *CellOf(before, "cl-rl");
+  ASSERT_EQ(trained.state(), pb::STUDY_CELL_STATE_SUCCEEDED) << trained.error().message();
+  EXPECT_EQ(trained.train_run(), trained_before.train_run());
+  EXPECT_EQ(trained.env_steps(), trained_before.env_steps());
+  EXPECT_EQ(trained.train_attempts(), trained_before.train_attempts());
+  ASSERT_EQ(trained.jobs_size(), trained_before.jobs_size() + 1);
+  const pb::Job evaluation = GetJobOf(*stubs_, trained.jobs(trained.jobs_size() - 1));
+  EXPECT_EQ(evaluation.kind(), pb::JOB_KIND_EVALUATE);
+  EXPECT_EQ(evaluation.spec().evaluate().policy_run(), trained.train_run());
+  EXPECT_EQ(evaluation.spec().evaluate().randomisation(), 0.2);
+  EXPECT_NE(trained.evaluate_run(), trained_before.evaluate_run());
+  EXPECT_EQ(trained.laps_size(), 3);
+  EXPECT_EQ(trained.statistics().laps(), 3);
+
+  // The classical cell's new laps: each lap's plant is its seed's draw, within +-20 %, and
+  // the laps differ.
+  const pb::StudyCell& classical = *CellOf(after, "classical");
+  ASSERT_EQ(classical.state(), pb::STUDY_CELL_STATE_SUCCEEDED) << classical.error().message();
+  EXPECT_NE(classical.evaluate_run(), classical_before.evaluate_run());
+  pb::GetMetricHistoryRequest mh;
+  mh.set_run(classical.evaluate_run());
+  mh.set_key("lap_friction_mu");
+  pb::GetMetricHistoryResponse mu;
+  ASSERT_TRUE(Call(*stubs_->runs, &RunStub::GetMetricHistory, mh, &mu).ok());
+  mh.set_key("lap_mass_kg");
+  pb::GetMetricHistoryResponse mass;
+  ASSERT_TRUE(Call(*stubs_->runs, &RunStub::GetMetricHistory, mh, &mass).ok());
+  ASSERT_EQ(mu.values_size(), 3);
+  ASSERT_EQ(mass.values_size(), 3);
+  const Surface gravel = SurfaceByName("gravel").value();
+  const VehicleParams nominal_vehicle = PlantParams().vehicle;
+  std::set<double> drawn;
+  for (int k = 0; k < 3; ++k) {
+    // The closed form: the plant draws U[1 - f, 1 + f] from the lap's seed (1 + k).
+    Rng rng(1 + k);
+    const double mu_k = gravel.mu * rng.Uniform(0.8, 1.2);
+    const double mass_k = nominal_vehicle.mass_kg * rng.Uniform(0.8, 1.2);
+    EXPECT_EQ(mu.steps(k), k);
+    EXPECT_NEAR(mu.values(k), mu_k, 1e-12) << "lap " << k;
+    EXPECT_NEAR(mass.values(k), mass_k, 1e-9) << "lap " << k;
+    drawn.insert(mu.values(k));
+  }
+  EXPECT_EQ(drawn.size(), 3u);
+  ll.set_run(classical.evaluate_run());
+  pb::ListLapsResponse randomised;
+  ASSERT_TRUE(Call(*stubs_->laps, &LapStub::ListLaps, ll, &randomised).ok());
+  ASSERT_EQ(randomised.laps_size(), 3);
+  std::set<double> speeds;
+  for (const pb::Lap& l : randomised.laps()) speeds.insert(l.statistics().speed_max_mps());
+  EXPECT_GT(speeds.size(), 1u) << "randomised laps should differ";
+
+  // A re-evaluation of one method leaves the others' cells as they are.
+  pb::ReevaluateStudyRequest one;
+  one.set_name(study.name());
+  one.add_methods("classical");
+  ASSERT_TRUE(Call(*stubs_->studies, &StudyStub::ReevaluateStudy, one, &out).ok());
+  const pb::Study last = WaitStudy(*stubs_, study.name(), Ended);
+  EXPECT_EQ(CellOf(last, "cl-rl")->DebugString(), CellOf(after, "cl-rl")->DebugString());
+  EXPECT_NE(CellOf(last, "classical")->evaluate_run(), classical.evaluate_run());
+  // The same settings and seeds: the same laps as the evaluation before.
+  EXPECT_EQ(CellOf(last, "classical")->statistics().speed_max_mps(),
+            classical.statistics().speed_max_mps());
 }
 
 // ----- the server binary: graceful shutdown and kill -9 --------------------------------------

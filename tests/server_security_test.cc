@@ -293,6 +293,12 @@ TEST_F(SecurityTest, AStudyIsItsPrincipalsAndSoAreItsJobs) {
   resume.set_name(study.name());
   EXPECT_EQ(studies->ResumeStudy(As(kBobToken).get(), resume, &out).error_code(),
             StatusCode::PERMISSION_DENIED);
+  pb::ReevaluateStudyRequest reevaluate;
+  reevaluate.set_name(study.name());
+  EXPECT_EQ(studies->ReevaluateStudy(As(kBobToken).get(), reevaluate, &out).error_code(),
+            StatusCode::PERMISSION_DENIED);
+  EXPECT_EQ(studies->ReevaluateStudy(As(kReaderToken).get(), reevaluate, &out).error_code(),
+            StatusCode::PERMISSION_DENIED);
 }
 
 TEST_F(SecurityTest, JobsRecordTheirPrincipalAndOnlyItOrAnAdminCancels) {

@@ -72,7 +72,10 @@ constexpr const char* kUsage =
                                        the budget are the new totals (default: the run's)
   evaluate (--run RUN | --classical | --nmpc) --track T [--csv FILE] [--surface S] [--laps K]
            [--seed S] [--plan-id PLAN | --centreline] [--allow-surface-mismatch]
-           [resources] [--experiment E] [--request-id ID] [--detach]
+           [--randomisation F] [resources] [--experiment E] [--request-id ID] [--detach]
+                                       --randomisation: each lap's friction and mass within
+                                       +-F (e.g. 0.1), drawn from the lap's seed; default 0,
+                                       the nominal plant, where a lap repeats exactly
   resources: [--cpus N] [--memory-mib N] [--time-limit T]
                                        what a cluster executor (Slurm; `info` names the
                                        server's) asks for the job: CPUs, memory in MiB, and
@@ -102,8 +105,8 @@ constexpr const char* kUsage =
                                        one stream; --unary: one call each)
   info                                 server version, build, limits, executor (local, slurm)
   study run [SPEC.json] [--methods M,M...] [--tracks T[:SEEDS],...] [--surfaces S,S...]
-            [--env-steps N | --train-time T] [--eval-laps K] [--parallel N]
-            [--checkpoint-every N] [--overlap] [--name TEXT] [--experiment E]
+            [--env-steps N | --train-time T] [--eval-laps K] [--eval-randomisation F]
+            [--parallel N] [--checkpoint-every N] [--overlap] [--name TEXT] [--experiment E]
             [--request-id ID] [--detach]
                                        a study (docs/results.md): every method on every track,
                                        surface and seed (training methods: seeds 1..SEEDS, each
@@ -111,12 +114,17 @@ constexpr const char* kUsage =
                                        run as ordinary jobs by the server; SPEC.json is a
                                        StudySpec in proto JSON, the flags override it; waits and
                                        prints each cell as it changes unless --detach; a
-                                       repeated --request-id returns the same study
+                                       repeated --request-id returns the same study; the
+                                       evaluation laps' plant varies by +-F (default 0.1)
   study list | study show STUDY | study watch STUDY
   study cancel STUDY | study resume STUDY
                                        resume continues a cancelled study: unfinished cells
                                        from their checkpoints, finished ones never again (a
                                        study interrupted by a server restart continues itself)
+  study reevaluate STUDY [--methods M,M...] [--eval-randomisation F] [--eval-laps K]
+                                       evaluates an ended study's cells again (all but plan,
+                                       or those of the methods), training kept; new settings
+                                       are stored in its spec and apply to every cell
   study report STUDY [--out DIR]       from the store, now: the results table (table.md,
                                        table.csv, cells.csv) and the figures (PNG and SVG) in
                                        DIR (default study-N), with /usr/bin/python3 -m
@@ -955,6 +963,7 @@ class Cli {
     e->set_centreline(a.on("centreline"));
     if (auto v = a.int32("laps")) e->set_laps(*v);
     if (auto v = a.uint64("seed")) e->set_seed(*v);
+    if (auto v = a.real("randomisation")) e->set_randomisation(*v);
     return Submit(a, r);
   }
 
@@ -1783,7 +1792,7 @@ class Cli {
   }
 
   int Study(const std::vector<std::string>& rest) {
-    const char* subs = "study needs run, list, show, watch, cancel, resume or report";
+    const char* subs = "study needs run, list, show, watch, cancel, resume, reevaluate or report";
     if (rest.empty()) throw Usage{subs};
     const std::string sub = rest[0];
     Args a(std::vector<std::string>(rest.begin() + 1, rest.end()), {"overlap", "detach"});
@@ -1840,6 +1849,7 @@ class Cli {
             static_cast<double>(DurationSeconds("train-time", a.str("train-time"))));
       }
       if (auto v = a.int32("eval-laps")) spec->set_eval_laps(*v);
+      if (auto v = a.real("eval-randomisation")) spec->set_eval_randomisation(*v);
       if (auto v = a.int32("parallel")) spec->set_max_parallel_jobs(*v);
       if (auto v = a.int32("checkpoint-every")) spec->set_checkpoint_every(*v);
       if (a.on("overlap")) spec->set_overlap(true);
@@ -1879,10 +1889,19 @@ class Cli {
       } while (!r.page_token().empty());
       return 0;
     }
-    if (sub != "show" && sub != "watch" && sub != "cancel" && sub != "resume" && sub != "report") {
+    if (sub != "show" && sub != "watch" && sub != "cancel" && sub != "resume" &&
+        sub != "reevaluate" && sub != "report") {
       throw Usage{subs};
     }
     const std::string out_dir = sub == "report" ? a.str("out") : "";
+    pb::ReevaluateStudyRequest reevaluate;
+    if (sub == "reevaluate") {
+      if (a.has("methods")) {
+        for (const std::string& m : Split(a.str("methods"), ',')) reevaluate.add_methods(m);
+      }
+      if (auto v = a.real("eval-randomisation")) reevaluate.set_eval_randomisation(*v);
+      if (auto v = a.int32("eval-laps")) reevaluate.set_eval_laps(*v);
+    }
     a.Done();
     if (a.positional().size() != 1) {
       throw Usage{"study " + sub + " needs one study (3 or studies/3)"};
@@ -1900,6 +1919,16 @@ class Cli {
       r.set_name(name);
       if (int rc = Call([&](auto* c, auto& q, auto* o) { return studies_->CancelStudy(c, q, o); },
                         r, &st)) {
+        return rc;
+      }
+      ShowStudy(st, false);
+      return 0;
+    }
+    if (sub == "reevaluate") {
+      reevaluate.set_name(name);
+      if (int rc =
+              Call([&](auto* c, auto& q, auto* o) { return studies_->ReevaluateStudy(c, q, o); },
+                   reevaluate, &st)) {
         return rc;
       }
       ShowStudy(st, false);

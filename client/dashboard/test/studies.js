@@ -90,7 +90,7 @@ async function checkStudies(page) {
   console.log(`${name}: ${detail} (cells first ${firstStates.join(', ')}; ${refreshes} renders)`);
   check(refreshes >= 2, `the study page did not refresh while it ran (${refreshes} renders)`);
   check(/^Study \d+: dashboard test$/.test(await text(page, '#study-title')), `the title: ${await text(page, '#study-title')}`);
-  check(/4 succeeded/.test(detail) && /plan, cl-rl, classical · 2000 env steps per train cell · 2 evaluation laps/.test(detail),
+  check(/4 succeeded/.test(detail) && /plan, cl-rl, classical · 2000 env steps per train cell · 2 evaluation laps per cell, friction and mass ±10 % per lap/.test(detail),
     `the study's detail: ${detail}`);
   check(!(await page.$('#study-detail button[data-action]')), 'a study whose cells all succeeded offers cancel or resume');
 

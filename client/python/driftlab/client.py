@@ -765,19 +765,22 @@ class Client:
                         resources: Optional[ResourcesLike] = None, *, cpus: Optional[int] = None,
                         memory_mib: Optional[int] = None,
                         time_limit_s: Optional[Union[int, datetime.timedelta]] = None,
-                        nmpc: bool = False) -> Job:
+                        nmpc: bool = False, randomisation: float = 0.0) -> Job:
         """Queues laps of `track` driven by a train run's policy (policy_run: "runs/5", 5, or
         the train Job), by the classical controller (classical=True), or by the NMPC tracker of
         reference_plan (nmpc=True; without a plan the job plans the track; docs/nmpc.md).
         Exactly one controller. surface: the plant's,
         default the policy run's (tarmac for the classical controller); a reference plan, or a
         policy trained, on another surface is refused unless allow_surface_mismatch.
+        randomisation: each lap's friction and mass within +-this fraction ([0, 0.5]), drawn
+        from the lap's seed (seed + k); 0: the nominal plant, where a lap repeats exactly.
         resources, cpus, memory_mib, time_limit_s: as for submit_plan."""
         spec = pb.EvaluateJobSpec(track=track_source(track),
                                   reference_plan=resource_name("plans", reference_plan),
                                   centreline=centreline,
                                   surface=resource_name("surfaces", surface),
-                                  allow_surface_mismatch=allow_surface_mismatch)
+                                  allow_surface_mismatch=allow_surface_mismatch,
+                                  randomisation=float(randomisation))
         if sum([classical, nmpc, policy_run is not None]) != 1:
             raise ValueError("give exactly one controller: policy_run, classical=True or nmpc=True")
         if classical:
@@ -967,7 +970,8 @@ class Client:
                      eval_laps: Optional[int] = None, max_parallel_jobs: Optional[int] = None,
                      checkpoint_every: Optional[int] = None, overlap: bool = False,
                      display_name: str = "", experiment: Optional[str] = None,
-                     request_id: str = "") -> Study:
+                     request_id: str = "",
+                     eval_randomisation: Optional[float] = None) -> Study:
         """Creates a study and returns it RUNNING: every method in `methods` ("plan",
         "mlt-tgrl", "mlt-rl", "cl-tgrl", "cl-rl", "cai2020", "mlt-tgrl-no-end-reward",
         "mlt-tgrl-no-aas", "classical", "nmpc") on every track, surface and seed.
@@ -977,7 +981,8 @@ class Client:
         surfaces: "gravel" or "surfaces/gravel" each (None: tarmac only). The training budget,
         one of train_env_steps (env steps per train cell) or train_time_s (seconds, or a
         timedelta), is required with a training method. eval_laps (default 10),
-        max_parallel_jobs (default the server's workers), checkpoint_every (episodes, default
+        eval_randomisation (each evaluation lap's friction and mass within +-this fraction,
+        drawn from the lap's seed; default 0.1, 0: the nominal plant), max_parallel_jobs (default the server's workers), checkpoint_every (episodes, default
         25), overlap (TrainJobSpec.overlap). experiment: the jobs' experiment (default
         "study-N"). A repeated request_id returns the same study. The server checks the ranges
         and refuses a bad spec with InvalidArgument naming the field (study.spec.tracks[1]...)."""
@@ -993,7 +998,9 @@ class Client:
         _set_optional(spec, train_env_steps=train_env_steps,
                       train_time_s=None if train_time_s is None else float(train_time_s),
                       eval_laps=eval_laps, max_parallel_jobs=max_parallel_jobs,
-                      checkpoint_every=checkpoint_every)
+                      checkpoint_every=checkpoint_every,
+                      eval_randomisation=None if eval_randomisation is None
+                      else float(eval_randomisation))
         study = pb.Study(display_name=display_name,
                          experiment=resource_name("experiments", experiment), spec=spec)
         return Study(self.call(self.study_service.CreateStudy,
@@ -1020,6 +1027,21 @@ class Client:
         its run's latest checkpoint). A running study is returned as it is."""
         return Study(self.call(self.study_service.ResumeStudy,
                                pb.ResumeStudyRequest(name=resource_name("studies", study))))
+
+    def reevaluate_study(self, study: Ref, methods: Optional[Union[str, List[str]]] = None,
+                         eval_randomisation: Optional[float] = None,
+                         eval_laps: Optional[int] = None) -> Study:
+        """Evaluates an ended study's succeeded cells again, keeping their training: those of
+        `methods` (default every method but "plan"), or, with new settings (eval_randomisation,
+        eval_laps, stored in the study's spec), every cell. Returns the study RUNNING again;
+        wait_study follows it. A running study is refused (FailedPrecondition)."""
+        if isinstance(methods, str):
+            methods = [methods]
+        req = pb.ReevaluateStudyRequest(name=resource_name("studies", study),
+                                        methods=list(methods or []))
+        _set_optional(req, eval_randomisation=None if eval_randomisation is None
+                      else float(eval_randomisation), eval_laps=eval_laps)
+        return Study(self.call(self.study_service.ReevaluateStudy, req))
 
     def wait_study(self, study: Ref, timeout_s: Optional[float] = None, poll_s: float = 5.0,
                    on_progress: Optional[Callable[[Study], None]] = None,

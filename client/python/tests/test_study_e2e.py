@@ -79,3 +79,24 @@ def test_a_tiny_study_runs_and_reports(server, client, tmp_path):
         svg = out / "figures" / f"{kind}-hairpin-gravel.svg"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
         assert b"<svg" in svg.read_bytes()[:2000], svg
+
+    # Evaluated again on a plant whose friction and mass vary by +-20 % per lap (driftctl), then
+    # one method again (Python): the training is kept, the evaluation is new.
+    ree = ctl(server, "study", "reevaluate", name, "--eval-randomisation", "0.2")
+    assert ree.returncode == 0, ree.stdout + ree.stderr
+    assert ree.stdout.startswith(name + "  running"), ree.stdout
+    again = client.wait_study(name, timeout_s=120, poll_s=0.2)
+    assert again.state == "succeeded"
+    assert abs(again.spec.eval_randomisation - 0.2) < 1e-12
+    plan_again, trained_again = again.cells
+    assert plan_again.laps == plan_cell.laps  # The plan row is its own lap, not evaluated.
+    assert trained_again.train_run == trained.train_run
+    assert trained_again.env_steps == 1500
+    assert len(trained_again.laps) == 2 and not set(trained_again.laps) & set(trained.laps)
+    job = client.get_job(trained_again.jobs[-1])
+    assert abs(job.spec.evaluate.randomisation - 0.2) < 1e-12
+    once_more = client.reevaluate_study(name, methods="mlt-tgrl")
+    assert once_more.state == "running"
+    last = client.wait_study(name, timeout_s=120, poll_s=0.2)
+    assert last.cells[1].train_run == trained.train_run
+    assert not set(last.cells[1].laps) & set(trained_again.laps)

@@ -206,7 +206,8 @@ const studies = {
     const budget = spec.budget === 'train_env_steps' ? `${spec.train_env_steps} env steps per train cell`
       : spec.budget === 'train_time_s' ? `${fmt(spec.train_time_s, 0)} s of training per train cell` : 'no training';
     html += `<div class="spec">${esc(spec.methods.join(', '))} · ${budget} · ` +
-        `${spec.eval_laps || 10} evaluation lap${spec.eval_laps === 1 ? '' : 's'} per cell</div>`;
+        `${spec.eval_laps || 10} evaluation lap${spec.eval_laps === 1 ? '' : 's'} per cell, ` +
+        `${spec.eval_randomisation ? `friction and mass ±${fmt(100 * spec.eval_randomisation, 0)} % per lap` : 'nominal plant'}</div>`;
     if ($('study-detail').dataset.html !== html) { $('study-detail').innerHTML = html; $('study-detail').dataset.html = html; }
 
     const link = (name, text) => (name ? `<a href="#/${esc(name)}">${esc(text || name)}</a>` : '');
