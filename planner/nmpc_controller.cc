@@ -65,13 +65,14 @@ Status NmpcController::Act(const DriftEnv& env, const std::vector<double>&, doub
   applied_ = u;
   const BoxSpec& spec = env.action_spec();
   action[0] = std::clamp(u.steer_rad / pp.max_steer_rad, spec.low[0], spec.high[0]);
-  // The rear wheel's speed loop: the commanded slip's force at the present slip angle, and the
-  // wheel brought to the commanded slip's speed over tau.
+  // The rear wheel's speed loop: the commanded slip's force at the present slip angle (with the
+  // surface's nominal friction, as its model has it: a randomised plant's draw is not known to
+  // it), and the wheel brought to the commanded slip's speed over tau.
   const VehicleParams& v = pp.vehicle;
   const double vx = std::max(pp.min_slip_speed_mps, ps.vx_mps);
   const double alpha_r = std::atan2(ps.vy_mps - v.cg_to_rear_m * ps.yaw_rate_radps, vx);
   const model::TyreForce<double> rear = model::CombinedSlipForce(
-      v.surface.tyre, env.plant().episode_mu(), v.rear_load_n(), alpha_r, u.slip_ratio);
+      v.surface.tyre, v.surface.mu, v.rear_load_n(), alpha_r, u.slip_ratio);
   const double omega_target = vx * (1.0 + u.slip_ratio) / v.wheel_radius_m;
   constexpr double kTau = 0.05;
   const double torque = v.wheel_radius_m * rear.longitudinal_n +

@@ -782,8 +782,12 @@ Status RunEvaluateJob(const EvaluateJobOptions& o, JobContext& ctx) {
   std::string choice_note;
   if (o.classical) {
     ctx.Progress(0.0, "choosing the classical controller's speed scale");
+    // On the nominal plant: the scale is the controller's setting, then driven on each lap's
+    // plant (a search on one lap's draw would tune it to that draw).
+    StatusOr<std::unique_ptr<DriftEnv>> nominal = DriftEnv::Create(o.track, ref, o.env);
+    if (!nominal.ok()) return nominal.status();
     StatusOr<ClassicalControllerChoice> c =
-        ChooseClassicalController(**env, o.seed, ctx.cancel_flag());
+        ChooseClassicalController(**nominal, o.seed, ctx.cancel_flag());
     if (!c.ok()) return c.status();
     choice_note = c->note.empty() ? "classical controller at speed scale " +
                                         FormatNumber(c->config.speed_scale) + " (" +

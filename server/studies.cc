@@ -112,6 +112,15 @@ std::string Key(const std::string& track, const std::string& surface) {
   return track + "\n" + surface;
 }
 
+// What a repeated CreateStudy with `given` must find stored: the same spec, except for the
+// evaluation settings the request leaves unset (the stored study has CreateStudy's default, or
+// what ReevaluateStudy set, or none when it was stored before the field existed).
+bool SameStudySpec(pb::StudySpec stored, pb::StudySpec given) {
+  if (!given.has_eval_randomisation()) stored.clear_eval_randomisation();
+  if (!given.has_eval_laps()) stored.clear_eval_laps();
+  return stored.SerializeAsString() == given.SerializeAsString();
+}
+
 grpc::Status CheckEvalRandomisation(const std::string& field, double f) {
   if (!(f >= 0.0 && f <= 0.5)) {
     return Invalid(field, FormatNumber(f) + " is out of range; give [0, 0.5]");
@@ -752,8 +761,7 @@ grpc::Status StudyManager::Create(const pb::CreateStudyRequest& req, const Princ
     if (*seen) {
       pb::Study before;
       before.ParseFromString((*seen)->body);
-      // The stored spec has CreateStudy's default and ReevaluateStudy's settings applied.
-      if (before.spec().SerializeAsString() != spec.SerializeAsString()) {
+      if (!SameStudySpec(before.spec(), given.spec())) {
         return Invalid("request_id", QuoteInput(req.request_id()) +
                                          " was used for a study with another spec (" +
                                          before.name() + ")");
@@ -915,7 +923,7 @@ grpc::Status StudyManager::Resume(int64_t id, const Principal& caller, pb::Study
     *out = a.study;  // Every cell succeeded: nothing runs again.
     return grpc::Status::OK;
   }
-  return Restart(id, std::move(a), out);
+  return Restart(id, std::move(a), out, true);
 }
 
 grpc::Status StudyManager::Reevaluate(int64_t id, const pb::ReevaluateStudyRequest& req,
@@ -965,38 +973,53 @@ grpc::Status StudyManager::Reevaluate(int64_t id, const pb::ReevaluateStudyReque
         grpc::StatusCode::FAILED_PRECONDITION,
         a.study.name() + " is running; re-evaluate it when it has ended (or cancel it first)");
   }
-  if (new_settings) {
-    pb::StudySpec spec = a.study.spec();
-    if (req.has_eval_randomisation()) spec.set_eval_randomisation(req.eval_randomisation());
-    if (req.has_eval_laps()) spec.set_eval_laps(req.eval_laps());
-    // The spec's whole-study bounds (the laps in all) still hold.
-    if (grpc::Status s = ValidateStudySpec(spec, nullptr, nullptr); !s.ok()) {
-      return Invalid(req.has_eval_laps() ? "eval_laps" : "eval_randomisation", s.error_message());
+  if (req.has_eval_laps()) {  // The study's bound on evaluation laps in all.
+    const int64_t laps = static_cast<int64_t>(a.study.cells_size()) * req.eval_laps();
+    if (laps > kMaxLaps) {
+      return Invalid("eval_laps", std::to_string(laps) + " evaluation laps in all (" +
+                                      std::to_string(a.study.cells_size()) +
+                                      " cells); the limit is " + std::to_string(kMaxLaps));
     }
-    *a.study.mutable_spec() = spec;
   }
+  // Only the chosen succeeded cells run; a cell that failed or was cancelled stays as it is
+  // (ResumeStudy runs those, training included).
+  int chosen = 0;
   for (pb::StudyCell& c : *a.study.mutable_cells()) {
     if (c.method() == "plan" || c.state() != pb::STUDY_CELL_STATE_SUCCEEDED) continue;
     if (!methods.empty() && methods.count(c.method()) == 0) continue;
     c.set_state(pb::STUDY_CELL_STATE_PENDING);  // Evaluated again: its training is kept.
+    if (Trains(c.method())) c.set_trained(true);
     c.clear_evaluate_run();
     c.clear_laps();
     c.clear_statistics();
+    ++chosen;
   }
-  return Restart(id, std::move(a), out);
+  if (chosen == 0) {
+    return grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
+                        a.study.name() + " has no succeeded cell " +
+                            (methods.empty() ? std::string("to evaluate again (the plan's row is "
+                                                           "its own lap)")
+                                             : "of the methods given to evaluate again"));
+  }
+  if (req.has_eval_randomisation()) {
+    a.study.mutable_spec()->set_eval_randomisation(req.eval_randomisation());
+  }
+  if (req.has_eval_laps()) a.study.mutable_spec()->set_eval_laps(req.eval_laps());
+  return Restart(id, std::move(a), out, false);
 }
 
-grpc::Status StudyManager::Restart(int64_t id, Active a, pb::Study* out) {
+grpc::Status StudyManager::Restart(int64_t id, Active a, pb::Study* out, bool unfinished_too) {
   a.principal.name = a.study.principal();
   a.principal.scope = Scope::kRun;
   for (pb::StudyReference& r : *a.study.mutable_references()) {
-    if (r.plan().empty()) {  // Failed, or cancelled with the study: planned again.
+    if (unfinished_too && r.plan().empty()) {  // Failed, or cancelled with the study: again.
       r.clear_error();
       r.clear_job();
     }
   }
   for (pb::StudyCell& c : *a.study.mutable_cells()) {
     if (c.state() == pb::STUDY_CELL_STATE_SUCCEEDED) continue;
+    if (!unfinished_too && c.state() != pb::STUDY_CELL_STATE_PENDING) continue;
     if (!c.jobs().empty()) {
       // A job cancelled with the study must have stopped (a train job checkpoints first). Its
       // env steps and time are read from the checkpoint when the cell starts again.

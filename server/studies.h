@@ -73,9 +73,10 @@ class StudyManager {
   bool Advance(int64_t id, Active& a);
   grpc::Status Save(int64_t id, const pb::Study& study, bool active);
   grpc::Status LoadStored(int64_t id, pb::Study* out);  // From the store (not the active copy).
-  // Resume's and Reevaluate's common part, under mu_: `a.study` loaded, its caller checked, its
-  // cells to run set PENDING; starts it running.
-  grpc::Status Restart(int64_t id, Active a, pb::Study* out);
+  // Resume's and Reevaluate's common part, under mu_: `a.study` loaded, its caller checked;
+  // starts it running with its PENDING cells and, when `unfinished_too`, every cell that did not
+  // succeed (failed, cancelled) set PENDING again.
+  grpc::Status Restart(int64_t id, Active a, pb::Study* out, bool unfinished_too);
   void Fill(pb::Study* study);  // Live progress of running cells.
 
   ServiceEnv* env_;

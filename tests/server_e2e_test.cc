@@ -1479,6 +1479,9 @@ TEST_F(ServerTest, BadRequestsGetTheirStatusAndNameTheField) {
        kInvalid, "job.spec.evaluate.policy_run", ""},
       {"evaluate zero laps", create(evaluate([&](auto* r) { E(r)->set_laps(0); })), kInvalid,
        "job.spec.evaluate.laps", ""},
+      {"evaluate randomisation above 0.5",
+       create(evaluate([&](auto* r) { E(r)->set_randomisation(0.6); })), kInvalid,
+       "job.spec.evaluate.randomisation", "[0, 0.5]"},
       {"evaluate unknown plan", create(evaluate([&](auto* r) {
          E(r)->set_centreline(false);
          E(r)->set_reference_plan("plans/5");
@@ -2285,6 +2288,12 @@ TEST_F(ServerTest, ACancelledStudyResumesFromItsCheckpoint) {
     std::this_thread::sleep_for(std::chrono::milliseconds(50));
   }
   EXPECT_EQ(GetJobOf(*stubs_, first_job).state(), pb::JOB_STATE_CANCELLED);
+  // A re-evaluation runs succeeded cells only; a cancelled train cell is ResumeStudy's.
+  pb::ReevaluateStudyRequest reevaluate;
+  reevaluate.set_name(study.name());
+  pb::Study refused;
+  EXPECT_EQ(Call(*stubs_->studies, &StudyStub::ReevaluateStudy, reevaluate, &refused).error_code(),
+            grpc::StatusCode::FAILED_PRECONDITION);
 
   pb::ResumeStudyRequest resume;
   resume.set_name(study.name());
