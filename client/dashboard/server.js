@@ -403,9 +403,16 @@ async function route(req, res) {
       return sendJson(res, 200, await call(jobs, 'CancelJob', {name: `jobs/${m[1]}`}));
     }
     // POST /api/studies with a StudySpec and display_name (createStudyRequest): CreateStudy;
-    // POST /api/studies/3/cancel and /resume: CancelStudy and ResumeStudy.
+    // POST /api/studies/3/cancel and /resume: CancelStudy and ResumeStudy; /reevaluate with
+    // {methods, eval_randomisation, eval_laps} (each optional): ReevaluateStudy.
     if (req.method === 'POST' && p === '/api/studies') {
       return sendJson(res, 200, await call(studies, 'CreateStudy', createStudyRequest(await readBody(req))));
+    }
+    if (req.method === 'POST' && (m = p.match(/^\/api\/studies\/(\d+)\/reevaluate$/))) {
+      const body = await readBody(req);
+      const request = {name: `studies/${m[1]}`, methods: body.methods || []};
+      for (const k of ['eval_randomisation', 'eval_laps']) if (body[k] !== undefined && body[k] !== null) request[k] = body[k];
+      return sendJson(res, 200, await call(studies, 'ReevaluateStudy', request));
     }
     if (req.method === 'POST' && (m = p.match(/^\/api\/studies\/(\d+)\/(cancel|resume)$/))) {
       const method = m[2] === 'cancel' ? 'CancelStudy' : 'ResumeStudy';

@@ -92,7 +92,9 @@ async function checkStudies(page) {
   check(/^Study \d+: dashboard test$/.test(await text(page, '#study-title')), `the title: ${await text(page, '#study-title')}`);
   check(/4 succeeded/.test(detail) && /plan, cl-rl, classical · 2000 env steps per train cell · 2 evaluation laps per cell, friction and mass ±10 % per lap/.test(detail),
     `the study's detail: ${detail}`);
-  check(!(await page.$('#study-detail button[data-action]')), 'a study whose cells all succeeded offers cancel or resume');
+  check(!(await page.$('#study-detail button[data-action="cancel"]')) && !(await page.$('#study-detail button[data-action="resume"]')),
+    'a study whose cells all succeeded offers cancel or resume');
+  check(await page.$eval('#study-reeval-randomisation', (i) => i.value) === '10', 'the re-evaluate input shows the study\'s plant (±10 %)');
 
   const study = await api(`/api/${name}`);
   check(study.cells.length === 4 && study.state === 'STUDY_STATE_SUCCEEDED', `GetStudy: ${JSON.stringify(study).slice(0, 300)}`);
@@ -167,6 +169,23 @@ async function checkStudies(page) {
   await page.click(`#study-cells a[href="#/${trained.train_run}"]`);
   await page.waitForFunction((r) => document.getElementById('scalars-title').textContent.includes(r) &&
     document.querySelector('#scalar-episode_return'), trained.train_run, {timeout: 15000});
+
+  // Re-evaluated on a plant varied by ±20 %: the page shows it running, then the new plant; each
+  // cell but the plan has a new evaluation run, the trained cells the same train run.
+  await page.goBack();
+  await page.waitForFunction((n) => location.hash === `#/${n}` && document.querySelector('#study-reeval-randomisation'), name);
+  await page.fill('#study-reeval-randomisation', '20');
+  await page.click('#study-detail button[data-action="reevaluate"]');
+  await page.waitForFunction(() => /friction and mass ±20 % per lap/.test(document.getElementById('study-detail').innerText) &&
+    /4 succeeded/.test(document.getElementById('study-detail').innerText), null, {timeout: 60000});
+  const again = await api(`/api/${name}`);
+  study.cells.forEach((c, i) => {
+    const d = again.cells[i];
+    check(c.method === 'plan' ? d.evaluate_run === c.evaluate_run : d.evaluate_run !== c.evaluate_run,
+      `re-evaluated cell ${i + 1} (${c.method}): evaluation ${c.evaluate_run} -> ${d.evaluate_run}`);
+    check(d.train_run === c.train_run && d.env_steps === c.env_steps, `re-evaluated cell ${i + 1} trained again`);
+  });
+  console.log(`${name} re-evaluated:`, await text(page, '#study-detail'));
 
   // A long study: its training cell's progress and job, cancel, resume from its checkpoint.
   const long = await api('/api/studies', {method: 'POST', headers: {'Content-Type': 'application/json'},

@@ -199,10 +199,15 @@ const studies = {
         `(${Object.entries(counts).map(([k, n]) => `${n} ${k}`).join(', ')}), ${esc(s.experiment)}` +
         `${s.principal ? `, by <span class="principal">${esc(s.principal)}</span>` : ''}, created ${clock(s.create_time)}` +
         `${end ? `, took ${fmt(end - start, 1)} s` : ''}`;
+    const spec = s.spec;
     if (st === 'running') html += ' <button type="button" data-action="cancel">cancel</button>';
     else if (unfinished) html += ' <button type="button" data-action="resume" title="run the cells that did not succeed again">resume</button>';
+    if (st !== 'running' && cells.some((c) => c.method !== 'plan' && cellState(c.state) === 'succeeded')) {
+      html += ` <label title="each evaluation lap's friction and mass within ± this, drawn from the lap's seed">plant ± ` +
+          `<input type="number" id="study-reeval-randomisation" min="0" max="50" step="1" value="${fmt(100 * (spec.eval_randomisation || 0), 0)}"> %</label>` +
+          ' <button type="button" data-action="reevaluate" title="evaluate the succeeded cells again on this plant, training kept">re-evaluate</button>';
+    }
     html += '</div>';
-    const spec = s.spec;
     const budget = spec.budget === 'train_env_steps' ? `${spec.train_env_steps} env steps per train cell`
       : spec.budget === 'train_time_s' ? `${fmt(spec.train_time_s, 0)} s of training per train cell` : 'no training';
     html += `<div class="spec">${esc(spec.methods.join(', '))} · ${budget} · ` +
@@ -247,12 +252,19 @@ const studies = {
     $('study-cells').dataset.refreshes = String(Number($('study-cells').dataset.refreshes || 0) + 1);
   },
 
-  // Cancel or resume the study shown; the page shows its answer, or the refusal.
+  // Cancel, resume or re-evaluate (on the plant the page's input gives) the study shown; the
+  // page shows its answer, or the refusal.
   async act(action) {
     const name = this.shown;
     $('study-action-error').textContent = '';
+    const init = {method: 'POST'};
+    if (action === 'reevaluate') {
+      const percent = Number($('study-reeval-randomisation').value);
+      init.headers = {'Content-Type': 'application/json'};
+      init.body = JSON.stringify({eval_randomisation: percent / 100});
+    }
     try {
-      await api(`/api/${name}/${action}`, {method: 'POST'});
+      await api(`/api/${name}/${action}`, init);
     } catch (err) {
       $('study-action-error').textContent = err.message;
       return;
