@@ -75,9 +75,15 @@ if [[ $report_only -eq 1 ]]; then
 fi
 start=$SECONDS
 while true; do
-  state="$(ctl --json study show "$study" | /usr/bin/python3 -c \
-    'import json, sys; print(json.load(sys.stdin)["state"])')"
-  report
+  # A failed call (a busy or restarting server) is tried again next period: the study goes on
+  # in the server whether or not this script watches it.
+  if ! state="$(ctl --json study show "$study" | /usr/bin/python3 -c \
+    'import json, sys; print(json.load(sys.stdin)["state"])')"; then
+    echo "paper_study.sh: could not read $study; trying again in ${every} s" >&2
+    state=STUDY_STATE_RUNNING
+  else
+    report || echo "paper_study.sh: the report failed; trying again in ${every} s" >&2
+  fi
   [[ "$state" != "STUDY_STATE_RUNNING" ]] && break
   if [[ $duration -gt 0 && $((SECONDS - start)) -ge $duration ]]; then break; fi
   sleep "$every"
