@@ -9,8 +9,8 @@ namespace driftlab {
 StatusOr<std::shared_ptr<const Reference>> ReferenceFromPlan(const Plan& plan) {
   std::vector<ReferencePoint> pts;
   for (const PlanNode& n : plan.nodes) {
-    pts.push_back(
-        {n.x_m, n.y_m, n.yaw_rad, n.speed_mps, n.sideslip_rad, n.yaw_rate_radps, n.time_s});
+    pts.push_back({n.x_m, n.y_m, n.yaw_rad, n.speed_mps, n.sideslip_rad, n.yaw_rate_radps, n.time_s,
+                   n.steer_rad, n.slip_ratio});
   }
   return ReferenceFromNodes(pts, plan.closed, plan.lap_time_s, plan.track_name + ":plan",
                             plan.options.vehicle.surface.name, plan.options.vehicle.surface.mu);

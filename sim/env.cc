@@ -41,6 +41,9 @@ Status EnvConfig::IsValid() const {
     return bad("u_turn_heading_error_rad", u_turn_heading_error_rad, "(0, inf)");
   }
   if (goal_laps < 1) return bad("goal_laps", goal_laps, "[1, inf)");
+  if (!(steer_feedforward_s >= 0 && steer_feedforward_s <= 2)) {
+    return bad("steer_feedforward_s", steer_feedforward_s, "[0, 2] s");
+  }
   if (!(max_start_speed_mps > 0))
     return bad("max_start_speed_mps", max_start_speed_mps, "(0, inf)");
   const ActionSmoothingConfig& a = smoothing;
@@ -121,6 +124,18 @@ StatusOr<std::unique_ptr<DriftEnv>> DriftEnv::Create(std::shared_ptr<const Track
     add("x_ref_" + std::to_string(k) + "_m", -reach, reach, point_scale);
     add("y_ref_" + std::to_string(k) + "_m", -reach, reach, point_scale);
   }
+  if (config.observe_vehicle_state) {
+    add("speed_mps", -100, 100, 10.0);
+    add("yaw_rate_radps", -kRateBound, kRateBound, 1.0);
+    add("steer_rad", -kPi, kPi, 0.3);
+    add("rear_slip_ratio", -10, 10, 0.2);
+    add("prev_steer_action", -1, 1, 0.5);
+    add("prev_throttle_action", 0, 1, 0.5);
+  }
+  if (config.observe_reference_ahead) {
+    for (int k = 1; k <= n; ++k) add("v_ref_" + std::to_string(k) + "_minus_v_mps", -100, 100, 5.0);
+    for (int k = 1; k <= n; ++k) add("steer_ref_" + std::to_string(k) + "_rad", -kPi, kPi, 0.2);
+  }
   BoxSpec& a = env->action_spec_;
   a.names = {"steer", "throttle"};
   a.low = {-config.steer_action_limit, config.throttle_min};
@@ -142,7 +157,7 @@ void DriftEnv::ComputeErrors(double* e_y, double* e_psi, double* e_beta, double*
 void DriftEnv::WriteObservation(double e_y, double e_psi, double e_beta, double e_v,
                                 std::vector<double>* obs) const {
   const int n = config_.lookahead_points;
-  obs->resize(8 + 3 * n);
+  obs->resize(obs_spec_.names.size());
   double* o = obs->data();
   o[0] = e_y;
   o[1] = rate_e_[0];
@@ -160,6 +175,23 @@ void DriftEnv::WriteObservation(double e_y, double e_psi, double e_beta, double 
     const double dx = r.position_m.x() - x.x_m, dy = r.position_m.y() - x.y_m;
     o[8 + n + 2 * k] = c * dx + s * dy;
     o[8 + n + 2 * k + 1] = -s * dx + c * dy;
+  }
+  int at = 8 + 3 * n;
+  if (config_.observe_vehicle_state) {
+    o[at++] = x.speed_mps();
+    o[at++] = x.yaw_rate_radps;
+    o[at++] = x.steer_rad;
+    o[at++] = plant_.rear_slip_ratio();
+    o[at++] = action_[0];
+    o[at++] = action_[1];
+  }
+  if (config_.observe_reference_ahead) {
+    const double v = x.speed_mps();
+    for (int k = 0; k < n; ++k) {
+      const ReferenceSample r = reference_->At(ref_sigma_ + (k + 1) * config_.lookahead_spacing_m);
+      o[at + k] = r.speed_mps - v;
+      o[at + n + k] = r.steer_rad;
+    }
   }
   for (int i = 0; i < obs_spec_.size(); ++i) {
     o[i] = std::clamp(o[i], obs_spec_.low[i], obs_spec_.high[i]);
@@ -205,6 +237,12 @@ void DriftEnv::FillInfo(StepInfo* info) const {
   info->y_m = x.y_m;
   info->yaw_rad = x.yaw_rad;
   info->lap_time_s = lap_time_;
+}
+
+double DriftEnv::FeedforwardSteer() const {
+  const ReferenceSample r =
+      reference_->At(ref_sigma_ + config_.steer_feedforward_s * plant_.state().speed_mps());
+  return r.steer_rad / config_.plant.max_steer_rad;
 }
 
 Status EpisodeStart::IsValid(const Track& track, const Reference& reference) const {
@@ -263,6 +301,11 @@ void DriftEnv::Reset(uint64_t seed, const EpisodeStart& start, std::vector<doubl
   x.vy_mps = speed * std::sin(r.sideslip_rad);
   x.yaw_rate_radps = r.yaw_rate_radps * speed / r.speed_mps;
   x.wheel_speed_radps = x.vx_mps / config_.plant.vehicle.wheel_radius_m;
+  if (config_.start_in_reference_state) {
+    x.steer_rad =
+        std::clamp(r.steer_rad, -config_.plant.max_steer_rad, config_.plant.max_steer_rad);
+    x.wheel_speed_radps *= std::max(0.0, 1.0 + r.slip_ratio);
+  }
   plant_.Reset(x, seed);
 
   ref_sigma_ = start_sigma_;
@@ -288,6 +331,11 @@ void DriftEnv::Reset(uint64_t seed, const EpisodeStart& start, std::vector<doubl
   lap_time_ = 0.0;
   action_[0] = 0.0;
   action_[1] = config_.throttle_min;
+  if (config_.start_in_reference_state) {
+    action_[0] = std::clamp(r.steer_rad / config_.plant.max_steer_rad, -config_.steer_action_limit,
+                            config_.steer_action_limit);
+    action_[1] = 0.5 * (config_.throttle_min + config_.throttle_max);
+  }
   ComputeErrors(&prev_e_[0], &prev_e_[1], &prev_e_[2], &prev_e_[3]);
   std::fill(rate_e_, rate_e_ + 4, 0.0);
   heading_error_unwrapped_ = prev_e_[1];
@@ -335,6 +383,9 @@ Status DriftEnv::Step(const double* action, int size, StepResult* out) {
   // Adaptive Action Smoothing.
   const ActionSmoothingConfig& aas = config_.smoothing;
   double steer = std::clamp(action[0], action_spec_.low[0], action_spec_.high[0]);
+  if (config_.steer_feedforward) {
+    steer = std::clamp(steer + FeedforwardSteer(), action_spec_.low[0], action_spec_.high[0]);
+  }
   double throttle = std::clamp(action[1], action_spec_.low[1], action_spec_.high[1]);
   if (aas.enabled) {
     const double f =

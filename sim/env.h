@@ -4,6 +4,8 @@
 //   [e_y, de_y, e_psi, de_psi, e_beta, de_beta, e_v, de_v,   errors to the reference and rates
 //    beta_ref_1 .. beta_ref_N,                              reference sideslip ahead
 //    x_1, y_1, .., x_N, y_N]                                reference points ahead, vehicle frame
+// then, when EnvConfig asks for them (tuned presets), the vehicle state (6) and the reference's
+// speed and steer ahead (2N).
 // Action (paper Eq. actionspace): [steer in [-0.8, 0.8], throttle in [0.6, 1]] (normalised;
 // steer 1 = full lock), smoothed by Adaptive Action Smoothing before it reaches the plant.
 // Reward: sim/reward.h. Termination: collision, rollover, U-turn, goal; truncation at max_steps
@@ -77,6 +79,27 @@ struct EnvConfig {
   int goal_laps = 1;
   // Accept a reference planned on another surface than the plant's (Reference::surface()).
   bool allow_surface_mismatch = false;
+
+  // Beyond the paper (the tuned presets; docs/env.md, "Beyond the paper"). The defaults are the
+  // paper's: every one of these off.
+  // Observe the car's own state after the paper's 8 + 3N values (6 values): speed (m/s), yaw
+  // rate (rad/s), front wheel angle on the actuator (rad), rear slip ratio, and the previous
+  // applied action (the AAS memory: steer, throttle). With them the state is Markov for the
+  // smoothing and the actuator.
+  bool observe_vehicle_state = false;
+  // Observe at each look-ahead point the reference's speed less the car's (m/s) and its front
+  // wheel angle (rad; 0 on a reference without controls): what the car must do there (2N values,
+  // after the vehicle state).
+  bool observe_reference_ahead = false;
+  // Start in the reference's state: its front wheel angle on the actuator and (normalised) in the
+  // AAS memory, its rear slip ratio on the wheel, the throttle memory mid-range. Otherwise the
+  // wheel rolls, the steer is 0 and the memory [0, throttle_min].
+  bool start_in_reference_state = false;
+  // The steer action is a residual on the reference's front wheel angle `steer_feedforward_s`
+  // ahead of the car (a feed-forward): applied = clamp(action + delta_ref / max_steer, the steer
+  // bounds), before AAS. Needs a reference with controls (a plan).
+  bool steer_feedforward = false;
+  double steer_feedforward_s = 0.1;  // Look-ahead of the feed-forward, s of the car's speed.
 
   Status IsValid() const;
 };
@@ -164,6 +187,8 @@ class DriftEnv {
                         std::vector<double>* obs) const;
   bool CornersInside(double cg_s) const;
   void FillInfo(StepInfo* info) const;
+  // The reference's front wheel angle at the feed-forward's look-ahead, normalised to full lock.
+  double FeedforwardSteer() const;
 
   std::shared_ptr<const Track> track_;
   std::shared_ptr<const Reference> reference_;

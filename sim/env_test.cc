@@ -640,5 +640,101 @@ TEST(EnvActionTest, Float32BoundsAreAcceptedAndNearMissesNamedExactly) {
   EXPECT_FALSE(spec.Accepts(1, std::nan("")));
 }
 
+// A reference with controls along the straight's centreline: steer 0.05 + 0.001 s rad (a ramp),
+// rear slip ratio 0.05, speed 8 + 0.02 s m/s.
+std::shared_ptr<const Reference> StraightWithControls(const Track& track) {
+  const Path& c = track.centreline();
+  std::vector<ReferencePoint> pts;
+  double t = 0.0;
+  for (int i = 0; i < c.num_nodes(); ++i) {
+    const double s = c.node_s(i), v = 8.0 + 0.02 * s;
+    if (i > 0) t += c.node_spacing_m() / v;
+    const Eigen::Vector2d p = c.node_position(i);
+    pts.push_back({p.x(), p.y(), c.node_heading(i), v, 0.0, 0.0, t, 0.05 + 0.001 * s, 0.05});
+  }
+  return std::make_shared<Reference>(
+      Reference::FromPoints(pts, false, 0.0, "straight:controls").value());
+}
+
+TEST(EnvExtrasTest, TheObservationCarriesTheCarsStateAndTheReferenceAhead) {
+  auto track = std::make_shared<Track>(LoadBuiltinTrack("straight").value());
+  auto ref = StraightWithControls(*track);
+  EnvConfig config;
+  config.observe_vehicle_state = true;
+  config.observe_reference_ahead = true;
+  config.start_in_reference_state = true;
+  config.lookahead_spacing_m = 5.0;
+  auto env = DriftEnv::Create(track, ref, config).value();
+  const int n = config.lookahead_points, at = 8 + 3 * n;
+  ASSERT_EQ(env->observation_spec().size(), 8 + 3 * n + 6 + 2 * n);
+  EXPECT_EQ(env->observation_spec().names[at], "speed_mps");
+  EXPECT_EQ(env->observation_spec().names[at + 5], "prev_throttle_action");
+  EXPECT_EQ(env->observation_spec().names[at + 6], "v_ref_1_minus_v_mps");
+  EXPECT_EQ(env->observation_spec().names[at + 6 + n], "steer_ref_1_rad");
+  std::vector<double> obs;
+  StepInfo info;
+  env->Reset(3, &obs, &info);
+  // The plan's state at s = 0: its steer on the actuator and in the AAS memory, its slip ratio
+  // on the wheel, the throttle memory mid-range.
+  const PlantParams& pp = config.plant;
+  EXPECT_NEAR(env->plant().state().steer_rad, 0.05, 1e-12);
+  EXPECT_NEAR(env->plant().rear_slip_ratio(), 0.05, 1e-9);
+  EXPECT_NEAR(obs[at + 4], 0.05 / pp.max_steer_rad, 1e-12);
+  EXPECT_NEAR(obs[at + 5], 0.8, 1e-12);
+  StepResult r;
+  for (int k = 0; k < 20; ++k) {
+    const double action[2] = {0.1, 0.75};
+    ASSERT_TRUE(env->Step(action, 2, &r).ok());
+    const PlantState& x = env->plant().state();
+    EXPECT_DOUBLE_EQ(r.observation[at], x.speed_mps());
+    EXPECT_DOUBLE_EQ(r.observation[at + 1], x.yaw_rate_radps);
+    EXPECT_DOUBLE_EQ(r.observation[at + 2], x.steer_rad);
+    EXPECT_DOUBLE_EQ(r.observation[at + 3], env->plant().rear_slip_ratio());
+    // The AAS memory is the action the plant received this step.
+    EXPECT_DOUBLE_EQ(r.observation[at + 4], r.info.steer_action);
+    EXPECT_DOUBLE_EQ(r.observation[at + 5], r.info.throttle_action);
+    // Ahead: the straight runs along its centreline, so the reference's arc length is the
+    // car's projection on it; the formulas above give speed and steer there.
+    const double sigma = ref->path().Project({x.x_m, x.y_m}).s_m;
+    for (int j = 1; j <= n; ++j) {
+      const double s = sigma + 5.0 * j;
+      EXPECT_NEAR(r.observation[at + 5 + j], 8.0 + 0.02 * s - x.speed_mps(), 1e-6) << j;
+      EXPECT_NEAR(r.observation[at + 5 + n + j], 0.05 + 0.001 * s, 1e-6) << j;
+    }
+  }
+}
+
+TEST(EnvExtrasTest, TheSteerFeedforwardAddsThePlansSteerAhead) {
+  auto track = std::make_shared<Track>(LoadBuiltinTrack("straight").value());
+  auto ref = StraightWithControls(*track);
+  EnvConfig config;
+  config.steer_feedforward = true;
+  config.smoothing.enabled = false;
+  auto env = DriftEnv::Create(track, ref, config).value();
+  std::vector<double> obs;
+  env->Reset(1, &obs);
+  StepResult r;
+  for (int k = 0; k < 10; ++k) {
+    const PlantState x = env->plant().state();
+    const double sigma = ref->path().Project({x.x_m, x.y_m}).s_m + 0.1 * x.speed_mps();
+    const double expected = (0.05 + 0.001 * sigma) / config.plant.max_steer_rad;
+    const double residual = k % 2 == 0 ? 0.0 : -0.1;
+    const double action[2] = {residual, 0.7};
+    ASSERT_TRUE(env->Step(action, 2, &r).ok());
+    EXPECT_NEAR(r.info.steer_action, expected + residual, 1e-6) << k;
+  }
+  // The sum stays inside the steer bounds.
+  const double full[2] = {0.8, 0.7};
+  ASSERT_TRUE(env->Step(full, 2, &r).ok());
+  EXPECT_DOUBLE_EQ(r.info.steer_action, 0.8);
+  // Off, the action is the steer.
+  config.steer_feedforward = false;
+  auto plain = DriftEnv::Create(track, ref, config).value();
+  plain->Reset(1, &obs);
+  const double zero[2] = {0.0, 0.7};
+  ASSERT_TRUE(plain->Step(zero, 2, &r).ok());
+  EXPECT_EQ(r.info.steer_action, 0.0);
+}
+
 }  // namespace
 }  // namespace driftlab

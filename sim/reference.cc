@@ -53,8 +53,8 @@ StatusOr<Reference> Reference::FromPoints(const std::vector<ReferencePoint>& pts
   double chord = 0.0;
   for (int i = 0; i < m; ++i) {
     const ReferencePoint& p = pts[i];
-    for (double v :
-         {p.x_m, p.y_m, p.yaw_rad, p.speed_mps, p.sideslip_rad, p.yaw_rate_radps, p.time_s}) {
+    for (double v : {p.x_m, p.y_m, p.yaw_rad, p.speed_mps, p.sideslip_rad, p.yaw_rate_radps,
+                     p.time_s, p.steer_rad, p.slip_ratio}) {
       if (!std::isfinite(v)) {
         return Status::InvalidArgument("reference '" + name + "' point " + std::to_string(i) +
                                        " has a non-finite value");
@@ -94,8 +94,8 @@ StatusOr<Reference> Reference::FromPoints(const std::vector<ReferencePoint>& pts
   for (int i = 0; i < m; ++i) time[i] = pts[i].time_s - pts[0].time_s;
   time[m] = ref.total_time_s_;
   const int nn = ref.path_.num_nodes();
-  for (std::vector<double>* v :
-       {&ref.yaw_, &ref.speed_, &ref.sideslip_, &ref.yaw_rate_, &ref.time_}) {
+  for (std::vector<double>* v : {&ref.yaw_, &ref.speed_, &ref.sideslip_, &ref.yaw_rate_, &ref.time_,
+                                 &ref.steer_, &ref.slip_ratio_}) {
     v->resize(nn);
   }
   for (int k = 0; k < nn; ++k) {
@@ -110,6 +110,8 @@ StatusOr<Reference> Reference::FromPoints(const std::vector<ReferencePoint>& pts
     ref.speed_[k] = lerp(pts[a].speed_mps, pts[bp].speed_mps);
     ref.sideslip_[k] = lerp(pts[a].sideslip_rad, pts[bp].sideslip_rad);
     ref.yaw_rate_[k] = lerp(pts[a].yaw_rate_radps, pts[bp].yaw_rate_radps);
+    ref.steer_[k] = lerp(pts[a].steer_rad, pts[bp].steer_rad);
+    ref.slip_ratio_[k] = lerp(pts[a].slip_ratio, pts[bp].slip_ratio);
   }
   return ref;
 }
@@ -193,7 +195,7 @@ StatusOr<Reference> Reference::LoadPlanCsv(const std::string& path) {
                                      ": expected 12 fields " + "(a driftlab plan CSV), found " +
                                      std::to_string(v.size()));
     }
-    pts.push_back({v[1], v[2], v[3], v[4], v[5], v[6], v[11]});
+    pts.push_back({v[1], v[2], v[3], v[4], v[5], v[6], v[11], v[9], v[10]});
   }
   if (!have_header) {
     return Status::InvalidArgument(path + ": no '# driftlab plan:' header; not a plan CSV");
@@ -221,6 +223,8 @@ ReferenceSample Reference::At(double sigma) const {
   s.speed_mps = lerp(speed_);
   s.sideslip_rad = lerp(sideslip_);
   s.yaw_rate_radps = lerp(yaw_rate_);
+  s.steer_rad = lerp(steer_);
+  s.slip_ratio = lerp(slip_ratio_);
   return s;
 }
 

@@ -23,12 +23,17 @@ struct ReferencePoint {
   double sideslip_rad = 0.0;  // beta.
   double yaw_rate_radps = 0.0;
   double time_s = 0.0;  // Time since the first node; increasing.
+  // The controls that drive it, where the reference knows them (a plan's nodes; 0 otherwise):
+  // front wheel angle and rear slip ratio (drive-positive), of the planning model.
+  double steer_rad = 0.0;
+  double slip_ratio = 0.0;
 };
 
 // The reference state at a point of the reference path.
 struct ReferenceSample {
   Eigen::Vector2d position_m;
   double yaw_rad, speed_mps, sideslip_rad, yaw_rate_radps, time_s;
+  double steer_rad, slip_ratio;  // 0 where the reference has no controls.
 };
 
 // Options of the quasi-steady-state speed profile (friction circle, forward and backward passes).
@@ -99,7 +104,7 @@ class Reference {
   double surface_mu_ = 0.0;
   Path path_;
   // Per path node.
-  std::vector<double> yaw_, speed_, sideslip_, yaw_rate_, time_;
+  std::vector<double> yaw_, speed_, sideslip_, yaw_rate_, time_, steer_, slip_ratio_;
   double total_time_s_ = 0.0;
 };
 

@@ -48,3 +48,7 @@ set_tests_properties(slurm_cluster_test PROPERTIES TIMEOUT 420 SKIP_RETURN_CODE 
 driftlab_add_test(NAME classical_floor_test SOURCES classical_floor_test.cc
                   LIBS driftlab_workflows driftlab_trainer)
 driftlab_prefer_system_blas(classical_floor_test)
+# The tuned preset learns a hairpin to the goal within a fixed budget and seed (issue 26).
+driftlab_add_test(NAME learning_regression_test SOURCES learning_regression_test.cc
+                  LIBS driftlab_workflows driftlab_trainer)
+driftlab_prefer_system_blas(learning_regression_test)

@@ -3,14 +3,18 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <system_error>
 
 #include "trainer/trainer.h"
 
 namespace driftlab {
 
-Status SaveCheckpointAtomically(const Trainer& trainer, const std::string& dir,
-                                const std::string& name) {
+namespace {
+
+// Writes into DIR/name.tmp with `save`, then renames it over DIR/name.
+Status ReplaceAtomically(const std::string& dir, const std::string& name,
+                         const std::function<Status(const std::string&)>& save) {
   namespace fs = std::filesystem;
   const fs::path tmp = fs::path(dir) / (name + ".tmp"), final_dir = fs::path(dir) / name;
   const fs::path old = fs::path(dir) / (name + ".old");
@@ -18,7 +22,7 @@ Status SaveCheckpointAtomically(const Trainer& trainer, const std::string& dir,
   fs::remove_all(tmp, ec);
   fs::create_directories(tmp, ec);
   if (ec) return Status::Internal(tmp.string() + ": cannot create: " + ec.message());
-  if (Status s = trainer.SaveCheckpoint(tmp.string()); !s.ok()) return s;
+  if (Status s = save(tmp.string()); !s.ok()) return s;
   fs::remove_all(old, ec);
   if (fs::exists(final_dir)) fs::rename(final_dir, old, ec);
   fs::rename(tmp, final_dir, ec);
@@ -27,11 +31,30 @@ Status SaveCheckpointAtomically(const Trainer& trainer, const std::string& dir,
   return Status::Ok();
 }
 
-PolicyLocation LocatePolicy(const std::string& policy) {
+}  // namespace
+
+Status SaveCheckpointAtomically(const Trainer& trainer, const std::string& dir,
+                                const std::string& name) {
+  return ReplaceAtomically(dir, name,
+                           [&trainer](const std::string& d) { return trainer.SaveCheckpoint(d); });
+}
+
+Status SaveBestPolicyAtomically(const Trainer& trainer, const std::string& dir) {
+  return ReplaceAtomically(dir, "best",
+                           [&trainer](const std::string& d) { return trainer.SavePolicy(d); });
+}
+
+PolicyLocation LocatePolicy(const std::string& policy, PolicyChoice choice) {
   namespace fs = std::filesystem;
   PolicyLocation loc;
   std::string p = policy;
-  if (fs::is_directory(fs::path(p) / "checkpoint")) p = (fs::path(p) / "checkpoint").string();
+  if (choice == PolicyChoice::kBest &&
+      fs::is_regular_file(fs::path(p) / "best" / "checkpoint.pt")) {
+    p = (fs::path(p) / "best").string();
+    loc.checkpoint = "best";
+  } else if (fs::is_directory(fs::path(p) / "checkpoint")) {
+    p = (fs::path(p) / "checkpoint").string();
+  }
   if (fs::is_directory(p)) p = (fs::path(p) / "checkpoint.pt").string();
   loc.checkpoint_pt = p;
   std::ifstream meta(fs::path(p).parent_path() / "trainer.txt");
@@ -43,6 +66,10 @@ PolicyLocation LocatePolicy(const std::string& policy) {
     const auto surface = line.find(" surface=");
     if (surface != std::string::npos) {
       loc.surface = line.substr(surface + 9, line.find(' ', surface + 9) - surface - 9);
+    }
+    const auto settings = line.find(" settings=");
+    if (settings != std::string::npos) {
+      loc.settings = line.substr(settings + 10, line.find(' ', settings + 10) - settings - 10);
     }
   }
   return loc;

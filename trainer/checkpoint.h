@@ -18,14 +18,25 @@ class Trainer;  // trainer/trainer.h
 Status SaveCheckpointAtomically(const Trainer& trainer, const std::string& dir,
                                 const std::string& name = "checkpoint");
 
-// Resolves a policy given as a run directory, its checkpoint directory or the .pt file to the
-// .pt path, and reads the run's preset from its trainer.txt (empty when unknown).
+// Writes the trainer's policy alone (Trainer::SavePolicy) to DIR/best atomically: the best
+// evaluation's policy, which evaluations of the run use by default.
+Status SaveBestPolicyAtomically(const Trainer& trainer, const std::string& dir);
+
+// Which of a run's policies a run directory names: the best evaluation's (DIR/best, when the run
+// has one) or the latest (DIR/checkpoint).
+enum class PolicyChoice { kBest, kFinal };
+
+// Resolves a policy given as a run directory, its checkpoint (or best) directory or the .pt file
+// to the .pt path, and reads the run's preset and settings from its trainer.txt (empty when
+// unknown).
 struct PolicyLocation {
   std::string checkpoint_pt;
+  std::string checkpoint = "final";  // "best" when a run directory resolved to DIR/best.
   std::string preset;
+  std::string settings;            // The run's training settings ("name=value,..."), if any.
   std::string surface = "tarmac";  // The surface it was trained on.
 };
-PolicyLocation LocatePolicy(const std::string& policy);
+PolicyLocation LocatePolicy(const std::string& policy, PolicyChoice choice = PolicyChoice::kBest);
 
 // A checkpoint's counters (DIR/trainer.txt, as Trainer::SaveCheckpoint writes it), read without
 // loading the agent or the buffer. INVALID_ARGUMENT naming the file when it is missing or not a

@@ -64,15 +64,27 @@ EvaluationSummary SummariseLaps(const std::vector<LapTrace>& laps) {
   return s;
 }
 
-StatusOr<EnvConfig> EvaluationEnvConfig(const std::string& preset_name, bool classical) {
+StatusOr<EnvConfig> EvaluationEnvConfig(const std::string& preset_name, bool classical,
+                                        const std::string& settings) {
   // A policy is evaluated in the env it was trained in (TrainingEnvConfig, docs/trainer.md).
   EnvConfig env_config = classical ? EnvConfig() : TrainingEnvConfig();
+  StatusOr<std::vector<TrainingSetting>> parsed = ParseTrainingSettings(settings);
+  if (!parsed.ok()) return parsed.status();
   if (!preset_name.empty()) {
     StatusOr<TrainingPreset> p = ParseTrainingPreset(preset_name);
     if (!p.ok()) return p.status();
-    env_config = TrainerConfig::ForPreset(*p).env;
+    TrainerConfig base;
+    base.settings = *parsed;
+    env_config = TrainerConfig::ForPreset(*p, base).env;
+  } else if (!parsed->empty()) {
+    TrainerConfig base;
+    base.env = env_config;
+    if (Status s = ApplyTrainingSettings(*parsed, &base); !s.ok()) return s;
+    env_config = base.env;
   }
   env_config.random_start = false;  // Evaluation laps start at the start line.
+  env_config.plant.friction_randomisation = 0.0;
+  env_config.plant.mass_randomisation = 0.0;
   if (classical) {
     env_config.throttle_min = 0.0;
     env_config.smoothing.enabled = false;

@@ -51,8 +51,12 @@ EvaluationSummary SummariseLaps(const std::vector<LapTrace>& laps);
 
 // The env configuration for evaluating a controller: a policy runs in its preset's env (the
 // training env when the preset is empty); the classical controller gets the full throttle range
-// and no action smoothing. Laps start at the start line. INVALID_ARGUMENT for an unknown preset.
-StatusOr<EnvConfig> EvaluationEnvConfig(const std::string& preset_name, bool classical);
+// and no action smoothing. Laps start at the start line. `settings` are the run's training
+// settings (PolicyLocation::settings, "name=value,..."): the env's are repeated, so that the
+// policy sees the observation it was trained on. INVALID_ARGUMENT for an unknown preset or
+// setting. The plant is the nominal one: the caller sets its randomisation.
+StatusOr<EnvConfig> EvaluationEnvConfig(const std::string& preset_name, bool classical,
+                                        const std::string& settings = "");
 
 // A trained policy (a SAC checkpoint, `policy_pt`) as a Controller: its actor's deterministic
 // action for each observation. `name` is what its laps store (a preset's name). Fails with the

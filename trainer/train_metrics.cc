@@ -37,7 +37,11 @@ void TrainMetrics::OnEvaluation(const EvaluationMetrics& m) {
   std::vector<MetricPoint> pts = {
       {"eval_return", m.episode, m.episode_return, t},
       {"eval_progress_m", m.episode, m.progress_m, t},
-      {"eval_env_steps", m.episode, static_cast<double>(m.env_steps), t}};
+      {"eval_env_steps", m.episode, static_cast<double>(m.env_steps), t},
+      {"eval_laps_completed", m.episode, static_cast<double>(m.completed), t},
+      {"eval_progress_mean_m", m.episode, m.progress_mean_m, t}};
+  if (m.completed > 0) pts.push_back({"eval_lap_time_mean_s", m.episode, m.lap_time_mean_s, t});
+  if (m.best) pts.push_back({"eval_best", m.episode, 1.0, t});
   if (m.end_reason == "goal") {
     pts.push_back({"eval_lap_time_s", m.episode, m.lap_time_s, t});
     if (best_eval_lap_time_s_ == 0.0 || m.lap_time_s < best_eval_lap_time_s_) {

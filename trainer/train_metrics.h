@@ -4,8 +4,11 @@
 //                                      env_steps, lap_time_s (goal only)
 //   per SAC update (step = update):    critic_loss, actor_loss, alpha, entropy, q_mean
 //   per stage change (step = episode): stage_change
-//   per evaluation lap (step = episodes done): eval_return, eval_progress_m, eval_lap_time_s
-//                                      (goal only), and at the first lap that reaches the goal
+//   per evaluation (step = episodes done): eval_return, eval_progress_m, eval_lap_time_s
+//                                      (goal only; these of its first lap), eval_laps_completed,
+//                                      eval_progress_mean_m, eval_lap_time_mean_s (when a lap
+//                                      completed), eval_best (1 at a new best evaluation),
+//                                      and at the first lap that reaches the goal
 //                                      first_lap_time_s, first_lap_wall_time_s, first_lap_env_steps
 #ifndef DRIFTLAB_TRAINER_TRAIN_METRICS_H_
 #define DRIFTLAB_TRAINER_TRAIN_METRICS_H_

@@ -13,14 +13,15 @@
 namespace driftlab {
 
 StatusOr<TrainingPreset> ParseTrainingPreset(const std::string& name) {
-  for (TrainingPreset p : {TrainingPreset::kMltTgrl, TrainingPreset::kMltRl,
-                           TrainingPreset::kClTgrl, TrainingPreset::kClRl, TrainingPreset::kCai2020,
-                           TrainingPreset::kMltTgrlNoEndReward, TrainingPreset::kMltTgrlNoAas}) {
+  for (TrainingPreset p :
+       {TrainingPreset::kMltTgrl, TrainingPreset::kMltRl, TrainingPreset::kClTgrl,
+        TrainingPreset::kClRl, TrainingPreset::kCai2020, TrainingPreset::kMltTgrlNoEndReward,
+        TrainingPreset::kMltTgrlNoAas, TrainingPreset::kMltTgrlTuned}) {
     if (name == TrainingPresetName(p)) return p;
   }
   return Status::InvalidArgument("unknown training preset '" + name +
                                  "' (known: mlt-tgrl, mlt-rl, cl-tgrl, cl-rl, cai2020, "
-                                 "mlt-tgrl-no-end-reward, mlt-tgrl-no-aas)");
+                                 "mlt-tgrl-no-end-reward, mlt-tgrl-no-aas, mlt-tgrl-tuned)");
 }
 
 const char* TrainingPresetName(TrainingPreset preset) {
@@ -39,18 +40,147 @@ const char* TrainingPresetName(TrainingPreset preset) {
       return "mlt-tgrl-no-end-reward";
     case TrainingPreset::kMltTgrlNoAas:
       return "mlt-tgrl-no-aas";
+    case TrainingPreset::kMltTgrlTuned:
+      return "mlt-tgrl-tuned";
   }
   return "unknown";
 }
 
 bool PresetUsesPlans(TrainingPreset p) {
   return p == TrainingPreset::kMltTgrl || p == TrainingPreset::kMltRl ||
-         p == TrainingPreset::kMltTgrlNoEndReward || p == TrainingPreset::kMltTgrlNoAas;
+         p == TrainingPreset::kMltTgrlNoEndReward || p == TrainingPreset::kMltTgrlNoAas ||
+         p == TrainingPreset::kMltTgrlTuned;
 }
 
 bool PresetUsesCurriculum(TrainingPreset p) {
   return p == TrainingPreset::kMltTgrl || p == TrainingPreset::kClTgrl ||
-         p == TrainingPreset::kMltTgrlNoEndReward || p == TrainingPreset::kMltTgrlNoAas;
+         p == TrainingPreset::kMltTgrlNoEndReward || p == TrainingPreset::kMltTgrlNoAas ||
+         p == TrainingPreset::kMltTgrlTuned;
+}
+
+namespace {
+
+// One named setting: how it is applied, and its range for errors and --help.
+struct SettingDef {
+  const char* name;
+  double lo, hi;
+  bool integer;  // Whole numbers only (0/1 for switches).
+  const char* range;
+  void (*apply)(double v, TrainerConfig* c);
+};
+
+const SettingDef kSettings[] = {
+    {"throttle_min", 0, 0.9, false, "[0, 0.9]",
+     [](double v, TrainerConfig* c) { c->env.throttle_min = v; }},
+    {"observe_vehicle_state", 0, 1, true, "0 or 1",
+     [](double v, TrainerConfig* c) { c->env.observe_vehicle_state = v != 0; }},
+    {"observe_reference_ahead", 0, 1, true, "0 or 1",
+     [](double v, TrainerConfig* c) { c->env.observe_reference_ahead = v != 0; }},
+    {"lookahead_points", 1, 100, true, "[1, 100]",
+     [](double v, TrainerConfig* c) { c->env.lookahead_points = static_cast<int>(v); }},
+    {"lookahead_spacing_m", 0.1, 100, false, "[0.1, 100] m",
+     [](double v, TrainerConfig* c) { c->env.lookahead_spacing_m = v; }},
+    {"start_in_reference_state", 0, 1, true, "0 or 1",
+     [](double v, TrainerConfig* c) { c->env.start_in_reference_state = v != 0; }},
+    {"steer_feedforward", 0, 1, true, "0 or 1",
+     [](double v, TrainerConfig* c) { c->env.steer_feedforward = v != 0; }},
+    {"steer_feedforward_s", 0, 2, false, "[0, 2] s",
+     [](double v, TrainerConfig* c) { c->env.steer_feedforward_s = v; }},
+    {"spin_heading_error_deg", 10, 360, false, "[10, 360] deg",
+     [](double v, TrainerConfig* c) { c->env.u_turn_heading_error_rad = v * M_PI / 180.0; }},
+    {"train_randomisation", 0, 0.5, false, "[0, 0.5]",
+     [](double v, TrainerConfig* c) {
+       c->env.plant.friction_randomisation = v;
+       c->env.plant.mass_randomisation = v;
+     }},
+    {"failure_penalty", 0, 1e7, false, "[0, 1e7] (k4)",
+     [](double v, TrainerConfig* c) { c->env.reward.k4 = v; }},
+    {"failure_penalty_decay_per_s", -10, 10, false, "[-10, 10] 1/s (k5)",
+     [](double v, TrainerConfig* c) { c->env.reward.k5_per_s = v; }},
+    {"initial_alpha", 1e-6, 10, false, "[1e-6, 10]",
+     [](double v, TrainerConfig* c) { c->sac.initial_alpha = v; }},
+    {"alpha_lr", 1e-7, 1, false, "[1e-7, 1]",
+     [](double v, TrainerConfig* c) { c->sac.alpha_lr = v; }},
+    {"reward_scale", 1e-9, 1e3, false, "[1e-9, 1000]",
+     [](double v, TrainerConfig* c) { c->reward_scale = v; }},
+    {"eval_laps", 1, 100, true, "[1, 100]",
+     [](double v, TrainerConfig* c) { c->eval_laps = static_cast<int>(v); }},
+    {"eval_randomisation", 0, 0.5, false, "[0, 0.5]",
+     [](double v, TrainerConfig* c) { c->eval_randomisation = v; }},
+};
+
+const SettingDef* FindSetting(const std::string& name) {
+  for (const SettingDef& d : kSettings) {
+    if (name == d.name) return &d;
+  }
+  return nullptr;
+}
+
+}  // namespace
+
+std::string TrainingSettingNames() {
+  std::string out;
+  for (const SettingDef& d : kSettings) out += std::string("  ") + d.name + " " + d.range + "\n";
+  return out;
+}
+
+StatusOr<std::vector<TrainingSetting>> ParseTrainingSettings(const std::string& text) {
+  std::vector<TrainingSetting> out;
+  std::stringstream in(text);
+  std::string item;
+  while (std::getline(in, item, ',')) {
+    if (item.empty()) continue;
+    const auto eq = item.find('=');
+    if (eq == std::string::npos || eq == 0 || eq + 1 == item.size()) {
+      return Status::InvalidArgument("setting '" + item + "' is not name=value")
+          .WithField("settings");
+    }
+    out.push_back({item.substr(0, eq), item.substr(eq + 1)});
+  }
+  TrainerConfig probe;
+  if (Status s = ApplyTrainingSettings(out, &probe); !s.ok()) return s;
+  return out;
+}
+
+std::string FormatTrainingSettings(const std::vector<TrainingSetting>& settings) {
+  std::string out;
+  for (const TrainingSetting& t : settings)
+    out += (out.empty() ? "" : ",") + t.name + "=" + t.value;
+  return out;
+}
+
+Status ApplyTrainingSettings(const std::vector<TrainingSetting>& settings, TrainerConfig* config) {
+  for (const TrainingSetting& t : settings) {
+    const SettingDef* d = FindSetting(t.name);
+    if (d == nullptr) {
+      return Status::InvalidArgument("unknown training setting '" + t.name + "'; known:\n" +
+                                     TrainingSettingNames())
+          .WithField("settings");
+    }
+    char* end = nullptr;
+    const double v = std::strtod(t.value.c_str(), &end);
+    if (t.value.empty() || *end != '\0' || !std::isfinite(v) || v < d->lo || v > d->hi ||
+        (d->integer && v != std::floor(v))) {
+      return Status::InvalidArgument("training setting " + t.name + " = '" + t.value +
+                                     "' is outside " + d->range)
+          .WithField("settings");
+    }
+    d->apply(v, config);
+  }
+  return Status::Ok();
+}
+
+std::vector<TrainingSetting> TunedSettings() {
+  return {{"throttle_min", "0"},
+          {"observe_vehicle_state", "1"},
+          {"observe_reference_ahead", "1"},
+          {"lookahead_spacing_m", "5"},
+          {"start_in_reference_state", "1"},
+          {"steer_feedforward", "1"},
+          {"spin_heading_error_deg", "90"},
+          {"train_randomisation", "0.1"},
+          {"failure_penalty", "20000"},
+          {"failure_penalty_decay_per_s", "0"}};
 }
 
 EnvConfig TrainingEnvConfig() {
@@ -75,10 +205,20 @@ TrainerConfig TrainerConfig::ForPreset(TrainingPreset preset, const TrainerConfi
   // The paper's ablations: mlt-tgrl without R_end (Eq. rend), or without AAS (Eq. action, L = 0).
   if (preset == TrainingPreset::kMltTgrlNoEndReward) c.env.reward.end_reward = false;
   if (preset == TrainingPreset::kMltTgrlNoAas) c.env.smoothing.enabled = false;
+  if (preset == TrainingPreset::kMltTgrlTuned) {
+    // The tuned settings are valid by construction (TrainerTest checks them).
+    (void)ApplyTrainingSettings(TunedSettings(), &c);
+  }
+  // The run's own settings last (IsValid reports a bad one: ApplyTrainingSettings stops there).
+  (void)ApplyTrainingSettings(c.settings, &c);
   return c;
 }
 
 Status TrainerConfig::IsValid() const {
+  {
+    TrainerConfig probe;
+    if (Status s = ApplyTrainingSettings(settings, &probe); !s.ok()) return s;
+  }
   if (Status s = sac.IsValid(); !s.ok()) return s;
   if (Status s = env.IsValid(); !s.ok()) return s;
   constexpr int kMaxEpisodes = kMaxTrainingEpisodes;
@@ -108,6 +248,12 @@ Status TrainerConfig::IsValid() const {
     return Status::InvalidArgument("TrainerConfig.reward_scale must be positive and finite");
   }
   if (eval_every < 0) return Status::InvalidArgument("TrainerConfig.eval_every must be >= 0");
+  if (eval_laps < 1 || eval_laps > 100) {
+    return OutOfRange("TrainerConfig", "eval_laps", eval_laps, "[1, 100]");
+  }
+  if (!(eval_randomisation >= 0 && eval_randomisation <= 0.5)) {
+    return OutOfRange("TrainerConfig", "eval_randomisation", eval_randomisation, "[0, 0.5]");
+  }
   if (updates_per_step < 0 || updates_per_step > 100) {
     return Status::InvalidArgument("TrainerConfig.updates_per_step must be in [0, 100]");
   }
@@ -141,6 +287,8 @@ StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const Curriculum& cur,
   t->circuit_ = std::move(circuit).value();
   EnvConfig eval_config = config.env;
   eval_config.random_start = false;
+  eval_config.plant.friction_randomisation = config.eval_randomisation;
+  eval_config.plant.mass_randomisation = config.eval_randomisation;
   StatusOr<std::unique_ptr<DriftEnv>> eval_env =
       DriftEnv::Create(cur.circuit.track, cur.circuit.reference, eval_config);
   if (!eval_env.ok()) return eval_env.status();
@@ -186,7 +334,21 @@ Status Trainer::SaveCheckpoint(const std::string& dir) const {
       << "first_lap " << first_lap_.episode << " " << first_lap_.env_steps << " "
       << first_lap_.lap_time_s << " " << first_lap_.wall_time_s << "\n"
       << "learner_rng " << learner_rng_.state() << "\n"
-      << "train_time_s " << std::setprecision(17) << train_time_s() << "\n";
+      << "train_time_s " << std::setprecision(17) << train_time_s() << "\n"
+      << "best_eval " << best_eval_.episode << " " << best_eval_.env_steps << " " << best_eval_.laps
+      << " " << best_eval_.completed << " " << best_eval_.lap_time_mean_s << " "
+      << best_eval_.lap_time_min_s << " " << best_eval_.progress_mean_m << "\n";
+  if (!out) return Status::Internal(dir + "/trainer.txt: cannot write");
+  return Status::Ok();
+}
+
+Status Trainer::SavePolicy(const std::string& dir) const {
+  if (Status s = agent_->Save(dir + "/checkpoint.pt"); !s.ok()) return s;
+  std::ofstream out(dir + "/trainer.txt");
+  out << "episodes_done " << episodes_done_ << "\nenv_steps " << env_steps_ << "\nrng "
+      << rng_.state() << "\n"
+      << ConfigKey() << "\n"
+      << "policy_only 1\n";
   if (!out) return Status::Internal(dir + "/trainer.txt: cannot write");
   return Status::Ok();
 }
@@ -210,7 +372,11 @@ Status Trainer::LoadCheckpoint(const std::string& dir) {
   std::string k4;
   EvaluationMetrics lap;
   lap.episode = -1;
-  if (in >> k4 && k4 == "first_lap") {
+  if (in >> k4 && k4 == "policy_only") {
+    return Status::InvalidArgument(dir +
+                                   ": a policy alone (a best checkpoint), not a run to resume");
+  }
+  if (k4 == "first_lap") {
     in >> lap.episode >> lap.env_steps >> lap.lap_time_s >> lap.wall_time_s;
     if (lap.episode >= 0) lap.end_reason = "goal";
   }
@@ -222,9 +388,19 @@ Status Trainer::LoadCheckpoint(const std::string& dir) {
   std::string k6;
   double train_time = 0.0;
   if (!(in >> k6 >> train_time && k6 == "train_time_s" && train_time >= 0)) train_time = 0.0;
+  // Checkpoints from before the best checkpoint have no best evaluation: none yet.
+  EvaluationMetrics best = NoLap();
+  std::string k7;
+  if (in >> k7 && k7 == "best_eval") {
+    in >> best.episode >> best.env_steps >> best.laps >> best.completed >> best.lap_time_mean_s >>
+        best.lap_time_min_s >> best.progress_mean_m;
+    if (!in) best = NoLap();
+  }
+
   if (Status s = agent_->Load(dir + "/checkpoint.pt"); !s.ok()) return s;
   if (Status s = buffer_->Load(dir + "/replay.bin"); !s.ok()) return s;
   first_lap_ = lap;
+  best_eval_ = best;
   if (has_learner_rng) learner_rng_ = Rng(learner_state);
   earlier_train_time_s_ = train_time;
   episodes_done_ = episodes;
@@ -245,6 +421,8 @@ std::string Trainer::ConfigKey() const {
   // Tarmac runs keep the key they had before surfaces existed, so that they still resume.
   const std::string& surface = config_.env.plant.vehicle.surface.name;
   if (surface != "tarmac") os << " surface=" << surface;
+  // Runs with settings name them (no spaces: LocatePolicy reads the token back).
+  if (!config_.settings.empty()) os << " settings=" << FormatTrainingSettings(config_.settings);
   return os.str();
 }
 
@@ -271,26 +449,58 @@ DriftEnv& Trainer::EnvFor(int episode) {
   }
 }
 
+bool Trainer::BetterEvaluation(const EvaluationMetrics& m, const EvaluationMetrics& best) {
+  if (best.episode < 0) return true;
+  if (m.completed != best.completed) return m.completed > best.completed;
+  if (m.completed > 0) return m.lap_time_mean_s < best.lap_time_mean_s;
+  return m.progress_mean_m > best.progress_mean_m;
+}
+
 void Trainer::Evaluate(double wall_time_s) {
-  std::vector<double> obs;
-  eval_env_->Reset(config_.seed * 1000003ULL + 999999937ULL, &obs);
   EvaluationMetrics m;
   m.episode = episodes_done_;
-  StepResult r;
-  while (!eval_env_->episode_done()) {
-    double action[2];
-    agent_->Act(obs, /*deterministic=*/true, action);
-    if (!eval_env_->Step(action, 2, &r).ok()) break;  // Actions are inside the spec.
-    obs = r.observation;
-    m.episode_return += r.reward;
-    ++m.length;
+  m.laps = config_.eval_laps;
+  double lap_sum = 0.0, progress_sum = 0.0;
+  std::vector<double> obs;
+  for (int k = 0; k < config_.eval_laps; ++k) {
+    eval_env_->Reset(config_.seed * 1000003ULL + 999999937ULL + static_cast<uint64_t>(k), &obs);
+    StepResult r;
+    double lap_return = 0.0;
+    int length = 0;
+    while (!eval_env_->episode_done()) {
+      double action[2];
+      agent_->Act(obs, /*deterministic=*/true, action);
+      if (!eval_env_->Step(action, 2, &r).ok()) break;  // Actions are inside the spec.
+      obs = r.observation;
+      lap_return += r.reward;
+      ++length;
+    }
+    const bool goal = r.end_reason == EndReason::kGoal;
+    if (k == 0) {
+      m.end_reason = EndReasonName(r.end_reason);
+      m.lap_time_s = goal ? r.info.lap_time_s : 0.0;
+      m.progress_m = r.info.progress_m;
+      m.length = length;
+      m.episode_return = lap_return;
+    }
+    progress_sum += r.info.progress_m;
+    if (goal) {
+      ++m.completed;
+      lap_sum += r.info.lap_time_s;
+      if (m.lap_time_min_s == 0.0 || r.info.lap_time_s < m.lap_time_min_s) {
+        m.lap_time_min_s = r.info.lap_time_s;
+      }
+    }
   }
-  m.end_reason = EndReasonName(r.end_reason);
-  m.lap_time_s = r.end_reason == EndReason::kGoal ? r.info.lap_time_s : 0.0;
-  m.progress_m = r.info.progress_m;
+  m.lap_time_mean_s = m.completed > 0 ? lap_sum / m.completed : 0.0;
+  m.progress_mean_m = progress_sum / config_.eval_laps;
   m.env_steps = env_steps_;
   m.wall_time_s = wall_time_s;
-  if (r.end_reason == EndReason::kGoal && first_lap_.episode < 0) first_lap_ = m;
+  if (m.end_reason == "goal" && first_lap_.episode < 0) first_lap_ = m;
+  if (BetterEvaluation(m, best_eval_)) {
+    m.best = true;
+    best_eval_ = m;
+  }
   if (sink_) sink_->OnEvaluation(m);
 }
 

@@ -29,9 +29,13 @@ enum class TrainingPreset {
   // The paper's two ablations of its method (its ablation table): mlt-tgrl with one part off.
   kMltTgrlNoEndReward,  // No end reward (RewardConfig.end_reward = false, R_end = 0).
   kMltTgrlNoAas,        // No Adaptive Action Smoothing (L = 0: the net's action is applied).
+  // Tuned beside the paper (docs/trainer.md, "Tuned presets"): mlt-tgrl with the settings of
+  // TunedSettings() (the action space reaches the plan, a Markov observation, plan-state starts,
+  // spins end, a constant failure penalty, a randomised plant).
+  kMltTgrlTuned,  // "mlt-tgrl-tuned".
 };
 // "mlt-tgrl", "mlt-rl", "cl-tgrl", "cl-rl", "cai2020", "mlt-tgrl-no-end-reward",
-// "mlt-tgrl-no-aas"; INVALID_ARGUMENT listing them for another name.
+// "mlt-tgrl-no-aas", "mlt-tgrl-tuned"; INVALID_ARGUMENT listing them for another name.
 StatusOr<TrainingPreset> ParseTrainingPreset(const std::string& name);
 const char* TrainingPresetName(TrainingPreset preset);
 bool PresetUsesPlans(TrainingPreset preset);
@@ -63,6 +67,27 @@ EnvConfig TrainingEnvConfig();
 // The largest TrainerConfig.episodes, and the default episodes under a budget (no limit).
 constexpr int kMaxTrainingEpisodes = 10000000;
 
+struct TrainerConfig;
+
+// A named setting of a training run, applied on top of its preset ("name=value"; the names and
+// ranges of TrainingSettingNames()): the knobs of the convergence study (docs/trainer.md), each
+// one thing, so that an ablation turns exactly one off. A run's settings travel in its checkpoint
+// (Trainer's key) and the evaluation env repeats the env's.
+struct TrainingSetting {
+  std::string name, value;
+};
+// Parses "name=value[,name=value...]"; INVALID_ARGUMENT naming the setting for an unknown name,
+// a malformed pair or a value out of its range (checked by ApplyTrainingSettings).
+StatusOr<std::vector<TrainingSetting>> ParseTrainingSettings(const std::string& text);
+// "name=value,..." in the order given (empty for none).
+std::string FormatTrainingSettings(const std::vector<TrainingSetting>& settings);
+// Applies the settings to `config` in order; INVALID_ARGUMENT naming the setting and its range.
+Status ApplyTrainingSettings(const std::vector<TrainingSetting>& settings, TrainerConfig* config);
+// The known names with their ranges, one per line (for --help and errors).
+std::string TrainingSettingNames();
+// The settings mlt-tgrl-tuned adds to mlt-tgrl (docs/trainer.md, "Tuned presets").
+std::vector<TrainingSetting> TunedSettings();
+
 struct TrainerConfig {
   TrainingPreset preset = TrainingPreset::kMltTgrl;
   SacConfig sac;
@@ -83,7 +108,17 @@ struct TrainerConfig {
   // Every this many circuit episodes (stage 3), one deterministic evaluation lap on the circuit
   // from its start (s = 0, no random start), not stored in the buffer; 0 = never.
   int eval_every = 10;
-  bool stop_at_first_lap = false;  // End Run after the first evaluation lap without collision.
+  // Each evaluation drives eval_laps laps (seeds fixed for the run) on a plant whose friction and
+  // mass are drawn per lap from U[1 - f, 1 + f] x nominal, f = eval_randomisation (as the evaluate
+  // job's randomisation); the best evaluation so far (most laps completed, then the fastest mean
+  // lap, then the longest mean progress) is reported with EvaluationMetrics::best, and its
+  // policy is what evaluations use by default (docs/trainer.md, "The best checkpoint").
+  int eval_laps = 5;                // [1, 100].
+  double eval_randomisation = 0.1;  // [0, 0.5].
+  bool stop_at_first_lap = false;   // End Run after the first evaluation lap without collision.
+  // Named settings applied on top of the preset (ApplyTrainingSettings has applied them to this
+  // config already; kept to name the run in its checkpoint and to rebuild its evaluation env).
+  std::vector<TrainingSetting> settings;
   // Collection and updates on two threads (docs/trainer.md, "Overlapped training"): an actor
   // thread steps the env with the latest published weights while a learner thread updates,
   // held to updates_per_step by a RateLimiter that lets the learner trail by at most
@@ -123,7 +158,8 @@ struct EpisodeMetrics {
   double wall_time_s = 0.0;  // Since Run started.
 };
 
-// One deterministic evaluation lap (TrainerConfig.eval_every).
+// One evaluation (TrainerConfig.eval_every): eval_laps deterministic laps. end_reason,
+// lap_time_s, progress_m, length and episode_return are of its first lap.
 struct EvaluationMetrics {
   int episode = 0;  // Training episodes done before it.
   std::string end_reason;
@@ -131,8 +167,13 @@ struct EvaluationMetrics {
   double progress_m = 0.0;
   int length = 0;
   double episode_return = 0.0;
-  int64_t env_steps = 0;     // Training env steps so far.
-  double wall_time_s = 0.0;  // Since Run started (including evaluations).
+  int laps = 0, completed = 0;   // Over all its laps.
+  double lap_time_mean_s = 0.0;  // Mean over the completed laps; 0 when none.
+  double lap_time_min_s = 0.0;   // Fastest completed lap; 0 when none.
+  double progress_mean_m = 0.0;  // Mean distance driven per lap.
+  bool best = false;             // The best evaluation of the run so far.
+  int64_t env_steps = 0;         // Training env steps so far.
+  double wall_time_s = 0.0;      // Since Run started (including evaluations).
 };
 
 struct UpdateMetrics {
@@ -179,6 +220,12 @@ class Trainer {
   int episodes_done() const { return episodes_done_; }
   // The first evaluation lap that reached the goal (episode < 0: none yet).
   const EvaluationMetrics& first_lap() const { return first_lap_; }
+  // The best evaluation so far (episode < 0: none yet).
+  const EvaluationMetrics& best_evaluation() const { return best_eval_; }
+  // Writes the agent alone (checkpoint.pt, no replay buffer) and the run's counters and key
+  // (trainer.txt) into `dir`, which must exist: a policy that evaluations can load. The trainer's
+  // callers write it on each best evaluation (SaveBestPolicyAtomically, trainer/checkpoint.h).
+  Status SavePolicy(const std::string& dir) const;
   int64_t env_steps() const { return env_steps_; }
   // Training wall time of the run, s: the time spent in Run (this call, while it runs, and the
   // earlier ones) plus what a loaded checkpoint held (0 for a checkpoint written before the
@@ -200,6 +247,9 @@ class Trainer {
   std::vector<std::unique_ptr<DriftEnv>> straight_, hairpins_;
   std::unique_ptr<DriftEnv> circuit_, eval_env_;
   EvaluationMetrics first_lap_ = NoLap();
+  EvaluationMetrics best_eval_ = NoLap();
+  // Whether `m` beats `best` (most completed, then fastest mean lap, then longest progress).
+  static bool BetterEvaluation(const EvaluationMetrics& m, const EvaluationMetrics& best);
   static EvaluationMetrics NoLap() {
     EvaluationMetrics m;
     m.episode = -1;

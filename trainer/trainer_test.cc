@@ -11,6 +11,8 @@
 #include <sstream>
 
 #include "sim/builtin_tracks.h"
+#include "trainer/checkpoint.h"
+#include "trainer/evaluation.h"
 
 namespace driftlab {
 namespace {
@@ -479,6 +481,168 @@ TEST(TrainerTest, TimeBudgetCountsTheCheckpointsTrainingTime) {
   ASSERT_TRUE(old->LoadCheckpoint(dir).ok());
   EXPECT_EQ(old->train_time_s(), 0.0);
   EXPECT_EQ(old->env_steps(), a->env_steps());
+}
+
+// Each evaluation drives eval_laps laps on a plant randomised per lap; the best one so far is
+// flagged by the rule (most laps, then the fastest mean lap, then the longest mean progress), and
+// its policy is what a run directory names.
+TEST(TrainerTest, TheBestEvaluationIsKeptAndARunDirectoryNamesItsPolicy) {
+  TrainerConfig c = Tiny(TrainingPreset::kMltTgrl);
+  c.episodes = 10;
+  c.eval_every = 1;
+  c.eval_laps = 3;
+  c.eval_randomisation = 0.3;
+  RecordingSink sink;
+  auto trainer = Trainer::Create(SmallCurriculum(), c, &sink).value();
+  ASSERT_TRUE(trainer->Run().ok());
+  ASSERT_EQ(sink.evaluations.size(), 6u);
+  EvaluationMetrics best;
+  best.episode = -1;
+  int flagged = 0;
+  bool laps_differ = false;
+  for (const EvaluationMetrics& m : sink.evaluations) {
+    EXPECT_EQ(m.laps, 3);
+    EXPECT_GE(m.completed, 0);
+    EXPECT_LE(m.completed, 3);
+    laps_differ = laps_differ || std::abs(m.progress_mean_m - m.progress_m) > 1e-9;
+    const bool better = best.episode < 0 || m.completed > best.completed ||
+                        (m.completed == best.completed &&
+                         (m.completed > 0 ? m.lap_time_mean_s < best.lap_time_mean_s
+                                          : m.progress_mean_m > best.progress_mean_m));
+    EXPECT_EQ(m.best, better) << m.episode;
+    if (better) {
+      best = m;
+      ++flagged;
+    }
+  }
+  EXPECT_GE(flagged, 1);
+  // The randomised plant makes a deterministic policy's laps differ (on the nominal one they
+  // are one lap three times: below).
+  EXPECT_TRUE(laps_differ);
+  EXPECT_EQ(trainer->best_evaluation().episode, best.episode);
+  EXPECT_EQ(trainer->best_evaluation().progress_mean_m, best.progress_mean_m);
+
+  // The best policy beside the checkpoint: a run directory names it, kFinal the latest.
+  namespace fs = std::filesystem;
+  const fs::path dir = fs::temp_directory_path() / "driftlab_best_policy_test";
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  ASSERT_TRUE(SaveCheckpointAtomically(*trainer, dir.string()).ok());
+  EXPECT_EQ(LocatePolicy(dir.string()).checkpoint, "final");  // No best yet.
+  ASSERT_TRUE(SaveBestPolicyAtomically(*trainer, dir.string()).ok());
+  const PolicyLocation loc = LocatePolicy(dir.string());
+  EXPECT_EQ(loc.checkpoint, "best");
+  EXPECT_EQ(loc.checkpoint_pt, (dir / "best" / "checkpoint.pt").string());
+  EXPECT_EQ(loc.preset, "mlt-tgrl");
+  EXPECT_FALSE(fs::exists(dir / "best" / "replay.bin"));  // The policy alone.
+  EXPECT_EQ(LocatePolicy(dir.string(), PolicyChoice::kFinal).checkpoint_pt,
+            (dir / "checkpoint" / "checkpoint.pt").string());
+  // A resumed run keeps its best evaluation; the policy alone is not a run to resume.
+  auto resumed = Trainer::Create(SmallCurriculum(), c, nullptr).value();
+  ASSERT_TRUE(resumed->LoadCheckpoint((dir / "checkpoint").string()).ok());
+  EXPECT_EQ(resumed->best_evaluation().episode, best.episode);
+  EXPECT_EQ(resumed->best_evaluation().completed, best.completed);
+  EXPECT_NEAR(resumed->best_evaluation().progress_mean_m, best.progress_mean_m, 1e-6);
+  auto other = Trainer::Create(SmallCurriculum(), c, nullptr).value();
+  const Status s = other->LoadCheckpoint((dir / "best").string());
+  EXPECT_EQ(s.code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(s.message().find("a policy alone"), std::string::npos) << s.message();
+  fs::remove_all(dir);
+
+  // On the nominal plant the three laps are one.
+  c.eval_randomisation = 0.0;
+  RecordingSink nominal;
+  auto n = Trainer::Create(SmallCurriculum(), c, &nominal).value();
+  ASSERT_TRUE(n->Run().ok());
+  for (const EvaluationMetrics& m : nominal.evaluations) {
+    EXPECT_NEAR(m.progress_mean_m, m.progress_m, 1e-9);
+  }
+  c.eval_laps = 0;
+  EXPECT_NE(c.IsValid().message().find("eval_laps"), std::string::npos);
+  c.eval_laps = 1;
+  c.eval_randomisation = 0.6;
+  EXPECT_NE(c.IsValid().message().find("eval_randomisation"), std::string::npos);
+}
+
+TEST(TrainingSettingsTest, SettingsParseApplyAndRefuseByName) {
+  StatusOr<std::vector<TrainingSetting>> ok =
+      ParseTrainingSettings("throttle_min=0.1,observe_vehicle_state=1,spin_heading_error_deg=90");
+  ASSERT_TRUE(ok.ok()) << ok.status().ToString();
+  ASSERT_EQ(ok->size(), 3u);
+  EXPECT_EQ(FormatTrainingSettings(*ok),
+            "throttle_min=0.1,observe_vehicle_state=1,spin_heading_error_deg=90");
+  TrainerConfig c;
+  ASSERT_TRUE(ApplyTrainingSettings(*ok, &c).ok());
+  EXPECT_EQ(c.env.throttle_min, 0.1);
+  EXPECT_TRUE(c.env.observe_vehicle_state);
+  EXPECT_NEAR(c.env.u_turn_heading_error_rad, M_PI / 2, 1e-12);
+  auto refused = [](const std::string& text) {
+    StatusOr<std::vector<TrainingSetting>> r = ParseTrainingSettings(text);
+    EXPECT_FALSE(r.ok()) << text;
+    return r.ok() ? std::string() : r.status().message();
+  };
+  EXPECT_NE(refused("nonsense=1").find("unknown training setting 'nonsense'"), std::string::npos);
+  EXPECT_NE(refused("throttle_min").find("'throttle_min' is not name=value"), std::string::npos);
+  EXPECT_NE(refused("throttle_min=2").find("throttle_min = '2' is outside [0, 0.9]"),
+            std::string::npos);
+  EXPECT_NE(refused("steer_feedforward=0.5").find("0 or 1"), std::string::npos);
+  EXPECT_NE(refused("eval_laps=nan").find("eval_laps = 'nan'"), std::string::npos);
+  TrainerConfig bad;
+  bad.settings = {{"lookahead_points", "0"}};
+  EXPECT_NE(bad.IsValid().message().find("lookahead_points"), std::string::npos);
+}
+
+// The tuned preset is mlt-tgrl with TunedSettings on top; a run's own settings come last and
+// travel in its checkpoint, so that its evaluation env gives the observation it trained on.
+TEST(TrainingSettingsTest, TheTunedPresetAndARunsSettingsReachTheEvaluationEnv) {
+  const TrainerConfig tuned = TrainerConfig::ForPreset(TrainingPreset::kMltTgrlTuned);
+  EXPECT_TRUE(tuned.IsValid().ok());
+  EXPECT_EQ(tuned.env.throttle_min, 0.0);
+  EXPECT_TRUE(tuned.env.observe_vehicle_state);
+  EXPECT_TRUE(tuned.env.observe_reference_ahead);
+  EXPECT_TRUE(tuned.env.start_in_reference_state);
+  EXPECT_TRUE(tuned.env.steer_feedforward);
+  EXPECT_EQ(tuned.env.lookahead_spacing_m, 5.0);
+  EXPECT_EQ(tuned.env.plant.friction_randomisation, 0.1);
+  EXPECT_EQ(tuned.env.reward.k5_per_s, 0.0);
+  EXPECT_TRUE(PresetUsesPlans(TrainingPreset::kMltTgrlTuned));
+  EXPECT_TRUE(PresetUsesCurriculum(TrainingPreset::kMltTgrlTuned));
+  EXPECT_EQ(ParseTrainingPreset("mlt-tgrl-tuned").value(), TrainingPreset::kMltTgrlTuned);
+  // The paper's preset is untouched by it.
+  const TrainerConfig paper = TrainerConfig::ForPreset(TrainingPreset::kMltTgrl);
+  EXPECT_EQ(paper.env.throttle_min, 0.3);
+  EXPECT_FALSE(paper.env.observe_vehicle_state || paper.env.steer_feedforward);
+
+  TrainerConfig base = Tiny(TrainingPreset::kMltTgrlTuned);
+  base.settings = {{"observe_reference_ahead", "0"}};
+  const TrainerConfig c = TrainerConfig::ForPreset(TrainingPreset::kMltTgrlTuned, base);
+  EXPECT_FALSE(c.env.observe_reference_ahead);
+  EXPECT_TRUE(c.env.observe_vehicle_state);
+  auto trainer = Trainer::Create(SmallCurriculum(), c, nullptr).value();
+  const int trained_obs = trainer->agent().obs_dim();
+  EXPECT_EQ(trained_obs, 8 + 30 + 6);
+  namespace fs = std::filesystem;
+  const fs::path dir = fs::temp_directory_path() / "driftlab_settings_test";
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  ASSERT_TRUE(SaveCheckpointAtomically(*trainer, dir.string()).ok());
+  const PolicyLocation loc = LocatePolicy(dir.string());
+  EXPECT_EQ(loc.preset, "mlt-tgrl-tuned");
+  EXPECT_EQ(loc.settings, "observe_reference_ahead=0");
+  StatusOr<EnvConfig> eval = EvaluationEnvConfig(loc.preset, false, loc.settings);
+  ASSERT_TRUE(eval.ok());
+  EXPECT_FALSE(eval->observe_reference_ahead);
+  EXPECT_EQ(eval->plant.friction_randomisation, 0.0);  // The caller randomises.
+  EXPECT_FALSE(eval->random_start);
+  // The preset's own env has the other observation size: without the settings it would not fit.
+  StatusOr<EnvConfig> plain = EvaluationEnvConfig(loc.preset, false);
+  EXPECT_TRUE(plain->observe_reference_ahead);
+  // A run of other settings does not resume this checkpoint.
+  auto other =
+      Trainer::Create(SmallCurriculum(), Tiny(TrainingPreset::kMltTgrlTuned), nullptr).value();
+  const Status s = other->LoadCheckpoint((dir / "checkpoint").string());
+  EXPECT_EQ(s.code(), StatusCode::kFailedPrecondition) << s.ToString();
+  fs::remove_all(dir);
 }
 
 }  // namespace
