@@ -344,14 +344,16 @@ StatusOr<std::shared_ptr<const Reference>> ReferenceFromStoredPlan(Store& store,
   const TraceTable& n = plan->nodes;
   const std::vector<double> x = n.Column("x_m"), y = n.Column("y_m"), yaw = n.Column("yaw_rad"),
                             v = n.Column("speed_mps"), beta = n.Column("sideslip_rad"),
-                            r = n.Column("yaw_rate_radps"), t = n.Column("time_s");
+                            r = n.Column("yaw_rate_radps"), t = n.Column("time_s"),
+                            steer = n.Column("steer_rad"), slip = n.Column("slip_ratio");
   if (x.empty() || t.empty()) {
     return Status::Internal("plans/" + std::to_string(plan_id) + " has no nodes");
   }
   std::vector<ReferencePoint> pts;
   pts.reserve(x.size());
   for (size_t i = 0; i < x.size(); ++i)
-    pts.push_back({x[i], y[i], yaw[i], v[i], beta[i], r[i], t[i]});
+    pts.push_back({x[i], y[i], yaw[i], v[i], beta[i], r[i], t[i], i < steer.size() ? steer[i] : 0.0,
+                   i < slip.size() ? slip[i] : 0.0});
   return ReferenceFromNodes(pts, plan->closed, plan->lap_time_s,
                             "plans/" + std::to_string(plan_id) + " (" + plan->track + ")",
                             plan->surface, PlanSurfaceFromSummary(plan->summary_json).mu);
@@ -515,6 +517,7 @@ std::map<std::string, std::string> TrainJobOptions::Params() const {
   if (config.overlap) p["overlap"] = "true";
   if (config.max_env_steps) p["max_env_steps"] = FormatNumber(*config.max_env_steps);
   if (config.max_train_time_s) p["max_train_time_s"] = FormatNumber(*config.max_train_time_s);
+  if (!config.settings.empty()) p["settings"] = FormatTrainingSettings(config.settings);
   return p;
 }
 
@@ -651,7 +654,11 @@ Status RunTrainJob(const TrainJobOptions& o, JobContext& ctx) {
     });
     if ((m.episode + 1) % o.checkpoint_every == 0) checkpoint(m.episode + 1);
   };
-  metrics.after_evaluation = [&](const EvaluationMetrics&) {
+  metrics.after_evaluation = [&](const EvaluationMetrics& m) {
+    // The best evaluation's policy, which evaluate jobs use by default (RUN_DIR/best).
+    if (m.best && checkpoint_status.ok()) {
+      checkpoint_status = SaveBestPolicyAtomically(**trainer, dir);
+    }
     if (!metrics.has_first_lap()) return;
     ctx.SetResult([&](JobRecord& j) {
       j.first_lap_time_s = metrics.first_lap().lap_time_s;
@@ -743,6 +750,7 @@ std::map<std::string, std::string> EvaluateJobOptions::Params() const {
                                               : "plan"}};
   if (env.allow_surface_mismatch) p["allow_surface_mismatch"] = "true";
   if (randomisation > 0.0) p["randomisation"] = FormatNumber(randomisation);
+  if (!policy_checkpoint.empty()) p["policy_checkpoint"] = policy_checkpoint;
   return p;
 }
 

@@ -59,8 +59,9 @@ struct EvaluateJobOptions {
   bool nmpc = false;
   std::shared_ptr<const Plan> nmpc_plan;
   int64_t policy_run_id = 0;
-  std::string policy_pt;  // The policy's checkpoint file.
-  std::string method;     // Stored with each lap: "classical" or the policy's preset.
+  std::string policy_pt;          // The policy's checkpoint file.
+  std::string policy_checkpoint;  // "best" or "final": which of the run's policies it is.
+  std::string method;             // Stored with each lap: "classical" or the policy's preset.
   EnvConfig env;
   int laps = 10;      // [1, 1000].
   uint64_t seed = 1;  // Lap k uses seed + k.

@@ -69,10 +69,13 @@ StatusOr<TrainingPreset> PresetFrom(pb::Preset p, const std::string& field) {
       return TrainingPreset::kMltTgrlNoEndReward;
     case pb::PRESET_MLT_TGRL_NO_AAS:
       return TrainingPreset::kMltTgrlNoAas;
+    case pb::PRESET_MLT_TGRL_TUNED:
+      return TrainingPreset::kMltTgrlTuned;
     default:
       return Status::InvalidArgument(
                  "give a preset (PRESET_MLT_TGRL, PRESET_MLT_RL, PRESET_CL_TGRL, PRESET_CL_RL, "
-                 "PRESET_CAI2020, PRESET_MLT_TGRL_NO_END_REWARD or PRESET_MLT_TGRL_NO_AAS)")
+                 "PRESET_CAI2020, PRESET_MLT_TGRL_NO_END_REWARD, PRESET_MLT_TGRL_NO_AAS or "
+                 "PRESET_MLT_TGRL_TUNED)")
           .WithField(field);
   }
 }
@@ -175,6 +178,7 @@ StatusOr<PreparedJob> PrepareEvaluate(const pb::EvaluateJobSpec& spec, const Job
   o.track_label = track->label;
   std::string preset;
   std::string policy_surface = "tarmac";  // Runs stored before surfaces trained on tarmac.
+  std::string policy_settings;            // The policy run's training settings.
   if (spec.controller_case() == pb::EvaluateJobSpec::kClassical) {
     if (!spec.classical()) {
       return Status::InvalidArgument("classical must be true when given")
@@ -205,7 +209,16 @@ StatusOr<PreparedJob> PrepareEvaluate(const pb::EvaluateJobSpec& spec, const Job
       return Status::FailedPrecondition(spec.policy_run() + " has no checkpoint yet")
           .WithField(field);
     }
-    const PolicyLocation loc = LocatePolicy(ckpt->path);
+    // The best evaluation's policy lives beside the run's checkpoints (RUN_DIR/best).
+    const std::string run_dir = std::filesystem::path(ckpt->path).parent_path().string();
+    const PolicyLocation loc = spec.policy_checkpoint() == pb::POLICY_CHECKPOINT_LATEST
+                                   ? LocatePolicy(ckpt->path, PolicyChoice::kFinal)
+                                   : (std::filesystem::is_regular_file(
+                                          std::filesystem::path(run_dir) / "best" / "checkpoint.pt")
+                                          ? LocatePolicy(run_dir, PolicyChoice::kBest)
+                                          : LocatePolicy(ckpt->path, PolicyChoice::kFinal));
+    o.policy_checkpoint = loc.checkpoint;
+    policy_settings = loc.settings;
     const auto trained_on = run->params.find("surface");
     policy_surface = trained_on == run->params.end() ? "tarmac" : trained_on->second;
     o.policy_run_id = *run_id;
@@ -235,7 +248,8 @@ StatusOr<PreparedJob> PrepareEvaluate(const pb::EvaluateJobSpec& spec, const Job
   o.seed = spec.has_seed() ? spec.seed() : 1;
   o.randomisation = spec.randomisation();
   // The NMPC drives in the classical controller's env (full throttle range, no smoothing).
-  StatusOr<EnvConfig> env_config = EvaluationEnvConfig(preset, o.classical || o.nmpc);
+  StatusOr<EnvConfig> env_config =
+      EvaluationEnvConfig(preset, o.classical || o.nmpc, policy_settings);
   if (!env_config.ok()) return env_config.status();
   o.env = *env_config;
   // By default a policy drives on the surface it was trained on.

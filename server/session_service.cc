@@ -318,6 +318,9 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
       case pb::PRESET_MLT_TGRL_NO_AAS:
         preset = TrainingPreset::kMltTgrlNoAas;
         break;
+      case pb::PRESET_MLT_TGRL_TUNED:
+        preset = TrainingPreset::kMltTgrlTuned;
+        break;
       default:
         return Status::InvalidArgument("is not a Preset").WithField("session.config.preset");
     }

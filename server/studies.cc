@@ -11,16 +11,10 @@
 
 namespace driftlab {
 
-const char* const kStudyMethods[10] = {"plan",
-                                       "mlt-tgrl",
-                                       "mlt-rl",
-                                       "cl-tgrl",
-                                       "cl-rl",
-                                       "cai2020",
-                                       "mlt-tgrl-no-end-reward",
-                                       "mlt-tgrl-no-aas",
-                                       "nmpc",
-                                       "classical"};
+const char* const kStudyMethods[11] = {
+    "plan",     "mlt-tgrl", "mlt-tgrl-tuned",         "mlt-rl",          "cl-tgrl",
+    "cl-rl",    "cai2020",  "mlt-tgrl-no-end-reward", "mlt-tgrl-no-aas", "nmpc",
+    "classical"};
 
 namespace {
 
@@ -46,6 +40,7 @@ std::optional<MethodInfo> Method(const std::string& name) {
   static const std::map<std::string, MethodInfo>* m = new std::map<std::string, MethodInfo>{
       {"plan", {pb::PRESET_UNSPECIFIED, true}},
       {"mlt-tgrl", {pb::PRESET_MLT_TGRL, true}},
+      {"mlt-tgrl-tuned", {pb::PRESET_MLT_TGRL_TUNED, true}},
       {"mlt-rl", {pb::PRESET_MLT_RL, true}},
       {"cl-tgrl", {pb::PRESET_CL_TGRL, false}},
       {"cl-rl", {pb::PRESET_CL_RL, false}},
@@ -134,10 +129,12 @@ grpc::Status ValidateStudySpec(const pb::StudySpec& spec, std::vector<pb::StudyC
                                std::vector<pb::StudyReference>* references) {
   const std::string f = "study.spec.";
   if (spec.methods().empty() || spec.methods_size() > 16) {
-    return Invalid(f + "methods", "give 1 to 16 methods (" + std::to_string(spec.methods_size()) +
-                                      " given) among plan, mlt-tgrl, mlt-rl, cl-tgrl, cl-rl, "
-                                      "cai2020, mlt-tgrl-no-end-reward, mlt-tgrl-no-aas, nmpc, "
-                                      "classical");
+    return Invalid(f + "methods",
+                   "give 1 to 16 methods (" + std::to_string(spec.methods_size()) +
+                       " given) among plan, mlt-tgrl, mlt-tgrl-tuned, mlt-rl, cl-tgrl, "
+                       "cl-rl, "
+                       "cai2020, mlt-tgrl-no-end-reward, mlt-tgrl-no-aas, nmpc, "
+                       "classical");
   }
   std::set<std::string> seen;
   bool any_training = false;
@@ -145,10 +142,12 @@ grpc::Status ValidateStudySpec(const pb::StudySpec& spec, std::vector<pb::StudyC
     const std::string field = f + "methods[" + std::to_string(i) + "]";
     const std::string& m = spec.methods(i);
     if (!Method(m)) {
-      return Invalid(field, QuoteInput(m, 64) +
-                                " is not a method; give plan, mlt-tgrl, mlt-rl, cl-tgrl, cl-rl, "
-                                "cai2020, mlt-tgrl-no-end-reward, mlt-tgrl-no-aas, nmpc or "
-                                "classical");
+      return Invalid(field,
+                     QuoteInput(m, 64) +
+                         " is not a method; give plan, mlt-tgrl, mlt-tgrl-tuned, mlt-rl, cl-tgrl, "
+                         "cl-rl, "
+                         "cai2020, mlt-tgrl-no-end-reward, mlt-tgrl-no-aas, nmpc or "
+                         "classical");
     }
     if (!seen.insert(m).second) return Invalid(field, QuoteInput(m) + " is given twice");
     any_training = any_training || Trains(m);

@@ -28,7 +28,7 @@ namespace pb = ::driftlab::v1;
 struct ServiceEnv;
 
 // The study methods in the order a report lists them (StudySpec.methods).
-extern const char* const kStudyMethods[10];
+extern const char* const kStudyMethods[11];
 
 // INVALID_ARGUMENT naming the field path ("study.spec.methods[2]: ...") for a spec CreateStudy
 // refuses; `cells` (when not null) gets the cells it expands to, in run order.

@@ -38,8 +38,16 @@ constexpr const char* kTrainUsage =
     "       [--plan plan.csv] [--episodes N] [--stages M,P] [--seed S] [--out DIR] [--resume]\n"
     "       [--quiet] [--until-lap] [--surface tarmac|gravel|snow] [--allow-surface-mismatch]\n"
     "       [--checkpoint-every N] [--overlap] [--update-threads 1|2]\n"
-    "       [--max-env-steps N] [--max-train-time S]\n"
-    "presets: mlt-tgrl, mlt-rl, cl-tgrl, cl-rl, cai2020, mlt-tgrl-no-end-reward, mlt-tgrl-no-aas\n"
+    "       [--max-env-steps N] [--max-train-time S] [--settings name=value,...]\n"
+    "presets: mlt-tgrl, mlt-rl, cl-tgrl, cl-rl, cai2020, mlt-tgrl-no-end-reward, mlt-tgrl-no-aas,\n"
+    "         mlt-tgrl-tuned (tuned beside the paper: docs/trainer.md)\n"
+    "--settings: named settings on top of the preset, applied in order (docs/trainer.md); known:\n"
+    "  throttle_min, observe_vehicle_state, observe_reference_ahead, lookahead_points,\n"
+    "  lookahead_spacing_m, start_in_reference_state, steer_feedforward, steer_feedforward_s,\n"
+    "  spin_heading_error_deg, train_randomisation, failure_penalty, failure_penalty_decay_per_s,\n"
+    "  initial_alpha, alpha_lr, reward_scale, eval_laps, eval_randomisation\n"
+    "every 10 circuit episodes 5 deterministic laps on a plant randomised by +-10 % are driven;\n"
+    "the best of them so far is kept as DIR/best (what evaluate uses by default)\n"
     "writes DIR/metrics.jsonl (episode, update, stage and evaluation records), DIR/checkpoint/ "
     "(agent,\n"
     "replay buffer, counters: everything --resume needs to continue the same run; replaced\n"
@@ -58,9 +66,15 @@ constexpr const char* kEvaluateUsage =
     "usage: driftlabd evaluate (--policy RUN_DIR|CKPT | --classical | --nmpc) --track <file|name>\n"
     "       [--plan plan.csv | --centreline] [--preset P] [--laps K] [--seed S] [--json]\n"
     "       [--surface tarmac|gravel|snow] [--allow-surface-mismatch]\n"
+    "       [--randomisation F] [--checkpoint best|final]\n"
+    "--randomisation: each lap's friction and mass ~ U[1 - F, 1 + F] x nominal, F in [0, 0.5]\n"
+    "(default 0: the nominal plant; studies evaluate at 0.1)\n"
+    "--checkpoint: a run directory's best evaluated policy (default, when it has one) or its\n"
+    "final one\n"
     "the env is configured for the run's preset and surface (from its checkpoint, or --preset\n"
     "and --surface); a plan or policy from another surface is refused unless allowed; --nmpc\n"
-    "plans the track and tracks that plan (docs/nmpc.md)\n"
+    "plans the track and tracks that plan (docs/nmpc.md); --nmpc --preset P drives it in P's\n"
+    "action space and action smoothing (is P's reference drivable there?)\n"
     "exit codes: 0 done, 1 bad input, 2 usage\n";
 
 bool ParseInt(const std::string& s, long long lo, long long hi, long long* v) {
@@ -104,8 +118,13 @@ class JsonLinesSink {
                  [this] { return Elapsed(); }) {
     metrics_.after_episode = [this](const EpisodeMetrics& m) { AfterEpisode(m); };
     metrics_.after_evaluation = [this](const EvaluationMetrics& m) {
-      if (progress_ && m.end_reason == "goal") {
-        err_ << "\nevaluation lap after episode " << m.episode << ": " << m.lap_time_s << " s\n";
+      if (m.best && trainer_ && checkpoint_status_.ok()) {
+        checkpoint_status_ = SaveBestPolicyAtomically(*trainer_, dir_);
+      }
+      if (progress_ && m.completed > 0) {
+        err_ << "\nevaluation after episode " << m.episode << ": " << m.completed << " of "
+             << m.laps << " laps, mean " << m.lap_time_mean_s << " s" << (m.best ? " (best)" : "")
+             << "\n";
       }
     };
   }
@@ -221,6 +240,13 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
       }
       base.stage2_episode = static_cast<int>(m);
       base.stage3_episode = static_cast<int>(p);
+    } else if (a == "--settings" && has) {
+      StatusOr<std::vector<TrainingSetting>> parsed = ParseTrainingSettings(args[++i]);
+      if (!parsed.ok()) {
+        err << "driftlabd train: --settings: " << parsed.status().message() << "\n";
+        return 2;
+      }
+      base.settings.insert(base.settings.end(), parsed->begin(), parsed->end());
     } else if (a == "--quiet") {
       quiet = true;
     } else if (a == "--until-lap") {
@@ -361,6 +387,18 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
     } else {
       summary << ",\"first_lap\":null";
     }
+    const EvaluationMetrics& best = (*trainer)->best_evaluation();
+    if (best.episode >= 0) {
+      summary << ",\"best_evaluation\":{\"after_episode\":" << best.episode
+              << ",\"env_steps\":" << best.env_steps << ",\"laps\":" << best.laps
+              << ",\"completed\":" << best.completed
+              << ",\"lap_time_mean_s\":" << best.lap_time_mean_s
+              << ",\"lap_time_min_s\":" << best.lap_time_min_s
+              << ",\"progress_mean_m\":" << best.progress_mean_m << "}";
+    } else {
+      summary << ",\"best_evaluation\":null";
+    }
+    summary << ",\"settings\":" << JsonString(FormatTrainingSettings(config.settings));
     summary << "}\n";
   }
   if (run.code() == StatusCode::kCancelled) {
@@ -379,11 +417,28 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out, 
   bool classical = false, nmpc = false, centreline = false, json = false, allow_mismatch = false;
   int laps = 10;
   uint64_t seed = 1;
+  double randomisation = 0.0;
+  PolicyChoice choice_of_policy = PolicyChoice::kBest;
   long long v = 0;
   for (size_t i = 0; i < args.size(); ++i) {
     const std::string& a = args[i];
     const bool has = i + 1 < args.size();
-    if (a == "--policy" && has) {
+    if (a == "--randomisation" && has) {
+      const std::string& t = args[++i];
+      char* end = nullptr;
+      randomisation = std::strtod(t.c_str(), &end);
+      if (t.empty() || *end != '\0' || !(randomisation >= 0.0 && randomisation <= 0.5)) {
+        err << "driftlabd evaluate: --randomisation needs a number in [0, 0.5]\n" << kEvaluateUsage;
+        return 2;
+      }
+    } else if (a == "--checkpoint" && has) {
+      const std::string& c = args[++i];
+      if (c != "best" && c != "final") {
+        err << "driftlabd evaluate: --checkpoint is best or final\n" << kEvaluateUsage;
+        return 2;
+      }
+      choice_of_policy = c == "best" ? PolicyChoice::kBest : PolicyChoice::kFinal;
+    } else if (a == "--policy" && has) {
       policy = args[++i];
     } else if (a == "--track" && has) {
       track_name = args[++i];
@@ -441,12 +496,15 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out, 
   };
   // The policy's checkpoint: a run directory, its checkpoint directory, or the .pt file; the env
   // is configured for the run's preset and surface unless --preset and --surface say otherwise.
-  std::string trained_on;
+  std::string trained_on, settings;
+  std::string checkpoint_used;
   if (!policy.empty()) {
-    const PolicyLocation loc = LocatePolicy(policy);
+    const PolicyLocation loc = LocatePolicy(policy, choice_of_policy);
     policy = loc.checkpoint_pt;
     if (preset_name.empty()) preset_name = loc.preset;
     trained_on = loc.surface;
+    settings = loc.settings;
+    checkpoint_used = loc.checkpoint;
   }
   if (surface_name.empty()) surface_name = trained_on.empty() ? "tarmac" : trained_on;
   Surface surface;
@@ -487,9 +545,17 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out, 
     if (!r.ok()) return fail(r.status());
     ref = *r;
   }
-  StatusOr<EnvConfig> env_config = EvaluationEnvConfig(preset_name, classical || nmpc);
+  // The NMPC with --preset drives in that preset's action space and smoothing (its steer is
+  // absolute: no feed-forward is added): the check that the preset's reference is drivable
+  // there (docs/trainer.md, "Is the reference drivable?"). Without it, in the classical env.
+  const bool nmpc_in_policy_env = nmpc && !preset_name.empty();
+  StatusOr<EnvConfig> env_config =
+      EvaluationEnvConfig(preset_name, (classical || nmpc) && !nmpc_in_policy_env, settings);
   if (!env_config.ok()) return fail(env_config.status());
+  if (nmpc_in_policy_env) env_config->steer_feedforward = false;
   env_config->plant.vehicle.surface = surface;
+  env_config->plant.friction_randomisation = randomisation;
+  env_config->plant.mass_randomisation = randomisation;
   env_config->allow_surface_mismatch = allow_mismatch;
   StatusOr<std::unique_ptr<DriftEnv>> env = DriftEnv::Create(track, ref, *env_config);
   if (!env.ok()) return fail(env.status());
@@ -536,7 +602,9 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out, 
           << ",\"classical_trial_laps\":" << choice->search.trials.size()
           << ",\"classical_scale_completed\":" << (choice->completed ? "true" : "false");
     }
-    out << ",\"reference_lap_time_s\":" << ref->total_time_s();
+    out << ",\"reference_lap_time_s\":" << ref->total_time_s()
+        << ",\"randomisation\":" << randomisation;
+    if (!checkpoint_used.empty()) out << ",\"checkpoint\":" << JsonString(checkpoint_used);
     out << ",\"laps\":" << s.laps << ",\"completed\":" << s.completed
         << ",\"completion_rate\":" << s.completion_rate
         << ",\"lap_time_min_s\":" << s.lap_time_min_s << ",\"lap_time_avg_s\":" << s.lap_time_avg_s
@@ -546,7 +614,11 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out, 
         << ",\"yaw_error_max_deg\":" << s.yaw_error_max_deg
         << ",\"yaw_error_avg_deg\":" << s.yaw_error_avg_deg
         << ",\"offset_max_m\":" << s.offset_max_m << ",\"offset_avg_m\":" << s.offset_avg_m
-        << ",\"end_reasons\":{";
+        << ",\"lap_end_progress_m\":[";
+    for (size_t k = 0; k < traces.size(); ++k) {
+      out << (k ? "," : "") << (traces[k].steps.empty() ? 0.0 : traces[k].steps.back().progress_m);
+    }
+    out << "],\"end_reasons\":{";
     bool first = true;
     for (const auto& [reason, count] : s.end_reasons) {
       out << (first ? "" : ",") << JsonString(reason) << ":" << count;

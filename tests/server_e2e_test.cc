@@ -589,6 +589,41 @@ TEST_F(ServerTest, TrainJobStreamsMetricsIsCancelledAndItsPolicyEvaluates) {
   EXPECT_TRUE(has_offset);
 }
 
+// A train run keeps its best evaluation's policy beside its checkpoints; an evaluate job drives
+// it by default, and the latest checkpoint when asked (EvaluateJobSpec.policy_checkpoint).
+TEST_F(ServerTest, AnEvaluateJobDrivesTheRunsBestPolicyUnlessAskedForTheLatest) {
+  StartServer();
+  pb::CreateJobRequest req = TrainJob(pb::PRESET_CL_RL, "tracks/hairpin-1");
+  req.mutable_job()->mutable_spec()->mutable_train()->set_episodes(20);  // Two evaluations.
+  const pb::Job trained = RunToEnd(*stubs_, req);
+  ASSERT_EQ(trained.state(), pb::JOB_STATE_SUCCEEDED) << trained.error().message();
+  pb::GetMetricHistoryRequest h;
+  h.set_run(trained.run());
+  h.set_key("eval_laps_completed");
+  pb::GetMetricHistoryResponse hist;
+  ASSERT_TRUE(Call(*stubs_->runs, &RunStub::GetMetricHistory, h, &hist).ok());
+  EXPECT_EQ(hist.total_points(), 2);  // After episodes 10 and 20, 5 laps each.
+  h.set_key("eval_best");
+  ASSERT_TRUE(Call(*stubs_->runs, &RunStub::GetMetricHistory, h, &hist).ok());
+  ASSERT_GE(hist.total_points(), 1);  // The first evaluation is the best so far.
+  EXPECT_EQ(hist.steps(0), 10);
+  auto evaluate = [&](pb::PolicyCheckpoint which) {
+    pb::CreateJobRequest ev;
+    pb::EvaluateJobSpec* e = ev.mutable_job()->mutable_spec()->mutable_evaluate();
+    e->set_policy_run(trained.run());
+    e->mutable_track()->set_track("tracks/hairpin-1");
+    e->set_centreline(true);
+    e->set_laps(1);
+    e->set_policy_checkpoint(which);
+    const pb::Job done = RunToEnd(*stubs_, ev);
+    EXPECT_EQ(done.state(), pb::JOB_STATE_SUCCEEDED) << done.error().message();
+    return GetRun(*stubs_, done.run());
+  };
+  EXPECT_EQ(evaluate(pb::POLICY_CHECKPOINT_UNSPECIFIED).params().at("policy_checkpoint"), "best");
+  EXPECT_EQ(evaluate(pb::POLICY_CHECKPOINT_BEST).params().at("policy_checkpoint"), "best");
+  EXPECT_EQ(evaluate(pb::POLICY_CHECKPOINT_LATEST).params().at("policy_checkpoint"), "final");
+}
+
 // Remote steps equal a local env's steps bit for bit (same seed, same actions).
 TEST_F(ServerTest, SessionStepsMatchALocalEnvAndBatchesWork) {
   StartServer();

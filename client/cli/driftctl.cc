@@ -72,10 +72,13 @@ constexpr const char* kUsage =
                                        the budget are the new totals (default: the run's)
   evaluate (--run RUN | --classical | --nmpc) --track T [--csv FILE] [--surface S] [--laps K]
            [--seed S] [--plan-id PLAN | --centreline] [--allow-surface-mismatch]
-           [--randomisation F] [resources] [--experiment E] [--request-id ID] [--detach]
+           [--randomisation F] [--checkpoint best|latest] [resources] [--experiment E]
+           [--request-id ID] [--detach]
                                        --randomisation: each lap's friction and mass within
                                        +-F (e.g. 0.1), drawn from the lap's seed; default 0,
                                        the nominal plant, where a lap repeats exactly
+                                       --checkpoint: the run's best evaluated policy
+                                       (default, when it has one) or its latest
   resources: [--cpus N] [--memory-mib N] [--time-limit T]
                                        what a cluster executor (Slurm; `info` names the
                                        server's) asks for the job: CPUs, memory in MiB, and
@@ -132,7 +135,8 @@ constexpr const char* kUsage =
 Names are bare (senato, gravel, 3, foo) or full (tracks/senato, surfaces/gravel, jobs/3,
 runs/5, plans/7, laps/9, experiments/foo). --surface defaults to tarmac (evaluate: the policy
 run's); a reference plan made on another surface is refused unless --allow-surface-mismatch.
-Presets: mlt-tgrl, mlt-rl, cl-tgrl, cl-rl, cai2020, mlt-tgrl-no-end-reward, mlt-tgrl-no-aas.
+Presets: mlt-tgrl, mlt-rl, cl-tgrl, cl-rl, cai2020, mlt-tgrl-no-end-reward, mlt-tgrl-no-aas,
+mlt-tgrl-tuned (tuned beside the paper; docs/trainer.md).
 The server comes from --server, else
 $DRIFTLAB_SERVER, else 127.0.0.1:50051. plan, train and evaluate wait for the job with a
 progress bar unless --detach (then they print the job's name).
@@ -964,6 +968,12 @@ class Cli {
     if (auto v = a.int32("laps")) e->set_laps(*v);
     if (auto v = a.uint64("seed")) e->set_seed(*v);
     if (auto v = a.real("randomisation")) e->set_randomisation(*v);
+    if (a.has("checkpoint")) {
+      const std::string c = a.str("checkpoint");
+      if (c != "best" && c != "latest") throw Usage{"--checkpoint is best or latest"};
+      e->set_policy_checkpoint(c == "best" ? pb::POLICY_CHECKPOINT_BEST
+                                           : pb::POLICY_CHECKPOINT_LATEST);
+    }
     return Submit(a, r);
   }
 

@@ -60,7 +60,7 @@ async function checkStudies(page) {
   await page.waitForFunction(() => /no studies yet/.test(document.getElementById('studies').textContent) &&
     document.querySelectorAll('#study-surfaces input').length === 3);
   const methods = await page.$$eval('#study-methods input', (cs) => cs.map((c) => c.value));
-  check(methods.join(' ') === 'plan mlt-tgrl mlt-rl cl-tgrl cl-rl cai2020 mlt-tgrl-no-end-reward mlt-tgrl-no-aas nmpc classical',
+  check(methods.join(' ') === 'plan mlt-tgrl mlt-tgrl-tuned mlt-rl cl-tgrl cl-rl cai2020 mlt-tgrl-no-end-reward mlt-tgrl-no-aas nmpc classical',
     `the form's methods: ${methods}`);
 
   // Refused: no method ticked (INVALID_ARGUMENT, a field violation), an unknown track

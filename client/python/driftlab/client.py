@@ -765,7 +765,8 @@ class Client:
                         resources: Optional[ResourcesLike] = None, *, cpus: Optional[int] = None,
                         memory_mib: Optional[int] = None,
                         time_limit_s: Optional[Union[int, datetime.timedelta]] = None,
-                        nmpc: bool = False, randomisation: float = 0.0) -> Job:
+                        nmpc: bool = False, randomisation: float = 0.0,
+                        policy_checkpoint: Optional[str] = None) -> Job:
         """Queues laps of `track` driven by a train run's policy (policy_run: "runs/5", 5, or
         the train Job), by the classical controller (classical=True), or by the NMPC tracker of
         reference_plan (nmpc=True; without a plan the job plans the track; docs/nmpc.md).
@@ -774,6 +775,8 @@ class Client:
         policy trained, on another surface is refused unless allow_surface_mismatch.
         randomisation: each lap's friction and mass within +-this fraction ([0, 0.5]), drawn
         from the lap's seed (seed + k); 0: the nominal plant, where a lap repeats exactly.
+        policy_checkpoint: "best" (the default: the policy of the run's best evaluation during
+        training, when it has one) or "latest" (its latest checkpoint).
         resources, cpus, memory_mib, time_limit_s: as for submit_plan."""
         spec = pb.EvaluateJobSpec(track=track_source(track),
                                   reference_plan=resource_name("plans", reference_plan),
@@ -789,6 +792,11 @@ class Client:
             spec.nmpc = True
         elif policy_run is not None:
             spec.policy_run = resource_name("runs", policy_run)
+        if policy_checkpoint is not None:
+            if policy_checkpoint not in ("best", "latest"):
+                raise ValueError(f"policy_checkpoint is 'best' or 'latest', not {policy_checkpoint!r}")
+            spec.policy_checkpoint = (pb.POLICY_CHECKPOINT_BEST if policy_checkpoint == "best"
+                                      else pb.POLICY_CHECKPOINT_LATEST)
         _set_optional(spec, laps=laps, seed=seed)
         return self._create_job(request_id, experiment,
                                 job_resources(resources, cpus=cpus, memory_mib=memory_mib,

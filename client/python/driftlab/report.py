@@ -46,12 +46,13 @@ import numpy as np
 # ----- methods and columns ----------------------------------------------------------------------
 
 # The table's order of methods; others follow in the order they first appear.
-METHOD_ORDER = ("plan", "mlt-tgrl", "mlt-rl", "cl-tgrl", "cl-rl", "cai2020",
+METHOD_ORDER = ("plan", "mlt-tgrl", "mlt-tgrl-tuned", "mlt-rl", "cl-tgrl", "cl-rl", "cai2020",
                 "mlt-tgrl-no-end-reward", "mlt-tgrl-no-aas", "nmpc", "classical")
 
 # The ablation's methods: (reference, controller, variant), as the paper's ablation names them.
 ABLATION = {
     "mlt-tgrl": ("MLT", "TgRL", ""),
+    "mlt-tgrl-tuned": ("MLT", "TgRL", "tuned"),
     "mlt-rl": ("MLT", "RL", ""),
     "cl-tgrl": ("CL", "TgRL", ""),
     "cl-rl": ("CL", "RL", ""),

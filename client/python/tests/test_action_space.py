@@ -48,15 +48,20 @@ def spec_of(client, **config):
                     pb.DeleteSessionRequest(name=session.name))
 
 
-def test_the_table_has_its_three_rows():
-    assert len(docs_rows()) == 3, docs_rows()
+def test_the_table_has_its_four_rows():
+    assert len(docs_rows()) == 4, docs_rows()
 
 
 @pytest.mark.parametrize("preset", ["PRESET_UNSPECIFIED", "PRESET_MLT_TGRL", "PRESET_MLT_RL",
                                     "PRESET_CL_TGRL", "PRESET_CL_RL", "PRESET_CAI2020",
                                     "PRESET_MLT_TGRL_NO_END_REWARD", "PRESET_MLT_TGRL_NO_AAS"])
 def test_sessions_of_every_preset_match_the_docs(client, preset):
-    assert spec_of(client, preset=getattr(pb, preset)) == row("sessions of every preset")
+    assert spec_of(client, preset=getattr(pb, preset)) == row("sessions of every paper preset")
+
+
+def test_sessions_of_the_tuned_preset_match_the_docs(client):
+    assert spec_of(client, preset=pb.PRESET_MLT_TGRL_TUNED) == row(
+        "sessions and training of the tuned preset")
 
 
 def test_classical_sessions_match_the_docs(client):

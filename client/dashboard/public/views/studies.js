@@ -9,7 +9,7 @@
 
 // The methods in the table's order (driftlab.report.METHOD_ORDER), and whether each trains
 // (one cell per seed) or is deterministic (one cell, seed 0).
-const STUDY_METHODS = [['plan', false], ['mlt-tgrl', true], ['mlt-rl', true], ['cl-tgrl', true], ['cl-rl', true],
+const STUDY_METHODS = [['plan', false], ['mlt-tgrl', true], ['mlt-tgrl-tuned', true], ['mlt-rl', true], ['cl-tgrl', true], ['cl-rl', true],
   ['cai2020', true], ['mlt-tgrl-no-end-reward', true], ['mlt-tgrl-no-aas', true], ['nmpc', false], ['classical', false]];
 const studyState = (s) => enumName(s, 'STUDY_STATE_');
 const cellState = (s) => enumName(s, 'STUDY_CELL_STATE_');
