@@ -8,13 +8,14 @@
 #   scripts/drivability.sh [--tracks cheap|all] [--presets "mlt-tgrl mlt-tgrl-tuned"]
 #                          [--surfaces "tarmac gravel snow"] [--jobs N]
 #
+# DRIFTLABD=path runs another driftlabd binary (default build/bin/driftlabd).
 # --tracks cheap (default): the generated curriculum tracks and the karting and analytic files
 # (plans of 1-16 s); all adds the circuits and GPS tracks (plans of 20-110 s each; the NMPC plans
 # the track once per cell). docs/trainer.md, "Is the reference drivable?", has the table. Exits 1
 # when a cell's evaluate failed (its row says so); a lap that does not complete is a row.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
-bin="$root/build/bin/driftlabd"
+bin="${DRIFTLABD:-$root/build/bin/driftlabd}"
 which=cheap
 jobs=2
 presets="mlt-tgrl mlt-tgrl-tuned"

@@ -66,7 +66,8 @@ constexpr const char* kEvaluateUsage =
     "usage: driftlabd evaluate (--policy RUN_DIR|CKPT | --classical | --nmpc) --track <file|name>\n"
     "       [--plan plan.csv | --centreline] [--preset P] [--laps K] [--seed S] [--json]\n"
     "       [--surface tarmac|gravel|snow] [--allow-surface-mismatch]\n"
-    "       [--randomisation F] [--checkpoint best|final]\n"
+    "       [--randomisation F] [--checkpoint best|final] [--trace-out laps.csv]\n"
+    "--trace-out: every step of every lap as CSV (where and how each lap ended)\n"
     "--randomisation: each lap's friction and mass ~ U[1 - F, 1 + F] x nominal, F in [0, 0.5]\n"
     "(default 0: the nominal plant; studies evaluate at 0.1)\n"
     "--checkpoint: a run directory's best evaluated policy (default, when it has one) or its\n"
@@ -418,6 +419,7 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out, 
   int laps = 10;
   uint64_t seed = 1;
   double randomisation = 0.0;
+  std::string trace_out;
   PolicyChoice choice_of_policy = PolicyChoice::kBest;
   long long v = 0;
   for (size_t i = 0; i < args.size(); ++i) {
@@ -458,6 +460,8 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out, 
       allow_mismatch = true;
     } else if (a == "--json") {
       json = true;
+    } else if (a == "--trace-out" && has) {
+      trace_out = args[++i];
     } else if (a == "--laps" && has) {
       if (!ParseInt(args[++i], 1, 100000, &v)) {
         err << "driftlabd evaluate: --laps needs a whole number >= 1\n" << kEvaluateUsage;
@@ -591,6 +595,25 @@ int RunEvaluateCommand(const std::vector<std::string>& args, std::ostream& out, 
   if (!laps_run.ok()) return fail(laps_run.status());
   const std::vector<LapTrace>& traces = *laps_run;
   const EvaluationSummary s = SummariseLaps(traces);
+  if (!trace_out.empty()) {
+    // Every step of every lap, to look at where and how laps end.
+    std::ofstream f(trace_out);
+    f << "lap,time_s,track_s_m,progress_m,offset_m,speed_mps,sideslip_deg,yaw_rate_radps,"
+         "lateral_error_m,heading_error_deg,steer_deg,steer_action,throttle_action,end_reason\n";
+    f << std::setprecision(6);
+    for (size_t k = 0; k < traces.size(); ++k) {
+      for (size_t i = 0; i < traces[k].steps.size(); ++i) {
+        const StepInfo& x = traces[k].steps[i];
+        f << k << "," << x.time_s << "," << x.track_s_m << "," << x.progress_m << ","
+          << x.centreline_offset_m << "," << x.speed_mps << "," << RadToDeg(x.sideslip_rad) << ","
+          << x.yaw_rate_radps << "," << x.lateral_error_m << "," << RadToDeg(x.heading_error_rad)
+          << "," << RadToDeg(x.steer_rad) << "," << x.steer_action << "," << x.throttle_action
+          << "," << (i + 1 == traces[k].steps.size() ? EndReasonName(traces[k].end_reason) : "")
+          << "\n";
+      }
+    }
+    if (!f) return fail(Status::Internal(trace_out + ": cannot write"));
+  }
   if (json) {
     out << std::setprecision(8) << "{\"track\":" << JsonString(track->name())
         << ",\"surface\":" << JsonString(surface.name) << ",\"controller\":"

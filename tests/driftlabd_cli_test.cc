@@ -169,6 +169,58 @@ TEST(DriftlabdCliTest, TrainWritesMetricsAndACheckpointThatEvaluateReads) {
   EXPECT_NE(r.output.find("\"completed\":1"), std::string::npos) << r.output;
 }
 
+// A run with settings keeps its best evaluation's policy; evaluate drives it by default, the
+// final one when asked, on a randomised plant, and writes every step of every lap.
+TEST(DriftlabdCliTest, SettingsTheBestPolicyRandomisedLapsAndTraces) {
+  const std::string dir = ::testing::TempDir() + "/cli_best";
+  std::filesystem::remove_all(dir);
+  CommandResult r = Driftlabd(
+      "train --preset cl-rl --track senato --episodes 10 --quiet "
+      "--settings observe_vehicle_state=1,eval_laps=2 --out " +
+      dir);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::ifstream summary(dir + "/summary.json");
+  const std::string s((std::istreambuf_iterator<char>(summary)), std::istreambuf_iterator<char>());
+  EXPECT_NE(s.find("\"settings\":\"observe_vehicle_state=1,eval_laps=2\""), std::string::npos) << s;
+  EXPECT_NE(s.find("\"best_evaluation\":{\"after_episode\":10"), std::string::npos) << s;
+  EXPECT_NE(s.find("\"laps\":2"), std::string::npos) << s;
+  EXPECT_TRUE(std::filesystem::exists(dir + "/best/checkpoint.pt"));
+  const std::string trace = dir + "/laps.csv";
+  r = Driftlabd("evaluate --policy " + dir +
+                " --track senato --centreline --laps 2 --json "
+                "--randomisation 0.2 --trace-out " +
+                trace);
+  ASSERT_EQ(r.exit_code, 0) << r.output;  // The run's observation (46 values) is rebuilt.
+  EXPECT_NE(r.output.find("\"checkpoint\":\"best\""), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("\"randomisation\":0.2"), std::string::npos) << r.output;
+  std::ifstream t(trace);
+  std::string header, row, last;
+  ASSERT_TRUE(std::getline(t, header));
+  EXPECT_EQ(header.rfind("lap,time_s,track_s_m,progress_m,", 0), 0u) << header;
+  int rows = 0, ends = 0;
+  while (std::getline(t, row)) {
+    ++rows;
+    ends += row.back() != ',';  // The last step of a lap names its end.
+  }
+  EXPECT_GT(rows, 2);
+  EXPECT_EQ(ends, 2);
+  r = Driftlabd("evaluate --policy " + dir +
+                " --track senato --centreline --laps 1 --json "
+                "--checkpoint final");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("\"checkpoint\":\"final\""), std::string::npos) << r.output;
+  // Bad values are named.
+  r = Driftlabd("train --preset cl-rl --track senato --settings throttle_min=5 --out " + dir);
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("throttle_min = '5' is outside [0, 0.9]"), std::string::npos) << r.output;
+  r = Driftlabd("evaluate --policy " + dir + " --track senato --randomisation 0.7");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("--randomisation needs a number in [0, 0.5]"), std::string::npos);
+  r = Driftlabd("evaluate --policy " + dir + " --track senato --checkpoint newest");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("--checkpoint is best or final"), std::string::npos);
+}
+
 // `timeout -s INT` signals its command and then the command's process group: the same request,
 // twice at once. Training still stops cleanly at an episode boundary, checkpoints, writes its
 // summary and exits 130; and the summary says how fast it ran and with which kernels.
