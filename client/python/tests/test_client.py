@@ -158,6 +158,20 @@ def test_nmpc_evaluate_job(client):
         client.submit_evaluate("straight", nmpc=True, classical=True)
 
 
+def test_evaluate_drives_the_best_or_the_latest_policy(client):
+    # Ten circuit episodes: one evaluation, whose policy the run keeps as its best.
+    train = client.wait(client.submit_train("cl-rl", "straight", episodes=10), timeout_s=120)
+    assert train.state == "succeeded", train
+    for which, kept in ((None, "best"), ("best", "best"), ("latest", "final")):
+        job = client.wait(client.submit_evaluate("straight", policy_run=train, laps=1,
+                                                 centreline=True, policy_checkpoint=which),
+                          timeout_s=120)
+        assert job.state == "succeeded", job
+        assert client.get_run(job).params["policy_checkpoint"] == kept
+    with pytest.raises(ValueError):
+        client.submit_evaluate("straight", policy_run=train, policy_checkpoint="newest")
+
+
 def test_idempotent_submit_and_listing(client):
     a = client.submit_plan(track="straight", ds_m=2.0, request_id="py-straight", experiment="py")
     b = client.submit_plan(track="straight", ds_m=2.0, request_id="py-straight", experiment="py")
