@@ -179,6 +179,18 @@ StatusOr<PreparedJob> PrepareEvaluate(const pb::EvaluateJobSpec& spec, const Job
   std::string preset;
   std::string policy_surface = "tarmac";  // Runs stored before surfaces trained on tarmac.
   std::string policy_settings;            // The policy run's training settings.
+  if (!pb::PolicyCheckpoint_IsValid(spec.policy_checkpoint())) {
+    return Status::InvalidArgument(std::to_string(spec.policy_checkpoint()) +
+                                   " is not a PolicyCheckpoint (UNSPECIFIED, BEST or LATEST)")
+        .WithField("job.spec.evaluate.policy_checkpoint");
+  }
+  if (spec.policy_checkpoint() != pb::POLICY_CHECKPOINT_UNSPECIFIED &&
+      spec.controller_case() != pb::EvaluateJobSpec::kPolicyRun) {
+    return Status::InvalidArgument(
+               "policy_checkpoint chooses a policy_run's policy; give it "
+               "with policy_run only")
+        .WithField("job.spec.evaluate.policy_checkpoint");
+  }
   if (spec.controller_case() == pb::EvaluateJobSpec::kClassical) {
     if (!spec.classical()) {
       return Status::InvalidArgument("classical must be true when given")
@@ -250,7 +262,12 @@ StatusOr<PreparedJob> PrepareEvaluate(const pb::EvaluateJobSpec& spec, const Job
   // The NMPC drives in the classical controller's env (full throttle range, no smoothing).
   StatusOr<EnvConfig> env_config =
       EvaluationEnvConfig(preset, o.classical || o.nmpc, policy_settings);
-  if (!env_config.ok()) return env_config.status();
+  if (!env_config.ok()) {
+    // Only a policy run's stored settings can be wrong here (the preset was checked).
+    return Status::InvalidArgument(spec.policy_run() + "'s checkpoint " + o.policy_pt + ": " +
+                                   env_config.status().message())
+        .WithField("job.spec.evaluate.policy_run");
+  }
   o.env = *env_config;
   // By default a policy drives on the surface it was trained on.
   StatusOr<Surface> fallback = SurfaceByName(policy_surface);

@@ -333,10 +333,10 @@ class SessionServiceImpl final : public pb::SessionService::CallbackService {
     spec.env.plant.vehicle.surface = *surface;
     spec.env.allow_surface_mismatch = config.allow_surface_mismatch();
     spec.env.plant.action_latency_steps = config.action_latency() ? 1 : 0;
-    if (config.randomise()) {
-      spec.env.plant.friction_randomisation = 0.1;
-      spec.env.plant.mass_randomisation = 0.1;
-    }
+    // The session's own plant: randomised only when asked (the tuned preset trains on a
+    // randomised plant, but a session says what it drives).
+    spec.env.plant.friction_randomisation = config.randomise() ? 0.1 : 0.0;
+    spec.env.plant.mass_randomisation = config.randomise() ? 0.1 : 0.0;
     if (config.has_max_steps()) {
       if (config.max_steps() < 1)
         return OutOfRange("SessionConfig", "max_steps", config.max_steps(), "[1, inf)");

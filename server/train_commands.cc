@@ -308,6 +308,13 @@ int RunTrainCommand(const std::vector<std::string>& args, std::ostream& out, std
   std::ofstream metrics;
   if (!out_dir.empty()) {
     mkdir(out_dir.c_str(), 0755);
+    if (!resume) {
+      // A new run in an old directory: the old run's best policy is not this run's.
+      std::error_code ec;
+      for (const char* d : {"best", "best.tmp", "best.old"}) {
+        std::filesystem::remove_all(std::filesystem::path(out_dir) / d, ec);
+      }
+    }
     metrics.open(out_dir + "/metrics.jsonl", resume ? std::ios::app : std::ios::trunc);
     if (!metrics) {
       err << "driftlabd train: cannot write " << out_dir << "/metrics.jsonl\n";

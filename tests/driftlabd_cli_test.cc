@@ -209,6 +209,10 @@ TEST(DriftlabdCliTest, SettingsTheBestPolicyRandomisedLapsAndTraces) {
                 "--checkpoint final");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("\"checkpoint\":\"final\""), std::string::npos) << r.output;
+  // A new run in the directory (no --resume) drops the old run's best policy.
+  r = Driftlabd("train --preset cl-rl --track senato --episodes 2 --quiet --out " + dir);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_FALSE(std::filesystem::exists(dir + "/best"));
   // Bad values are named.
   r = Driftlabd("train --preset cl-rl --track senato --settings throttle_min=5 --out " + dir);
   EXPECT_EQ(r.exit_code, 2);

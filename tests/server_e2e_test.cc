@@ -622,6 +622,23 @@ TEST_F(ServerTest, AnEvaluateJobDrivesTheRunsBestPolicyUnlessAskedForTheLatest) 
   EXPECT_EQ(evaluate(pb::POLICY_CHECKPOINT_UNSPECIFIED).params().at("policy_checkpoint"), "best");
   EXPECT_EQ(evaluate(pb::POLICY_CHECKPOINT_BEST).params().at("policy_checkpoint"), "best");
   EXPECT_EQ(evaluate(pb::POLICY_CHECKPOINT_LATEST).params().at("policy_checkpoint"), "final");
+  // It chooses among a run's policies: refused for the classical controller, and out of range.
+  pb::CreateJobRequest bad;
+  pb::EvaluateJobSpec* b = bad.mutable_job()->mutable_spec()->mutable_evaluate();
+  b->set_classical(true);
+  b->mutable_track()->set_track("tracks/hairpin-1");
+  b->set_policy_checkpoint(pb::POLICY_CHECKPOINT_BEST);
+  pb::Job refused;
+  grpc::Status st = Call(*stubs_->jobs, &JobStub::CreateJob, bad, &refused);
+  EXPECT_EQ(st.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(st.error_message().find("job.spec.evaluate.policy_checkpoint"), std::string::npos)
+      << st.error_message();
+  b->set_policy_run(trained.run());
+  b->set_policy_checkpoint(static_cast<pb::PolicyCheckpoint>(7));
+  st = Call(*stubs_->jobs, &JobStub::CreateJob, bad, &refused);
+  EXPECT_EQ(st.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(st.error_message().find("7 is not a PolicyCheckpoint"), std::string::npos)
+      << st.error_message();
 }
 
 // Remote steps equal a local env's steps bit for bit (same seed, same actions).

@@ -88,6 +88,7 @@ StatusOr<EnvConfig> EvaluationEnvConfig(const std::string& preset_name, bool cla
   if (classical) {
     env_config.throttle_min = 0.0;
     env_config.smoothing.enabled = false;
+    env_config.steer_feedforward = false;  // The classical controller's steer is absolute.
   }
   return env_config;
 }

@@ -135,6 +135,10 @@ StatusOr<std::vector<TrainingSetting>> ParseTrainingSettings(const std::string& 
       return Status::InvalidArgument("setting '" + item + "' is not name=value")
           .WithField("settings");
     }
+    if (item.find_first_of(" \t\r\n") != std::string::npos) {
+      return Status::InvalidArgument("setting '" + item + "' has a space; give name=value")
+          .WithField("settings");
+    }
     out.push_back({item.substr(0, eq), item.substr(eq + 1)});
   }
   TrainerConfig probe;
@@ -516,15 +520,18 @@ bool Trainer::EndEpisode(int episode, int stage, EpisodeMetrics* em, const StepR
   em->updates = agent_->critic_updates();
   em->wall_time_s = elapsed();
   episodes_done_ = episode + 1;
-  if (sink_) sink_->OnEpisode(*em);
+  // The evaluation comes before the episode's report, so that a checkpoint the sink writes after
+  // an episode holds that evaluation's best (and a resumed run compares with the right one).
+  bool stop = false;
   const int first_circuit_episode =
       PresetUsesCurriculum(config_.preset) ? config_.stage3_episode : 0;
   if (stage == 3 && config_.eval_every > 0 &&
       (episode + 1 - first_circuit_episode) % config_.eval_every == 0) {
     Evaluate(elapsed());
-    if (config_.stop_at_first_lap && first_lap_.episode >= 0) return true;
+    stop = config_.stop_at_first_lap && first_lap_.episode >= 0;
   }
-  return false;
+  if (sink_) sink_->OnEpisode(*em);
+  return stop;
 }
 
 DriftEnv& Trainer::BeginEpisode(int episode, int* last_stage, std::vector<double>* obs,

@@ -516,6 +516,21 @@ TEST(TrainerTest, TheBestEvaluationIsKeptAndARunDirectoryNamesItsPolicy) {
     }
   }
   EXPECT_GE(flagged, 1);
+  // The episode's report comes after its evaluation: a checkpoint written there holds it.
+  struct BestAtEpisodeEnd : RecordingSink {
+    const Trainer* trainer = nullptr;
+    std::vector<int> best_episode;
+    void OnEpisode(const EpisodeMetrics& m) override {
+      RecordingSink::OnEpisode(m);
+      best_episode.push_back(trainer->best_evaluation().episode);
+    }
+  } at_end;
+  auto again = Trainer::Create(SmallCurriculum(), c, &at_end).value();
+  at_end.trainer = again.get();
+  ASSERT_TRUE(again->Run().ok());
+  ASSERT_EQ(at_end.best_episode.size(), 10u);
+  EXPECT_EQ(at_end.best_episode[3], -1);  // Episodes 0-3: no circuit, no evaluation yet.
+  EXPECT_EQ(at_end.best_episode[4], 5);   // Episode 4's evaluation (after 5 episodes) is in.
   // The randomised plant makes a deterministic policy's laps differ (on the nominal one they
   // are one lap three times: below).
   EXPECT_TRUE(laps_differ);
@@ -587,6 +602,7 @@ TEST(TrainingSettingsTest, SettingsParseApplyAndRefuseByName) {
             std::string::npos);
   EXPECT_NE(refused("steer_feedforward=0.5").find("0 or 1"), std::string::npos);
   EXPECT_NE(refused("eval_laps=nan").find("eval_laps = 'nan'"), std::string::npos);
+  EXPECT_NE(refused("eval_laps= 2").find("has a space"), std::string::npos);
   TrainerConfig bad;
   bad.settings = {{"lookahead_points", "0"}};
   EXPECT_NE(bad.IsValid().message().find("lookahead_points"), std::string::npos);
