@@ -169,12 +169,18 @@ void DriftEnv::WriteObservation(double e_y, double e_psi, double e_beta, double 
   o[7] = rate_e_[3];
   const PlantState& x = plant_.state();
   const double c = std::cos(x.yaw_rad), s = std::sin(x.yaw_rad);
+  // The vehicle state's block comes first after the paper's values, then the reference ahead's.
+  const int ahead = 8 + 3 * n + (config_.observe_vehicle_state ? 6 : 0);
   for (int k = 0; k < n; ++k) {
     const ReferenceSample r = reference_->At(ref_sigma_ + (k + 1) * config_.lookahead_spacing_m);
     o[8 + k] = r.sideslip_rad;
     const double dx = r.position_m.x() - x.x_m, dy = r.position_m.y() - x.y_m;
     o[8 + n + 2 * k] = c * dx + s * dy;
     o[8 + n + 2 * k + 1] = -s * dx + c * dy;
+    if (config_.observe_reference_ahead) {
+      o[ahead + k] = r.speed_mps - x.speed_mps();
+      o[ahead + n + k] = r.steer_rad;
+    }
   }
   int at = 8 + 3 * n;
   if (config_.observe_vehicle_state) {
@@ -184,14 +190,6 @@ void DriftEnv::WriteObservation(double e_y, double e_psi, double e_beta, double 
     o[at++] = plant_.rear_slip_ratio();
     o[at++] = action_[0];
     o[at++] = action_[1];
-  }
-  if (config_.observe_reference_ahead) {
-    const double v = x.speed_mps();
-    for (int k = 0; k < n; ++k) {
-      const ReferenceSample r = reference_->At(ref_sigma_ + (k + 1) * config_.lookahead_spacing_m);
-      o[at + k] = r.speed_mps - v;
-      o[at + n + k] = r.steer_rad;
-    }
   }
   for (int i = 0; i < obs_spec_.size(); ++i) {
     o[i] = std::clamp(o[i], obs_spec_.low[i], obs_spec_.high[i]);
